@@ -1,0 +1,293 @@
+//! The wire codec: **the only module that names the encoding** (postcard).
+//!
+//! Every payload is a 3-byte header followed by the postcard body:
+//!
+//! | byte | meaning |
+//! |---|---|
+//! | 0 | magic `0xF1` (rejects stray non-fleet payloads cheaply) |
+//! | 1 | [`PROTOCOL_VERSION`] |
+//! | 2 | [`MessageKind`] |
+//!
+//! Decoding never panics: truncated, oversized, wrong-version, wrong-kind, trailing or
+//! garbage input gives a [`DecodeError`]. Payloads longer than [`MAX_MESSAGE_BYTES`] are
+//! rejected before any parsing, which also bounds what a decode can allocate.
+//!
+//! Decoding accepts non-canonical varints (postcard does), so two different byte strings
+//! may decode to the same message; `encode` always writes the canonical form. Do not use
+//! raw payload bytes as a message identity: use ids and sequence numbers.
+//!
+//! ```
+//! use protocol::{codec, Control};
+//! let bytes = codec::encode(&Control::Pause).unwrap();
+//! assert_eq!(bytes, [0xF1, protocol::PROTOCOL_VERSION, 10, 1]);
+//! assert_eq!(codec::decode::<Control>(&bytes).unwrap(), Control::Pause);
+//! assert!(codec::decode::<Control>(&bytes[..2]).is_err());
+//! ```
+
+use crate::msg::{
+    Control, GlobalMap, LocalMap, MarkerPose, PoseEstimate, RobotStatus, Scan, TargetAssignment,
+    Telemetry,
+};
+use alloc::string::{String, ToString};
+use alloc::vec::Vec;
+use core::fmt;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+/// Version of the wire format. Bump it with every change of a message's bytes.
+pub const PROTOCOL_VERSION: u8 = 1;
+
+/// First header byte of every fleet payload.
+pub const MAGIC: u8 = 0xF1;
+
+/// Header length in bytes.
+pub const HEADER_LEN: usize = 3;
+
+/// Largest accepted payload, header included (2 MiB: a 10 000-vertex global map is ~100 kB).
+pub const MAX_MESSAGE_BYTES: usize = 2 * 1024 * 1024;
+
+/// The kind byte of the header: which message type the body holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum MessageKind {
+    /// [`Scan`]
+    Scan = 1,
+    /// [`PoseEstimate`]
+    PoseEstimate = 2,
+    /// [`LocalMap`]
+    LocalMap = 3,
+    /// [`GlobalMap`]
+    GlobalMap = 4,
+    /// [`TargetAssignment`]
+    TargetAssignment = 5,
+    /// [`RobotStatus`]
+    RobotStatus = 6,
+    /// [`Telemetry`]
+    Telemetry = 7,
+    /// [`MarkerPose`]
+    MarkerPose = 8,
+    /// [`Control`] (kind 9 is reserved for a future stats message)
+    Control = 10,
+}
+
+impl MessageKind {
+    /// Every kind, in byte order.
+    pub const ALL: [MessageKind; 9] = [
+        Self::Scan,
+        Self::PoseEstimate,
+        Self::LocalMap,
+        Self::GlobalMap,
+        Self::TargetAssignment,
+        Self::RobotStatus,
+        Self::Telemetry,
+        Self::MarkerPose,
+        Self::Control,
+    ];
+
+    /// The kind for a header byte.
+    pub fn from_byte(byte: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| *k as u8 == byte)
+    }
+}
+
+impl fmt::Display for MessageKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        fmt::Debug::fmt(self, f)
+    }
+}
+
+/// A type that travels on the wire under a fixed [`MessageKind`].
+pub trait WireMessage: Serialize + DeserializeOwned {
+    /// Its header kind.
+    const KIND: MessageKind;
+}
+
+macro_rules! wire {
+    ($($t:ident),*) => {$(
+        impl WireMessage for $t {
+            const KIND: MessageKind = MessageKind::$t;
+        }
+    )*};
+}
+wire!(
+    Scan,
+    PoseEstimate,
+    LocalMap,
+    GlobalMap,
+    TargetAssignment,
+    RobotStatus,
+    Telemetry,
+    MarkerPose,
+    Control
+);
+
+/// Why a payload could not be encoded.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EncodeError {
+    /// The encoded message would exceed [`MAX_MESSAGE_BYTES`].
+    #[error("encoded {kind} is {len} bytes, more than the {max}-byte limit")]
+    Oversized {
+        /// Message kind.
+        kind: MessageKind,
+        /// Encoded length.
+        len: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// The serializer failed (should not happen for fleet's types).
+    #[error("cannot encode {kind}: {reason}")]
+    Serialize {
+        /// Message kind.
+        kind: MessageKind,
+        /// Serializer message.
+        reason: String,
+    },
+}
+
+/// Why a payload could not be decoded. Every variant names what was wrong so a receiver
+/// can log it and count it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    /// Shorter than the header.
+    #[error("payload of {len} bytes is shorter than the {HEADER_LEN}-byte header")]
+    Truncated {
+        /// Received length.
+        len: usize,
+    },
+    /// Longer than [`MAX_MESSAGE_BYTES`]; not parsed at all.
+    #[error("payload of {len} bytes exceeds the {max}-byte limit")]
+    Oversized {
+        /// Received length.
+        len: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// First byte is not [`MAGIC`]: not a fleet payload.
+    #[error("not a fleet payload (first byte {found:#04x}, expected {MAGIC:#04x})")]
+    BadMagic {
+        /// The byte found.
+        found: u8,
+    },
+    /// Produced by another protocol version.
+    #[error("protocol version {found} is not supported (this build speaks {supported})")]
+    UnsupportedVersion {
+        /// Version in the header.
+        found: u8,
+        /// [`PROTOCOL_VERSION`].
+        supported: u8,
+    },
+    /// The kind byte names no known message.
+    #[error("unknown message kind {0}")]
+    UnknownKind(u8),
+    /// A valid header of another message kind than the one asked for.
+    #[error("expected a {expected} message, got {found}")]
+    WrongKind {
+        /// Kind asked for.
+        expected: MessageKind,
+        /// Kind in the header.
+        found: MessageKind,
+    },
+    /// The body does not parse as the message (truncated body, bad enum tag, bad UTF-8,
+    /// invalid run name, …).
+    #[error("malformed {kind} body: {reason}")]
+    Malformed {
+        /// Kind in the header.
+        kind: MessageKind,
+        /// Parser message.
+        reason: String,
+    },
+    /// Bytes left over after a complete message.
+    #[error("{extra} trailing bytes after a complete {kind} message")]
+    TrailingBytes {
+        /// Kind in the header.
+        kind: MessageKind,
+        /// Number of extra bytes.
+        extra: usize,
+    },
+}
+
+/// Encodes `msg` with its header.
+pub fn encode<M: WireMessage>(msg: &M) -> Result<Vec<u8>, EncodeError> {
+    let mut out = Vec::with_capacity(64);
+    out.extend_from_slice(&[MAGIC, PROTOCOL_VERSION, M::KIND as u8]);
+    let out = postcard::to_extend(msg, out)
+        .map_err(|e| EncodeError::Serialize { kind: M::KIND, reason: e.to_string() })?;
+    if out.len() > MAX_MESSAGE_BYTES {
+        return Err(EncodeError::Oversized {
+            kind: M::KIND,
+            len: out.len(),
+            max: MAX_MESSAGE_BYTES,
+        });
+    }
+    Ok(out)
+}
+
+/// Checks the header and returns the kind and the body.
+pub fn peek_kind(bytes: &[u8]) -> Result<(MessageKind, &[u8]), DecodeError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(DecodeError::Oversized { len: bytes.len(), max: MAX_MESSAGE_BYTES });
+    }
+    let [magic, version, kind, body @ ..] = bytes else {
+        return Err(DecodeError::Truncated { len: bytes.len() });
+    };
+    if *magic != MAGIC {
+        return Err(DecodeError::BadMagic { found: *magic });
+    }
+    if *version != PROTOCOL_VERSION {
+        return Err(DecodeError::UnsupportedVersion {
+            found: *version,
+            supported: PROTOCOL_VERSION,
+        });
+    }
+    let kind = MessageKind::from_byte(*kind).ok_or(DecodeError::UnknownKind(*kind))?;
+    Ok((kind, body))
+}
+
+/// Decodes a message of type `M`, checking header, size and that nothing trails it.
+pub fn decode<M: WireMessage>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let (kind, body) = peek_kind(bytes)?;
+    if kind != M::KIND {
+        return Err(DecodeError::WrongKind { expected: M::KIND, found: kind });
+    }
+    decode_body(kind, body)
+}
+
+fn decode_body<M: DeserializeOwned>(kind: MessageKind, body: &[u8]) -> Result<M, DecodeError> {
+    let (msg, rest) = postcard::take_from_bytes::<M>(body)
+        .map_err(|e| DecodeError::Malformed { kind, reason: e.to_string() })?;
+    if !rest.is_empty() {
+        return Err(DecodeError::TrailingBytes { kind, extra: rest.len() });
+    }
+    Ok(msg)
+}
+
+/// Any fleet message, for receivers (recorders, bridges) that take every kind.
+#[derive(Debug, Clone, PartialEq)]
+#[allow(missing_docs)]
+pub enum AnyMessage {
+    Scan(Scan),
+    PoseEstimate(PoseEstimate),
+    LocalMap(LocalMap),
+    GlobalMap(GlobalMap),
+    TargetAssignment(TargetAssignment),
+    RobotStatus(RobotStatus),
+    Telemetry(Telemetry),
+    MarkerPose(MarkerPose),
+    Control(Control),
+}
+
+/// Decodes whichever message the header names.
+pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
+    let (kind, body) = peek_kind(bytes)?;
+    Ok(match kind {
+        MessageKind::Scan => AnyMessage::Scan(decode_body(kind, body)?),
+        MessageKind::PoseEstimate => AnyMessage::PoseEstimate(decode_body(kind, body)?),
+        MessageKind::LocalMap => AnyMessage::LocalMap(decode_body(kind, body)?),
+        MessageKind::GlobalMap => AnyMessage::GlobalMap(decode_body(kind, body)?),
+        MessageKind::TargetAssignment => AnyMessage::TargetAssignment(decode_body(kind, body)?),
+        MessageKind::RobotStatus => AnyMessage::RobotStatus(decode_body(kind, body)?),
+        MessageKind::Telemetry => AnyMessage::Telemetry(decode_body(kind, body)?),
+        MessageKind::MarkerPose => AnyMessage::MarkerPose(decode_body(kind, body)?),
+        MessageKind::Control => AnyMessage::Control(decode_body(kind, body)?),
+    })
+}

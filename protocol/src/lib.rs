@@ -1,0 +1,29 @@
+//! # fleet wire contract
+//!
+//! Everything that crosses a process boundary in fleet is defined here:
+//!
+//! * [`ids`]: robot, marker and camera ids and run names, each rendering as one key chunk;
+//! * [`msg`]: the message types (scans, poses, maps, targets, status, telemetry, control);
+//! * [`keys`]: **the only place key expressions are written**, with the key table;
+//! * [`codec`]: **the only place the wire encoding (postcard) is named**, with a versioned
+//!   header, a size limit and typed decode errors.
+//!
+//! The crate is `#![no_std]` + `alloc` so the ESP32 firmware shares it; the `std` feature
+//! (default) only adds `std::error::Error` implementations.
+//!
+//! Units are SI (metres, radians, seconds) unless a field name says otherwise
+//! (`_mm`, `_us`). Frames: map X east, Y north, heading from X counter-clockwise; robot
+//! frame X forward (towards the ranger), Y left.
+#![no_std]
+
+extern crate alloc;
+
+pub mod codec;
+pub mod fixtures;
+pub mod ids;
+pub mod keys;
+pub mod msg;
+
+pub use codec::{DecodeError, EncodeError, MessageKind, PROTOCOL_VERSION, WireMessage};
+pub use ids::{CameraId, IdError, MarkerId, RobotId, RunName};
+pub use msg::*;

@@ -1,0 +1,334 @@
+//! Message types. Every type here is part of the wire format: changing a field, its type
+//! or its order changes the bytes and must bump [`crate::PROTOCOL_VERSION`] (the golden-bytes
+//! tests in `tests/golden.rs` fail until it is done deliberately).
+//!
+//! Floats are `f32` on the wire: millimetre precision over hundreds of metres is plenty, and
+//! the ESP32 has a single-precision FPU.
+
+use crate::ids::{CameraId, MarkerId, RobotId, RunName};
+use alloc::string::String;
+use alloc::vec::Vec;
+use serde::{Deserialize, Serialize};
+
+/// Microseconds on the publisher's clock: the simulator's clock in simulation, the robot's
+/// or host's monotonic clock on hardware. Never compared across clocks without a sync.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
+pub struct Timestamp {
+    /// Microseconds since the clock's epoch.
+    pub micros: u64,
+}
+
+impl Timestamp {
+    /// From seconds (saturating at zero and `u64::MAX`).
+    pub fn from_secs_f64(secs: f64) -> Self {
+        // `as` saturates for floats, which is what we want for a clock value.
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let micros = (secs * 1e6) as u64;
+        Self { micros }
+    }
+
+    /// As seconds.
+    #[allow(clippy::cast_precision_loss)]
+    pub fn as_secs_f64(self) -> f64 {
+        self.micros as f64 / 1e6
+    }
+}
+
+/// A point in the map frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Point2 {
+    /// East, metres.
+    pub x_m: f32,
+    /// North, metres.
+    pub y_m: f32,
+}
+
+/// A planar pose in the map frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose2 {
+    /// East, metres.
+    pub x_m: f32,
+    /// North, metres.
+    pub y_m: f32,
+    /// Heading from map X, counter-clockwise, radians.
+    pub heading_rad: f32,
+}
+
+impl Pose2 {
+    /// `true` when every component is finite (no NaN, no infinity).
+    pub fn is_finite(&self) -> bool {
+        self.x_m.is_finite() && self.y_m.is_finite() && self.heading_rad.is_finite()
+    }
+}
+
+/// Pose covariance, the upper triangle of the symmetric 3×3 matrix over (x, y, heading), in
+/// the order xx, xy, xθ, yy, yθ, θθ (m², m·rad, rad²).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PoseCovariance(pub [f32; 6]);
+
+/// One raw sample of the range sensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RangeSample {
+    /// A valid reading, millimetres (the VL53L0X reports whole millimetres).
+    Mm(u16),
+    /// Nothing within the sensor's maximum range (explicit, never a magic number).
+    OutOfRange,
+    /// The sensor reported an error or a reading below its minimum range: no information.
+    Fault,
+}
+
+/// All samples taken at one bearing of a scan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BearingSamples {
+    /// Bearing in the robot frame at scan start (0 = robot X, counter-clockwise), radians.
+    pub bearing_rad: f32,
+    /// Every raw sample in the order taken (the seed takes 5 and averages them).
+    pub samples: Vec<RangeSample>,
+}
+
+/// Range sensor parameters a scan was taken with.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SensorParams {
+    /// Readings below this are faults, metres (VL53L0X: 0.03).
+    pub range_min_m: f32,
+    /// Readings beyond this are out of range, metres (VL53L0X: 2.0, trusted 0.8 on the arena).
+    pub range_max_m: f32,
+}
+
+/// A 360° range scan: the robot turned on the spot and sampled every bearing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scan {
+    /// Who scanned.
+    pub robot: RobotId,
+    /// Per-robot scan counter, starting at 0.
+    pub seq: u32,
+    /// When the scan started.
+    pub stamp: Timestamp,
+    /// Robot pose at scan start; bearings are relative to it.
+    pub pose: Pose2,
+    /// Sensor limits in force.
+    pub sensor: SensorParams,
+    /// Bearings in counter-clockwise order.
+    pub bearings: Vec<BearingSamples>,
+}
+
+/// Where a pose estimate comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PoseSource {
+    /// Ceiling camera only.
+    Camera,
+    /// Wheel odometry / IMU only.
+    Odometry,
+    /// Kalman fusion of camera and IMU.
+    Fused,
+    /// Ground truth from the simulator (never used for mapping decisions in benchmarks).
+    SimulatorTruth,
+}
+
+/// A robot's pose estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseEstimate {
+    /// Whose pose.
+    pub robot: RobotId,
+    /// When it was valid.
+    pub stamp: Timestamp,
+    /// The estimate.
+    pub pose: Pose2,
+    /// Its uncertainty.
+    pub covariance: PoseCovariance,
+    /// Its origin.
+    pub source: PoseSource,
+}
+
+/// What is known about the space beyond one boundary edge of a safe region.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum EdgeLabel {
+    /// A wall the sensor saw, with how many scans observed it (saturating).
+    Solid {
+        /// Number of scans that observed this wall.
+        observations: u16,
+    },
+    /// Unexplored boundary: nothing seen, visibility conditions fail beyond it.
+    Free,
+}
+
+/// A closed ring of a map polygon. Edge `i` runs from `vertices[i]` to
+/// `vertices[(i + 1) % n]` and is labelled `labels[i]`; both vectors have the same length.
+/// Outer rings are counter-clockwise, holes clockwise (free space on the left).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct MapRing {
+    /// Vertices, map frame.
+    pub vertices: Vec<Point2>,
+    /// One label per edge.
+    pub labels: Vec<EdgeLabel>,
+}
+
+/// One connected piece of safe region: an outer ring and its holes (islands, obstacles).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct MapPolygon {
+    /// Outer boundary, counter-clockwise.
+    pub outer: MapRing,
+    /// Holes, clockwise.
+    pub holes: Vec<MapRing>,
+}
+
+/// An agent's local safe region from one scan, already placed in the map frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LocalMap {
+    /// The robot whose scan this is.
+    pub robot: RobotId,
+    /// The scan's `seq`.
+    pub scan_seq: u32,
+    /// The scan's stamp.
+    pub stamp: Timestamp,
+    /// The pose the region was registered at.
+    pub pose: Pose2,
+    /// The region (usually one polygon without holes).
+    pub polygons: Vec<MapPolygon>,
+}
+
+/// The coordinator's merged map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GlobalMap {
+    /// Increases by one with every merge; a reset does not restart it.
+    pub version: u64,
+    /// Time of the last merge (coordinator clock).
+    pub stamp: Timestamp,
+    /// The safe region.
+    pub polygons: Vec<MapPolygon>,
+    /// Total area of the safe region, m².
+    pub area_m2: f32,
+    /// Total length of free (unexplored) edges, metres.
+    pub free_edge_m: f32,
+}
+
+/// A target and the path to it, for one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetAssignment {
+    /// Who should go.
+    pub robot: RobotId,
+    /// Identifies this plan; commands are idempotent per plan id and acknowledged by it.
+    pub plan_id: u32,
+    /// The global map version it was planned on.
+    pub map_version: u64,
+    /// Where to scan next.
+    pub target: Pose2,
+    /// Waypoints from the robot's position to the target, target last.
+    pub path: Vec<Point2>,
+    /// Predicted new area A(q) at the target, m².
+    pub expected_gain_m2: f32,
+}
+
+/// The robot state machine's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RobotState {
+    /// Booting, calibrating.
+    Init,
+    /// Turning on the spot and sampling.
+    Scanning,
+    /// Scan sent, no path yet.
+    WaitingForPath,
+    /// Following a path.
+    Following,
+    /// Paused by a `Control::Pause`.
+    Paused,
+    /// Stopped after a failure (see `RobotStatus::failure`).
+    Failed,
+}
+
+/// Why a robot gave up on a plan or stopped.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FailureReason {
+    /// Could not make progress (obstacle, wheel slip).
+    Blocked,
+    /// Did not reach the target in time.
+    Timeout,
+    /// Bumped into something.
+    Collision,
+    /// Battery below the safe limit.
+    LowBattery,
+    /// Anything else, described.
+    Other(String),
+}
+
+/// Progress along the current plan.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PathProgress {
+    /// Index of the waypoint being approached.
+    pub waypoint_index: u16,
+    /// Path length still to go, metres.
+    pub remaining_m: f32,
+}
+
+/// A robot's periodic status.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotStatus {
+    /// Whose status.
+    pub robot: RobotId,
+    /// When.
+    pub stamp: Timestamp,
+    /// State machine state.
+    pub state: RobotState,
+    /// Battery voltage (3S LiPo: 9.0–12.6 V).
+    pub battery_v: f32,
+    /// The plan being followed or last acknowledged.
+    pub plan_id: Option<u32>,
+    /// Progress on that plan.
+    pub progress: PathProgress,
+    /// Set when the last plan failed.
+    pub failure: Option<FailureReason>,
+}
+
+/// Low-rate diagnostics of one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Telemetry {
+    /// Whose telemetry.
+    pub robot: RobotId,
+    /// When.
+    pub stamp: Timestamp,
+    /// Measured wheel speeds, rad/s, wheels 1..3.
+    pub wheel_speed_rad_s: [f32; 3],
+    /// Commanded motor duty, −1..1, wheels 1..3.
+    pub motor_duty: [f32; 3],
+    /// Battery voltage.
+    pub battery_v: f32,
+    /// WiFi signal strength, dBm (0 when unknown).
+    pub rssi_dbm: i8,
+    /// Control-loop deadline misses since boot.
+    pub loop_overruns: u32,
+}
+
+/// A marker pose seen by a ceiling camera, projected into the marker plane.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MarkerPose {
+    /// Which camera.
+    pub camera: CameraId,
+    /// Which marker (tells robots apart).
+    pub marker: MarkerId,
+    /// Frame capture time, camera host clock.
+    pub stamp: Timestamp,
+    /// Marker pose in the map frame.
+    pub pose: Pose2,
+    /// Uncertainty of `pose`.
+    pub covariance: PoseCovariance,
+    /// Mean reprojection error of the marker corners, pixels.
+    pub reprojection_error_px: f32,
+}
+
+/// Operator commands to the whole fleet.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Control {
+    /// Clear the global map without restarting anything.
+    Reset,
+    /// Stop assigning targets; robots finish their current move and hold.
+    Pause,
+    /// Resume after `Pause`.
+    Resume,
+    /// Start a named run: recordings go to `runs/<name>/`.
+    StartRun {
+        /// The run's name.
+        name: RunName,
+    },
+}

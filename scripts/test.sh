@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The one test command (README "Run the tests"; .ci/run calls exactly this).
+# Installs what the tests need on a fresh Debian machine (as root), then runs formatting,
+# lints with warnings as errors, every test, and the no_std build of `protocol`.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+log() { printf '\n==> %s\n' "$*"; }
+
+# --- system packages ---------------------------------------------------------------
+# Debian packages later crates need get added here (opencv, mosquitto-clients, ...).
+DEBS=()
+missing=()
+for pkg in "${DEBS[@]}"; do
+  dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
+done
+if ((${#missing[@]})); then
+  log "installing Debian packages: ${missing[*]}"
+  if [[ $(id -u) -ne 0 ]]; then echo "need root to apt-get install ${missing[*]}" >&2; exit 1; fi
+  apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
+fi
+
+# --- rust components -----------------------------------------------------------------
+NO_STD_TARGET=riscv32imc-unknown-none-elf   # ESP32-C3; proves protocol is really no_std
+rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
+rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy
+rustup target list --installed | grep -qx "$NO_STD_TARGET" || rustup target add "$NO_STD_TARGET"
+
+# --- build cache outside the clone ----------------------------------------------------
+# A fresh CI clone reuses this, so warm runs take minutes instead of a cold build.
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/fleet/target}"
+mkdir -p "$CARGO_TARGET_DIR"
+export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
+log "target dir: $CARGO_TARGET_DIR"
+
+log "cargo fmt --check"
+cargo fmt --all -- --check
+
+log "cargo clippy (warnings are errors)"
+cargo clippy --workspace --all-targets --locked -- -D warnings
+
+log "protocol without std, for $NO_STD_TARGET"
+cargo build -p protocol --no-default-features --target "$NO_STD_TARGET" --locked
+
+log "cargo test"
+cargo test --workspace --locked
+
+log "all checks passed"
