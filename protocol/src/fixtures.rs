@@ -42,9 +42,9 @@ fn square_ring() -> MapRing {
             Point2 { x_m: 0.0, y_m: 1.5 },
         ],
         labels: vec![
-            EdgeLabel::Solid { observations: 3 },
+            EdgeLabel::Solid { observations: 3, sigma_mm: 15 },
             EdgeLabel::Free,
-            EdgeLabel::Solid { observations: 1 },
+            EdgeLabel::Solid { observations: 1, sigma_mm: 5 },
             EdgeLabel::Free,
         ],
     }
@@ -57,7 +57,7 @@ fn hole_ring() -> MapRing {
             Point2 { x_m: 0.5, y_m: 1.0 },
             Point2 { x_m: 1.0, y_m: 0.5 },
         ],
-        labels: vec![EdgeLabel::Solid { observations: 2 }; 3],
+        labels: vec![EdgeLabel::Solid { observations: 2, sigma_mm: 10 }; 3],
     }
 }
 

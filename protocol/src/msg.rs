@@ -145,10 +145,12 @@ pub struct PoseEstimate {
 /// What is known about the space beyond one boundary edge of a safe region.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum EdgeLabel {
-    /// A wall the sensor saw, with how many scans observed it (saturating).
+    /// A wall the sensor saw: how often and how confidently.
     Solid {
-        /// Number of scans that observed this wall.
+        /// Number of scans that observed this wall (saturating).
         observations: u16,
+        /// Standard deviation of the wall's placement, millimetres (saturating).
+        sigma_mm: u16,
     },
     /// Unexplored boundary: nothing seen, visibility conditions fail beyond it.
     Free,

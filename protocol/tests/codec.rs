@@ -56,7 +56,8 @@ fn scan() -> impl Strategy<Value = Scan> {
 
 fn label() -> impl Strategy<Value = EdgeLabel> {
     prop_oneof![
-        any::<u16>().prop_map(|observations| EdgeLabel::Solid { observations }),
+        (any::<u16>(), any::<u16>())
+            .prop_map(|(observations, sigma_mm)| EdgeLabel::Solid { observations, sigma_mm }),
         Just(EdgeLabel::Free),
     ]
 }

@@ -1,0 +1,66 @@
+//! # shared-map: the geometry of Next-Best-View exploration
+//!
+//! Pure functions and plain data: no I/O, no clock, no global random state. Modules, one
+//! concept each:
+//!
+//! | module | concept |
+//! |---|---|
+//! | [`geom`] | points, poses, segment predicates (metres, map frame) |
+//! | [`label`] | solid / free edge labels |
+//! | [`region`] | [`SafeRegion`]: labelled polygons with holes, and their invariants |
+//! | [`sensor`] | range noise model (VL53L0X table) |
+//! | [`scan`] | local safe region from one scan: clusters, groups, spirals and arcs |
+//! | [`polyline`] | optional polyline reduction of wall groups |
+//! | [`merge`] | merging a local region into the global map, which cannot fail |
+//! | [`reachable`] | inward offset by the robot's clearance, the piece holding the robot |
+//! | [`raycast`] | BVH ray casts over labelled segments (parry2d) |
+//! | [`visibility`] | NBV visibility, visible solid length, potential gain A(q) |
+//! | [`world`] | ground-truth worlds and a seeded scan simulator for tests |
+//! | [`metrics`] | coverage and false-free area against a world |
+//!
+//! Booleans run on a fixed 0.1 mm integer grid with edge provenance (`overlay`), so
+//! labels survive every union and repeated merges are exact and deterministic.
+//!
+//! ```
+//! use shared_map::{scan::*, geom::Pose2, merge::{merge, MergeConfig}, SafeRegion};
+//! // A scan that sees nothing within range: a disc of free edges.
+//! let scan = ScanInput {
+//!     pose: Pose2::new(0.0, 0.0, 0.0),
+//!     range_min_m: 0.03,
+//!     range_max_m: 2.0,
+//!     bearings: (0..90)
+//!         .map(|i| BearingReadings {
+//!             bearing_rad: f64::from(i) * 4f64.to_radians(),
+//!             samples: vec![RangeReading::OutOfRange; 3],
+//!         })
+//!         .collect(),
+//! };
+//! let local = local_region(&scan, &ScanConfig::default()).unwrap();
+//! assert!(local.region.solid_edge_length() == 0.0);
+//! let global = merge(&SafeRegion::empty(), &local.region, &MergeConfig::default()).region;
+//! assert!((global.area() - std::f64::consts::PI * 4.0).abs() < 0.05);
+//! ```
+
+pub mod geom;
+pub mod label;
+pub mod merge;
+pub mod metrics;
+mod overlay;
+pub mod polyline;
+pub mod raycast;
+pub mod reachable;
+pub mod region;
+pub mod scan;
+pub mod sensor;
+mod simplify;
+pub mod visibility;
+pub mod world;
+
+pub use geom::{Point2, Pose2};
+pub use label::EdgeLabel;
+pub use merge::{MergeConfig, MergeOutcome, MergeStats, merge};
+pub use region::{Edge, Polygon, RegionError, Ring, SafeRegion};
+pub use scan::{LocalRegion, ScanConfig, ScanError, ScanInput, local_region};
+pub use sensor::RangeNoise;
+pub use visibility::VisibilityIndex;
+pub use world::{SimSensor, World};

@@ -1,0 +1,407 @@
+//! Merging a local safe region into the global one, in one frame, without ever failing.
+//!
+//! The seed walked both boundaries and picked a way at every crossing; that failed often
+//! and sometimes erased islands. Here the merge is two robust polygon booleans with edge
+//! provenance (see [`crate::overlay`]), which cannot fail for valid inputs:
+//!
+//! 1. **Fuse walls.** Every solid edge `e` of the global map near the local region has a
+//!    placement uncertainty σₑ. Local solid edges within the fuse depth
+//!    `clamp(fuse_sigmas·σₑ, fuse_min_m, fuse_max_m)` and at most
+//!    [`MergeConfig::fuse_max_angle_rad`] apart in direction are looked up:
+//!    * same orientation (the same wall seen again): `e`'s observation count goes up. If
+//!      the new sighting is clearly more precise (σ ≤ [`MergeConfig::refine_ratio`]·σₑ)
+//!      the wall may move to it; otherwise a thin *band* of the fuse depth is laid behind
+//!      `e`;
+//!    * opposite orientation (the other face of a thin wall): no band, the other room must
+//!      not be cut;
+//!    * none: a band (nothing may be free just behind a known wall).
+//!
+//!    Where the local wall is the more precise one, the global map is also **retracted**
+//!    to it: a band behind the local wall, as deep as the old wall lies beyond it plus
+//!    2σ of the new sighting, is cut out of `G`, its inner edge labelled as the new wall.
+//!    So a wall converges to its best observation from both sides, and an early noisy
+//!    spike beyond a wall is removed as soon as the wall is seen from closer.
+//! 2. **New area** `D = L − (G ∪ bands)`: what the scan adds. Cutting the local region
+//!    back to the known wall is what stops noise from ratcheting walls outward: a rescan
+//!    no more precise than the map adds nothing behind a known wall, so a wall only moves
+//!    when better evidence arrives (a closer view), and then to that evidence's
+//!    conservative placement (see [`crate::scan`]). Precision only improves, so the wall
+//!    converges instead of drifting.
+//! 3. **Drop slivers**: pieces of `D` smaller than [`MergeConfig::min_new_area_m2`] or
+//!    thinner than [`MergeConfig::min_new_width_m`] are noise along known walls; dropping
+//!    them only removes free area (safe) and keeps the vertex count proportional to the
+//!    explored boundary, not to the number of scans.
+//! 4. **Union** `G ∪ D`. Output edges keep their provenance: on a local or global wall →
+//!    solid (the most observed wins where both coincide); band or cut edges → free.
+//!
+//! The result contains `G` except thin retraction bands behind walls just seen more
+//! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
+//! `G` that `L` did not see into, and is valid by construction (it is the output of a
+//! boolean).
+
+use crate::geom::{Point2, point_segment_distance};
+use crate::label::EdgeLabel;
+use crate::overlay::{
+    self, Boolean, OverlayRule, ShapeType, Tag, TaggedPolygon, TaggedRing, tagged_area,
+};
+use crate::region::SafeRegion;
+use crate::simplify::simplify_ring;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+
+/// Merge parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MergeConfig {
+    /// Fuse depth behind a known wall, in multiples of the wall's placement σ.
+    pub fuse_sigmas: f64,
+    /// Smallest fuse depth, metres.
+    pub fuse_min_m: f64,
+    /// Largest fuse depth, metres; keep it below the thinnest wall with rooms on both
+    /// sides.
+    pub fuse_max_m: f64,
+    /// Largest angle between two wall edges that are fused, radians.
+    pub fuse_max_angle_rad: f64,
+    /// A re-sighting with σ ≤ `refine_ratio`·σ(wall) may move the wall (no band).
+    pub refine_ratio: f64,
+    /// New-area pieces smaller than this are dropped as noise, m².
+    pub min_new_area_m2: f64,
+    /// New-area pieces thinner than this on average (2·area / perimeter) are dropped, m.
+    pub min_new_width_m: f64,
+    /// Douglas–Peucker tolerance applied to new boundary, metres.
+    pub simplify_tolerance_m: f64,
+}
+
+impl Default for MergeConfig {
+    fn default() -> Self {
+        Self {
+            fuse_sigmas: 3.0,
+            fuse_min_m: 0.02,
+            fuse_max_m: 0.08,
+            fuse_max_angle_rad: 35f64.to_radians(),
+            refine_ratio: 0.7,
+            min_new_area_m2: 2e-4,
+            min_new_width_m: 0.01,
+            simplify_tolerance_m: 0.002,
+        }
+    }
+}
+
+impl MergeConfig {
+    fn fuse_depth(&self, sigma_m: f64) -> f64 {
+        (self.fuse_sigmas * sigma_m).clamp(self.fuse_min_m, self.fuse_max_m)
+    }
+}
+
+/// What a merge did (for logs, stats and tests).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct MergeStats {
+    /// Net area change of the global map, m² (negative when a retraction removed more
+    /// than the scan added).
+    pub added_area_m2: f64,
+    /// Area of dropped slivers, m².
+    pub dropped_area_m2: f64,
+    /// Global wall edges that the local scan saw again.
+    pub reinforced_edges: usize,
+    /// Of those, the ones seen clearly more precisely, which the scan may move.
+    pub refined_edges: usize,
+    /// Local walls the global map was cut back to.
+    pub retracted_edges: usize,
+    /// Bands laid behind global walls.
+    pub bands: usize,
+    /// New-area pieces added.
+    pub pieces_added: usize,
+    /// New-area pieces dropped as slivers.
+    pub pieces_dropped: usize,
+}
+
+/// The merged region and what happened.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MergeOutcome {
+    /// The new global region.
+    pub region: SafeRegion,
+    /// Statistics.
+    pub stats: MergeStats,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Bbox {
+    min: Point2,
+    max: Point2,
+}
+
+impl Bbox {
+    fn of(points: impl Iterator<Item = Point2>) -> Option<Self> {
+        points.fold(None, |b: Option<Bbox>, p| {
+            Some(match b {
+                None => Bbox { min: p, max: p },
+                Some(b) => Bbox {
+                    min: Point2::new(b.min.x.min(p.x), b.min.y.min(p.y)),
+                    max: Point2::new(b.max.x.max(p.x), b.max.y.max(p.y)),
+                },
+            })
+        })
+    }
+
+    fn grown(self, d: f64) -> Self {
+        Bbox { min: self.min - Point2::new(d, d), max: self.max + Point2::new(d, d) }
+    }
+
+    fn overlaps(&self, o: &Bbox) -> bool {
+        self.min.x <= o.max.x
+            && o.min.x <= self.max.x
+            && self.min.y <= o.max.y
+            && o.min.y <= self.max.y
+    }
+}
+
+/// Solid edges of the local region bucketed on a grid for "which walls are near" queries.
+struct WallIndex {
+    cell: f64,
+    walls: Vec<(Point2, Point2, f64)>,
+    buckets: HashMap<(i64, i64), Vec<u32>>,
+}
+
+impl WallIndex {
+    fn new(region: &SafeRegion, cell: f64) -> Self {
+        let walls: Vec<(Point2, Point2, f64)> =
+            region.edges().filter_map(|e| e.label.sigma_m().map(|s| (e.a, e.b, s))).collect();
+        let mut index = Self { cell, walls, buckets: HashMap::new() };
+        for (i, &(a, b, _)) in index.walls.iter().enumerate() {
+            let bb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!());
+            let keys: Vec<(i64, i64)> = index.keys(bb).collect();
+            for key in keys {
+                index.buckets.entry(key).or_default().push(u32::try_from(i).unwrap_or(u32::MAX));
+            }
+        }
+        index
+    }
+
+    fn keys(&self, bb: Bbox) -> impl Iterator<Item = (i64, i64)> {
+        #[allow(clippy::cast_possible_truncation)]
+        let k = |v: f64| (v / self.cell).floor() as i64;
+        let (x0, x1, y0, y1) = (k(bb.min.x), k(bb.max.x), k(bb.min.y), k(bb.max.y));
+        (x0..=x1).flat_map(move |x| (y0..=y1).map(move |y| (x, y)))
+    }
+
+    /// Local walls running along `(a, b)` within `dist` and `cos_max` of its direction:
+    /// `(index, same orientation?)`.
+    fn alongside(&self, a: Point2, b: Point2, dist: f64, cos_max: f64) -> Vec<(usize, bool)> {
+        let bb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!()).grown(dist);
+        let dir = (b - a).normalized();
+        let mut found: Vec<(usize, bool)> = Vec::new();
+        for key in self.keys(bb) {
+            for &i in self.buckets.get(&key).map(Vec::as_slice).unwrap_or(&[]) {
+                let i = i as usize;
+                if found.iter().any(|&(j, _)| j == i) {
+                    continue;
+                }
+                let (p, q, _) = self.walls[i];
+                if point_segment_distance((p + q) * 0.5, a, b) > dist {
+                    continue;
+                }
+                let c = dir.dot((q - p).normalized());
+                if c >= cos_max || c <= -cos_max {
+                    found.push((i, c > 0.0));
+                }
+            }
+        }
+        found
+    }
+}
+
+/// The band behind the wall edge `a → b` (free space on its left): a rectangle of depth
+/// `depth` on the right, lengthened by `extend` at both ends (so bands of neighbouring
+/// edges overlap at convex corners). Counter-clockwise; its last edge runs along `b → a`.
+fn band(a: Point2, b: Point2, depth: f64, extend: f64) -> [Point2; 4] {
+    let u = (b - a).normalized();
+    let n = u.right_normal();
+    let (a, b) = (a - u * extend, b + u * extend);
+    [a, a + n * depth, b + n * depth, b]
+}
+
+/// Polygons of `region` whose bounding box meets `bb`.
+fn polygons_near(region: &SafeRegion, bb: &Bbox) -> Vec<usize> {
+    (0..region.polygons().len())
+        .filter(|&i| {
+            Bbox::of(region.polygons()[i].outer.vertices().iter().copied())
+                .is_some_and(|b| b.overlaps(bb))
+        })
+        .collect()
+}
+
+/// Merges `local` into `global`. Never fails; see the module docs for the guarantees.
+pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> MergeOutcome {
+    let mut stats = MergeStats::default();
+    let Some(local_box) = Bbox::of(local.edges().map(|e| e.a)) else {
+        return MergeOutcome { region: global.clone(), stats };
+    };
+    let near_box = local_box.grown(cfg.fuse_max_m * 2.0);
+    let index = WallIndex::new(local, (cfg.fuse_max_m * 2.0).max(0.1));
+    let local_walls: Vec<EdgeLabel> =
+        local.edges().filter(|e| e.label.is_solid()).map(|e| e.label).collect();
+    let cos_max = cfg.fuse_max_angle_rad.cos();
+
+    // 1. Fuse: reinforce re-seen walls, collect bands and retractions.
+    let mut reinforced = global.clone();
+    let mut bands: Vec<[Point2; 4]> = Vec::new();
+    let mut retract_depth = vec![0.0f64; index.walls.len()];
+    for &pi in &polygons_near(global, &near_box) {
+        let poly = &mut reinforced.polygons_mut()[pi];
+        for ring in std::iter::once(&mut poly.outer).chain(poly.holes.iter_mut()) {
+            let n = ring.len();
+            let verts = ring.vertices().to_vec();
+            for i in 0..n {
+                let EdgeLabel::Solid { observations, sigma_mm } = ring.labels()[i] else {
+                    continue;
+                };
+                let (a, b) = (verts[i], verts[(i + 1) % n]);
+                let eb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!());
+                if !eb.overlaps(&near_box) {
+                    continue;
+                }
+                let sigma_e = f64::from(sigma_mm) / 1000.0;
+                let depth = cfg.fuse_depth(sigma_e);
+                let found = index.alongside(a, b, depth, cos_max);
+                let same: Vec<usize> = found.iter().filter(|f| f.1).map(|f| f.0).collect();
+                if same.is_empty() {
+                    if found.is_empty() {
+                        bands.push(band(a, b, depth, depth * 0.5));
+                    }
+                    continue;
+                }
+                ring.labels_mut()[i] =
+                    EdgeLabel::Solid { observations: observations.saturating_add(1), sigma_mm };
+                stats.reinforced_edges += 1;
+                let precise: Vec<usize> = same
+                    .into_iter()
+                    .filter(|&f| index.walls[f].2 <= cfg.refine_ratio * sigma_e)
+                    .collect();
+                if precise.is_empty() {
+                    bands.push(band(a, b, depth, depth * 0.5));
+                    continue;
+                }
+                stats.refined_edges += 1;
+                for f in precise {
+                    let (p, q, sigma_f) = index.walls[f];
+                    let normal = (q - p).normalized().right_normal();
+                    let behind = (a - p).dot(normal).max((b - p).dot(normal)).max(0.0);
+                    let d = (behind + 2.0 * sigma_f).min(cfg.fuse_max_m);
+                    retract_depth[f] = retract_depth[f].max(d);
+                }
+            }
+        }
+    }
+    stats.bands = bands.len();
+
+    // Retraction: cut the global map back to precisely seen walls.
+    let retractions: Vec<usize> =
+        (0..retract_depth.len()).filter(|&f| retract_depth[f] > 0.0).collect();
+    stats.retracted_edges = retractions.len();
+    let base = if retractions.is_empty() {
+        reinforced
+    } else {
+        let mut cut = Boolean::new(reinforced.vertex_count() + retractions.len() * 4);
+        cut.add_region(&reinforced, ShapeType::Subject);
+        for &f in &retractions {
+            let (p, q, _) = index.walls[f];
+            let label = local_walls[f];
+            let rect = band(p, q, retract_depth[f], 0.0);
+            // The last edge lies on the local wall: if it becomes boundary, it is that wall.
+            cut.add_ring(
+                &rect,
+                |i| if i == 3 { Tag::Label(label) } else { Tag::Cut },
+                ShapeType::Clip,
+            );
+        }
+        overlay::into_region(cut.run(OverlayRule::Difference))
+    };
+
+    // 2. New area D = L − (G ∪ bands), with G's and the bands' edges tagged as cuts.
+    let near = polygons_near(&base, &near_box);
+    let mut diff = Boolean::new(local.vertex_count() + bands.len() * 4 + 64);
+    diff.add_region(local, ShapeType::Subject);
+    for &pi in &near {
+        for ring in base.polygons()[pi].rings() {
+            diff.add_ring(ring.vertices(), |_| Tag::Cut, ShapeType::Clip);
+        }
+    }
+    for b in &bands {
+        diff.add_ring(b, |_| Tag::Cut, ShapeType::Clip);
+    }
+    let pieces = diff.run(OverlayRule::Difference);
+
+    // 3. Drop slivers, simplify what is new.
+    let mut kept: Vec<TaggedPolygon> = Vec::new();
+    for piece in pieces {
+        let area = tagged_area(&piece);
+        let outer_perimeter = crate::geom::perimeter(&piece[0].points);
+        let width = if outer_perimeter > 0.0 { 2.0 * area / outer_perimeter } else { 0.0 };
+        if area < cfg.min_new_area_m2 || width < cfg.min_new_width_m {
+            stats.pieces_dropped += 1;
+            stats.dropped_area_m2 += area;
+        } else {
+            stats.pieces_added += 1;
+            kept.push(piece.iter().map(|r| simplify_tagged(r, cfg.simplify_tolerance_m)).collect());
+        }
+    }
+
+    // 4. Union.
+    let region = if kept.is_empty() {
+        base
+    } else {
+        let vertices =
+            base.vertex_count() + kept.iter().flatten().map(|r| r.points.len()).sum::<usize>();
+        let mut union = Boolean::new(vertices);
+        union.add_region(&base, ShapeType::Subject);
+        for piece in &kept {
+            for ring in piece {
+                union.add_ring(&ring.points, |i| ring.tags[i], ShapeType::Clip);
+            }
+        }
+        overlay::into_region(union.run(OverlayRule::Union))
+    };
+    stats.added_area_m2 = region.area() - global.area();
+    MergeOutcome { region, stats }
+}
+
+/// Simplifies the local-scan parts of a new-area ring; edges shared with the global map or
+/// a band (tagged `Cut`) stay exactly where they are so the union closes without gaps.
+fn simplify_tagged(ring: &TaggedRing, tolerance: f64) -> TaggedRing {
+    let kind = |t: Tag| match t {
+        Tag::Label(EdgeLabel::Solid { .. }) => 0u8,
+        Tag::Label(EdgeLabel::Free) => 1,
+        Tag::Cut => 2,
+    };
+    let tags = &ring.tags;
+    let keep = simplify_ring(&ring.points, tolerance, |i, j| {
+        kind(tags[i]) == kind(tags[j]) && tags[i] != Tag::Cut
+    });
+    let n = ring.points.len();
+    let points = keep.iter().map(|&i| ring.points[i]).collect();
+    let new_tags = keep
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| {
+            let next = keep[(k + 1) % keep.len()];
+            let mut t = tags[i];
+            let mut j = (i + 1) % n;
+            while j != next {
+                if let (
+                    Tag::Label(EdgeLabel::Solid { observations: a, sigma_mm: sa }),
+                    Tag::Label(EdgeLabel::Solid { observations: b, sigma_mm: sb }),
+                ) = (t, tags[j])
+                {
+                    // A merged wall edge is as uncertain as its least certain part.
+                    t = Tag::Label(EdgeLabel::Solid {
+                        observations: a.max(b),
+                        sigma_mm: sa.max(sb),
+                    });
+                }
+                j = (j + 1) % n;
+            }
+            t
+        })
+        .collect();
+    TaggedRing { points, tags: new_tags }
+}

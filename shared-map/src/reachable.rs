@@ -1,0 +1,152 @@
+//! The reachable region: where the robot's *centre* may go.
+//!
+//! Planners treat the robot as a point, so the safe region is shrunk by the robot's
+//! bounding radius plus a margin (seed §4.7). This is an inward **offset**, not a scale:
+//! every edge moves inward by the clearance; convex corners are mitred by the offset
+//! itself and reflex corners (around islands, at door jambs) are rounded, which is the
+//! exact Minkowski erosion by a disc. If the shrunk region falls apart, only the piece
+//! holding the robot is reachable.
+
+use crate::geom::{Point2, point_in_ring, point_segment_distance, signed_area};
+use crate::metrics::region_shapes;
+use crate::raycast::SegmentIndex;
+use crate::region::SafeRegion;
+use i_overlay::mesh::float::outline::offset::OutlineOffset;
+use i_overlay::mesh::float::style::{LineJoin, OutlineStyle};
+
+/// An unlabelled polygon with holes.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FreeShape {
+    /// Outer ring, counter-clockwise.
+    pub outer: Vec<Point2>,
+    /// Holes, clockwise.
+    pub holes: Vec<Vec<Point2>>,
+}
+
+impl FreeShape {
+    /// Area, m².
+    pub fn area(&self) -> f64 {
+        signed_area(&self.outer) + self.holes.iter().map(|h| signed_area(h)).sum::<f64>()
+    }
+
+    /// `true` when `p` is inside.
+    pub fn contains(&self, p: Point2) -> bool {
+        point_in_ring(p, &self.outer) && !self.holes.iter().any(|h| point_in_ring(p, h))
+    }
+
+    /// All rings, outer first.
+    pub fn rings(&self) -> impl Iterator<Item = &Vec<Point2>> {
+        std::iter::once(&self.outer).chain(self.holes.iter())
+    }
+
+    /// Every boundary segment.
+    pub fn segments(&self) -> impl Iterator<Item = (Point2, Point2)> + '_ {
+        self.rings().flat_map(|r| {
+            let n = r.len();
+            (0..n).map(move |i| (r[i], r[(i + 1) % n]))
+        })
+    }
+
+    /// Distance from `p` to the boundary.
+    pub fn boundary_distance(&self, p: Point2) -> f64 {
+        self.segments().map(|(a, b)| point_segment_distance(p, a, b)).fold(f64::INFINITY, f64::min)
+    }
+
+    /// The boundary point nearest to `p`, nudged `inset` metres inside.
+    pub fn nearest_inside(&self, p: Point2, inset: f64) -> Option<Point2> {
+        let (a, b) = self.segments().min_by(|x, y| {
+            point_segment_distance(p, x.0, x.1).total_cmp(&point_segment_distance(p, y.0, y.1))
+        })?;
+        let ab = b - a;
+        let t = ((p - a).dot(ab) / ab.dot(ab).max(1e-18)).clamp(0.0, 1.0);
+        let foot = a + ab * t;
+        // Free space is on the left of boundary edges (outer CCW, holes CW).
+        let inward = -(ab.normalized().right_normal());
+        Some(foot + inward * inset)
+    }
+}
+
+/// A [`FreeShape`] with a ray-cast index, for "is this straight move allowed" queries.
+#[derive(Debug, Clone)]
+pub struct IndexedShape {
+    /// The shape.
+    pub shape: FreeShape,
+    index: SegmentIndex<()>,
+}
+
+impl IndexedShape {
+    /// Indexes `shape`.
+    pub fn new(shape: FreeShape) -> Self {
+        let index =
+            SegmentIndex::new(shape.segments().map(|(a, b)| (a, b, ())).collect::<Vec<_>>());
+        Self { shape, index }
+    }
+
+    /// `true` when the straight segment `a → b` stays inside the shape (both ends inside,
+    /// no boundary crossed).
+    pub fn segment_inside(&self, a: Point2, b: Point2) -> bool {
+        let d = a.distance(b);
+        if !self.shape.contains(a) || !self.shape.contains(b) {
+            return false;
+        }
+        d < 1e-9 || self.index.cast(a, (b - a) * (1.0 / d), d).is_none()
+    }
+
+    /// The ray-cast index of the boundary.
+    pub fn index(&self) -> &SegmentIndex<()> {
+        &self.index
+    }
+}
+
+/// The reachable part of a safe region.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reachable {
+    /// Where the robot centre may go.
+    pub shape: FreeShape,
+    /// `false` when the robot itself is closer than the clearance to a boundary; `entry`
+    /// is then the nearest point of `shape`, to be reached first by a short straight move.
+    pub robot_inside: bool,
+    /// The robot position, or the nearest point inside `shape`.
+    pub entry: Point2,
+}
+
+/// Shrinks `region` by `clearance_m` and returns the piece holding (or, failing that,
+/// nearest to within `clearance_m`) the robot at `robot`. `None` when nothing is left.
+pub fn reachable_region(region: &SafeRegion, robot: Point2, clearance_m: f64) -> Option<Reachable> {
+    let pieces = eroded(region, clearance_m);
+    if let Some(shape) = pieces.iter().find(|s| s.contains(robot)) {
+        return Some(Reachable { shape: shape.clone(), robot_inside: true, entry: robot });
+    }
+    let (shape, d) = pieces
+        .into_iter()
+        .map(|s| {
+            let d = s.boundary_distance(robot);
+            (s, d)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    if d > clearance_m {
+        return None;
+    }
+    let entry = shape.nearest_inside(robot, 1e-3)?;
+    Some(Reachable { shape, robot_inside: false, entry })
+}
+
+/// Every piece of `region` shrunk by `clearance_m`.
+pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
+    if region.is_empty() {
+        return Vec::new();
+    }
+    let style = OutlineStyle::new(-clearance_m).line_join(LineJoin::Round(0.15));
+    region_shapes(region)
+        .outline(&style)
+        .into_iter()
+        .filter_map(|shape| {
+            let mut rings = shape
+                .into_iter()
+                .map(|r| r.into_iter().map(|p| Point2::new(p[0], p[1])).collect::<Vec<_>>());
+            let outer = rings.next()?;
+            Some(FreeShape { outer, holes: rings.collect() })
+        })
+        .filter(|s| s.area() > 1e-6)
+        .collect()
+}

@@ -1,0 +1,381 @@
+//! The safe region: polygons with holes whose every boundary edge carries an
+//! [`EdgeLabel`].
+//!
+//! Invariants (checked by [`SafeRegion::validate`], guaranteed for every region this crate
+//! builds): each ring has ≥ 3 vertices and one label per edge; outer rings are
+//! counter-clockwise and holes clockwise, so free space is always on the **left** of an
+//! edge and its right-hand normal points into the unknown or into the wall; no two edges
+//! cross. Islands (free-standing obstacles) are holes.
+
+use crate::geom::{Point2, perimeter, point_in_ring, segment_intersection, signed_area};
+use crate::label::EdgeLabel;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+
+/// A closed boundary ring. Edge `i` runs from `vertices[i]` to `vertices[(i+1) % n]`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Ring {
+    vertices: Vec<Point2>,
+    labels: Vec<EdgeLabel>,
+}
+
+/// One labelled boundary edge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Edge {
+    /// Start (free space on the left when walking from `a` to `b`).
+    pub a: Point2,
+    /// End.
+    pub b: Point2,
+    /// What lies beyond.
+    pub label: EdgeLabel,
+}
+
+impl Edge {
+    /// Length in metres.
+    pub fn length(&self) -> f64 {
+        self.a.distance(self.b)
+    }
+}
+
+/// Why a region or ring is not valid.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RegionError {
+    /// `vertices` and `labels` differ in length.
+    #[error("ring has {vertices} vertices but {labels} labels")]
+    LabelCount {
+        /// Vertex count.
+        vertices: usize,
+        /// Label count.
+        labels: usize,
+    },
+    /// Fewer than 3 vertices.
+    #[error("ring has only {0} vertices")]
+    TooFewVertices(usize),
+    /// A coordinate is NaN or infinite.
+    #[error("ring has a non-finite vertex")]
+    NonFinite,
+    /// An outer ring is not counter-clockwise or a hole not clockwise.
+    #[error("polygon {polygon}: ring {ring} has the wrong orientation (signed area {area})")]
+    Orientation {
+        /// Polygon index.
+        polygon: usize,
+        /// Ring index (0 = outer).
+        ring: usize,
+        /// Its signed area.
+        area: f64,
+    },
+    /// Two edges cross.
+    #[error("edges cross near ({x:.4}, {y:.4})")]
+    SelfIntersection {
+        /// Crossing point x.
+        x: f64,
+        /// Crossing point y.
+        y: f64,
+    },
+    /// A hole is not inside its outer ring.
+    #[error("polygon {0}: a hole lies outside its outer ring")]
+    HoleOutside(usize),
+}
+
+impl Ring {
+    /// A ring from vertices and one label per edge.
+    pub fn new(vertices: Vec<Point2>, labels: Vec<EdgeLabel>) -> Result<Self, RegionError> {
+        if vertices.len() != labels.len() {
+            return Err(RegionError::LabelCount { vertices: vertices.len(), labels: labels.len() });
+        }
+        if vertices.len() < 3 {
+            return Err(RegionError::TooFewVertices(vertices.len()));
+        }
+        if !vertices.iter().all(|p| p.is_finite()) {
+            return Err(RegionError::NonFinite);
+        }
+        Ok(Self { vertices, labels })
+    }
+
+    /// A ring with every edge labelled `label`.
+    pub fn uniform(vertices: Vec<Point2>, label: EdgeLabel) -> Result<Self, RegionError> {
+        let labels = vec![label; vertices.len()];
+        Self::new(vertices, labels)
+    }
+
+    /// The vertices.
+    pub fn vertices(&self) -> &[Point2] {
+        &self.vertices
+    }
+
+    /// The edge labels (`labels()[i]` belongs to the edge leaving `vertices()[i]`).
+    pub fn labels(&self) -> &[EdgeLabel] {
+        &self.labels
+    }
+
+    /// Number of vertices (= number of edges).
+    pub fn len(&self) -> usize {
+        self.vertices.len()
+    }
+
+    /// `true` for a ring without vertices (never produced by this crate).
+    pub fn is_empty(&self) -> bool {
+        self.vertices.is_empty()
+    }
+
+    /// The labelled edges in order.
+    pub fn edges(&self) -> impl Iterator<Item = Edge> + '_ {
+        let n = self.vertices.len();
+        (0..n).map(move |i| Edge {
+            a: self.vertices[i],
+            b: self.vertices[(i + 1) % n],
+            label: self.labels[i],
+        })
+    }
+
+    /// Signed area (> 0 counter-clockwise).
+    pub fn signed_area(&self) -> f64 {
+        signed_area(&self.vertices)
+    }
+
+    /// Perimeter.
+    pub fn perimeter(&self) -> f64 {
+        perimeter(&self.vertices)
+    }
+
+    pub(crate) fn labels_mut(&mut self) -> &mut [EdgeLabel] {
+        &mut self.labels
+    }
+}
+
+/// One connected piece of safe region.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Polygon {
+    /// Outer boundary, counter-clockwise.
+    pub outer: Ring,
+    /// Holes (islands, unexplored pockets), clockwise.
+    pub holes: Vec<Ring>,
+}
+
+impl Polygon {
+    /// Area of the polygon minus its holes.
+    pub fn area(&self) -> f64 {
+        self.outer.signed_area() + self.holes.iter().map(Ring::signed_area).sum::<f64>()
+    }
+
+    /// Outer ring first, then the holes.
+    pub fn rings(&self) -> impl Iterator<Item = &Ring> {
+        std::iter::once(&self.outer).chain(self.holes.iter())
+    }
+
+    /// `true` when `p` is inside the outer ring and outside every hole.
+    pub fn contains(&self, p: Point2) -> bool {
+        point_in_ring(p, self.outer.vertices())
+            && !self.holes.iter().any(|h| point_in_ring(p, h.vertices()))
+    }
+}
+
+/// The known-free area: a set of disjoint labelled polygons with holes.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SafeRegion {
+    polygons: Vec<Polygon>,
+}
+
+impl SafeRegion {
+    /// The empty region (nothing known yet).
+    pub fn empty() -> Self {
+        Self::default()
+    }
+
+    /// A region from polygons, checked with [`validate`](Self::validate).
+    pub fn new(polygons: Vec<Polygon>) -> Result<Self, RegionError> {
+        let region = Self { polygons };
+        region.validate()?;
+        Ok(region)
+    }
+
+    /// Without validation: for polygons this crate just built.
+    pub(crate) fn from_polygons_unchecked(polygons: Vec<Polygon>) -> Self {
+        Self { polygons }
+    }
+
+    /// The polygons.
+    pub fn polygons(&self) -> &[Polygon] {
+        &self.polygons
+    }
+
+    pub(crate) fn polygons_mut(&mut self) -> &mut [Polygon] {
+        &mut self.polygons
+    }
+
+    /// `true` when nothing is known.
+    pub fn is_empty(&self) -> bool {
+        self.polygons.is_empty()
+    }
+
+    /// Every ring of every polygon.
+    pub fn rings(&self) -> impl Iterator<Item = &Ring> {
+        self.polygons.iter().flat_map(Polygon::rings)
+    }
+
+    /// Every labelled edge.
+    pub fn edges(&self) -> impl Iterator<Item = Edge> + '_ {
+        self.rings().flat_map(Ring::edges)
+    }
+
+    /// Total area, m².
+    pub fn area(&self) -> f64 {
+        self.polygons.iter().map(Polygon::area).sum()
+    }
+
+    /// Total length of free (unexplored) edges, metres.
+    pub fn free_edge_length(&self) -> f64 {
+        self.edges().filter(|e| e.label.is_free()).map(|e| e.length()).sum()
+    }
+
+    /// Total length of solid (wall) edges, metres.
+    pub fn solid_edge_length(&self) -> f64 {
+        self.edges().filter(|e| e.label.is_solid()).map(|e| e.length()).sum()
+    }
+
+    /// Total number of vertices.
+    pub fn vertex_count(&self) -> usize {
+        self.rings().map(Ring::len).sum()
+    }
+
+    /// `true` when `p` lies inside the region.
+    pub fn contains(&self, p: Point2) -> bool {
+        self.polygons.iter().any(|poly| poly.contains(p))
+    }
+
+    /// Checks every invariant in the module docs. Near-linear: edges are bucketed on a grid
+    /// before the pairwise crossing test.
+    pub fn validate(&self) -> Result<(), RegionError> {
+        for (pi, poly) in self.polygons.iter().enumerate() {
+            for (ri, ring) in poly.rings().enumerate() {
+                Ring::new(ring.vertices.clone(), ring.labels.clone())?;
+                let area = ring.signed_area();
+                if (ri == 0) != (area > 0.0) {
+                    return Err(RegionError::Orientation { polygon: pi, ring: ri, area });
+                }
+            }
+            for hole in &poly.holes {
+                // A hole vertex may touch the outer ring; test the hole's centroid-ish
+                // interior point instead: midpoint of its first edge nudged inside.
+                let e = hole.edges().next().unwrap_or_else(|| unreachable!("≥3 vertices"));
+                let mid = (e.a + e.b) * 0.5;
+                let probe = mid - (e.b - e.a).normalized().right_normal() * 1e-6;
+                if !point_in_ring(probe, poly.outer.vertices()) {
+                    return Err(RegionError::HoleOutside(pi));
+                }
+            }
+        }
+        check_crossings(self.edges().collect::<Vec<_>>().as_slice())
+    }
+}
+
+/// Fails on any proper crossing or collinear overlap between two edges (touching at a
+/// vertex is allowed: boolean results may pinch at a point).
+fn check_crossings(edges: &[Edge]) -> Result<(), RegionError> {
+    if edges.is_empty() {
+        return Ok(());
+    }
+    let total: f64 = edges.iter().map(Edge::length).sum();
+    let cell = (total / edges.len() as f64).max(1e-3) * 2.0;
+    let key = |p: Point2| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
+    let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+    for (i, e) in edges.iter().enumerate() {
+        let (x0, y0) = key(Point2::new(e.a.x.min(e.b.x), e.a.y.min(e.b.y)));
+        let (x1, y1) = key(Point2::new(e.a.x.max(e.b.x), e.a.y.max(e.b.y)));
+        for x in x0..=x1 {
+            for y in y0..=y1 {
+                buckets.entry((x, y)).or_default().push(i);
+            }
+        }
+    }
+    let eps = 1e-9;
+    for ids in buckets.values() {
+        for (k, &i) in ids.iter().enumerate() {
+            for &j in &ids[k + 1..] {
+                let (e, f) = (edges[i], edges[j]);
+                let r = e.b - e.a;
+                let s = f.b - f.a;
+                if r.cross(s).abs() < 1e-14 {
+                    // Parallel: invalid only if collinear and overlapping along a length.
+                    if (f.a - e.a).cross(r).abs() < 1e-12 && r.dot(r) > 0.0 {
+                        let t0 = (f.a - e.a).dot(r) / r.dot(r);
+                        let t1 = (f.b - e.a).dot(r) / r.dot(r);
+                        let (lo, hi) = (t0.min(t1), t0.max(t1));
+                        if hi.min(1.0) - lo.max(0.0) > eps {
+                            let p = e.a + r * lo.max(0.0);
+                            return Err(RegionError::SelfIntersection { x: p.x, y: p.y });
+                        }
+                    }
+                } else if let Some((t, u)) = segment_intersection(e.a, e.b, f.a, f.b)
+                    && t > eps
+                    && t < 1.0 - eps
+                    && u > eps
+                    && u < 1.0 - eps
+                {
+                    let p = e.a + r * t;
+                    return Err(RegionError::SelfIntersection { x: p.x, y: p.y });
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(x0: f64, y0: f64, s: f64) -> Vec<Point2> {
+        vec![
+            Point2::new(x0, y0),
+            Point2::new(x0 + s, y0),
+            Point2::new(x0 + s, y0 + s),
+            Point2::new(x0, y0 + s),
+        ]
+    }
+
+    #[test]
+    fn square_with_hole_is_valid_and_measured() {
+        let outer = Ring::uniform(square(0.0, 0.0, 4.0), EdgeLabel::solid(0.01)).unwrap();
+        let mut hole_pts = square(1.0, 1.0, 1.0);
+        hole_pts.reverse();
+        let hole = Ring::uniform(hole_pts, EdgeLabel::solid(0.01)).unwrap();
+        let region = SafeRegion::new(vec![Polygon { outer, holes: vec![hole] }]).unwrap();
+        assert!((region.area() - 15.0).abs() < 1e-12);
+        assert!((region.solid_edge_length() - 20.0).abs() < 1e-12);
+        assert!(region.contains(Point2::new(3.0, 3.0)));
+        assert!(!region.contains(Point2::new(1.5, 1.5)));
+    }
+
+    #[test]
+    fn bow_tie_and_wrong_orientation_are_rejected() {
+        let bow = vec![
+            Point2::new(0.0, 0.0),
+            Point2::new(1.0, 1.0),
+            Point2::new(1.0, 0.0),
+            Point2::new(0.0, 1.0),
+        ];
+        let ring = Ring::uniform(bow, EdgeLabel::Free).unwrap();
+        let err = SafeRegion::new(vec![Polygon { outer: ring, holes: vec![] }]).unwrap_err();
+        assert!(matches!(
+            err,
+            RegionError::Orientation { .. } | RegionError::SelfIntersection { .. }
+        ));
+
+        let mut cw = square(0.0, 0.0, 1.0);
+        cw.reverse();
+        let ring = Ring::uniform(cw, EdgeLabel::Free).unwrap();
+        let err = SafeRegion::new(vec![Polygon { outer: ring, holes: vec![] }]).unwrap_err();
+        assert!(matches!(err, RegionError::Orientation { .. }));
+    }
+
+    #[test]
+    fn ring_constructor_checks_its_inputs() {
+        assert!(Ring::new(square(0.0, 0.0, 1.0), vec![EdgeLabel::Free; 3]).is_err());
+        assert!(
+            Ring::uniform(vec![Point2::new(0.0, 0.0), Point2::new(1.0, 0.0)], EdgeLabel::Free)
+                .is_err()
+        );
+        assert!(Ring::uniform(vec![Point2::new(f64::NAN, 0.0); 3], EdgeLabel::Free).is_err());
+    }
+}

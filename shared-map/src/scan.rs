@@ -1,0 +1,503 @@
+//! The local safe region from one 360° scan (seed §4.3.1, NBV free curves of §2.1).
+//!
+//! Steps, for bearings in counter-clockwise order:
+//!
+//! 1. **Per-bearing reading.** Samples below the minimum range are faults (no
+//!    information); beyond the range limit they are out of range. A bearing is *in range*
+//!    when at least as many samples are valid as out of range, with the mean of the valid
+//!    samples as its range; *out of range* when more samples are out; a *fault* when all
+//!    samples are faults. Faults are kept as a point at the minimum range with free edges:
+//!    they claim nothing but the sensor's own dead zone. An angular gap between consecutive
+//!    bearings wider than `max_bearing_gap_rad` is treated the same way, so unobserved
+//!    sectors are never claimed.
+//! 2. **Conservative placement.** A wall point is placed `solid_margin_sigma` standard
+//!    deviations of the *averaged* reading (σ(r)/√n, see [`RangeNoise`]) short of the
+//!    measured range. The map errs on the safe side: a noisy reading does not put free space
+//!    behind a wall.
+//! 3. **Clusters and groups.** Clusters are maximal runs of in-range bearings; the walk
+//!    starts at the first in-range bearing after an out-of-range one (with wrap-around; all
+//!    in range → one closed cluster; none → no cluster). Inside a cluster, consecutive points
+//!    further apart than `max_gap_m` (≈ robot width: it cannot pass anyway) split *groups*;
+//!    the straight edge across such a split is free (unknown), edges inside a group solid.
+//! 4. **Polyline reduction** of each group (optional, [`crate::polyline`]).
+//! 5. **Free curves** between clusters: from the last point of a cluster (range `r_a` at
+//!    angle `θ_a`) to the first point of the next (`r_b`, `θ_b`), the boundary is
+//!
+//!    `r(θ) = min(r_max, r_a·e^{λ(θ−θ_a)}, r_b·e^{λ(θ_b−θ)})`, with `λ = tan τ`:
+//!
+//!    two logarithmic spirals and, where they would exceed the range, an arc of radius
+//!    `r_max` — at most three pieces, as González-Baños & Latombe prove. It is sampled every
+//!    `free_curve_step_rad` plus its exact kinks; chords of these outward-convex curves lie
+//!    inside them, so the polyline is conservative. All out of range → a disc of `r_max`.
+//!
+//! The ring is star-shaped around the sensor, simplified (label-aware Douglas–Peucker) and
+//! normalised through the boolean engine, so the result is always a valid region.
+
+use crate::geom::{Point2, Pose2, wrap_tau};
+use crate::label::EdgeLabel;
+use crate::overlay;
+use crate::polyline::{self, PolylineConfig};
+use crate::region::SafeRegion;
+use crate::sensor::RangeNoise;
+use crate::simplify::simplify_ring;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::TAU;
+
+/// One raw sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum RangeReading {
+    /// A reading, metres.
+    Range(f64),
+    /// Nothing within range.
+    OutOfRange,
+    /// Sensor error: no information.
+    Fault,
+}
+
+/// All samples of one bearing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BearingReadings {
+    /// Bearing in the robot frame, radians counter-clockwise from robot X.
+    pub bearing_rad: f64,
+    /// The samples.
+    pub samples: Vec<RangeReading>,
+}
+
+/// A scan as the geometry needs it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScanInput {
+    /// Robot pose at the scan (map frame).
+    pub pose: Pose2,
+    /// Readings below this are faults, metres.
+    pub range_min_m: f64,
+    /// Readings beyond this are out of range, metres.
+    pub range_max_m: f64,
+    /// The bearings (any order; they are sorted counter-clockwise).
+    pub bearings: Vec<BearingReadings>,
+}
+
+/// Parameters of local-region building. Defaults fit the seed's VL53L0X robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScanConfig {
+    /// Incidence limit τ: beyond this angle between ray and wall normal a wall may go
+    /// unseen, radians. Sets the spiral rate λ = tan τ.
+    pub incidence_limit_rad: f64,
+    /// Largest distance between consecutive points of one wall group, metres (≈ robot
+    /// width).
+    pub max_gap_m: f64,
+    /// Trust readings only up to this range, metres (e.g. 0.8 on the real arena); `None`
+    /// trusts the scan's own maximum.
+    pub range_trust_m: Option<f64>,
+    /// Angular step of free-curve sampling ("free-edge detail"), radians.
+    pub free_curve_step_rad: f64,
+    /// Wider gaps between consecutive bearings are treated as unobserved, radians.
+    pub max_bearing_gap_rad: f64,
+    /// Walls are placed this many σ of the averaged reading short of the measurement.
+    pub solid_margin_sigma: f64,
+    /// Range noise model.
+    pub noise: RangeNoise,
+    /// Polyline reduction of wall groups; `None` keeps every point.
+    pub polyline: Option<PolylineConfig>,
+    /// Douglas–Peucker tolerance for the final ring, metres (0 = off).
+    pub simplify_tolerance_m: f64,
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        Self {
+            incidence_limit_rad: 60f64.to_radians(),
+            max_gap_m: 0.15,
+            range_trust_m: None,
+            free_curve_step_rad: 4f64.to_radians(),
+            max_bearing_gap_rad: 10f64.to_radians(),
+            solid_margin_sigma: 2.0,
+            noise: RangeNoise::default(),
+            polyline: None,
+            simplify_tolerance_m: 0.002,
+        }
+    }
+}
+
+/// Why a scan cannot be turned into a region.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScanError {
+    /// No bearings at all.
+    #[error("scan has no bearings")]
+    NoBearings,
+    /// Pose not finite.
+    #[error("scan pose is not finite")]
+    BadPose,
+    /// Sensor limits nonsensical.
+    #[error("sensor range limits {min_m}..{max_m} m are invalid")]
+    BadLimits {
+        /// Minimum.
+        min_m: f64,
+        /// Maximum.
+        max_m: f64,
+    },
+    /// A bearing is NaN or infinite.
+    #[error("bearing {0} is not finite")]
+    BadBearing(usize),
+    /// Two bearings coincide.
+    #[error("bearings {0} and {1} coincide")]
+    DuplicateBearing(usize, usize),
+    /// A range sample is NaN or infinite.
+    #[error("bearing {0} has a non-finite range sample")]
+    BadSample(usize),
+    /// Configuration out of range.
+    #[error("invalid scan configuration: {0}")]
+    BadConfig(&'static str),
+}
+
+/// What one bearing contributed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum BearingKind {
+    /// A wall point.
+    Hit,
+    /// Nothing in range.
+    OutOfRange,
+    /// No information (faulty samples or an unobserved sector).
+    Fault,
+}
+
+/// A per-bearing averaged measurement in the map frame (for display and diagnostics).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MeasuredPoint {
+    /// Bearing angle in the map frame, radians.
+    pub angle_rad: f64,
+    /// What the bearing gave.
+    pub kind: BearingKind,
+    /// The averaged measured point (before the conservative margin); the sensor position
+    /// for out-of-range bearings.
+    pub point: Point2,
+    /// Number of valid samples averaged.
+    pub samples: usize,
+}
+
+/// Counts of one scan.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ScanStats {
+    /// Bearings in range.
+    pub hits: usize,
+    /// Bearings out of range.
+    pub out_of_range: usize,
+    /// Bearings without information.
+    pub faults: usize,
+    /// Clusters (runs of in-range bearings).
+    pub clusters: usize,
+    /// Wall groups.
+    pub groups: usize,
+}
+
+/// The local region of one scan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocalRegion {
+    /// The safe region seen from the scan pose.
+    pub region: SafeRegion,
+    /// Per-bearing averaged points.
+    pub points: Vec<MeasuredPoint>,
+    /// Counts.
+    pub stats: ScanStats,
+}
+
+struct Bearing {
+    angle: f64,
+    kind: BearingKind,
+    /// Range of the boundary vertex (after the margin); `range_min` for faults.
+    placed_range: f64,
+    /// σ of the averaged reading, metres.
+    sigma: f64,
+}
+
+/// Builds the local safe region of `scan`.
+pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, ScanError> {
+    validate(scan, cfg)?;
+    let origin = scan.pose.position;
+    let r_min = scan.range_min_m;
+    let r_cap = cfg.range_trust_m.map_or(scan.range_max_m, |t| t.min(scan.range_max_m));
+
+    // Sort counter-clockwise, relative to the first bearing.
+    let b0 = scan.bearings[0].bearing_rad;
+    let mut order: Vec<usize> = (0..scan.bearings.len()).collect();
+    order.sort_by(|&i, &j| {
+        wrap_tau(scan.bearings[i].bearing_rad - b0)
+            .total_cmp(&wrap_tau(scan.bearings[j].bearing_rad - b0))
+    });
+    for w in order.windows(2) {
+        let d = wrap_tau(scan.bearings[w[1]].bearing_rad - b0)
+            - wrap_tau(scan.bearings[w[0]].bearing_rad - b0);
+        if d < 1e-9 {
+            return Err(ScanError::DuplicateBearing(w[0], w[1]));
+        }
+    }
+
+    // 1–2. Readings and placement.
+    let mut stats = ScanStats::default();
+    let mut points = Vec::with_capacity(order.len());
+    let mut bearings: Vec<Bearing> = Vec::with_capacity(order.len() + 4);
+    for &i in &order {
+        let b = &scan.bearings[i];
+        let angle = scan.pose.heading_rad + b.bearing_rad;
+        let (mut valid_sum, mut valid, mut out) = (0.0, 0usize, 0usize);
+        for s in &b.samples {
+            match *s {
+                RangeReading::Range(r) if r < r_min => {}
+                RangeReading::Range(r) if r > r_cap => out += 1,
+                RangeReading::Range(r) => {
+                    valid_sum += r;
+                    valid += 1;
+                }
+                RangeReading::OutOfRange => out += 1,
+                RangeReading::Fault => {}
+            }
+        }
+        let (kind, range, placed, sigma) = if valid > 0 && valid >= out {
+            let r = valid_sum / valid as f64;
+            let sigma = cfg.noise.sigma_m(r) / (valid as f64).sqrt();
+            stats.hits += 1;
+            (BearingKind::Hit, r, (r - cfg.solid_margin_sigma * sigma).max(r_min), sigma)
+        } else if out > 0 {
+            stats.out_of_range += 1;
+            (BearingKind::OutOfRange, 0.0, r_cap, 0.0)
+        } else {
+            stats.faults += 1;
+            (BearingKind::Fault, r_min, r_min, 0.0)
+        };
+        points.push(MeasuredPoint {
+            angle_rad: angle,
+            kind,
+            point: origin + Point2::from_polar(range, angle),
+            samples: valid,
+        });
+        bearings.push(Bearing { angle, kind, placed_range: placed, sigma });
+    }
+
+    // Unobserved sectors: wide angular gaps get fault points at both ends.
+    let mut with_gaps: Vec<Bearing> = Vec::with_capacity(bearings.len() + 4);
+    let n = bearings.len();
+    for k in 0..n {
+        let cur = &bearings[k];
+        with_gaps.push(Bearing {
+            sigma: cur.sigma,
+            angle: cur.angle,
+            kind: cur.kind,
+            placed_range: cur.placed_range,
+        });
+        let next_angle = if k + 1 < n { bearings[k + 1].angle } else { bearings[0].angle + TAU };
+        let gap = next_angle - cur.angle;
+        if gap > cfg.max_bearing_gap_rad {
+            let eps = (gap * 0.01).min(1e-3);
+            for a in [cur.angle + eps, next_angle - eps] {
+                with_gaps.push(Bearing {
+                    angle: a,
+                    kind: BearingKind::Fault,
+                    placed_range: r_min,
+                    sigma: 0.0,
+                });
+            }
+        }
+    }
+    let bearings = with_gaps;
+
+    let lambda = cfg.incidence_limit_rad.tan();
+    let mut ring: Vec<Point2> = Vec::new();
+    let mut labels: Vec<EdgeLabel> = Vec::new();
+    let at = |b: &Bearing| origin + Point2::from_polar(b.placed_range, b.angle);
+
+    let is_in = |b: &Bearing| b.kind != BearingKind::OutOfRange;
+    let n = bearings.len();
+    let in_count = bearings.iter().filter(|b| is_in(b)).count();
+
+    if in_count == 0 {
+        // Nothing seen anywhere: a disc of the trusted range, all free.
+        let steps = (TAU / cfg.free_curve_step_rad).ceil().max(8.0) as usize;
+        for k in 0..steps {
+            ring.push(origin + Point2::from_polar(r_cap, TAU * k as f64 / steps as f64));
+            labels.push(EdgeLabel::Free);
+        }
+    } else {
+        // 3. Clusters: start at the first in-range bearing after an out-of-range one.
+        let start = if in_count == n {
+            0
+        } else {
+            (0..n).find(|&k| is_in(&bearings[k]) && !is_in(&bearings[(k + n - 1) % n])).unwrap_or(0)
+        };
+        let mut clusters: Vec<Vec<usize>> = Vec::new();
+        let mut current: Vec<usize> = Vec::new();
+        for j in 0..n {
+            let k = (start + j) % n;
+            if is_in(&bearings[k]) {
+                current.push(k);
+            } else if !current.is_empty() {
+                clusters.push(std::mem::take(&mut current));
+            }
+        }
+        if !current.is_empty() {
+            clusters.push(current);
+        }
+        stats.clusters = clusters.len();
+        let closed = in_count == n;
+
+        for (ci, cluster) in clusters.iter().enumerate() {
+            // Groups inside the cluster; wall edges solid, splits free.
+            let pts: Vec<Point2> = cluster.iter().map(|&k| at(&bearings[k])).collect();
+            let hit = |k: usize| bearings[cluster[k]].kind == BearingKind::Hit;
+            let mut groups: Vec<(usize, usize)> = Vec::new();
+            let mut gs = 0;
+            for k in 0..pts.len() {
+                let ends_group = k + 1 == pts.len()
+                    || !(hit(k) && hit(k + 1) && pts[k].distance(pts[k + 1]) <= cfg.max_gap_m);
+                if ends_group {
+                    groups.push((gs, k));
+                    gs = k + 1;
+                }
+            }
+            stats.groups += groups.iter().filter(|&&(s, e)| e > s).count();
+            let sigma = |k: usize| bearings[cluster[k]].sigma;
+            for &(s, e) in &groups {
+                match &cfg.polyline {
+                    Some(p) if e > s + 1 => {
+                        // A fitted line is as uncertain as the group's worst reading.
+                        let worst = (s..=e).map(sigma).fold(0.0, f64::max);
+                        let reduced = polyline::reduce(&pts[s..=e], origin, p);
+                        let m = reduced.len();
+                        for (j, p) in reduced.into_iter().enumerate() {
+                            ring.push(p);
+                            labels.push(if j + 1 < m {
+                                EdgeLabel::solid(worst)
+                            } else {
+                                EdgeLabel::Free
+                            });
+                        }
+                    }
+                    _ => {
+                        for (k, &p) in pts.iter().enumerate().take(e + 1).skip(s) {
+                            ring.push(p);
+                            labels.push(if k < e {
+                                EdgeLabel::solid(sigma(k).max(sigma(k + 1)))
+                            } else {
+                                EdgeLabel::Free
+                            });
+                        }
+                    }
+                }
+            }
+            // The closing edge of a closed scan is a wall when the last and first point
+            // form one group across the wrap.
+            if closed {
+                let (first, last) = (0, pts.len() - 1);
+                if hit(last)
+                    && hit(first)
+                    && pts[last].distance(pts[first]) <= cfg.max_gap_m
+                    && let Some(l) = labels.last_mut()
+                {
+                    *l = EdgeLabel::solid(sigma(last).max(sigma(first)));
+                }
+                continue;
+            }
+            // 5. Free curve to the next cluster.
+            let next = &clusters[(ci + 1) % clusters.len()];
+            let (a, b) = (&bearings[*cluster.last().unwrap_or(&0)], &bearings[next[0]]);
+            let theta_a = a.angle;
+            let mut theta_b = b.angle;
+            while theta_b <= theta_a {
+                theta_b += TAU;
+            }
+            for p in free_curve(
+                origin,
+                a.placed_range,
+                theta_a,
+                b.placed_range,
+                theta_b,
+                r_cap,
+                lambda,
+                cfg.free_curve_step_rad,
+            ) {
+                ring.push(p);
+                labels.push(EdgeLabel::Free);
+            }
+        }
+    }
+
+    // Simplify (label-aware) and normalise through the boolean engine.
+    let keep = simplify_ring(&ring, cfg.simplify_tolerance_m, |i, j| labels[i] == labels[j]);
+    let ring_s: Vec<Point2> = keep.iter().map(|&i| ring[i]).collect();
+    let labels_s: Vec<EdgeLabel> = keep.iter().map(|&i| labels[i]).collect();
+    let region = overlay::normalize(&[(ring_s, labels_s)]);
+    Ok(LocalRegion { region, points, stats })
+}
+
+/// Inner vertices of the free curve between two cluster ends (exclusive of both ends).
+#[allow(clippy::too_many_arguments)]
+fn free_curve(
+    origin: Point2,
+    r_a: f64,
+    theta_a: f64,
+    r_b: f64,
+    theta_b: f64,
+    r_max: f64,
+    lambda: f64,
+    step: f64,
+) -> Vec<Point2> {
+    let r_at = |t: f64| {
+        let sa = r_a * (lambda * (t - theta_a)).exp();
+        let sb = r_b * (lambda * (theta_b - t)).exp();
+        r_max.min(sa).min(sb)
+    };
+    let span = theta_b - theta_a;
+    let steps = (span / step).ceil().max(1.0) as usize;
+    let mut angles: Vec<f64> =
+        (1..steps).map(|k| theta_a + span * k as f64 / steps as f64).collect();
+    // Exact kinks: where the spirals meet, and where each reaches r_max.
+    if lambda > 0.0 {
+        let cross = ((r_b / r_a).ln() + lambda * (theta_a + theta_b)) / (2.0 * lambda);
+        let reach_a = theta_a + (r_max / r_a).ln() / lambda;
+        let reach_b = theta_b - (r_max / r_b).ln() / lambda;
+        for t in [cross, reach_a, reach_b] {
+            if t > theta_a + 1e-6 && t < theta_b - 1e-6 {
+                angles.push(t);
+            }
+        }
+    }
+    angles.sort_by(f64::total_cmp);
+    angles.dedup_by(|a, b| (*a - *b).abs() < 1e-6);
+    angles.into_iter().map(|t| origin + Point2::from_polar(r_at(t), t)).collect()
+}
+
+fn validate(scan: &ScanInput, cfg: &ScanConfig) -> Result<(), ScanError> {
+    if scan.bearings.is_empty() {
+        return Err(ScanError::NoBearings);
+    }
+    if !(scan.pose.position.is_finite() && scan.pose.heading_rad.is_finite()) {
+        return Err(ScanError::BadPose);
+    }
+    let (min_m, max_m) = (scan.range_min_m, scan.range_max_m);
+    if !(min_m.is_finite() && max_m.is_finite() && min_m >= 0.0 && max_m > min_m && max_m < 1e3) {
+        return Err(ScanError::BadLimits { min_m, max_m });
+    }
+    for (i, b) in scan.bearings.iter().enumerate() {
+        if !b.bearing_rad.is_finite() {
+            return Err(ScanError::BadBearing(i));
+        }
+        if b.samples.iter().any(|s| matches!(s, RangeReading::Range(r) if !r.is_finite())) {
+            return Err(ScanError::BadSample(i));
+        }
+    }
+    let tau = cfg.incidence_limit_rad;
+    if !(tau > 0.0 && tau < 89f64.to_radians()) {
+        return Err(ScanError::BadConfig("incidence_limit_rad must be in (0°, 89°)"));
+    }
+    if !(cfg.free_curve_step_rad > 1e-3 && cfg.free_curve_step_rad <= 0.5) {
+        return Err(ScanError::BadConfig("free_curve_step_rad must be in (0.001, 0.5]"));
+    }
+    if !(cfg.max_gap_m > 0.0 && cfg.solid_margin_sigma >= 0.0 && cfg.max_bearing_gap_rad > 0.0) {
+        return Err(ScanError::BadConfig(
+            "max_gap_m, max_bearing_gap_rad must be > 0, solid_margin_sigma ≥ 0",
+        ));
+    }
+    if cfg.range_trust_m.is_some_and(|t| !(t.is_finite() && t > min_m)) {
+        return Err(ScanError::BadConfig("range_trust_m must exceed the minimum range"));
+    }
+    Ok(())
+}

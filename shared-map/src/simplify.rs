@@ -1,0 +1,107 @@
+//! Label-aware polyline simplification (Douglas–Peucker).
+//!
+//! Scans produce a vertex every couple of degrees even along a straight wall. Dropping a
+//! vertex that lies within `tolerance` of the chord of its neighbours moves the boundary by
+//! at most `tolerance`, so the region stays safe to that tolerance. Runs are only simplified
+//! between label changes, so a wall never swallows the free edge next to it, and edges
+//! marked `keep` (shared with another region) are never touched.
+
+use crate::geom::{Point2, point_segment_distance};
+
+/// Which vertices of the open polyline `pts` to keep (ends always kept).
+fn douglas_peucker(pts: &[Point2], tolerance: f64, keep: &mut [bool]) {
+    let n = pts.len();
+    if n < 3 {
+        return;
+    }
+    let mut stack = vec![(0usize, n - 1)];
+    while let Some((s, e)) = stack.pop() {
+        let (mut worst, mut worst_d) = (0, -1.0);
+        for i in s + 1..e {
+            let d = point_segment_distance(pts[i], pts[s], pts[e]);
+            if d > worst_d {
+                (worst, worst_d) = (i, d);
+            }
+        }
+        if worst_d > tolerance {
+            keep[worst] = true;
+            stack.push((s, worst));
+            stack.push((worst, e));
+        }
+    }
+}
+
+/// Simplifies a closed ring. `same(i, j)` tells whether the consecutive edges `i` and `j`
+/// may merge. Returns the kept vertex indices in order (at least 3, or all when fewer would
+/// remain); the edge leaving kept vertex `k` replaces original edges `k..next_kept`.
+pub(crate) fn simplify_ring(
+    points: &[Point2],
+    tolerance: f64,
+    same: impl Fn(usize, usize) -> bool,
+) -> Vec<usize> {
+    let n = points.len();
+    if n <= 3 || tolerance <= 0.0 {
+        return (0..n).collect();
+    }
+    // A vertex is a run boundary when the edges on either side may not merge.
+    let breaks: Vec<usize> = (0..n).filter(|&i| !same((i + n - 1) % n, i)).collect();
+    let mut keep = vec![false; n];
+    let anchors: Vec<usize> = if breaks.is_empty() {
+        // One closed run: anchor at vertex 0 and the vertex farthest from it.
+        let far = (1..n)
+            .max_by(|&a, &b| {
+                points[a].distance(points[0]).total_cmp(&points[b].distance(points[0]))
+            })
+            .unwrap_or(1);
+        vec![0, far]
+    } else {
+        breaks
+    };
+    for &a in &anchors {
+        keep[a] = true;
+    }
+    for (k, &start) in anchors.iter().enumerate() {
+        let end = anchors[(k + 1) % anchors.len()];
+        let len = (end + n - start) % n;
+        let len = if len == 0 { n } else { len };
+        let idx: Vec<usize> = (0..=len).map(|j| (start + j) % n).collect();
+        let pts: Vec<Point2> = idx.iter().map(|&i| points[i]).collect();
+        let mut local_keep = vec![false; pts.len()];
+        douglas_peucker(&pts, tolerance, &mut local_keep);
+        for (j, &k) in local_keep.iter().enumerate() {
+            if k {
+                keep[idx[j]] = true;
+            }
+        }
+    }
+    let kept: Vec<usize> = (0..n).filter(|&i| keep[i]).collect();
+    if kept.len() < 3 { (0..n).collect() } else { kept }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn straight_wall_collapses_to_its_corners() {
+        let mut pts: Vec<Point2> = (0..=10).map(|i| Point2::new(f64::from(i) * 0.1, 0.0)).collect();
+        pts.push(Point2::new(1.0, 1.0));
+        pts.push(Point2::new(0.0, 1.0));
+        let kept = simplify_ring(&pts, 1e-3, |_, _| true);
+        let kept_pts: Vec<Point2> = kept.iter().map(|&i| pts[i]).collect();
+        assert_eq!(kept_pts.len(), 4, "{kept_pts:?}");
+    }
+
+    #[test]
+    fn label_changes_are_kept() {
+        let pts: Vec<Point2> = (0..=4)
+            .map(|i| Point2::new(f64::from(i), 0.0))
+            .chain([Point2::new(2.0, 2.0)])
+            .collect();
+        // edges 0,1 one kind; 2,3 another; 4,5 a third: vertex 2 must survive.
+        let kind = [0, 0, 1, 1, 2, 2];
+        let kept = simplify_ring(&pts, 1e-3, |i, j| kind[i] == kind[j]);
+        assert!(kept.contains(&2));
+        assert!(!kept.contains(&1) && !kept.contains(&3));
+    }
+}
