@@ -9,9 +9,10 @@
 //!    `clamp(fuse_sigmas·σₑ, fuse_min_m, fuse_max_m)` and at most
 //!    [`MergeConfig::fuse_max_angle_rad`] apart in direction are looked up:
 //!    * same orientation (the same wall seen again): `e`'s observation count goes up. If
-//!      the new sighting is clearly more precise (σ ≤ [`MergeConfig::refine_ratio`]·σₑ)
-//!      the wall may move to it; otherwise a thin *band* of the fuse depth is laid behind
-//!      `e`;
+//!      the new sighting is clearly more precise (σ ≤ [`MergeConfig::refine_ratio`]·σₑ,
+//!      searched up to [`MergeConfig::match_max_m`] behind `e`, since a far first
+//!      sighting may be well short) the wall may move to it; otherwise a thin *band* of
+//!      the fuse depth is laid behind `e`;
 //!    * opposite orientation (the other face of a thin wall): no band, the other room must
 //!      not be cut;
 //!    * none: a band (nothing may be free just behind a known wall).
@@ -32,7 +33,16 @@
 //!    them only removes free area (safe) and keeps the vertex count proportional to the
 //!    explored boundary, not to the number of scans.
 //! 4. **Union** `G ∪ D`. Output edges keep their provenance: on a local or global wall →
-//!    solid (the most observed wins where both coincide); band or cut edges → free.
+//!    solid (the most observed and most precise wins where both coincide); on a band →
+//!    solid too (beyond it lies the space just behind a wall); other cuts → free.
+//!
+//! 5. **Close cracks**: thin free-free wedges where two scans' shadow edges nearly meet
+//!    are unzipped to [`MergeConfig::crack_width_m`] (they are not frontiers: no view can
+//!    see into a crack a few millimetres wide), and detached crumbs smaller than
+//!    [`MergeConfig::min_polygon_area_m2`] are dropped.
+//!
+//! 6. **Compact**: walls are simplified with their own σ as tolerance, so the vertex count
+//!    follows the explored boundary, not the number of scans.
 //!
 //! The result contains `G` except thin retraction bands behind walls just seen more
 //! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
@@ -45,7 +55,7 @@ use crate::overlay::{
     self, Boolean, OverlayRule, ShapeType, Tag, TaggedPolygon, TaggedRing, tagged_area,
 };
 use crate::region::SafeRegion;
-use crate::simplify::simplify_ring;
+use crate::simplify::{remove_free_spikes, simplify_ring};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -64,12 +74,21 @@ pub struct MergeConfig {
     pub fuse_max_angle_rad: f64,
     /// A re-sighting with σ ≤ `refine_ratio`·σ(wall) may move the wall (no band).
     pub refine_ratio: f64,
+    /// How far behind a known wall such a better re-sighting may lie, metres.
+    pub match_max_m: f64,
     /// New-area pieces smaller than this are dropped as noise, m².
     pub min_new_area_m2: f64,
+    /// Detached polygons of the result smaller than this are dropped, m².
+    pub min_polygon_area_m2: f64,
     /// New-area pieces thinner than this on average (2·area / perimeter) are dropped, m.
     pub min_new_width_m: f64,
     /// Douglas–Peucker tolerance applied to new boundary, metres.
     pub simplify_tolerance_m: f64,
+    /// Free-free cracks narrower than this are closed, metres (0 = off).
+    pub crack_width_m: f64,
+    /// Largest simplification tolerance for walls (their σ is used up to this), metres
+    /// (0 = no compaction).
+    pub solid_simplify_max_m: f64,
 }
 
 impl Default for MergeConfig {
@@ -80,9 +99,13 @@ impl Default for MergeConfig {
             fuse_max_m: 0.08,
             fuse_max_angle_rad: 35f64.to_radians(),
             refine_ratio: 0.7,
+            match_max_m: 0.25,
             min_new_area_m2: 2e-4,
-            min_new_width_m: 0.01,
+            min_polygon_area_m2: 0.01,
+            min_new_width_m: 0.003,
             simplify_tolerance_m: 0.002,
+            crack_width_m: 0.01,
+            solid_simplify_max_m: 0.01,
         }
     }
 }
@@ -107,6 +130,10 @@ pub struct MergeStats {
     pub refined_edges: usize,
     /// Local walls the global map was cut back to.
     pub retracted_edges: usize,
+    /// Global free edges relabelled solid because a wall was seen just behind them.
+    pub resolved_free_edges: usize,
+    /// Polygons in which thin free-free cracks were closed.
+    pub cracks_closed: usize,
     /// Bands laid behind global walls.
     pub bands: usize,
     /// New-area pieces added.
@@ -184,6 +211,47 @@ impl WallIndex {
         (x0..=x1).flat_map(move |x| (y0..=y1).map(move |y| (x, y)))
     }
 
+    /// The label for free edge `a → b` if a local wall of the same orientation runs just
+    /// behind it (on its right, within the fuse depth of that wall, along at least half
+    /// of the edge).
+    fn wall_behind(
+        &self,
+        a: Point2,
+        b: Point2,
+        cfg: &MergeConfig,
+        cos_max: f64,
+    ) -> Option<EdgeLabel> {
+        let len = a.distance(b);
+        if len < 1e-9 {
+            return None;
+        }
+        let dir = (b - a) * (1.0 / len);
+        let normal = dir.right_normal();
+        let mut best: Option<f64> = None;
+        let mut covered = 0.0;
+        for (i, same) in self.alongside(a, b, cfg.fuse_max_m, cos_max) {
+            let (p, q, sigma) = self.walls[i];
+            if !same {
+                continue;
+            }
+            let depth = cfg.fuse_depth(sigma);
+            let offsets = [(p - a).dot(normal), (q - a).dot(normal)];
+            if offsets.iter().any(|&o| o < -depth * 0.5 || o > depth) {
+                continue;
+            }
+            let (t0, t1) = ((p - a).dot(dir), (q - a).dot(dir));
+            covered += (t0.max(t1).min(len) - t0.min(t1).max(0.0)).max(0.0);
+            best = Some(best.map_or(sigma, |s: f64| s.min(sigma)));
+        }
+        (covered >= 0.5 * len).then_some(()).and(best).map(|sigma| {
+            let mut label = EdgeLabel::solid(sigma);
+            if let EdgeLabel::Solid { sigma_mm, .. } = &mut label {
+                *sigma_mm = sigma_mm.saturating_add(1);
+            }
+            label
+        })
+    }
+
     /// Local walls running along `(a, b)` within `dist` and `cos_max` of its direction:
     /// `(index, same orientation?)`.
     fn alongside(&self, a: Point2, b: Point2, dist: f64, cos_max: f64) -> Vec<(usize, bool)> {
@@ -236,15 +304,15 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     let Some(local_box) = Bbox::of(local.edges().map(|e| e.a)) else {
         return MergeOutcome { region: global.clone(), stats };
     };
-    let near_box = local_box.grown(cfg.fuse_max_m * 2.0);
-    let index = WallIndex::new(local, (cfg.fuse_max_m * 2.0).max(0.1));
+    let near_box = local_box.grown(cfg.match_max_m + cfg.fuse_max_m);
+    let index = WallIndex::new(local, cfg.match_max_m.max(0.1));
     let local_walls: Vec<EdgeLabel> =
         local.edges().filter(|e| e.label.is_solid()).map(|e| e.label).collect();
     let cos_max = cfg.fuse_max_angle_rad.cos();
 
     // 1. Fuse: reinforce re-seen walls, collect bands and retractions.
     let mut reinforced = global.clone();
-    let mut bands: Vec<[Point2; 4]> = Vec::new();
+    let mut bands: Vec<([Point2; 4], EdgeLabel)> = Vec::new();
     let mut retract_depth = vec![0.0f64; index.walls.len()];
     for &pi in &polygons_near(global, &near_box) {
         let poly = &mut reinforced.polygons_mut()[pi];
@@ -252,40 +320,58 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
             let n = ring.len();
             let verts = ring.vertices().to_vec();
             for i in 0..n {
-                let EdgeLabel::Solid { observations, sigma_mm } = ring.labels()[i] else {
-                    continue;
-                };
                 let (a, b) = (verts[i], verts[(i + 1) % n]);
                 let eb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!());
                 if !eb.overlaps(&near_box) {
                     continue;
                 }
+                let EdgeLabel::Solid { observations, sigma_mm } = ring.labels()[i] else {
+                    // A free edge with a freshly seen wall just behind it is resolved: what
+                    // lies beyond is that wall (a sliver thinner than the fuse depth).
+                    if let Some(label) = index.wall_behind(a, b, cfg, cos_max) {
+                        ring.labels_mut()[i] = label;
+                        stats.resolved_free_edges += 1;
+                    }
+                    continue;
+                };
                 let sigma_e = f64::from(sigma_mm) / 1000.0;
                 let depth = cfg.fuse_depth(sigma_e);
-                let found = index.alongside(a, b, depth, cos_max);
-                let same: Vec<usize> = found.iter().filter(|f| f.1).map(|f| f.0).collect();
-                if same.is_empty() {
-                    if found.is_empty() {
-                        bands.push(band(a, b, depth, depth * 0.5));
+                let normal = (b - a).normalized().right_normal();
+                let found = index.alongside(a, b, cfg.match_max_m, cos_max);
+                // Same-orientation local walls: `offset` = how far behind `e` they lie.
+                let mut reinforce = false;
+                let mut refine: Vec<(usize, f64)> = Vec::new();
+                let mut thin_wall = false;
+                for &(f, same) in &found {
+                    let (p, q, sigma_f) = index.walls[f];
+                    let offset = ((p + q) * 0.5 - a).dot(normal);
+                    if !same {
+                        thin_wall |= offset.abs() <= depth;
+                        continue;
+                    }
+                    if sigma_f <= cfg.refine_ratio * sigma_e && offset >= -depth {
+                        // Clearly better evidence, up to `match_max_m` beyond the wall.
+                        refine.push((f, offset));
+                    } else if offset.abs() <= depth {
+                        reinforce = true;
+                    }
+                }
+                if reinforce || !refine.is_empty() {
+                    ring.labels_mut()[i] =
+                        EdgeLabel::Solid { observations: observations.saturating_add(1), sigma_mm };
+                    stats.reinforced_edges += 1;
+                }
+                if refine.is_empty() {
+                    if !thin_wall {
+                        bands.push((band(a, b, depth, depth * 0.5), ring.labels()[i]));
                     }
                     continue;
                 }
-                ring.labels_mut()[i] =
-                    EdgeLabel::Solid { observations: observations.saturating_add(1), sigma_mm };
-                stats.reinforced_edges += 1;
-                let precise: Vec<usize> = same
-                    .into_iter()
-                    .filter(|&f| index.walls[f].2 <= cfg.refine_ratio * sigma_e)
-                    .collect();
-                if precise.is_empty() {
-                    bands.push(band(a, b, depth, depth * 0.5));
-                    continue;
-                }
                 stats.refined_edges += 1;
-                for f in precise {
+                for (f, _) in refine {
                     let (p, q, sigma_f) = index.walls[f];
-                    let normal = (q - p).normalized().right_normal();
-                    let behind = (a - p).dot(normal).max((b - p).dot(normal)).max(0.0);
+                    let n_f = (q - p).normalized().right_normal();
+                    let behind = (a - p).dot(n_f).max((b - p).dot(n_f)).max(0.0);
                     let d = (behind + 2.0 * sigma_f).min(cfg.fuse_max_m);
                     retract_depth[f] = retract_depth[f].max(d);
                 }
@@ -314,7 +400,15 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
                 ShapeType::Clip,
             );
         }
-        overlay::into_region(cut.run(OverlayRule::Difference))
+        // Tips of old spikes cut off beyond a retraction are slivers: drop them like
+        // new-area slivers (a wall seen precisely has nothing behind it).
+        let pieces = cut.run(OverlayRule::Difference);
+        let (kept, dropped): (Vec<_>, Vec<_>) = pieces.into_iter().partition(|p| {
+            !p.iter().any(|r| r.tags.iter().any(|t| matches!(t, Tag::Band(_))))
+                || !is_sliver(p, cfg)
+        });
+        stats.dropped_area_m2 += dropped.iter().map(tagged_area).sum::<f64>();
+        overlay::into_region(kept)
     };
 
     // 2. New area D = L − (G ∪ bands), with G's and the bands' edges tagged as cuts.
@@ -326,18 +420,24 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
             diff.add_ring(ring.vertices(), |_| Tag::Cut, ShapeType::Clip);
         }
     }
-    for b in &bands {
-        diff.add_ring(b, |_| Tag::Cut, ShapeType::Clip);
+    for (b, label) in &bands {
+        diff.add_ring(b, |_| Tag::Band(*label), ShapeType::Clip);
     }
     let pieces = diff.run(OverlayRule::Difference);
 
     // 3. Drop slivers, simplify what is new.
     let mut kept: Vec<TaggedPolygon> = Vec::new();
     for piece in pieces {
+        // A piece bounded by bands but never by the global map lies behind a known wall:
+        // noise (or a view through a gap narrower than the sensor can resolve).
+        let touches = |f: fn(&Tag) -> bool| piece.iter().any(|r| r.tags.iter().any(f));
+        if touches(|t| matches!(t, Tag::Band(_))) && !touches(|t| *t == Tag::Cut) {
+            stats.pieces_dropped += 1;
+            stats.dropped_area_m2 += tagged_area(&piece);
+            continue;
+        }
         let area = tagged_area(&piece);
-        let outer_perimeter = crate::geom::perimeter(&piece[0].points);
-        let width = if outer_perimeter > 0.0 { 2.0 * area / outer_perimeter } else { 0.0 };
-        if area < cfg.min_new_area_m2 || width < cfg.min_new_width_m {
+        if is_sliver(&piece, cfg) {
             stats.pieces_dropped += 1;
             stats.dropped_area_m2 += area;
         } else {
@@ -361,21 +461,167 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
         }
         overlay::into_region(union.run(OverlayRule::Union))
     };
+    let region = remove_cracks(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
+    let region = compact(region, &near_box, cfg);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
+}
+
+/// Removes detached polygons smaller than `min_polygon_area_m2` (never the last one):
+/// crumbs left where booleans cut thin spikes. Removing free area is always safe, and
+/// such a crumb can neither be navigated nor explored.
+fn drop_small_polygons(
+    mut region: SafeRegion,
+    cfg: &MergeConfig,
+    stats: &mut MergeStats,
+) -> SafeRegion {
+    if region.polygons().len() < 2 {
+        return region;
+    }
+    let before = region.polygons().len();
+    let largest = region.polygons().iter().map(|p| p.area()).fold(0.0, f64::max);
+    let (keep, drop): (Vec<_>, Vec<_>) = std::mem::take(region.polygons_vec_mut())
+        .into_iter()
+        .partition(|p| p.area() >= cfg.min_polygon_area_m2 || p.area() >= largest);
+    stats.dropped_area_m2 += drop.iter().map(|p| p.area()).sum::<f64>();
+    stats.pieces_dropped += before - keep.len();
+    *region.polygons_vec_mut() = keep;
+    region
+}
+
+/// Unzips thin free-free cracks (see [`remove_free_spikes`]) and re-normalises the
+/// polygons that changed, so the result stays valid.
+fn remove_cracks(region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStats) -> SafeRegion {
+    if cfg.crack_width_m <= 0.0 {
+        return region;
+    }
+    let mut polygons = Vec::with_capacity(region.polygons().len());
+    for poly in region.polygons() {
+        let mut rings: Vec<(Vec<Point2>, Vec<EdgeLabel>)> = Vec::new();
+        let mut changed = false;
+        for ring in poly.rings() {
+            let mut pts = ring.vertices().to_vec();
+            let mut free: Vec<bool> = ring.labels().iter().map(|l| l.is_free()).collect();
+            if remove_free_spikes(&mut pts, &mut free, cfg.crack_width_m, 0.6) {
+                changed = true;
+                // Labels: kept vertices keep their outgoing label; merged edges are free.
+                let mut labels = Vec::with_capacity(pts.len());
+                let mut j = 0;
+                for (k, p) in pts.iter().enumerate() {
+                    while ring.vertices()[j] != *p {
+                        j += 1;
+                    }
+                    labels.push(if free[k] { EdgeLabel::Free } else { ring.labels()[j] });
+                }
+                rings.push((pts, labels));
+            } else {
+                rings.push((pts, ring.labels().to_vec()));
+            }
+        }
+        if changed {
+            stats.cracks_closed += 1;
+            polygons.extend(overlay::normalize(&rings).polygons().iter().cloned());
+        } else {
+            polygons.push(poly.clone());
+        }
+    }
+    SafeRegion::from_polygons_unchecked(polygons)
+}
+
+/// Simplifies the rings of polygons near the merge (`near`): solid runs with a tolerance of
+/// their own placement σ (a wiggle smaller than the wall's uncertainty is noise, not
+/// shape), clamped to `simplify_tolerance_m..=solid_simplify_max_m`; free runs with
+/// `simplify_tolerance_m`. Polygons that changed are re-normalised, so the result stays
+/// valid. This is what keeps the vertex count proportional to the explored boundary.
+fn compact(region: SafeRegion, near: &Bbox, cfg: &MergeConfig) -> SafeRegion {
+    if cfg.solid_simplify_max_m <= 0.0 {
+        return region;
+    }
+    let mut polygons = Vec::with_capacity(region.polygons().len());
+    for poly in region.polygons() {
+        let touches =
+            Bbox::of(poly.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(near));
+        if !touches {
+            polygons.push(poly.clone());
+            continue;
+        }
+        let mut rings = Vec::new();
+        let mut changed = false;
+        for ring in poly.rings() {
+            let (pts, labels) = (ring.vertices(), ring.labels());
+            let sigma = |i: usize| labels[i].sigma_m().unwrap_or(0.0);
+            let kind = |i: usize| labels[i].is_solid();
+            // Runs: same kind; solid runs also split where σ differs by more than 2×.
+            let keep = crate::simplify::simplify_ring_with(
+                pts,
+                |i, j| {
+                    kind(i) == kind(j)
+                        && (!kind(i) || (sigma(i).max(sigma(j)) <= 2.0 * sigma(i).min(sigma(j))))
+                },
+                |i| {
+                    if kind(i) {
+                        sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m)
+                    } else {
+                        cfg.simplify_tolerance_m
+                    }
+                },
+            );
+            if keep.len() == pts.len() {
+                rings.push((pts.to_vec(), labels.to_vec()));
+                continue;
+            }
+            changed = true;
+            let n = pts.len();
+            let new_labels = keep
+                .iter()
+                .enumerate()
+                .map(|(k, &i)| {
+                    let next = keep[(k + 1) % keep.len()];
+                    let mut l = labels[i];
+                    let mut j = (i + 1) % n;
+                    while j != next {
+                        if let (
+                            EdgeLabel::Solid { observations: a, sigma_mm: sa },
+                            EdgeLabel::Solid { observations: b, sigma_mm: sb },
+                        ) = (l, labels[j])
+                        {
+                            l = EdgeLabel::Solid { observations: a.max(b), sigma_mm: sa.max(sb) };
+                        }
+                        j = (j + 1) % n;
+                    }
+                    l
+                })
+                .collect();
+            rings.push((keep.iter().map(|&i| pts[i]).collect(), new_labels));
+        }
+        if changed {
+            polygons.extend(overlay::normalize(&rings).polygons().iter().cloned());
+        } else {
+            polygons.push(poly.clone());
+        }
+    }
+    SafeRegion::from_polygons_unchecked(polygons)
+}
+
+/// Too small or too thin (2·area / perimeter) to be anything but noise.
+fn is_sliver(piece: &TaggedPolygon, cfg: &MergeConfig) -> bool {
+    let area = tagged_area(piece);
+    let perimeter = crate::geom::perimeter(&piece[0].points);
+    let width = if perimeter > 0.0 { 2.0 * area / perimeter } else { 0.0 };
+    area < cfg.min_new_area_m2 || width < cfg.min_new_width_m
 }
 
 /// Simplifies the local-scan parts of a new-area ring; edges shared with the global map or
 /// a band (tagged `Cut`) stay exactly where they are so the union closes without gaps.
 fn simplify_tagged(ring: &TaggedRing, tolerance: f64) -> TaggedRing {
     let kind = |t: Tag| match t {
-        Tag::Label(EdgeLabel::Solid { .. }) => 0u8,
-        Tag::Label(EdgeLabel::Free) => 1,
-        Tag::Cut => 2,
+        Tag::Label(EdgeLabel::Solid { .. }) => Some(0u8),
+        Tag::Label(EdgeLabel::Free) => Some(1),
+        Tag::Cut | Tag::Band(_) => None,
     };
     let tags = &ring.tags;
     let keep = simplify_ring(&ring.points, tolerance, |i, j| {
-        kind(tags[i]) == kind(tags[j]) && tags[i] != Tag::Cut
+        kind(tags[i]).is_some() && kind(tags[i]) == kind(tags[j])
     });
     let n = ring.points.len();
     let points = keep.iter().map(|&i| ring.points[i]).collect();

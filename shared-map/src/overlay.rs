@@ -32,11 +32,15 @@ pub(crate) enum Tag {
     /// An artificial edge (a cutting shape's boundary). Becomes `Free` if it ends up on the
     /// boundary of a final region: nothing was *seen* there.
     Cut,
+    /// The boundary of a band behind a known wall, carrying that wall's label: what lies
+    /// beyond a band edge is the space just behind a wall, so on a final boundary it is
+    /// solid.
+    Band(EdgeLabel),
 }
 
 impl Tag {
     /// Combination for coincident edges: a wall seen by anyone wins (the more often and
-    /// the more precisely seen), then free, then cut.
+    /// the more precisely seen), then the space behind a wall, then free, then cut.
     pub(crate) fn combine(a: Self, b: Self) -> Self {
         use EdgeLabel::{Free, Solid};
         match (a, b) {
@@ -45,6 +49,7 @@ impl Tag {
                 Tag::Label(Solid { observations: y, sigma_mm: sy }),
             ) => Tag::Label(Solid { observations: x.max(y), sigma_mm: sx.min(sy) }),
             (s @ Tag::Label(Solid { .. }), _) | (_, s @ Tag::Label(Solid { .. })) => s,
+            (b @ Tag::Band(_), _) | (_, b @ Tag::Band(_)) => b,
             (Tag::Label(Free), _) | (_, Tag::Label(Free)) => Tag::Label(Free),
             (Tag::Cut, Tag::Cut) => Tag::Cut,
         }
@@ -52,7 +57,7 @@ impl Tag {
 
     pub(crate) fn label(self) -> EdgeLabel {
         match self {
-            Tag::Label(l) => l,
+            Tag::Label(l) | Tag::Band(l) => l,
             Tag::Cut => EdgeLabel::Free,
         }
     }

@@ -203,6 +203,10 @@ impl SafeRegion {
         &mut self.polygons
     }
 
+    pub(crate) fn polygons_vec_mut(&mut self) -> &mut Vec<Polygon> {
+        &mut self.polygons
+    }
+
     /// `true` when nothing is known.
     pub fn is_empty(&self) -> bool {
         self.polygons.is_empty()

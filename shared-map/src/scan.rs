@@ -10,10 +10,15 @@
 //!    they claim nothing but the sensor's own dead zone. An angular gap between consecutive
 //!    bearings wider than `max_bearing_gap_rad` is treated the same way, so unobserved
 //!    sectors are never claimed.
-//! 2. **Conservative placement.** A wall point is placed `solid_margin_sigma` standard
-//!    deviations of the *averaged* reading (σ(r)/√n, see [`RangeNoise`]) short of the
-//!    measured range. The map errs on the safe side: a noisy reading does not put free space
-//!    behind a wall.
+//! 2. **Conservative placement.** The map may lie inside a wall by at most the false-free
+//!    tolerance (5 cm). A wall point is pulled back along its ray just enough that a
+//!    reading beyond the tolerance is a `confidence_sigmas`-σ event (default 3σ, 0.13 %):
+//!    `margin = max(0, k·σ − tolerance)`, σ = σ(r)/√n of the *averaged* reading (see
+//!    [`RangeNoise`]). Close, precise readings are used as measured (every millimetre of
+//!    margin is coverage lost along every wall); far, noisy ones are pulled in (8.5 cm at
+//!    2 m). Measured on 5 × 4.5 m worlds from a dense scan grid, a fixed 1σ margin gave
+//!    99.2–99.3 % coverage and a fixed 0.5σ margin let sparse far sightings put 24 cm² of
+//!    map deeper than 5 cm into walls; this rule avoids both.
 //! 3. **Clusters and groups.** Clusters are maximal runs of in-range bearings; the walk
 //!    starts at the first in-range bearing after an out-of-range one (with wrap-around; all
 //!    in range → one closed cluster; none → no cluster). Inside a cluster, consecutive points
@@ -93,8 +98,10 @@ pub struct ScanConfig {
     pub free_curve_step_rad: f64,
     /// Wider gaps between consecutive bearings are treated as unobserved, radians.
     pub max_bearing_gap_rad: f64,
-    /// Walls are placed this many σ of the averaged reading short of the measurement.
-    pub solid_margin_sigma: f64,
+    /// How deep the map may lie inside a wall (the false-free tolerance), metres.
+    pub false_free_tolerance_m: f64,
+    /// Walls are pulled back so a reading beyond the tolerance is this many σ away.
+    pub confidence_sigmas: f64,
     /// Range noise model.
     pub noise: RangeNoise,
     /// Polyline reduction of wall groups; `None` keeps every point.
@@ -111,7 +118,8 @@ impl Default for ScanConfig {
             range_trust_m: None,
             free_curve_step_rad: 4f64.to_radians(),
             max_bearing_gap_rad: 10f64.to_radians(),
-            solid_margin_sigma: 2.0,
+            false_free_tolerance_m: 0.05,
+            confidence_sigmas: 3.0,
             noise: RangeNoise::default(),
             polyline: None,
             simplify_tolerance_m: 0.002,
@@ -256,7 +264,8 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             let r = valid_sum / valid as f64;
             let sigma = cfg.noise.sigma_m(r) / (valid as f64).sqrt();
             stats.hits += 1;
-            (BearingKind::Hit, r, (r - cfg.solid_margin_sigma * sigma).max(r_min), sigma)
+            let margin = (cfg.confidence_sigmas * sigma - cfg.false_free_tolerance_m).max(0.0);
+            (BearingKind::Hit, r, (r - margin).max(r_min), sigma)
         } else if out > 0 {
             stats.out_of_range += 1;
             (BearingKind::OutOfRange, 0.0, r_cap, 0.0)
@@ -491,9 +500,12 @@ fn validate(scan: &ScanInput, cfg: &ScanConfig) -> Result<(), ScanError> {
     if !(cfg.free_curve_step_rad > 1e-3 && cfg.free_curve_step_rad <= 0.5) {
         return Err(ScanError::BadConfig("free_curve_step_rad must be in (0.001, 0.5]"));
     }
-    if !(cfg.max_gap_m > 0.0 && cfg.solid_margin_sigma >= 0.0 && cfg.max_bearing_gap_rad > 0.0) {
+    if !(cfg.max_gap_m > 0.0 && cfg.max_bearing_gap_rad > 0.0) {
+        return Err(ScanError::BadConfig("max_gap_m and max_bearing_gap_rad must be > 0"));
+    }
+    if !(cfg.confidence_sigmas >= 0.0 && cfg.false_free_tolerance_m >= 0.0) {
         return Err(ScanError::BadConfig(
-            "max_gap_m, max_bearing_gap_rad must be > 0, solid_margin_sigma ≥ 0",
+            "confidence_sigmas and false_free_tolerance_m must be ≥ 0",
         ));
     }
     if cfg.range_trust_m.is_some_and(|t| !(t.is_finite() && t > min_m)) {

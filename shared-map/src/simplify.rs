@@ -10,6 +10,10 @@ use crate::geom::{Point2, point_segment_distance};
 
 /// Which vertices of the open polyline `pts` to keep (ends always kept).
 fn douglas_peucker(pts: &[Point2], tolerance: f64, keep: &mut [bool]) {
+    if tolerance <= 0.0 {
+        keep.fill(true);
+        return;
+    }
     let n = pts.len();
     if n < 3 {
         return;
@@ -39,8 +43,17 @@ pub(crate) fn simplify_ring(
     tolerance: f64,
     same: impl Fn(usize, usize) -> bool,
 ) -> Vec<usize> {
+    simplify_ring_with(points, same, |_| tolerance)
+}
+
+/// [`simplify_ring`] with a tolerance per run, `tolerance(first edge of the run)`.
+pub(crate) fn simplify_ring_with(
+    points: &[Point2],
+    same: impl Fn(usize, usize) -> bool,
+    tolerance: impl Fn(usize) -> f64,
+) -> Vec<usize> {
     let n = points.len();
-    if n <= 3 || tolerance <= 0.0 {
+    if n <= 3 {
         return (0..n).collect();
     }
     // A vertex is a run boundary when the edges on either side may not merge.
@@ -67,7 +80,7 @@ pub(crate) fn simplify_ring(
         let idx: Vec<usize> = (0..=len).map(|j| (start + j) % n).collect();
         let pts: Vec<Point2> = idx.iter().map(|&i| points[i]).collect();
         let mut local_keep = vec![false; pts.len()];
-        douglas_peucker(&pts, tolerance, &mut local_keep);
+        douglas_peucker(&pts, tolerance(start), &mut local_keep);
         for (j, &k) in local_keep.iter().enumerate() {
             if k {
                 keep[idx[j]] = true;
@@ -103,5 +116,68 @@ mod tests {
         let kept = simplify_ring(&pts, 1e-3, |i, j| kind[i] == kind[j]);
         assert!(kept.contains(&2));
         assert!(!kept.contains(&1) && !kept.contains(&3));
+    }
+}
+
+/// Removes thin free-free spikes ("cracks") from a closed ring: while a vertex has free
+/// edges on both sides, its neighbours are closer than `max_width` and the apex angle is
+/// below `max_angle_rad`, the vertex is dropped. A crack between two scans whose shadow
+/// edges almost coincide unzips until it is `max_width` wide. Returns `true` if anything
+/// changed.
+pub(crate) fn remove_free_spikes(
+    points: &mut Vec<Point2>,
+    free: &mut Vec<bool>,
+    max_width: f64,
+    max_angle_rad: f64,
+) -> bool {
+    let mut changed = false;
+    let mut i = 0;
+    let mut since_change = 0;
+    while points.len() > 3 && since_change < points.len() {
+        let n = points.len();
+        let (ip, iq) = ((i + n - 1) % n, (i + 1) % n);
+        let (p, v, q) = (points[ip], points[i], points[iq]);
+        let angle = {
+            let (a, b) = ((p - v).normalized(), (q - v).normalized());
+            a.cross(b).atan2(a.dot(b)).abs()
+        };
+        if free[ip] && free[i] && p.distance(q) < max_width && angle < max_angle_rad {
+            points.remove(i);
+            free.remove(i);
+            // The edge that replaces ip→v→q is free; step back to re-test the new tip.
+            changed = true;
+            since_change = 0;
+            i = if i == 0 { points.len() - 1 } else { i - 1 };
+        } else {
+            i = (i + 1) % n;
+            since_change += 1;
+        }
+    }
+    changed
+}
+
+#[cfg(test)]
+mod spike_tests {
+    use super::*;
+
+    #[test]
+    fn a_thin_free_crack_unzips_and_a_wide_notch_stays() {
+        // Square with a 2 cm-deep, 2 mm-wide crack in its top edge and a wide notch.
+        let mut pts = vec![
+            Point2::new(0.0, 0.0),
+            Point2::new(1.0, 0.0),
+            Point2::new(1.0, 1.0),
+            Point2::new(0.501, 1.0),
+            Point2::new(0.5, 0.98),
+            Point2::new(0.499, 1.0),
+            Point2::new(0.3, 1.0),
+            Point2::new(0.2, 0.8),
+            Point2::new(0.1, 1.0),
+            Point2::new(0.0, 1.0),
+        ];
+        let mut free = vec![true; pts.len()];
+        assert!(remove_free_spikes(&mut pts, &mut free, 0.01, 0.5));
+        assert!(!pts.contains(&Point2::new(0.5, 0.98)), "crack tip removed");
+        assert!(pts.contains(&Point2::new(0.2, 0.8)), "wide notch kept");
     }
 }

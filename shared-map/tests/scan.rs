@@ -33,21 +33,22 @@ fn square_room_from_its_centre_gives_four_solid_walls_within_noise() {
     assert!(region.polygons()[0].holes.is_empty());
     assert_eq!(region.free_edge_length(), 0.0, "every bearing hits a wall within range");
 
-    // Every vertex lies on the true wall within the noise of its own averaged reading:
-    // placed 2σ short, so between 2.5σ outside and 6.5σ inside (σ of 5 averaged samples).
+    // Every vertex lies on the true wall within the noise of its own averaged reading
+    // (σ of 5 averaged samples) plus the pull-back max(0, 3σ − 5 cm).
     let noise = RangeNoise::default();
     let mut mean_inside = 0.0;
     let vertices = region.polygons()[0].outer.vertices();
     for v in vertices {
         let sigma = noise.sigma_m(v.norm()) / 5f64.sqrt();
+        let margin = (3.0 * sigma - 0.05f64).max(0.0);
         let inside = 1.2 - v.x.abs().max(v.y.abs());
         assert!(
-            inside > -2.5 * sigma - 2e-3 && inside < 6.5 * sigma + 2e-3,
+            inside > margin - 4.5 * sigma - 2e-3 && inside < margin + 4.5 * sigma + 2e-3,
             "vertex {v:?} is {inside:.4} m inside the wall (σ {sigma:.4})"
         );
         mean_inside += inside / vertices.len() as f64;
     }
-    assert!(mean_inside > 0.0 && mean_inside < 0.06, "walls placed conservatively: {mean_inside}");
+    assert!(mean_inside.abs() < 0.02, "walls placed without bias: {mean_inside}");
     // Four walls: each solid edge belongs to the wall nearest its midpoint; its extent
     // along that wall (projection) sums to nearly the wall's length.
     let mut per_wall = [0.0f64; 4];
@@ -64,9 +65,8 @@ fn square_room_from_its_centre_gives_four_solid_walls_within_noise() {
     for (k, len) in per_wall.iter().enumerate() {
         assert!(*len > 2.1 && *len < 2.45, "wall {k}: solid extent {len}");
     }
-    // Conservative placement costs a few percent of area, never adds any.
     let area = region.area();
-    assert!(area > 0.88 * 5.76 && area < 5.76, "area {area}");
+    assert!((area - 5.76).abs() < 0.05 * 5.76, "area {area}");
 }
 
 #[test]
@@ -91,7 +91,7 @@ fn doorway_beyond_range_gives_a_free_curve_of_spirals_and_an_arc() {
     let scan =
         world.simulate_scan(&world.wall_index(), Pose2::new(0.0, 0.0, 0.0), &noiseless(), &mut rng);
     let cfg =
-        ScanConfig { solid_margin_sigma: 0.0, simplify_tolerance_m: 0.0, ..ScanConfig::default() };
+        ScanConfig { confidence_sigmas: 0.0, simplify_tolerance_m: 0.0, ..ScanConfig::default() };
     let local = local_region(&scan, &cfg).unwrap();
     let region = &local.region;
     region.validate().unwrap();

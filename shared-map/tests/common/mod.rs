@@ -110,6 +110,14 @@ pub fn merge_all(locals: &[SafeRegion]) -> SafeRegion {
         if let Err(e) = out.region.validate() {
             panic!("merge {k} produced an invalid region: {e}");
         }
+        if std::env::var("MERGE_DEBUG").is_ok() {
+            let small = out.region.polygons().iter().filter(|p| p.area() < 0.01).count();
+            eprintln!(
+                "merge {k}: polygons {} small {small} stats {:?}",
+                out.region.polygons().len(),
+                out.stats
+            );
+        }
         global = out.region;
     }
     global
