@@ -425,19 +425,25 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     }
     let pieces = diff.run(OverlayRule::Difference);
 
-    // 3. Drop slivers, simplify what is new.
+    // 3. Drop slivers and what lies behind known walls, simplify what is new. A piece
+    // bounded by bands but never by the global map lies behind a wall (noise, or a view
+    // through a gap too narrow to resolve) — unless the scan does not touch the map at all
+    // (a robot somewhere new): then its largest piece is the scan's own body.
+    let is_band = |t: &Tag| matches!(t, Tag::Band(_));
+    let touches_map = |p: &TaggedPolygon| p.iter().any(|r| r.tags.contains(&Tag::Cut));
+    let detached_scan = !pieces.iter().any(touches_map);
+    let body = if detached_scan {
+        (0..pieces.len()).max_by(|&a, &b| tagged_area(&pieces[a]).total_cmp(&tagged_area(&pieces[b])))
+    } else {
+        None
+    };
     let mut kept: Vec<TaggedPolygon> = Vec::new();
-    for piece in pieces {
-        // A piece bounded by bands but never by the global map lies behind a known wall:
-        // noise (or a view through a gap narrower than the sensor can resolve).
-        let touches = |f: fn(&Tag) -> bool| piece.iter().any(|r| r.tags.iter().any(f));
-        if touches(|t| matches!(t, Tag::Band(_))) && !touches(|t| *t == Tag::Cut) {
-            stats.pieces_dropped += 1;
-            stats.dropped_area_m2 += tagged_area(&piece);
-            continue;
-        }
+    for (pi, piece) in pieces.into_iter().enumerate() {
         let area = tagged_area(&piece);
-        if is_sliver(&piece, cfg) {
+        let behind_wall = Some(pi) != body
+            && !touches_map(&piece)
+            && piece.iter().any(|r| r.tags.iter().any(is_band));
+        if behind_wall || is_sliver(&piece, cfg) {
             stats.pieces_dropped += 1;
             stats.dropped_area_m2 += area;
         } else {
@@ -461,7 +467,7 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
         }
         overlay::into_region(union.run(OverlayRule::Union))
     };
-    let region = remove_cracks(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
+    let region = remove_cracks(drop_small_polygons(region, cfg, &mut stats), &near_box, cfg, &mut stats);
     let region = compact(region, &near_box, cfg);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
@@ -489,118 +495,124 @@ fn drop_small_polygons(
     region
 }
 
-/// Unzips thin free-free cracks (see [`remove_free_spikes`]) and re-normalises the
-/// polygons that changed, so the result stays valid.
-fn remove_cracks(region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStats) -> SafeRegion {
+type LabelledRing = (Vec<Point2>, Vec<EdgeLabel>);
+
+/// Applies `edit` to every ring of the polygons near the merge. If any ring changed, all
+/// of those polygons are re-normalised *together* (one boolean), so a ring that moved
+/// across another polygon or hole is resolved as a union and the result stays valid.
+/// Polygons away from the merge are untouched. Returns the number of rings changed.
+fn edit_near(
+    region: SafeRegion,
+    near: &Bbox,
+    mut edit: impl FnMut(&crate::region::Ring) -> Option<LabelledRing>,
+) -> (SafeRegion, usize) {
+    let (mut far, mut rings, mut changed) = (Vec::new(), Vec::new(), 0);
+    for poly in region.polygons() {
+        if !Bbox::of(poly.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(near)) {
+            far.push(poly.clone());
+            continue;
+        }
+        for ring in poly.rings() {
+            match edit(ring) {
+                Some(r) => {
+                    changed += 1;
+                    rings.push(r);
+                }
+                None => rings.push((ring.vertices().to_vec(), ring.labels().to_vec())),
+            }
+        }
+    }
+    if changed == 0 {
+        return (region, 0);
+    }
+    far.extend(overlay::normalize(&rings).polygons().iter().cloned());
+    (SafeRegion::from_polygons_unchecked(far), changed)
+}
+
+/// Labels of the kept vertices `keep` of a ring with `labels`: the edge leaving a kept
+/// vertex replaces the original edges up to the next kept one; merged walls take the most
+/// observations and the largest σ (a merged edge is as uncertain as its least certain part).
+fn merged_labels(labels: &[EdgeLabel], keep: &[usize]) -> Vec<EdgeLabel> {
+    let n = labels.len();
+    keep.iter()
+        .enumerate()
+        .map(|(k, &i)| {
+            let next = keep[(k + 1) % keep.len()];
+            let mut l = labels[i];
+            let mut j = (i + 1) % n;
+            while j != next {
+                l = match (l, labels[j]) {
+                    (
+                        EdgeLabel::Solid { observations: a, sigma_mm: sa },
+                        EdgeLabel::Solid { observations: b, sigma_mm: sb },
+                    ) => EdgeLabel::Solid { observations: a.max(b), sigma_mm: sa.max(sb) },
+                    // Runs never mix kinds; if they did, "unknown" is the safe answer.
+                    _ => EdgeLabel::Free,
+                };
+                j = (j + 1) % n;
+            }
+            l
+        })
+        .collect()
+}
+
+/// Unzips thin free-free cracks (see [`remove_free_spikes`]).
+fn remove_cracks(region: SafeRegion, near: &Bbox, cfg: &MergeConfig, stats: &mut MergeStats) -> SafeRegion {
     if cfg.crack_width_m <= 0.0 {
         return region;
     }
-    let mut polygons = Vec::with_capacity(region.polygons().len());
-    for poly in region.polygons() {
-        let mut rings: Vec<(Vec<Point2>, Vec<EdgeLabel>)> = Vec::new();
-        let mut changed = false;
-        for ring in poly.rings() {
-            let mut pts = ring.vertices().to_vec();
-            let mut free: Vec<bool> = ring.labels().iter().map(|l| l.is_free()).collect();
-            if remove_free_spikes(&mut pts, &mut free, cfg.crack_width_m, 0.6) {
-                changed = true;
-                // Labels: kept vertices keep their outgoing label; merged edges are free.
-                let mut labels = Vec::with_capacity(pts.len());
-                let mut j = 0;
-                for (k, p) in pts.iter().enumerate() {
-                    while ring.vertices()[j] != *p {
-                        j += 1;
-                    }
-                    labels.push(if free[k] { EdgeLabel::Free } else { ring.labels()[j] });
-                }
-                rings.push((pts, labels));
-            } else {
-                rings.push((pts, ring.labels().to_vec()));
+    let (region, changed) = edit_near(region, near, |ring| {
+        let mut pts = ring.vertices().to_vec();
+        let mut free: Vec<bool> = ring.labels().iter().map(|l| l.is_free()).collect();
+        if !remove_free_spikes(&mut pts, &mut free, cfg.crack_width_m, 0.6) {
+            return None;
+        }
+        // Kept vertices keep their outgoing label unless it now spans a removed tip.
+        let mut labels = Vec::with_capacity(pts.len());
+        let mut j = 0;
+        for (k, p) in pts.iter().enumerate() {
+            while ring.vertices()[j] != *p {
+                j += 1;
             }
+            labels.push(if free[k] { EdgeLabel::Free } else { ring.labels()[j] });
         }
-        if changed {
-            stats.cracks_closed += 1;
-            polygons.extend(overlay::normalize(&rings).polygons().iter().cloned());
-        } else {
-            polygons.push(poly.clone());
-        }
-    }
-    SafeRegion::from_polygons_unchecked(polygons)
+        Some((pts, labels))
+    });
+    stats.cracks_closed += changed;
+    region
 }
 
-/// Simplifies the rings of polygons near the merge (`near`): solid runs with a tolerance of
-/// their own placement σ (a wiggle smaller than the wall's uncertainty is noise, not
-/// shape), clamped to `simplify_tolerance_m..=solid_simplify_max_m`; free runs with
-/// `simplify_tolerance_m`. Polygons that changed are re-normalised, so the result stays
-/// valid. This is what keeps the vertex count proportional to the explored boundary.
+/// Simplifies the rings near the merge: solid runs with a tolerance of their own placement
+/// σ (a wiggle smaller than the wall's uncertainty is noise, not shape), clamped to
+/// `simplify_tolerance_m..=solid_simplify_max_m`; free runs with `simplify_tolerance_m`.
+/// This is what keeps the vertex count proportional to the explored boundary.
 fn compact(region: SafeRegion, near: &Bbox, cfg: &MergeConfig) -> SafeRegion {
     if cfg.solid_simplify_max_m <= 0.0 {
         return region;
     }
-    let mut polygons = Vec::with_capacity(region.polygons().len());
-    for poly in region.polygons() {
-        let touches =
-            Bbox::of(poly.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(near));
-        if !touches {
-            polygons.push(poly.clone());
-            continue;
-        }
-        let mut rings = Vec::new();
-        let mut changed = false;
-        for ring in poly.rings() {
-            let (pts, labels) = (ring.vertices(), ring.labels());
-            let sigma = |i: usize| labels[i].sigma_m().unwrap_or(0.0);
-            let kind = |i: usize| labels[i].is_solid();
-            // Runs: same kind; solid runs also split where σ differs by more than 2×.
-            let keep = crate::simplify::simplify_ring_with(
-                pts,
-                |i, j| {
-                    kind(i) == kind(j)
-                        && (!kind(i) || (sigma(i).max(sigma(j)) <= 2.0 * sigma(i).min(sigma(j))))
-                },
-                |i| {
-                    if kind(i) {
-                        sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m)
-                    } else {
-                        cfg.simplify_tolerance_m
-                    }
-                },
-            );
-            if keep.len() == pts.len() {
-                rings.push((pts.to_vec(), labels.to_vec()));
-                continue;
-            }
-            changed = true;
-            let n = pts.len();
-            let new_labels = keep
-                .iter()
-                .enumerate()
-                .map(|(k, &i)| {
-                    let next = keep[(k + 1) % keep.len()];
-                    let mut l = labels[i];
-                    let mut j = (i + 1) % n;
-                    while j != next {
-                        if let (
-                            EdgeLabel::Solid { observations: a, sigma_mm: sa },
-                            EdgeLabel::Solid { observations: b, sigma_mm: sb },
-                        ) = (l, labels[j])
-                        {
-                            l = EdgeLabel::Solid { observations: a.max(b), sigma_mm: sa.max(sb) };
-                        }
-                        j = (j + 1) % n;
-                    }
-                    l
-                })
-                .collect();
-            rings.push((keep.iter().map(|&i| pts[i]).collect(), new_labels));
-        }
-        if changed {
-            polygons.extend(overlay::normalize(&rings).polygons().iter().cloned());
-        } else {
-            polygons.push(poly.clone());
-        }
-    }
-    SafeRegion::from_polygons_unchecked(polygons)
+    edit_near(region, near, |ring| {
+        let (pts, labels) = (ring.vertices(), ring.labels());
+        let sigma = |i: usize| labels[i].sigma_m().unwrap_or(0.0);
+        let solid = |i: usize| labels[i].is_solid();
+        // Runs: same kind; solid runs also split where σ differs by more than 2×.
+        let keep = crate::simplify::simplify_ring_with(
+            pts,
+            |i, j| {
+                solid(i) == solid(j)
+                    && (!solid(i) || sigma(i).max(sigma(j)) <= 2.0 * sigma(i).min(sigma(j)))
+            },
+            |i| {
+                if solid(i) {
+                    sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m)
+                } else {
+                    cfg.simplify_tolerance_m
+                }
+            },
+        );
+        (keep.len() < pts.len())
+            .then(|| (keep.iter().map(|&i| pts[i]).collect(), merged_labels(labels, &keep)))
+    })
+    .0
 }
 
 /// Too small or too thin (2·area / perimeter) to be anything but noise.
@@ -623,31 +635,13 @@ fn simplify_tagged(ring: &TaggedRing, tolerance: f64) -> TaggedRing {
     let keep = simplify_ring(&ring.points, tolerance, |i, j| {
         kind(tags[i]).is_some() && kind(tags[i]) == kind(tags[j])
     });
-    let n = ring.points.len();
-    let points = keep.iter().map(|&i| ring.points[i]).collect();
+    // Only runs of one label kind merge, so label-only runs go through `merged_labels`.
+    let labels: Vec<EdgeLabel> = tags.iter().map(|t| t.label()).collect();
+    let merged = merged_labels(&labels, &keep);
     let new_tags = keep
         .iter()
-        .enumerate()
-        .map(|(k, &i)| {
-            let next = keep[(k + 1) % keep.len()];
-            let mut t = tags[i];
-            let mut j = (i + 1) % n;
-            while j != next {
-                if let (
-                    Tag::Label(EdgeLabel::Solid { observations: a, sigma_mm: sa }),
-                    Tag::Label(EdgeLabel::Solid { observations: b, sigma_mm: sb }),
-                ) = (t, tags[j])
-                {
-                    // A merged wall edge is as uncertain as its least certain part.
-                    t = Tag::Label(EdgeLabel::Solid {
-                        observations: a.max(b),
-                        sigma_mm: sa.max(sb),
-                    });
-                }
-                j = (j + 1) % n;
-            }
-            t
-        })
+        .zip(merged)
+        .map(|(&i, l)| if matches!(tags[i], Tag::Label(_)) { Tag::Label(l) } else { tags[i] })
         .collect();
-    TaggedRing { points, tags: new_tags }
+    TaggedRing { points: keep.iter().map(|&i| ring.points[i]).collect(), tags: new_tags }
 }

@@ -217,3 +217,17 @@ fn merging_into_an_empty_map_or_an_empty_scan_changes_nothing_else() {
     let same = merge(&g, &SafeRegion::empty(), &cfg).region;
     assert_eq!(same, g);
 }
+
+#[test]
+fn a_scan_away_from_the_map_is_kept_whole() {
+    // Found by the order-independence property: a scan that does not touch the map yet,
+    // but whose outline grazes the band behind a known wall, was dropped whole as if it
+    // lay behind that wall.
+    let world = World::rectangle(Point2::new(0.0, 0.0), Point2::new(7.0, 2.0));
+    let poses = [Pose2::new(0.8, 1.0, 0.0), Pose2::new(6.2, 1.0, 0.0)];
+    let locals = local_regions(&world, &poses, 3);
+    let merged = merge_all(&locals);
+    let sum = locals[0].area() + locals[1].area();
+    assert!((merged.area() - sum).abs() < 0.01 * sum, "{} vs {sum}", merged.area());
+    assert_eq!(merged.polygons().len(), 2);
+}

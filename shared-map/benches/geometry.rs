@@ -1,0 +1,75 @@
+//! Figures for the issue note: local region from a 180 × 5 scan, merge into global maps of
+//! ~100 / 1 000 / 10 000 vertices, A(q) and visible solid length for one candidate.
+#![allow(clippy::print_stdout, clippy::unwrap_used, missing_docs)]
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::*;
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use shared_map::scan::{ScanConfig, local_region};
+use shared_map::{MergeConfig, SafeRegion, SimSensor, VisibilityIndex, World, merge};
+use std::hint::black_box;
+
+/// A global map of at least `target` vertices: grid scans of a world sized to match.
+fn global_map(target: usize) -> (World, SafeRegion) {
+    let (w, h, islands, spacing) = match target {
+        0..=200 => (2.0, 1.6, 0, 0.8),
+        201..=2000 => (8.0, 6.0, 4, 0.8),
+        _ => (40.0, 25.0, 60, 0.7),
+    };
+    let world = random_world(target as u64, w, h, islands);
+    let poses = grid_poses(&world, spacing, 0.3);
+    let cfg = MergeConfig::default();
+    let mut global = SafeRegion::empty();
+    for local in local_regions(&world, &poses, 1) {
+        global = merge(&global, &local, &cfg).region;
+    }
+    (world, global)
+}
+
+fn bench(c: &mut Criterion) {
+    let world = World::new(rect(0.0, 0.0, 5.0, 4.0), vec![rect(2.0, 1.5, 2.6, 2.2)]).unwrap();
+    let scan = world.simulate_scan(
+        &world.wall_index(),
+        shared_map::Pose2::new(1.0, 1.0, 0.0),
+        &SimSensor::default(),
+        &mut StdRng::seed_from_u64(1),
+    );
+    let cfg = ScanConfig::default();
+    c.bench_function("local_region_180x5", |b| b.iter(|| local_region(black_box(&scan), &cfg).unwrap()));
+
+    let merge_cfg = MergeConfig::default();
+    for target in [100usize, 1_000, 10_000] {
+        let (world, global) = global_map(target);
+        let pose = random_poses(&world, 7, 1, 0.3)[0];
+        let local = local_regions(&world, &[pose], 3).remove(0);
+        println!(
+            "merge_into_{target}: global map has {} vertices, {:.1} m², local {} vertices",
+            global.vertex_count(),
+            global.area(),
+            local.vertex_count()
+        );
+        c.bench_function(&format!("merge_into_{target}"), |b| {
+            b.iter_batched(|| (), |()| merge(black_box(&global), black_box(&local), &merge_cfg), BatchSize::SmallInput)
+        });
+        if target == 1_000 {
+            let index = VisibilityIndex::new(&global);
+            c.bench_function("visibility_index_build_1000", |b| b.iter(|| VisibilityIndex::new(black_box(&global))));
+            let q = pose.position;
+            c.bench_function("potential_gain_A(q)_180_rays", |b| b.iter(|| index.potential_gain(black_box(q), 2.0, 180)));
+            c.bench_function("visible_solid_length_180_rays", |b| {
+                b.iter(|| index.visible_solid_length(black_box(q), 2.0, 60f64.to_radians(), 180))
+            });
+        }
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20);
+    targets = bench
+}
+criterion_main!(benches);

@@ -1,0 +1,219 @@
+//! Merge: validity, safety, order independence, full coverage with islands kept as holes,
+//! compactness under rescans, no ratcheting of walls, and the seed's failure cases.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::*;
+use proptest::prelude::*;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use shared_map::metrics::{DEFAULT_FALSE_FREE_TOLERANCE_M, coverage};
+use shared_map::scan::{BearingReadings, RangeReading, ScanConfig, ScanInput, local_region};
+use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, World, merge};
+
+/// Largest false-free area accepted (area more than 5 cm inside an obstacle): 10 cm².
+const FALSE_FREE_MAX_M2: f64 = 1e-3;
+
+fn centre(ring: &[Point2]) -> Point2 {
+    ring.iter().fold(Point2::default(), |s, p| s + *p) * (1.0 / ring.len() as f64)
+}
+
+/// Every island's centre lies in a hole of the region (islands are never erased).
+fn islands_are_holes(world: &World, region: &SafeRegion) -> bool {
+    world.islands.iter().all(|island| {
+        let c = centre(island);
+        !region.contains(c)
+            && region.polygons().iter().any(|poly| {
+                shared_map::geom::point_in_ring(c, poly.outer.vertices())
+                    && poly.holes.iter().any(|h| shared_map::geom::point_in_ring(c, h.vertices()))
+            })
+    })
+}
+
+fn world_strategy() -> impl Strategy<Value = World> {
+    (any::<u64>(), 4.0..6.5f64, 3.5..6.0f64, 1usize..4)
+        .prop_map(|(seed, w, h, islands)| random_world(seed, w, h, islands))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// Random worlds with islands, random poses, seeded noise: every merge gives a valid
+    /// region (checked inside `merge_all`), never loses the global map or the local scan
+    /// beyond the fuse bands, never calls an obstacle free, and the merge order does not
+    /// change the area by more than 1 %.
+    #[test]
+    fn merge_is_valid_safe_and_order_independent(world in world_strategy(), seed in any::<u64>()) {
+        let poses = random_poses(&world, seed, 8, 0.2);
+        let locals = local_regions(&world, &poses, seed ^ 0x5eed);
+        let cfg = MergeConfig::default();
+        let mut global = SafeRegion::empty();
+        for local in &locals {
+            let out = merge(&global, local, &cfg);
+            out.region.validate().unwrap();
+            // Never smaller than either input beyond the thin bands and cut slivers.
+            let slack = 0.01 * local.area().max(global.area()) + 0.02;
+            prop_assert!(out.region.area() >= global.area() - slack,
+                "lost global area: {} -> {}", global.area(), out.region.area());
+            prop_assert!(out.region.area() >= local.area() - slack,
+                "lost local area: {} vs local {}", out.region.area(), local.area());
+            global = out.region;
+        }
+        let cov = coverage(&world, &global, DEFAULT_FALSE_FREE_TOLERANCE_M);
+        prop_assert!(cov.false_free_m2 <= FALSE_FREE_MAX_M2, "false free {:?}", cov);
+
+        let mut reversed = locals.clone();
+        reversed.reverse();
+        let other = merge_all(&reversed);
+        let (a, b) = (global.area(), other.area());
+        prop_assert!((a - b).abs() <= 0.01 * a.max(b), "order changed the area: {a} vs {b}");
+    }
+}
+
+proptest! {
+    // Each case merges ~100 scans: few cases, no shrinking (a failure reports at once).
+    #![proptest_config(ProptestConfig { cases: 25, max_shrink_iters: 0, ..ProptestConfig::default() })]
+
+    /// After scans from enough poses to see everything (a 0.5 m grid reaching 0.15 m from
+    /// every wall, in shuffled order), coverage is ≥ 99 %, nothing is falsely free and
+    /// every island is still a hole.
+    #[test]
+    fn full_scan_coverage_keeps_every_island(world in world_strategy(), seed in any::<u64>()) {
+        let mut poses = grid_poses(&world, 0.5, 0.15);
+        poses.shuffle(&mut StdRng::seed_from_u64(seed));
+        let global = merge_all(&local_regions(&world, &poses, seed));
+        let cov = coverage(&world, &global, DEFAULT_FALSE_FREE_TOLERANCE_M);
+        prop_assert!(cov.coverage >= 0.99, "coverage {:?}", cov);
+        prop_assert!(cov.false_free_m2 <= FALSE_FREE_MAX_M2, "false free {:?}", cov);
+        prop_assert!(islands_are_holes(&world, &global), "an island was erased");
+    }
+}
+
+#[test]
+fn vertex_count_grows_with_the_boundary_not_with_rescans() {
+    let world = random_world(11, 3.0, 3.0, 1);
+    let poses = random_poses(&world, 4, 55, 0.3);
+    let locals = local_regions(&world, &poses, 8);
+    let cfg = MergeConfig::default();
+    let mut global = SafeRegion::empty();
+    let mut after_first_few = 0;
+    for (k, local) in locals.iter().enumerate() {
+        global = merge(&global, local, &cfg).region;
+        if k == 4 {
+            after_first_few = global.vertex_count();
+        }
+    }
+    let after_all = global.vertex_count();
+    assert!(
+        after_all <= 2 * after_first_few,
+        "{after_all} vertices after 55 scans vs {after_first_few} after 5"
+    );
+}
+
+#[test]
+fn rescans_do_not_ratchet_walls_outward() {
+    // The same room scanned 50 times from similar poses: the map must not creep into the
+    // walls with every noisy rescan.
+    let world = World::rectangle(Point2::new(0.0, 0.0), Point2::new(2.4, 2.0));
+    let poses: Vec<Pose2> = (0..50)
+        .map(|k| {
+            Pose2::new(1.2 + 0.05 * f64::from(k % 5), 1.0 + 0.04 * f64::from(k % 3), f64::from(k))
+        })
+        .collect();
+    let locals = local_regions(&world, &poses, 21);
+    let cfg = MergeConfig::default();
+    let mut global = SafeRegion::empty();
+    let mut area_after_5 = 0.0;
+    for (k, local) in locals.iter().enumerate() {
+        global = merge(&global, local, &cfg).region;
+        if k == 4 {
+            area_after_5 = global.area();
+        }
+    }
+    let cov = coverage(&world, &global, DEFAULT_FALSE_FREE_TOLERANCE_M);
+    assert!(cov.false_free_m2 <= FALSE_FREE_MAX_M2, "{cov:?}");
+    // Growth after the first few scans stays below what 5 mm along every wall would add.
+    let growth = global.area() - area_after_5;
+    assert!(growth < 0.005 * 8.8, "area grew by {growth} m² over 45 rescans");
+    // No vertex more than 4 cm outside the room.
+    for v in global.edges().map(|e| e.a) {
+        let outside = (-v.x).max(v.x - 2.4).max(-v.y).max(v.y - 2.0);
+        assert!(outside < 0.04, "vertex {v:?} is {outside} m beyond the wall");
+    }
+}
+
+#[test]
+fn an_island_is_never_erased_once_seen() {
+    // The seed's failure: islands vanished from the map after some merges.
+    let world = World::new(rect(0.0, 0.0, 4.0, 4.0), vec![rect(1.7, 1.7, 2.3, 2.3)]).unwrap();
+    let ring: Vec<Pose2> = (0..24)
+        .map(|k| {
+            let a = f64::from(k) * 0.9;
+            let r = 0.7 + 0.5 * f64::from(k % 3) / 2.0;
+            Pose2::new(2.0 + r * a.cos(), 2.0 + r * a.sin(), a)
+        })
+        .collect();
+    let locals = local_regions(&world, &ring, 5);
+    let cfg = MergeConfig::default();
+    let mut global = SafeRegion::empty();
+    let mut enclosed = false;
+    for (k, local) in locals.iter().enumerate() {
+        global = merge(&global, local, &cfg).region;
+        let hole = islands_are_holes(&world, &global);
+        assert!(!enclosed || hole, "merge {k} erased the island");
+        enclosed |= hole;
+        assert!(!global.contains(Point2::new(2.0, 2.0)), "merge {k} put free space in the island");
+    }
+    assert!(enclosed, "the island was never enclosed");
+}
+
+fn disc_scan(x: f64, y: f64) -> ScanInput {
+    ScanInput {
+        pose: Pose2::new(x, y, 0.0),
+        range_min_m: 0.03,
+        range_max_m: 2.0,
+        bearings: (0..90)
+            .map(|i| BearingReadings {
+                bearing_rad: f64::from(i) * 4f64.to_radians(),
+                samples: vec![RangeReading::OutOfRange; 3],
+            })
+            .collect(),
+    }
+}
+
+#[test]
+fn overlapping_maps_whose_free_edges_cross_merge_cleanly() {
+    // The seed's other failure: two local maps with crossing free edges. Two discs of
+    // radius 2 m, 1.5 m apart: their free arcs cross twice.
+    let cfg = ScanConfig::default();
+    let a = local_region(&disc_scan(0.0, 0.0), &cfg).unwrap().region;
+    let b = local_region(&disc_scan(1.5, 0.3), &cfg).unwrap().region;
+    let merged = merge(&a, &b, &MergeConfig::default()).region;
+    merged.validate().unwrap();
+    assert_eq!(merged.polygons().len(), 1);
+    assert!(merged.polygons()[0].holes.is_empty());
+    assert!(merged.solid_edge_length() < 1e-12);
+    // Union area of two discs (lens formula), the inscribed polygons slightly less.
+    let (r, d) = (2.0f64, 1.5f64.hypot(0.3));
+    let lens = 2.0 * r * r * (d / (2.0 * r)).acos() - 0.5 * d * (4.0 * r * r - d * d).sqrt();
+    let union = 2.0 * std::f64::consts::PI * r * r - lens;
+    let area = merged.area();
+    assert!(area < union && area > 0.99 * union, "{area} vs {union}");
+    // Symmetric.
+    let other = merge(&b, &a, &MergeConfig::default()).region;
+    assert!((other.area() - area).abs() < 1e-3);
+}
+
+#[test]
+fn merging_into_an_empty_map_or_an_empty_scan_changes_nothing_else() {
+    let world = random_world(2, 4.0, 4.0, 1);
+    let locals = local_regions(&world, &random_poses(&world, 1, 1, 0.3), 1);
+    let cfg = MergeConfig::default();
+    let g = merge(&SafeRegion::empty(), &locals[0], &cfg).region;
+    // Only compaction (wall-σ simplification) may move the boundary.
+    assert!((g.area() - locals[0].area()).abs() < 0.01 * locals[0].area());
+    let same = merge(&g, &SafeRegion::empty(), &cfg).region;
+    assert_eq!(same, g);
+}
