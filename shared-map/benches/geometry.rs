@@ -39,7 +39,9 @@ fn bench(c: &mut Criterion) {
         &mut StdRng::seed_from_u64(1),
     );
     let cfg = ScanConfig::default();
-    c.bench_function("local_region_180x5", |b| b.iter(|| local_region(black_box(&scan), &cfg).unwrap()));
+    c.bench_function("local_region_180x5", |b| {
+        b.iter(|| local_region(black_box(&scan), &cfg).unwrap())
+    });
 
     let merge_cfg = MergeConfig::default();
     for target in [100usize, 1_000, 10_000] {
@@ -53,13 +55,21 @@ fn bench(c: &mut Criterion) {
             local.vertex_count()
         );
         c.bench_function(&format!("merge_into_{target}"), |b| {
-            b.iter_batched(|| (), |()| merge(black_box(&global), black_box(&local), &merge_cfg), BatchSize::SmallInput)
+            b.iter_batched(
+                || (),
+                |()| merge(black_box(&global), black_box(&local), &merge_cfg),
+                BatchSize::SmallInput,
+            )
         });
         if target == 1_000 {
             let index = VisibilityIndex::new(&global);
-            c.bench_function("visibility_index_build_1000", |b| b.iter(|| VisibilityIndex::new(black_box(&global))));
+            c.bench_function("visibility_index_build_1000", |b| {
+                b.iter(|| VisibilityIndex::new(black_box(&global)))
+            });
             let q = pose.position;
-            c.bench_function("potential_gain_A(q)_180_rays", |b| b.iter(|| index.potential_gain(black_box(q), 2.0, 180)));
+            c.bench_function("potential_gain_A(q)_180_rays", |b| {
+                b.iter(|| index.potential_gain(black_box(q), 2.0, 180))
+            });
             c.bench_function("visible_solid_length_180_rays", |b| {
                 b.iter(|| index.visible_solid_length(black_box(q), 2.0, 60f64.to_radians(), 180))
             });

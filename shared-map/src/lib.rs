@@ -21,6 +21,12 @@
 //! Booleans run on a fixed 0.1 mm integer grid with edge provenance (`overlay`), so
 //! labels survive every union and repeated merges are exact and deterministic.
 //!
+//! Every parameter has a documented default in `config/default.toml` (`[scan]` =
+//! [`ScanConfig`], `[merge]` = [`MergeConfig`]); a test keeps file and code equal.
+//!
+//! The crate does not depend on `protocol`: applications convert wire messages
+//! (`protocol::Scan`, `protocol::MapPolygon`) to these types at their I/O edge.
+//!
 //! ```
 //! use shared_map::{scan::*, geom::Pose2, merge::{merge, MergeConfig}, SafeRegion};
 //! // A scan that sees nothing within range: a disc of free edges.
@@ -45,7 +51,9 @@ pub mod geom;
 pub mod label;
 pub mod merge;
 pub mod metrics;
+pub mod nbv;
 mod overlay;
+pub mod planner;
 pub mod polyline;
 pub mod raycast;
 pub mod reachable;

@@ -43,6 +43,9 @@
 //!
 //! 6. **Compact**: walls are simplified with their own σ as tolerance, so the vertex count
 //!    follows the explored boundary, not the number of scans.
+//! 7. **Wall gaps**: a free run between two walls whose ends are closer than
+//!    [`MergeConfig::wall_gap_m`] is relabelled wall, the rule that makes one wall group of a
+//!    scan (no robot passes, nothing to explore).
 //!
 //! The result contains `G` except thin retraction bands behind walls just seen more
 //! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
@@ -89,6 +92,9 @@ pub struct MergeConfig {
     /// Largest simplification tolerance for walls (their σ is used up to this), metres
     /// (0 = no compaction).
     pub solid_simplify_max_m: f64,
+    /// Free runs between two walls whose ends are closer than this are wall, metres: the
+    /// scan's `max_gap_m` (0 = off).
+    pub wall_gap_m: f64,
 }
 
 impl Default for MergeConfig {
@@ -106,6 +112,7 @@ impl Default for MergeConfig {
             simplify_tolerance_m: 0.002,
             crack_width_m: 0.01,
             solid_simplify_max_m: 0.01,
+            wall_gap_m: 0.15,
         }
     }
 }
@@ -132,8 +139,10 @@ pub struct MergeStats {
     pub retracted_edges: usize,
     /// Global free edges relabelled solid because a wall was seen just behind them.
     pub resolved_free_edges: usize,
-    /// Polygons in which thin free-free cracks were closed.
+    /// Thin free-free cracks and sliver holes closed.
     pub cracks_closed: usize,
+    /// Free runs between walls narrower than the wall gap, relabelled as wall.
+    pub wall_gaps_closed: usize,
     /// Bands laid behind global walls.
     pub bands: usize,
     /// New-area pieces added.
@@ -433,7 +442,8 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     let touches_map = |p: &TaggedPolygon| p.iter().any(|r| r.tags.contains(&Tag::Cut));
     let detached_scan = !pieces.iter().any(touches_map);
     let body = if detached_scan {
-        (0..pieces.len()).max_by(|&a, &b| tagged_area(&pieces[a]).total_cmp(&tagged_area(&pieces[b])))
+        (0..pieces.len())
+            .max_by(|&a, &b| tagged_area(&pieces[a]).total_cmp(&tagged_area(&pieces[b])))
     } else {
         None
     };
@@ -467,8 +477,10 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
         }
         overlay::into_region(union.run(OverlayRule::Union))
     };
-    let region = remove_cracks(drop_small_polygons(region, cfg, &mut stats), &near_box, cfg, &mut stats);
+    let region = fill_slivers(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
+    let region = remove_cracks(region, &near_box, cfg, &mut stats);
     let region = compact(region, &near_box, cfg);
+    let region = close_wall_gaps(region, &near_box, cfg, &mut stats);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
 }
@@ -556,8 +568,36 @@ fn merged_labels(labels: &[EdgeLabel], keep: &[usize]) -> Vec<EdgeLabel> {
         .collect()
 }
 
+/// Fills holes that are only free edges and either thin (2·area / perimeter below
+/// `2·crack_width_m`) or tiny (below `min_polygon_area_m2`): unexplored slivers between
+/// scans, not obstacles (anything seen there would have left a solid edge). Every point of
+/// such a sliver lies within a centimetre of known free space, so filling it cannot put
+/// free space deeper than the tolerance into an obstacle; leaving it would make the
+/// reachable region grow it into a barrier as wide as the robot.
+fn fill_slivers(mut region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStats) -> SafeRegion {
+    if cfg.crack_width_m <= 0.0 {
+        return region;
+    }
+    for poly in region.polygons_vec_mut() {
+        let before = poly.holes.len();
+        poly.holes.retain(|h| {
+            let area = -h.signed_area();
+            let width = 2.0 * area / h.perimeter().max(1e-12);
+            let all_free = h.labels().iter().all(|l| l.is_free());
+            !(all_free && (width < 2.0 * cfg.crack_width_m || area < cfg.min_polygon_area_m2))
+        });
+        stats.cracks_closed += before - poly.holes.len();
+    }
+    region
+}
+
 /// Unzips thin free-free cracks (see [`remove_free_spikes`]).
-fn remove_cracks(region: SafeRegion, near: &Bbox, cfg: &MergeConfig, stats: &mut MergeStats) -> SafeRegion {
+fn remove_cracks(
+    region: SafeRegion,
+    near: &Bbox,
+    cfg: &MergeConfig,
+    stats: &mut MergeStats,
+) -> SafeRegion {
     if cfg.crack_width_m <= 0.0 {
         return region;
     }
@@ -613,6 +653,66 @@ fn compact(region: SafeRegion, near: &Bbox, cfg: &MergeConfig) -> SafeRegion {
             .then(|| (keep.iter().map(|&i| pts[i]).collect(), merged_labels(labels, &keep)))
     })
     .0
+}
+
+/// Relabels as wall every run of free edges that lies between two walls, whose ends are
+/// closer than `wall_gap_m` and that stays within a third of that of its chord: the rule
+/// that makes one wall group of a scan (a robot cannot pass a narrower gap, and it is not
+/// a frontier). A deep pocket behind a narrow mouth stays free. Labels only.
+fn close_wall_gaps(
+    mut region: SafeRegion,
+    near: &Bbox,
+    cfg: &MergeConfig,
+    stats: &mut MergeStats,
+) -> SafeRegion {
+    if cfg.wall_gap_m <= 0.0 {
+        return region;
+    }
+    for poly in region.polygons_mut() {
+        if !Bbox::of(poly.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(near)) {
+            continue;
+        }
+        for ring in std::iter::once(&mut poly.outer).chain(poly.holes.iter_mut()) {
+            let n = ring.len();
+            let Some(anchor) = (0..n).find(|&i| ring.labels()[i].is_solid()) else { continue };
+            let mut i = (anchor + 1) % n;
+            let mut walked = 0;
+            while walked < n {
+                if !ring.labels()[i].is_free() {
+                    i = (i + 1) % n;
+                    walked += 1;
+                    continue;
+                }
+                // A free run from vertex `i` to vertex `j`, with walls on both sides.
+                let start = i;
+                let mut len = 0;
+                while ring.labels()[i].is_free() && len < n {
+                    i = (i + 1) % n;
+                    len += 1;
+                }
+                walked += len;
+                let (a, b) = (ring.vertices()[start], ring.vertices()[i]);
+                let before = ring.labels()[(start + n - 1) % n];
+                let after = ring.labels()[i];
+                // Shallow only: a deep pocket behind a narrow mouth is unexplored space.
+                let shallow = (0..=len).all(|k| {
+                    point_segment_distance(ring.vertices()[(start + k) % n], a, b)
+                        <= cfg.wall_gap_m / 3.0
+                });
+                if a.distance(b) < cfg.wall_gap_m
+                    && shallow
+                    && let (Some(sa), Some(sb)) = (before.sigma_m(), after.sigma_m())
+                {
+                    let label = EdgeLabel::solid(sa.max(sb));
+                    for k in 0..len {
+                        ring.labels_mut()[(start + k) % n] = label;
+                    }
+                    stats.wall_gaps_closed += 1;
+                }
+            }
+        }
+    }
+    region
 }
 
 /// Too small or too thin (2·area / perimeter) to be anything but noise.

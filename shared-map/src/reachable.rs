@@ -2,15 +2,30 @@
 //!
 //! Planners treat the robot as a point, so the safe region is shrunk by the robot's
 //! bounding radius plus a margin (seed §4.7). This is an inward **offset**, not a scale:
-//! every edge moves inward by the clearance; convex corners are mitred by the offset
-//! itself and reflex corners (around islands, at door jambs) are rounded, which is the
-//! exact Minkowski erosion by a disc. If the shrunk region falls apart, only the piece
+//! every edge moves inward by the clearance. Where edges separate (at corners of
+//! obstacles that stick into free space: islands, door jambs) the offset lines are joined
+//! by **arcs** around the corner: the exact Minkowski erosion by a disc, approximated by
+//! chords every 0.5 rad. (The seed mitred these joins; a miter is conservative but runs
+//! out `d / sin(θ/2)` from a sharp corner — metres from a thin spike — and cut real maps
+//! into pieces in testing.)
+//!
+//! The erosion goes [`EXTRA_DEPTH_M`] deeper than asked and is then simplified with a
+//! smaller tolerance ([`SIMPLIFY_M`]): every simplified boundary point lies within the
+//! tolerance of the deeper erosion, the arc chords cut at most 3 % of the clearance, so
+//! the result stays at least the clearance from every wall, with far fewer vertices (a
+//! jagged scanned wall would otherwise give the path planner hundreds of corners).
+//! Other robots are cut out as discs. If the shrunk region falls apart, only the piece
 //! holding the robot is reachable.
 
 use crate::geom::{Point2, point_in_ring, point_segment_distance, signed_area};
 use crate::metrics::region_shapes;
 use crate::raycast::SegmentIndex;
 use crate::region::SafeRegion;
+use crate::simplify::simplify_ring;
+use i_overlay::core::fill_rule::FillRule;
+use i_overlay::core::overlay_rule::OverlayRule;
+use i_overlay::float::simplify::SimplifyShape;
+use i_overlay::float::single::SingleFloatOverlay;
 use i_overlay::mesh::float::outline::offset::OutlineOffset;
 use i_overlay::mesh::float::style::{LineJoin, OutlineStyle};
 
@@ -110,10 +125,34 @@ pub struct Reachable {
     pub entry: Point2,
 }
 
+/// A disc other robots occupy (centre, radius): cut out of the reachable region.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disc {
+    /// Centre.
+    pub centre: Point2,
+    /// Radius, metres.
+    pub radius_m: f64,
+}
+
+/// Simplification tolerance of the eroded boundary, metres.
+pub const SIMPLIFY_M: f64 = 0.01;
+/// Extra erosion depth covering the simplification and the arc chords, metres.
+pub const EXTRA_DEPTH_M: f64 = 0.015;
+
 /// Shrinks `region` by `clearance_m` and returns the piece holding (or, failing that,
 /// nearest to within `clearance_m`) the robot at `robot`. `None` when nothing is left.
 pub fn reachable_region(region: &SafeRegion, robot: Point2, clearance_m: f64) -> Option<Reachable> {
-    let pieces = eroded(region, clearance_m);
+    reachable_region_with(region, robot, clearance_m, &[])
+}
+
+/// [`reachable_region`] with other robots' discs cut out.
+pub fn reachable_region_with(
+    region: &SafeRegion,
+    robot: Point2,
+    clearance_m: f64,
+    obstacles: &[Disc],
+) -> Option<Reachable> {
+    let pieces = without_discs(eroded(region, clearance_m), obstacles);
     if let Some(shape) = pieces.iter().find(|s| s.contains(robot)) {
         return Some(Reachable { shape: shape.clone(), robot_inside: true, entry: robot });
     }
@@ -124,21 +163,24 @@ pub fn reachable_region(region: &SafeRegion, robot: Point2, clearance_m: f64) ->
             (s, d)
         })
         .min_by(|a, b| a.1.total_cmp(&b.1))?;
-    if d > clearance_m {
+    if d > clearance_m + EXTRA_DEPTH_M {
         return None;
     }
     let entry = shape.nearest_inside(robot, 1e-3)?;
     Some(Reachable { shape, robot_inside: false, entry })
 }
 
-/// Every piece of `region` shrunk by `clearance_m`.
-pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
-    if region.is_empty() {
-        return Vec::new();
-    }
-    let style = OutlineStyle::new(-clearance_m).line_join(LineJoin::Round(0.15));
-    region_shapes(region)
-        .outline(&style)
+type Shapes = Vec<Vec<Vec<[f64; 2]>>>;
+
+fn to_shapes(pieces: &[FreeShape]) -> Shapes {
+    pieces
+        .iter()
+        .map(|s| s.rings().map(|r| r.iter().map(|p| [p.x, p.y]).collect()).collect())
+        .collect()
+}
+
+fn from_shapes(shapes: Shapes) -> Vec<FreeShape> {
+    shapes
         .into_iter()
         .filter_map(|shape| {
             let mut rings = shape
@@ -149,4 +191,57 @@ pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
         })
         .filter(|s| s.area() > 1e-6)
         .collect()
+}
+
+fn without_discs(pieces: Vec<FreeShape>, discs: &[Disc]) -> Vec<FreeShape> {
+    if discs.is_empty() {
+        return pieces;
+    }
+    // Octagons circumscribing the discs (conservative).
+    let k = 1.0 / (std::f64::consts::PI / 8.0).cos();
+    let octagons: Shapes = discs
+        .iter()
+        .map(|d| {
+            vec![
+                (0..8)
+                    .map(|i| {
+                        let p = d.centre
+                            + Point2::from_polar(
+                                d.radius_m * k,
+                                f64::from(i) * std::f64::consts::FRAC_PI_4
+                                    + std::f64::consts::PI / 8.0,
+                            );
+                        [p.x, p.y]
+                    })
+                    .collect(),
+            ]
+        })
+        .collect();
+    from_shapes(to_shapes(&pieces).overlay(&octagons, OverlayRule::Difference, FillRule::NonZero))
+}
+
+/// Every piece of `region` shrunk by at least `clearance_m` (see the module docs).
+pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
+    if region.is_empty() {
+        return Vec::new();
+    }
+    let style = OutlineStyle::new(-(clearance_m + EXTRA_DEPTH_M)).line_join(LineJoin::Round(0.5));
+    let shapes: Shapes = region_shapes(region)
+        .outline(&style)
+        .into_iter()
+        .map(|shape| {
+            shape
+                .into_iter()
+                .map(|ring| {
+                    let pts: Vec<Point2> = ring.iter().map(|p| Point2::new(p[0], p[1])).collect();
+                    simplify_ring(&pts, SIMPLIFY_M, |_, _| true)
+                        .into_iter()
+                        .map(|i| [pts[i].x, pts[i].y])
+                        .collect()
+                })
+                .collect()
+        })
+        .collect();
+    // Simplification may make rings touch or cross: normalise.
+    from_shapes(shapes.simplify_shape(FillRule::NonZero))
 }

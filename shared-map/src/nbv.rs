@@ -1,0 +1,450 @@
+//! Next-best-view decisions for a fleet (NBV §2.1, seed §4.6–4.7, §7).
+//!
+//! One call of [`decide`] turns the global map, the idle robots, the busy robots' targets,
+//! the blacklist and the time into one target + path per idle robot, or an explicit
+//! reason why exploration is over:
+//!
+//! 1. **Candidates** are sampled in the visibility range of free edges: a point `p` on a
+//!    free edge (length-weighted), then `q = p + s·d` with `d` within the incidence limit of
+//!    the edge's inward normal and `s` up to 80 % of the range. `q` must lie in the
+//!    **reachable region** (the fix the seed names: it drew from the whole map), see `p`,
+//!    and not be blacklisted.
+//! 2. **Registration**: a view must overlap the map — candidates seeing less than
+//!    `registration_min_solid_m` of wall are rejected.
+//! 3. **Gain** A(q) by ray casting (see [`crate::visibility`]), kept as a set of weighted
+//!    sample points of the potential view, so overlaps between views can be measured.
+//! 4. **Assignment**, greedy and deterministic: repeatedly the (robot, candidate) pair
+//!    with the best `g = A'(q)·e^(−λ·L(q))` wins, where `L` is the exact path length in that
+//!    robot's reachable region (other robots cut out as discs) and `A'` the gain not already
+//!    expected from assigned or busy targets. So two robots do not chase the same area.
+//! 5. **Termination** when nothing is assigned and nobody is busy: `Complete` if the free
+//!    edges are shorter than `free_edge_limit_m`, otherwise `NothingReachable` with the
+//!    free-edge length left — never a silent stop with reachable unexplored area left.
+
+use crate::geom::Point2;
+use crate::planner::{Path, PlannerKind, RrtConfig, VisibilityGraph, rrt};
+use crate::reachable::{Disc, eroded, reachable_region_with};
+use crate::region::SafeRegion;
+use crate::visibility::VisibilityIndex;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::TAU;
+
+/// NBV parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NbvConfig {
+    /// Sensor range used for planning, metres.
+    pub range_max_m: f64,
+    /// Incidence limit τ, radians.
+    pub incidence_limit_rad: f64,
+    /// Robot bounding radius, metres.
+    pub robot_radius_m: f64,
+    /// Extra clearance to walls beyond the radius, metres.
+    pub wall_margin_m: f64,
+    /// Extra clearance between two robots beyond touching, metres.
+    pub robot_margin_m: f64,
+    /// Candidates accepted per decision.
+    pub candidates: usize,
+    /// Sampling attempts per accepted candidate before giving up.
+    pub attempts_per_candidate: usize,
+    /// λ of g(q) = A(q)·e^(−λL(q)), 1/m: large prefers near small gains.
+    pub lambda_per_m: f64,
+    /// Least wall length a view must see (registration overlap), metres.
+    pub registration_min_solid_m: f64,
+    /// Rays cast for A(q).
+    pub gain_rays: usize,
+    /// Candidates adding less than this are worthless, m².
+    pub min_gain_m2: f64,
+    /// Exploration is complete when less free edge than this is left, metres.
+    pub free_edge_limit_m: f64,
+    /// Free edges shorter than this are not sampled, metres.
+    pub min_free_edge_m: f64,
+    /// A failed target blocks candidates within this distance, metres.
+    pub blacklist_radius_m: f64,
+    /// ... for this long, seconds.
+    pub blacklist_duration_s: f64,
+    /// Path planner.
+    pub planner: PlannerKind,
+    /// RRT parameters (when `planner = "rrt"`).
+    pub rrt: RrtConfig,
+}
+
+impl Default for NbvConfig {
+    fn default() -> Self {
+        Self {
+            range_max_m: 2.0,
+            incidence_limit_rad: 60f64.to_radians(),
+            robot_radius_m: 0.08,
+            wall_margin_m: 0.04,
+            robot_margin_m: 0.05,
+            candidates: 40,
+            attempts_per_candidate: 6,
+            lambda_per_m: 0.2,
+            registration_min_solid_m: 0.3,
+            gain_rays: 120,
+            min_gain_m2: 0.02,
+            free_edge_limit_m: 0.5,
+            min_free_edge_m: 0.03,
+            blacklist_radius_m: 0.3,
+            blacklist_duration_s: 120.0,
+            planner: PlannerKind::VisibilityGraph,
+            rrt: RrtConfig::default(),
+        }
+    }
+}
+
+impl NbvConfig {
+    /// Clearance of the robot centre to walls.
+    pub fn clearance_m(&self) -> f64 {
+        self.robot_radius_m + self.wall_margin_m
+    }
+
+    fn separation_m(&self) -> f64 {
+        2.0 * self.robot_radius_m + self.robot_margin_m
+    }
+}
+
+/// Targets that failed recently, with when they may be tried again.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Blacklist {
+    entries: Vec<(Point2, f64)>,
+}
+
+impl Blacklist {
+    /// Blocks the area around `target` until `now_s + blacklist_duration_s`.
+    pub fn insert(&mut self, target: Point2, now_s: f64, cfg: &NbvConfig) {
+        self.entries.push((target, now_s + cfg.blacklist_duration_s));
+    }
+
+    /// `true` when `p` is near a target blocked at `now_s`.
+    pub fn blocks(&self, p: Point2, now_s: f64, cfg: &NbvConfig) -> bool {
+        self.entries
+            .iter()
+            .any(|&(t, until)| now_s < until && t.distance(p) < cfg.blacklist_radius_m)
+    }
+
+    /// Forgets expired entries.
+    pub fn expire(&mut self, now_s: f64) {
+        self.entries.retain(|&(_, until)| now_s < until);
+    }
+
+    /// Entries still held (target, until).
+    pub fn entries(&self) -> &[(Point2, f64)] {
+        &self.entries
+    }
+}
+
+/// A robot waiting for a target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IdleRobot {
+    /// Caller's id (returned in the assignment).
+    pub id: u32,
+    /// Where it is.
+    pub position: Point2,
+}
+
+/// A robot on its way to a target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BusyRobot {
+    /// Where it is.
+    pub position: Point2,
+    /// Where it is going (its view is already expected).
+    pub target: Point2,
+}
+
+/// A scored candidate view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    /// Where to scan.
+    pub position: Point2,
+    /// A(q), m².
+    pub gain_m2: f64,
+    /// Wall length visible from it, metres.
+    pub visible_solid_m: f64,
+}
+
+/// A target for one robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Assignment {
+    /// The robot's id.
+    pub robot: u32,
+    /// Where to scan next.
+    pub target: Point2,
+    /// How to get there (start and target included).
+    pub path: Path,
+    /// Expected new area, after discounting other robots' views, m².
+    pub gain_m2: f64,
+    /// g(q).
+    pub score: f64,
+}
+
+/// Why exploration is over.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum DoneReason {
+    /// No free edge worth exploring is left.
+    Complete {
+        /// Free-edge length left, metres (below the limit).
+        free_edge_m: f64,
+    },
+    /// Free edges remain but no robot can reach a view that adds area (behind gaps
+    /// narrower than a robot, or everything near them blacklisted).
+    NothingReachable {
+        /// Free-edge length left, metres.
+        free_edge_m: f64,
+    },
+}
+
+/// The outcome of one decision.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// One target per robot that got one.
+    pub assignments: Vec<Assignment>,
+    /// Idle robots left without a target (others may still reveal something).
+    pub waiting: Vec<u32>,
+    /// Set when exploration is over.
+    pub done: Option<DoneReason>,
+    /// Every candidate considered (for display).
+    pub candidates: Vec<Candidate>,
+}
+
+/// Weighted sample points of the area a candidate may reveal.
+struct View {
+    samples: Vec<(Point2, f64)>,
+}
+
+fn potential_view(index: &VisibilityIndex, q: Point2, cfg: &NbvConfig) -> View {
+    let dtheta = TAU / cfg.gain_rays as f64;
+    let step = 0.25;
+    let mut samples = Vec::new();
+    for k in 0..cfg.gain_rays {
+        let dir = Point2::from_polar(1.0, k as f64 * dtheta);
+        let Some(exit) = index.index().cast(q, dir, cfg.range_max_m) else { continue };
+        if exit.data.is_solid() {
+            continue;
+        }
+        let start = exit.distance + 1e-4;
+        let end = index
+            .index()
+            .cast(q + dir * start, dir, (cfg.range_max_m - start).max(0.0))
+            .map_or(cfg.range_max_m, |h| start + h.distance);
+        // Annulus slice [exit, end], split into pieces of ~step with their areas.
+        let pieces = ((end - exit.distance) / step).ceil().max(1.0) as usize;
+        for j in 0..pieces {
+            let r0 = exit.distance + (end - exit.distance) * j as f64 / pieces as f64;
+            let r1 = exit.distance + (end - exit.distance) * (j + 1) as f64 / pieces as f64;
+            samples.push((q + dir * (0.5 * (r0 + r1)), 0.5 * dtheta * (r1 * r1 - r0 * r0)));
+        }
+    }
+    View { samples }
+}
+
+/// Whether `target`'s scan would see sample `s` (within range, no known wall between).
+fn sees(index: &VisibilityIndex, target: Point2, s: Point2, cfg: &NbvConfig) -> bool {
+    let d = target.distance(s);
+    if d > cfg.range_max_m {
+        return false;
+    }
+    if d < 1e-9 {
+        return true;
+    }
+    let dir = (s - target) * (1.0 / d);
+    // Only walls block; free edges are transparent (what lies beyond is unknown).
+    let mut from = 0.0;
+    while let Some(hit) = index.index().cast(target + dir * from, dir, d - from) {
+        if hit.data.is_solid() {
+            return false;
+        }
+        from += hit.distance + 1e-4;
+    }
+    true
+}
+
+fn sample_candidates(
+    map: &SafeRegion,
+    index: &VisibilityIndex,
+    reachable: &[crate::reachable::FreeShape],
+    blacklist: &Blacklist,
+    now_s: f64,
+    cfg: &NbvConfig,
+    rng: &mut impl Rng,
+) -> Vec<(Candidate, View)> {
+    let free: Vec<_> =
+        map.edges().filter(|e| e.label.is_free() && e.length() >= cfg.min_free_edge_m).collect();
+    let total: f64 = free.iter().map(|e| e.length()).sum();
+    let mut out = Vec::new();
+    if total <= 0.0 {
+        return out;
+    }
+    let attempts = cfg.candidates * cfg.attempts_per_candidate;
+    for _ in 0..attempts {
+        if out.len() >= cfg.candidates {
+            break;
+        }
+        // Length-weighted free edge, uniform point on it.
+        let mut pick = rng.random::<f64>() * total;
+        let edge = free.iter().find(|e| {
+            pick -= e.length();
+            pick <= 0.0
+        });
+        let Some(edge) = edge.or(free.last()) else { break };
+        let p = edge.a + (edge.b - edge.a) * rng.random::<f64>();
+        let inward = -(edge.b - edge.a).normalized().right_normal();
+        let turn = rng.random_range(-cfg.incidence_limit_rad..=cfg.incidence_limit_rad);
+        let dir = Point2::from_polar(1.0, inward.angle() + turn);
+        let s = rng.random_range(
+            cfg.clearance_m()..=(0.8 * cfg.range_max_m).max(cfg.clearance_m() * 1.01),
+        );
+        let q = p + dir * s;
+        if !reachable.iter().any(|r| r.contains(q)) || blacklist.blocks(q, now_s, cfg) {
+            continue;
+        }
+        if !index.is_visible(q, p, cfg.range_max_m, cfg.incidence_limit_rad) {
+            continue;
+        }
+        let visible_solid_m =
+            index.visible_solid_length(q, cfg.range_max_m, cfg.incidence_limit_rad, cfg.gain_rays);
+        if visible_solid_m < cfg.registration_min_solid_m {
+            continue;
+        }
+        let view = potential_view(index, q, cfg);
+        let gain_m2: f64 = view.samples.iter().map(|s| s.1).sum();
+        if gain_m2 < cfg.min_gain_m2 {
+            continue;
+        }
+        out.push((Candidate { position: q, gain_m2, visible_solid_m }, view));
+    }
+    out
+}
+
+/// Plans the next targets. Deterministic for a given `rng` state. See the module docs.
+pub fn decide(
+    map: &SafeRegion,
+    idle: &[IdleRobot],
+    busy: &[BusyRobot],
+    blacklist: &Blacklist,
+    now_s: f64,
+    cfg: &NbvConfig,
+    rng: &mut impl Rng,
+) -> Decision {
+    let free_edge_m = map.free_edge_length();
+    let index = VisibilityIndex::new(map);
+    let pieces = eroded(map, cfg.clearance_m());
+    let candidates = sample_candidates(map, &index, &pieces, blacklist, now_s, cfg, rng);
+
+    // Per idle robot: its reachable region (other robots cut out) and path lengths.
+    let sep = cfg.separation_m();
+    let mut per_robot: Vec<(IdleRobot, Vec<Option<Path>>)> = Vec::new();
+    for robot in idle {
+        let mut discs: Vec<Disc> = idle
+            .iter()
+            .filter(|o| o.id != robot.id)
+            .map(|o| Disc { centre: o.position, radius_m: sep })
+            .collect();
+        for b in busy {
+            discs.push(Disc { centre: b.position, radius_m: sep });
+            discs.push(Disc { centre: b.target, radius_m: sep });
+        }
+        let Some(reach) = reachable_region_with(map, robot.position, cfg.clearance_m(), &discs)
+        else {
+            per_robot.push((*robot, vec![None; candidates.len()]));
+            continue;
+        };
+        let goals: Vec<Point2> = candidates.iter().map(|c| c.0.position).collect();
+        let paths = match cfg.planner {
+            PlannerKind::VisibilityGraph => {
+                VisibilityGraph::new(reach.shape.clone()).paths(reach.entry, &goals)
+            }
+            PlannerKind::Rrt => {
+                let shape = crate::reachable::IndexedShape::new(reach.shape.clone());
+                goals.iter().map(|&g| rrt(&shape, reach.entry, g, &cfg.rrt, rng)).collect()
+            }
+        };
+        // A robot outside its region (too close to a wall) first steps to the entry.
+        let paths = paths
+            .into_iter()
+            .map(|p| {
+                p.map(|mut p| {
+                    if !reach.robot_inside {
+                        p.waypoints.insert(0, robot.position);
+                        p.length_m += robot.position.distance(reach.entry);
+                    }
+                    p
+                })
+            })
+            .collect();
+        per_robot.push((*robot, paths));
+    }
+
+    // Greedy assignment with view discounting.
+    let mut covered: Vec<Vec<bool>> =
+        candidates.iter().map(|c| vec![false; c.1.samples.len()]).collect();
+    let mark = |covered: &mut Vec<Vec<bool>>, target: Point2| {
+        for (ci, (c, view)) in candidates.iter().enumerate() {
+            if c.position.distance(target) > 2.0 * cfg.range_max_m {
+                continue;
+            }
+            for (si, &(s, _)) in view.samples.iter().enumerate() {
+                if !covered[ci][si] && sees(&index, target, s, cfg) {
+                    covered[ci][si] = true;
+                }
+            }
+        }
+    };
+    for b in busy {
+        mark(&mut covered, b.target);
+    }
+    let mut assignments: Vec<Assignment> = Vec::new();
+    let mut taken: Vec<Point2> = busy.iter().map(|b| b.target).collect();
+    let mut open: Vec<usize> = (0..per_robot.len()).collect();
+    while !open.is_empty() {
+        let mut best: Option<(usize, usize, f64, f64)> = None;
+        for &ri in &open {
+            for (ci, path) in per_robot[ri].1.iter().enumerate() {
+                let Some(path) = path else { continue };
+                let q = candidates[ci].0.position;
+                if taken.iter().any(|t| t.distance(q) < sep) {
+                    continue;
+                }
+                let gain: f64 = candidates[ci]
+                    .1
+                    .samples
+                    .iter()
+                    .zip(&covered[ci])
+                    .filter(|(_, c)| !**c)
+                    .map(|(s, _)| s.1)
+                    .sum();
+                if gain < cfg.min_gain_m2 {
+                    continue;
+                }
+                let score = gain * (-cfg.lambda_per_m * path.length_m).exp();
+                // Ties broken by robot order then candidate order: deterministic.
+                if best.is_none_or(|b| score > b.2) {
+                    best = Some((ri, ci, score, gain));
+                }
+            }
+        }
+        let Some((ri, ci, score, gain)) = best else { break };
+        let (robot, paths) = &per_robot[ri];
+        let path = paths[ci].clone().unwrap_or_else(|| unreachable!("scored paths exist"));
+        let target = candidates[ci].0.position;
+        assignments.push(Assignment { robot: robot.id, target, path, gain_m2: gain, score });
+        taken.push(target);
+        mark(&mut covered, target);
+        open.retain(|&r| r != ri);
+    }
+    let waiting: Vec<u32> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
+    let done = (assignments.is_empty() && busy.is_empty()).then_some(
+        if free_edge_m < cfg.free_edge_limit_m {
+            DoneReason::Complete { free_edge_m }
+        } else {
+            DoneReason::NothingReachable { free_edge_m }
+        },
+    );
+    Decision {
+        assignments,
+        waiting,
+        done,
+        candidates: candidates.into_iter().map(|c| c.0).collect(),
+    }
+}
