@@ -1,5 +1,6 @@
-//! Figures for the issue note: local region from a 180 × 5 scan, merge into global maps of
-//! ~100 / 1 000 / 10 000 vertices, A(q) and visible solid length for one candidate.
+//! Figures for the issue notes: local region from a 180 × 5 scan, merge into global maps of
+//! ~100 / 1 000 / 10 000 vertices, A(q) and visible solid length for one candidate, and one
+//! full NBV decision (candidates + scoring + paths) for 1 and 8 idle robots.
 #![allow(clippy::print_stdout, clippy::unwrap_used, missing_docs)]
 
 #[path = "../tests/common/mod.rs"]
@@ -18,7 +19,7 @@ fn global_map(target: usize) -> (World, SafeRegion) {
     let (w, h, islands, spacing) = match target {
         0..=200 => (2.0, 1.6, 0, 0.8),
         201..=2000 => (8.0, 6.0, 4, 0.8),
-        _ => (40.0, 25.0, 60, 0.7),
+        _ => (45.0, 30.0, 80, 0.7),
     };
     let world = random_world(target as u64, w, h, islands);
     let poses = grid_poses(&world, spacing, 0.3);
@@ -77,9 +78,66 @@ fn bench(c: &mut Criterion) {
     }
 }
 
+fn bench_decision(c: &mut Criterion) {
+    use shared_map::nbv::{Blacklist, IdleRobot, NbvConfig, decide};
+    // A partly explored 10 × 7 m world with islands: scans from its western half only.
+    let world = random_world(5, 10.0, 7.0, 6);
+    let poses: Vec<_> =
+        grid_poses(&world, 0.9, 0.3).into_iter().filter(|p| p.position.x < 5.0).collect();
+    let cfg = MergeConfig::default();
+    let mut global = SafeRegion::empty();
+    for local in local_regions(&world, &poses, 2) {
+        global = merge(&global, &local, &cfg).region;
+    }
+    let robots: Vec<IdleRobot> = grid_poses(&world, 1.0, 0.5)
+        .into_iter()
+        .filter(|p| p.position.x < 4.5 && global.contains(p.position))
+        .take(8)
+        .enumerate()
+        .map(|(i, p)| IdleRobot { id: i as u32, position: p.position })
+        .collect();
+    println!(
+        "decision map: {} vertices, {:.1} m², {:.1} m free edge; {} robots",
+        global.vertex_count(),
+        global.area(),
+        global.free_edge_length(),
+        robots.len()
+    );
+    let nbv = NbvConfig::default();
+    for n in [1usize, 8] {
+        let d = decide(
+            &global,
+            &robots[..n],
+            &[],
+            &Blacklist::default(),
+            0.0,
+            &nbv,
+            &mut StdRng::seed_from_u64(1),
+        );
+        println!(
+            "decision_{n}_robots: {} assignments from {} candidates",
+            d.assignments.len(),
+            d.candidates.len()
+        );
+        c.bench_function(&format!("decision_{n}_robots"), |b| {
+            b.iter(|| {
+                decide(
+                    black_box(&global),
+                    &robots[..n],
+                    &[],
+                    &Blacklist::default(),
+                    0.0,
+                    &nbv,
+                    &mut StdRng::seed_from_u64(1),
+                )
+            })
+        });
+    }
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(20);
-    targets = bench
+    targets = bench, bench_decision
 }
 criterion_main!(benches);

@@ -17,9 +17,11 @@
 //!    with the best `g = A'(q)·e^(−λ·L(q))` wins, where `L` is the exact path length in that
 //!    robot's reachable region (other robots cut out as discs) and `A'` the gain not already
 //!    expected from assigned or busy targets. So two robots do not chase the same area.
-//! 5. **Termination** when nothing is assigned and nobody is busy: `Complete` if the free
-//!    edges are shorter than `free_edge_limit_m`, otherwise `NothingReachable` with the
-//!    free-edge length left — never a silent stop with reachable unexplored area left.
+//! 5. **Termination** when nothing is assigned and nobody is busy. Free edge that some
+//!    robot can get a view of but whose views add nothing is exhausted; free edge no robot
+//!    can view from where it may go is unreachable. `Complete` when the free edge, or the
+//!    unreachable part of it, is below `free_edge_limit_m`; otherwise `NothingReachable`
+//!    with the unreachable length — never a silent stop with reachable unexplored area.
 
 use crate::geom::Point2;
 use crate::planner::{Path, PlannerKind, RrtConfig, VisibilityGraph, rrt};
@@ -182,15 +184,18 @@ pub struct Assignment {
 /// Why exploration is over.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum DoneReason {
-    /// No free edge worth exploring is left.
+    /// No view adds area, and the free edge no robot can see is below the limit: what free
+    /// edge is left has been looked at from where robots can go (cracks, wall fragments).
     Complete {
-        /// Free-edge length left, metres (below the limit).
+        /// Free-edge length left in the map, metres.
         free_edge_m: f64,
+        /// Of which no robot can get a view, metres (below the limit).
+        unreachable_m: f64,
     },
-    /// Free edges remain but no robot can reach a view that adds area (behind gaps
-    /// narrower than a robot, or everything near them blacklisted).
+    /// Free edges that no robot can get a view of remain, longer than the limit (behind
+    /// gaps narrower than a robot, or near blacklisted targets).
     NothingReachable {
-        /// Free-edge length left, metres.
+        /// Length of those free edges, metres.
         free_edge_m: f64,
     },
 }
@@ -317,6 +322,38 @@ fn sample_candidates(
     out
 }
 
+/// Length of free edges that no point of `reachable` within range has a line of sight
+/// to: probed at a ring of points around three points of each edge.
+fn unviewable_free_edge(
+    map: &SafeRegion,
+    index: &VisibilityIndex,
+    reachable: &[crate::reachable::FreeShape],
+    cfg: &NbvConfig,
+) -> f64 {
+    let sees = |q: Point2, p: Point2| {
+        let d = q.distance(p);
+        let dir = (p - q) * (1.0 / d.max(1e-12));
+        index.index().cast(q, dir, d).is_none_or(|hit| hit.distance >= d - 0.03)
+    };
+    let mut total = 0.0;
+    for e in map.edges().filter(|e| e.label.is_free()) {
+        let viewable = [0.25, 0.5, 0.75].iter().any(|&t| {
+            let p = e.a + (e.b - e.a) * t;
+            (0..16).any(|k| {
+                let dir = Point2::from_polar(1.0, f64::from(k) * TAU / 16.0);
+                [0.15, 0.35, 0.6, 0.9].iter().any(|&f| {
+                    let q = p + dir * (f * cfg.range_max_m).max(cfg.clearance_m());
+                    reachable.iter().any(|r| r.contains(q)) && sees(q, p)
+                })
+            })
+        });
+        if !viewable {
+            total += e.length();
+        }
+    }
+    total
+}
+
 /// Plans the next targets. Deterministic for a given `rng` state. See the module docs.
 pub fn decide(
     map: &SafeRegion,
@@ -434,13 +471,25 @@ pub fn decide(
         open.retain(|&r| r != ri);
     }
     let waiting: Vec<u32> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
-    let done = (assignments.is_empty() && busy.is_empty()).then_some(
-        if free_edge_m < cfg.free_edge_limit_m {
-            DoneReason::Complete { free_edge_m }
+    let done = (assignments.is_empty() && busy.is_empty()).then(|| {
+        // Nothing adds area. Free edge that some robot can get a view of is exhausted;
+        // what no robot can see from where it may go is reported as unreachable.
+        let reachable: Vec<_> = pieces
+            .iter()
+            .filter(|p| {
+                idle.iter().any(|r| {
+                    p.contains(r.position) || p.boundary_distance(r.position) < cfg.clearance_m()
+                })
+            })
+            .cloned()
+            .collect();
+        let unreachable_m = unviewable_free_edge(map, &index, &reachable, cfg);
+        if free_edge_m < cfg.free_edge_limit_m || unreachable_m < cfg.free_edge_limit_m {
+            DoneReason::Complete { free_edge_m, unreachable_m }
         } else {
-            DoneReason::NothingReachable { free_edge_m }
-        },
-    );
+            DoneReason::NothingReachable { free_edge_m: unreachable_m }
+        }
+    });
     Decision {
         assignments,
         waiting,

@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used)]
 
 use serde::Deserialize;
+use shared_map::nbv::NbvConfig;
 use shared_map::{MergeConfig, ScanConfig};
 
 #[derive(Debug, Deserialize, PartialEq)]
@@ -9,6 +10,7 @@ use shared_map::{MergeConfig, ScanConfig};
 struct File {
     scan: ScanConfig,
     merge: MergeConfig,
+    nbv: NbvConfig,
 }
 
 const DEFAULT: &str = include_str!("../config/default.toml");
@@ -16,7 +18,14 @@ const DEFAULT: &str = include_str!("../config/default.toml");
 #[test]
 fn default_file_parses_to_the_code_defaults() {
     let file: File = toml::from_str(DEFAULT).unwrap();
-    assert_eq!(file, File { scan: ScanConfig::default(), merge: MergeConfig::default() });
+    assert_eq!(
+        file,
+        File {
+            scan: ScanConfig::default(),
+            merge: MergeConfig::default(),
+            nbv: NbvConfig::default()
+        }
+    );
 }
 
 #[test]
@@ -29,7 +38,8 @@ fn every_key_is_documented_in_the_default_file() {
     })
     .unwrap();
     let merge = toml::to_string(&MergeConfig::default()).unwrap();
-    for line in scan.lines().chain(merge.lines()) {
+    let nbv = toml::to_string(&NbvConfig::default()).unwrap();
+    for line in scan.lines().chain(merge.lines()).chain(nbv.lines()) {
         let Some((key, _)) = line.split_once(" = ") else { continue };
         let documented = DEFAULT.lines().any(|l| {
             let l = l.trim_start_matches('#').trim();

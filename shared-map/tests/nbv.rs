@@ -129,3 +129,342 @@ fn exploring_rooms_with_an_island_reaches_full_coverage_before_complete() {
     assert!(cov.coverage >= 0.99, "{cov:?}");
     assert!(cov.false_free_m2 <= 1e-3, "{cov:?}");
 }
+
+use shared_map::EdgeLabel;
+use shared_map::nbv::BusyRobot;
+use shared_map::planner::{RrtConfig, VisibilityGraph, rrt};
+use shared_map::reachable::{IndexedShape, reachable_region};
+use shared_map::region::{Polygon, Ring};
+
+const SOLID: EdgeLabel = EdgeLabel::Solid { observations: 1, sigma_mm: 5 };
+const FREE: EdgeLabel = EdgeLabel::Free;
+
+/// A one-polygon map from `(vertex, label of the edge leaving it)`.
+fn map(ring: &[((f64, f64), EdgeLabel)]) -> SafeRegion {
+    let vertices = ring.iter().map(|&((x, y), _)| Point2::new(x, y)).collect();
+    let labels = ring.iter().map(|r| r.1).collect();
+    SafeRegion::new(vec![Polygon { outer: Ring::new(vertices, labels).unwrap(), holes: vec![] }])
+        .unwrap()
+}
+
+/// Corridor along y ∈ [0, 1] turning north at x ∈ [5, 6]: a 0.3 m window in the south
+/// wall next to the robot, a 1 m opening 5 m north behind the corner.
+fn corridor() -> SafeRegion {
+    map(&[
+        ((0.0, 0.0), SOLID),
+        ((1.4, 0.0), FREE),
+        ((1.7, 0.0), SOLID),
+        ((6.0, 0.0), SOLID),
+        ((6.0, 5.0), FREE),
+        ((5.0, 5.0), SOLID),
+        ((5.0, 1.0), SOLID),
+        ((0.0, 1.0), SOLID),
+    ])
+}
+
+fn one_robot(position: Point2) -> [IdleRobot; 1] {
+    [IdleRobot { id: 7, position }]
+}
+
+#[test]
+fn lambda_trades_gain_against_path_length_around_a_corner() {
+    let robot = one_robot(Point2::new(0.8, 0.5));
+    let far = NbvConfig { lambda_per_m: 0.02, ..NbvConfig::default() };
+    let near = NbvConfig { lambda_per_m: 1.5, ..NbvConfig::default() };
+    let pick = |cfg: &NbvConfig| {
+        let d = decide(
+            &corridor(),
+            &robot,
+            &[],
+            &Blacklist::default(),
+            0.0,
+            cfg,
+            &mut StdRng::seed_from_u64(3),
+        );
+        d.assignments[0].clone()
+    };
+    let a = pick(&far);
+    assert!(
+        a.target.y > 1.5,
+        "small λ: the big opening behind the corner wins, got {:?}",
+        a.target
+    );
+    assert!(
+        a.path.waypoints.len() >= 3,
+        "the path bends around the corner: {:?}",
+        a.path.waypoints
+    );
+    assert!(a.path.length_m > 4.0);
+    let b = pick(&near);
+    assert!(
+        b.target.x < 2.5 && b.target.y < 1.0,
+        "large λ: the window next to the robot wins, got {:?}",
+        b.target
+    );
+    assert_eq!(b.robot, 7);
+}
+
+#[test]
+fn free_edges_behind_a_gap_narrower_than_the_robot_are_nothing_reachable() {
+    // Room 1 (robot) and room 2 (free edge at its far end) joined by a 15 cm gap.
+    let region = map(&[
+        ((0.0, 0.0), SOLID),
+        ((3.0, 0.0), SOLID),
+        ((3.0, 1.4), SOLID),
+        ((3.1, 1.4), SOLID),
+        ((3.1, 0.0), SOLID),
+        ((5.5, 0.0), FREE),
+        ((5.5, 3.0), SOLID),
+        ((3.1, 3.0), SOLID),
+        ((3.1, 1.55), SOLID),
+        ((3.0, 1.55), SOLID),
+        ((3.0, 3.0), SOLID),
+        ((0.0, 3.0), SOLID),
+    ]);
+    let d = decide(
+        &region,
+        &one_robot(Point2::new(1.5, 1.5)),
+        &[],
+        &Blacklist::default(),
+        0.0,
+        &NbvConfig::default(),
+        &mut StdRng::seed_from_u64(1),
+    );
+    assert!(d.assignments.is_empty());
+    match d.done {
+        Some(DoneReason::NothingReachable { free_edge_m }) => {
+            assert!((free_edge_m - 3.0).abs() < 1e-9, "{free_edge_m}")
+        }
+        other => panic!("expected NothingReachable, got {other:?}"),
+    }
+}
+
+#[test]
+fn two_robots_at_a_symmetric_t_junction_take_different_branches() {
+    let region = map(&[
+        ((-0.5, -3.0), SOLID),
+        ((0.5, -3.0), SOLID),
+        ((0.5, 0.0), SOLID),
+        ((3.0, 0.0), FREE),
+        ((3.0, 1.0), SOLID),
+        ((-3.0, 1.0), FREE),
+        ((-3.0, 0.0), SOLID),
+        ((-0.5, 0.0), SOLID),
+    ]);
+    let robots = [
+        IdleRobot { id: 1, position: Point2::new(-0.2, -0.6) },
+        IdleRobot { id: 2, position: Point2::new(0.2, -0.6) },
+    ];
+    for seed in 0..4 {
+        let d = decide(
+            &region,
+            &robots,
+            &[],
+            &Blacklist::default(),
+            0.0,
+            &NbvConfig::default(),
+            &mut StdRng::seed_from_u64(seed),
+        );
+        assert_eq!(d.assignments.len(), 2, "seed {seed}: {d:?}");
+        let (a, b) = (&d.assignments[0], &d.assignments[1]);
+        assert!(a.robot != b.robot);
+        assert!(
+            a.target.x * b.target.x < 0.0,
+            "seed {seed}: both went the same way: {:?} {:?}",
+            a.target,
+            b.target
+        );
+        // Robots keep clear of each other's targets.
+        assert!(a.target.distance(b.target) > 0.2);
+    }
+}
+
+#[test]
+fn a_busy_robots_target_discounts_the_same_view_for_idle_robots() {
+    let region = map(&[
+        ((-0.5, -3.0), SOLID),
+        ((0.5, -3.0), SOLID),
+        ((0.5, 0.0), SOLID),
+        ((3.0, 0.0), FREE),
+        ((3.0, 1.0), SOLID),
+        ((-3.0, 1.0), FREE),
+        ((-3.0, 0.0), SOLID),
+        ((-0.5, 0.0), SOLID),
+    ]);
+    let busy = [BusyRobot { position: Point2::new(1.5, 0.5), target: Point2::new(2.5, 0.5) }];
+    let d = decide(
+        &region,
+        &one_robot(Point2::new(0.0, -1.0)),
+        &busy,
+        &Blacklist::default(),
+        0.0,
+        &NbvConfig::default(),
+        &mut StdRng::seed_from_u64(2),
+    );
+    assert_eq!(d.assignments.len(), 1);
+    assert!(
+        d.assignments[0].target.x < 0.0,
+        "the east branch is already being explored: {:?}",
+        d.assignments[0].target
+    );
+    assert!(d.done.is_none());
+}
+
+#[test]
+fn a_failed_target_is_not_chosen_again_while_blacklisted() {
+    let cfg = NbvConfig::default();
+    let robot = one_robot(Point2::new(0.8, 0.5));
+    let region = corridor();
+    let first = decide(
+        &region,
+        &robot,
+        &[],
+        &Blacklist::default(),
+        0.0,
+        &cfg,
+        &mut StdRng::seed_from_u64(5),
+    );
+    let failed = first.assignments[0].target;
+    let mut blacklist = Blacklist::default();
+    blacklist.insert(failed, 10.0, &cfg);
+    for (k, now) in [11.0, 50.0, 10.0 + cfg.blacklist_duration_s - 1.0].into_iter().enumerate() {
+        let d = decide(
+            &region,
+            &robot,
+            &[],
+            &blacklist,
+            now,
+            &cfg,
+            &mut StdRng::seed_from_u64(5 + k as u64),
+        );
+        for c in
+            d.candidates.iter().map(|c| c.position).chain(d.assignments.iter().map(|a| a.target))
+        {
+            assert!(
+                c.distance(failed) >= cfg.blacklist_radius_m,
+                "t={now}: {c:?} is near blacklisted {failed:?}"
+            );
+        }
+    }
+    // After it expires the area may be chosen again.
+    assert!(!blacklist.blocks(failed, 10.0 + cfg.blacklist_duration_s + 1.0, &cfg));
+    blacklist.expire(10.0 + cfg.blacklist_duration_s + 1.0);
+    assert!(blacklist.entries().is_empty());
+}
+
+#[test]
+fn decisions_are_deterministic_for_a_seed() {
+    let cfg = NbvConfig::default();
+    let robots = [IdleRobot { id: 1, position: Point2::new(0.8, 0.5) }];
+    let a = decide(
+        &corridor(),
+        &robots,
+        &[],
+        &Blacklist::default(),
+        0.0,
+        &cfg,
+        &mut StdRng::seed_from_u64(9),
+    );
+    let b = decide(
+        &corridor(),
+        &robots,
+        &[],
+        &Blacklist::default(),
+        0.0,
+        &cfg,
+        &mut StdRng::seed_from_u64(9),
+    );
+    assert_eq!(a, b);
+}
+
+#[test]
+fn rrt_with_shortcuts_stays_close_to_the_exact_shortest_path() {
+    // A typical explored map: the two rooms with the island, after full exploration.
+    let world = two_rooms();
+    let global = merge_all(&local_regions(&world, &grid_poses(&world, 0.8, 0.3), 4));
+    let cfg = NbvConfig::default();
+    let reach = reachable_region(&global, Point2::new(1.0, 1.0), cfg.clearance_m()).unwrap();
+    let graph = VisibilityGraph::new(reach.shape.clone());
+    let shape = IndexedShape::new(reach.shape.clone());
+    let mut rng = StdRng::seed_from_u64(17);
+    let mut ratios = Vec::new();
+    let starts = random_poses(&world, 3, 40, 0.3);
+    let goals = random_poses(&world, 4, 40, 0.3);
+    for (s, g) in starts.iter().zip(&goals) {
+        let (s, g) = (s.position, g.position);
+        if !reach.shape.contains(s) || !reach.shape.contains(g) {
+            continue;
+        }
+        let exact = graph.paths(s, &[g]).remove(0).expect("reachable");
+        for w in exact.waypoints.windows(2) {
+            assert!(shape.segment_inside(w[0], w[1]), "exact path leaves the region");
+        }
+        let path = rrt(&shape, s, g, &RrtConfig::default(), &mut rng).expect("rrt finds a path");
+        for w in path.waypoints.windows(2) {
+            assert!(shape.segment_inside(w[0], w[1]), "RRT path leaves the region");
+        }
+        // The graph is exact up to the 1 mm inward nudge of its corner nodes.
+        assert!(path.length_m >= exact.length_m - 1e-3, "exact is shortest");
+        ratios.push(path.length_m / exact.length_m.max(1e-9));
+    }
+    assert!(ratios.len() >= 25, "only {} pairs", ratios.len());
+    ratios.sort_by(f64::total_cmp);
+    let (median, worst) = (ratios[ratios.len() / 2], ratios[ratios.len() - 1]);
+    let within = ratios.iter().filter(|&&r| r <= 1.15).count() as f64 / ratios.len() as f64;
+    eprintln!(
+        "RRT/exact over {} pairs: median {median:.3}, {:.0} % within 15 %, worst {worst:.3}",
+        ratios.len(),
+        within * 100.0
+    );
+    // Typical queries: within 15 %. RRT misses narrow passages that the exact planner
+    // threads (seen: one pair in 40 at 1.19 on this map), one reason the visibility graph
+    // is the default.
+    assert!(median <= 1.05, "median RRT/exact {median:.3}");
+    assert!(within >= 0.9, "only {:.0} % of RRT paths within 15 % of the shortest", within * 100.0);
+}
+
+#[test]
+fn three_robots_explore_the_rooms_together() {
+    // Rounds: every robot scans where it stands, the coordinator merges and assigns.
+    let world = two_rooms();
+    let index = world.wall_index();
+    let cfg = NbvConfig::default();
+    let mut rng = StdRng::seed_from_u64(8);
+    let mut poses =
+        vec![Pose2::new(1.0, 1.0, 0.0), Pose2::new(1.0, 1.6, 1.0), Pose2::new(1.6, 1.0, 2.0)];
+    let mut global = SafeRegion::empty();
+    let mut done = None;
+    let mut rounds = 0;
+    while rounds < 40 {
+        rounds += 1;
+        for pose in &poses {
+            let scan = world.simulate_scan(&index, *pose, &SimSensor::default(), &mut rng);
+            let local = local_region(&scan, &ScanConfig::default()).unwrap();
+            global = merge(&global, &local.region, &MergeConfig::default()).region;
+        }
+        let idle: Vec<IdleRobot> = poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| IdleRobot { id: i as u32, position: p.position })
+            .collect();
+        let d = decide(&global, &idle, &[], &Blacklist::default(), 0.0, &cfg, &mut rng);
+        if let Some(reason) = d.done {
+            done = Some(reason);
+            break;
+        }
+        let targets: Vec<Point2> = d.assignments.iter().map(|a| a.target).collect();
+        for (i, t) in targets.iter().enumerate() {
+            for u in &targets[i + 1..] {
+                assert!(t.distance(*u) >= 2.0 * cfg.robot_radius_m, "two robots sent to one spot");
+            }
+        }
+        for a in &d.assignments {
+            poses[a.robot as usize].position = a.target;
+        }
+    }
+    let cov = coverage(&world, &global, DEFAULT_FALSE_FREE_TOLERANCE_M);
+    eprintln!("3 robots: {rounds} rounds, done {done:?}, {cov:?}");
+    assert!(matches!(done, Some(DoneReason::Complete { .. })), "{done:?}");
+    assert!(cov.coverage >= 0.99, "{cov:?}");
+    assert!(cov.false_free_m2 <= 1e-3, "{cov:?}");
+}
