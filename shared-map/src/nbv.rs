@@ -17,13 +17,20 @@
 //!    with the best `g = A'(q)·e^(−λ·L(q))` wins, where `L` is the exact path length in that
 //!    robot's reachable region (other robots cut out as discs) and `A'` the gain not already
 //!    expected from assigned or busy targets. So two robots do not chase the same area.
-//! 5. **Termination** when nothing is assigned and nobody is busy. Free edge that some
-//!    robot can get a view of but whose views add nothing is exhausted; free edge no robot
-//!    can view from where it may go is unreachable. `Complete` when the free edge, or the
-//!    unreachable part of it, is below `free_edge_limit_m`; otherwise `NothingReachable`
-//!    with the unreachable length — never a silent stop with reachable unexplored area.
+//! 5. **No silent stop.** If sampling finds nothing because no view sees enough wall to
+//!    register (the frontier of an open, barely known area), it samples again without that
+//!    rule. If still nothing is assigned and nobody is busy, every free edge is probed for
+//!    a reachable viewpoint with a line of sight to it, and probe views that add area are
+//!    assigned. Only then is exploration over: free edge that robots can view but whose
+//!    views add nothing is exhausted, free edge no robot can view from where it may go is
+//!    unreachable. `Complete` when the free edge, or its unreachable part, is below
+//!    `free_edge_limit_m`; otherwise `NothingReachable` with the unreachable length.
+//!
+//! Known weakness: A(q) assumes everything beyond a free edge is unknown out to the
+//! range, so a thin free edge tucked along a wall keeps promising area until robots have
+//! looked at it from several sides (measured: a 3-robot run spends ~half its rounds so).
 
-use crate::geom::Point2;
+use crate::geom::{Point2, point_segment_distance};
 use crate::planner::{Path, PlannerKind, RrtConfig, VisibilityGraph, rrt};
 use crate::reachable::{Disc, eroded, reachable_region_with};
 use crate::region::SafeRegion;
@@ -200,9 +207,35 @@ pub enum DoneReason {
     },
 }
 
+/// Why sampled viewpoints were rejected (for logs and tuning).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct CandidateStats {
+    /// Points sampled.
+    pub sampled: usize,
+    /// Outside the reachable region.
+    pub unreachable: usize,
+    /// Near a blacklisted target.
+    pub blacklisted: usize,
+    /// The free-edge point is not visible from them.
+    pub not_visible: usize,
+    /// Too little wall in view to register the scan.
+    pub low_overlap: usize,
+    /// Too little potential gain.
+    pub low_gain: usize,
+    /// Accepted.
+    pub accepted: usize,
+    /// No view saw enough wall; sampled again without the registration rule.
+    pub relaxed_registration: bool,
+    /// Viewpoints from the exhaustive free-edge probe that still add area (tried when
+    /// sampling gave nothing to do).
+    pub probe_views: usize,
+}
+
 /// The outcome of one decision.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
+    /// How candidate sampling went.
+    pub candidate_stats: CandidateStats,
     /// One target per robot that got one.
     pub assignments: Vec<Assignment>,
     /// Idle robots left without a target (others may still reveal something).
@@ -265,6 +298,7 @@ fn sees(index: &VisibilityIndex, target: Point2, s: Point2, cfg: &NbvConfig) -> 
     true
 }
 
+#[allow(clippy::too_many_arguments)]
 fn sample_candidates(
     map: &SafeRegion,
     index: &VisibilityIndex,
@@ -273,6 +307,7 @@ fn sample_candidates(
     now_s: f64,
     cfg: &NbvConfig,
     rng: &mut impl Rng,
+    stats: &mut CandidateStats,
 ) -> Vec<(Candidate, View)> {
     let free: Vec<_> =
         map.edges().filter(|e| e.label.is_free() && e.length() >= cfg.min_free_edge_m).collect();
@@ -301,76 +336,106 @@ fn sample_candidates(
             cfg.clearance_m()..=(0.8 * cfg.range_max_m).max(cfg.clearance_m() * 1.01),
         );
         let q = p + dir * s;
-        if !reachable.iter().any(|r| r.contains(q)) || blacklist.blocks(q, now_s, cfg) {
-            continue;
+        stats.sampled += 1;
+        if let Some(c) = evaluate(q, Some(p), index, reachable, blacklist, now_s, cfg, stats) {
+            out.push(c);
         }
-        if !index.is_visible(q, p, cfg.range_max_m, cfg.incidence_limit_rad) {
-            continue;
-        }
-        let visible_solid_m =
-            index.visible_solid_length(q, cfg.range_max_m, cfg.incidence_limit_rad, cfg.gain_rays);
-        if visible_solid_m < cfg.registration_min_solid_m {
-            continue;
-        }
-        let view = potential_view(index, q, cfg);
-        let gain_m2: f64 = view.samples.iter().map(|s| s.1).sum();
-        if gain_m2 < cfg.min_gain_m2 {
-            continue;
-        }
-        out.push((Candidate { position: q, gain_m2, visible_solid_m }, view));
     }
     out
 }
 
-/// Length of free edges that no point of `reachable` within range has a line of sight
-/// to: probed at a ring of points around three points of each edge.
-fn unviewable_free_edge(
+/// Probes every free edge for viewpoints in `reachable` within range with a line of sight
+/// to it (a ring of points around three points of each edge). Returns one viewpoint per
+/// viewable edge point and the length of free edge no such viewpoint sees.
+fn probe_free_edges(
     map: &SafeRegion,
     index: &VisibilityIndex,
     reachable: &[crate::reachable::FreeShape],
     cfg: &NbvConfig,
-) -> f64 {
+) -> (Vec<Point2>, f64) {
     let sees = |q: Point2, p: Point2| {
         let d = q.distance(p);
         let dir = (p - q) * (1.0 / d.max(1e-12));
         index.index().cast(q, dir, d).is_none_or(|hit| hit.distance >= d - 0.03)
     };
-    let mut total = 0.0;
+    let (mut viewpoints, mut unviewable) = (Vec::new(), 0.0);
     for e in map.edges().filter(|e| e.label.is_free()) {
-        let viewable = [0.25, 0.5, 0.75].iter().any(|&t| {
+        let mut seen = false;
+        for t in [0.25, 0.5, 0.75] {
             let p = e.a + (e.b - e.a) * t;
-            (0..16).any(|k| {
+            let view = (0..16).find_map(|k| {
                 let dir = Point2::from_polar(1.0, f64::from(k) * TAU / 16.0);
-                [0.15, 0.35, 0.6, 0.9].iter().any(|&f| {
+                [0.15, 0.35, 0.6, 0.9].iter().find_map(|&f| {
                     let q = p + dir * (f * cfg.range_max_m).max(cfg.clearance_m());
-                    reachable.iter().any(|r| r.contains(q)) && sees(q, p)
+                    (reachable.iter().any(|r| r.contains(q)) && sees(q, p)).then_some(q)
                 })
-            })
-        });
-        if !viewable {
-            total += e.length();
+            });
+            if let Some(q) = view {
+                seen = true;
+                viewpoints.push(q);
+            }
+        }
+        if !seen {
+            unviewable += e.length();
         }
     }
-    total
+    (viewpoints, unviewable)
 }
 
-/// Plans the next targets. Deterministic for a given `rng` state. See the module docs.
-pub fn decide(
-    map: &SafeRegion,
-    idle: &[IdleRobot],
-    busy: &[BusyRobot],
+/// Checks and scores one viewpoint `q` (looking at free-edge point `p`, if given).
+#[allow(clippy::too_many_arguments)]
+fn evaluate(
+    q: Point2,
+    p: Option<Point2>,
+    index: &VisibilityIndex,
+    reachable: &[crate::reachable::FreeShape],
     blacklist: &Blacklist,
     now_s: f64,
     cfg: &NbvConfig,
-    rng: &mut impl Rng,
-) -> Decision {
-    let free_edge_m = map.free_edge_length();
-    let index = VisibilityIndex::new(map);
-    let pieces = eroded(map, cfg.clearance_m());
-    let candidates = sample_candidates(map, &index, &pieces, blacklist, now_s, cfg, rng);
+    stats: &mut CandidateStats,
+) -> Option<(Candidate, View)> {
+    if !reachable.iter().any(|r| r.contains(q)) {
+        stats.unreachable += 1;
+        return None;
+    }
+    if blacklist.blocks(q, now_s, cfg) {
+        stats.blacklisted += 1;
+        return None;
+    }
+    if p.is_some_and(|p| !index.is_visible(q, p, cfg.range_max_m, cfg.incidence_limit_rad)) {
+        stats.not_visible += 1;
+        return None;
+    }
+    let visible_solid_m =
+        index.visible_solid_length(q, cfg.range_max_m, cfg.incidence_limit_rad, cfg.gain_rays);
+    if visible_solid_m < cfg.registration_min_solid_m {
+        stats.low_overlap += 1;
+        return None;
+    }
+    let view = potential_view(index, q, cfg);
+    let gain_m2: f64 = view.samples.iter().map(|s| s.1).sum();
+    if gain_m2 < cfg.min_gain_m2 {
+        stats.low_gain += 1;
+        return None;
+    }
+    stats.accepted += 1;
+    Some((Candidate { position: q, gain_m2, visible_solid_m }, view))
+}
 
-    // Per idle robot: its reachable region (other robots cut out) and path lengths.
+/// Plans paths for every idle robot to every candidate and assigns greedily (see the module
+/// docs). Returns the assignments and the robots left without one.
+#[allow(clippy::too_many_arguments)]
+fn assign(
+    map: &SafeRegion,
+    index: &VisibilityIndex,
+    candidates: &[(Candidate, View)],
+    idle: &[IdleRobot],
+    busy: &[BusyRobot],
+    cfg: &NbvConfig,
+    rng: &mut impl Rng,
+) -> (Vec<Assignment>, Vec<u32>) {
     let sep = cfg.separation_m();
+    // Per idle robot: its reachable region (other robots cut out) and path lengths.
     let mut per_robot: Vec<(IdleRobot, Vec<Option<Path>>)> = Vec::new();
     for robot in idle {
         let mut discs: Vec<Disc> = idle
@@ -422,7 +487,7 @@ pub fn decide(
                 continue;
             }
             for (si, &(s, _)) in view.samples.iter().enumerate() {
-                if !covered[ci][si] && sees(&index, target, s, cfg) {
+                if !covered[ci][si] && sees(index, target, s, cfg) {
                     covered[ci][si] = true;
                 }
             }
@@ -440,7 +505,16 @@ pub fn decide(
             for (ci, path) in per_robot[ri].1.iter().enumerate() {
                 let Some(path) = path else { continue };
                 let q = candidates[ci].0.position;
-                if taken.iter().any(|t| t.distance(q) < sep) {
+                // Keep clear of targets taken in this round (busy ones are already cut
+                // out of the reachable region): neither end there nor pass through.
+                let blocked = taken.iter().any(|&t| {
+                    t.distance(q) < sep
+                        || path
+                            .waypoints
+                            .windows(2)
+                            .any(|w| point_segment_distance(t, w[0], w[1]) < sep)
+                });
+                if blocked {
                     continue;
                 }
                 let gain: f64 = candidates[ci]
@@ -471,9 +545,49 @@ pub fn decide(
         open.retain(|&r| r != ri);
     }
     let waiting: Vec<u32> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
-    let done = (assignments.is_empty() && busy.is_empty()).then(|| {
-        // Nothing adds area. Free edge that some robot can get a view of is exhausted;
-        // what no robot can see from where it may go is reported as unreachable.
+    (assignments, waiting)
+}
+
+/// Plans the next targets. Deterministic for a given `rng` state. See the module docs.
+pub fn decide(
+    map: &SafeRegion,
+    idle: &[IdleRobot],
+    busy: &[BusyRobot],
+    blacklist: &Blacklist,
+    now_s: f64,
+    cfg: &NbvConfig,
+    rng: &mut impl Rng,
+) -> Decision {
+    let free_edge_m = map.free_edge_length();
+    let index = VisibilityIndex::new(map);
+    let pieces = eroded(map, cfg.clearance_m());
+    let mut candidate_stats = CandidateStats::default();
+    let mut candidates =
+        sample_candidates(map, &index, &pieces, blacklist, now_s, cfg, rng, &mut candidate_stats);
+    if candidates.is_empty() && candidate_stats.low_overlap > 0 {
+        // At the frontier of an open, barely known area few views see enough wall to
+        // register. Poses are known (camera), so prefer such views but do not stop for
+        // want of them.
+        candidate_stats.relaxed_registration = true;
+        let relaxed = NbvConfig { registration_min_solid_m: 0.0, ..cfg.clone() };
+        candidates = sample_candidates(
+            map,
+            &index,
+            &pieces,
+            blacklist,
+            now_s,
+            &relaxed,
+            rng,
+            &mut candidate_stats,
+        );
+    }
+    let (mut assignments, mut waiting) = assign(map, &index, &candidates, idle, busy, cfg, rng);
+
+    let mut done = None;
+    if assignments.is_empty() && busy.is_empty() {
+        // Before calling it done: every free edge is probed for a reachable viewpoint, and
+        // any probe view that still adds area is assigned. Only free edge that no robot can
+        // view, or whose views add nothing, is left behind.
         let reachable: Vec<_> = pieces
             .iter()
             .filter(|p| {
@@ -483,14 +597,34 @@ pub fn decide(
             })
             .cloned()
             .collect();
-        let unreachable_m = unviewable_free_edge(map, &index, &reachable, cfg);
-        if free_edge_m < cfg.free_edge_limit_m || unreachable_m < cfg.free_edge_limit_m {
-            DoneReason::Complete { free_edge_m, unreachable_m }
-        } else {
-            DoneReason::NothingReachable { free_edge_m: unreachable_m }
+        let (viewpoints, unreachable_m) = probe_free_edges(map, &index, &reachable, cfg);
+        let relaxed = NbvConfig { registration_min_solid_m: 0.0, ..cfg.clone() };
+        let mut probe_stats = CandidateStats::default();
+        let mut extra: Vec<(Candidate, View)> = viewpoints
+            .into_iter()
+            .filter_map(|q| {
+                evaluate(q, None, &index, &reachable, blacklist, now_s, &relaxed, &mut probe_stats)
+            })
+            .collect();
+        extra.sort_by(|a, b| b.0.gain_m2.total_cmp(&a.0.gain_m2));
+        extra.truncate(cfg.candidates);
+        candidate_stats.probe_views = extra.len();
+        if !extra.is_empty() {
+            (assignments, waiting) = assign(map, &index, &extra, idle, busy, cfg, rng);
+            candidates.extend(extra);
         }
-    });
+        if assignments.is_empty() {
+            done = Some(
+                if free_edge_m < cfg.free_edge_limit_m || unreachable_m < cfg.free_edge_limit_m {
+                    DoneReason::Complete { free_edge_m, unreachable_m }
+                } else {
+                    DoneReason::NothingReachable { free_edge_m: unreachable_m }
+                },
+            );
+        }
+    }
     Decision {
+        candidate_stats,
         assignments,
         waiting,
         done,
