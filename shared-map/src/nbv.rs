@@ -28,11 +28,12 @@
 //!
 //! Known weakness: A(q) assumes everything beyond a free edge is unknown out to the
 //! range, so a thin free edge tucked along a wall keeps promising area until robots have
-//! looked at it from several sides (measured: a 3-robot run spends ~half its rounds so).
+//! looked at it from several sides (seen: a 3-robot run of the two-room test world took
+//! 38 rounds where 15 suffice once the region was smoother).
 
 use crate::geom::{Point2, point_segment_distance};
 use crate::planner::{Path, PlannerKind, RrtConfig, VisibilityGraph, rrt};
-use crate::reachable::{Disc, eroded, reachable_region_with};
+use crate::reachable::{Disc, eroded, reachable_in};
 use crate::region::SafeRegion;
 use crate::visibility::VisibilityIndex;
 use rand::Rng;
@@ -426,7 +427,7 @@ fn evaluate(
 /// docs). Returns the assignments and the robots left without one.
 #[allow(clippy::too_many_arguments)]
 fn assign(
-    map: &SafeRegion,
+    pieces: &[crate::reachable::FreeShape],
     index: &VisibilityIndex,
     candidates: &[(Candidate, View)],
     idle: &[IdleRobot],
@@ -447,8 +448,7 @@ fn assign(
             discs.push(Disc { centre: b.position, radius_m: sep });
             discs.push(Disc { centre: b.target, radius_m: sep });
         }
-        let Some(reach) = reachable_region_with(map, robot.position, cfg.clearance_m(), &discs)
-        else {
+        let Some(reach) = reachable_in(pieces, robot.position, cfg.clearance_m(), &discs) else {
             per_robot.push((*robot, vec![None; candidates.len()]));
             continue;
         };
@@ -581,7 +581,7 @@ pub fn decide(
             &mut candidate_stats,
         );
     }
-    let (mut assignments, mut waiting) = assign(map, &index, &candidates, idle, busy, cfg, rng);
+    let (mut assignments, mut waiting) = assign(&pieces, &index, &candidates, idle, busy, cfg, rng);
 
     let mut done = None;
     if assignments.is_empty() && busy.is_empty() {
@@ -610,7 +610,7 @@ pub fn decide(
         extra.truncate(cfg.candidates);
         candidate_stats.probe_views = extra.len();
         if !extra.is_empty() {
-            (assignments, waiting) = assign(map, &index, &extra, idle, busy, cfg, rng);
+            (assignments, waiting) = assign(&pieces, &index, &extra, idle, busy, cfg, rng);
             candidates.extend(extra);
         }
         if assignments.is_empty() {

@@ -13,8 +13,9 @@
 //! straight move stays inside) and smoothed by random partial shortcuts; the shortest of
 //! a few independent trees wins. One RRT per candidate is far slower than one Dijkstra for
 //! all of them, its length is random, and uniform sampling rarely finds narrow passages
-//! (measured on an explored two-room map: median 1.000× the exact length, but one query
-//! in 40 took the long way round an island at 1.19×).
+//! (measured on an explored two-room map over 40 queries: median 1.000× the exact length,
+//! worst 1.063×; with a jagged 1 cm-simplified region one query in 40 took the long way
+//! round an island at 1.19×).
 
 use crate::geom::Point2;
 use crate::reachable::{FreeShape, IndexedShape};
@@ -122,7 +123,8 @@ impl VisibilityGraph {
         let mut adjacency = vec![Vec::new(); nodes.len()];
         for i in 0..nodes.len() {
             for j in i + 1..nodes.len() {
-                if shape.segment_inside(nodes[i], nodes[j]) {
+                // Nodes are inside by construction: one ray cast per pair.
+                if shape.segment_clear(nodes[i], nodes[j]) {
                     let d = nodes[i].distance(nodes[j]);
                     adjacency[i].push((j as u32, d));
                     adjacency[j].push((i as u32, d));
@@ -153,7 +155,7 @@ impl VisibilityGraph {
         let mut parent = vec![u32::MAX; n];
         let mut heap = BinaryHeap::new();
         for (i, &p) in self.nodes.iter().enumerate() {
-            if self.shape.segment_inside(start, p) {
+            if self.shape.segment_clear(start, p) {
                 dist[i] = start.distance(p);
                 heap.push(Entry(dist[i], i as u32));
             }
@@ -188,7 +190,7 @@ impl VisibilityGraph {
                 if !self.shape.shape.contains(g) {
                     return None;
                 }
-                if self.shape.segment_inside(start, g) {
+                if self.shape.segment_clear(start, g) {
                     return Some(Path::from_points(vec![start, g]));
                 }
                 // Cheapest node that sees the goal: test in order of the lower bound.

@@ -100,10 +100,13 @@ impl IndexedShape {
     /// `true` when the straight segment `a → b` stays inside the shape (both ends inside,
     /// no boundary crossed).
     pub fn segment_inside(&self, a: Point2, b: Point2) -> bool {
+        self.shape.contains(a) && self.shape.contains(b) && self.segment_clear(a, b)
+    }
+
+    /// `true` when `a → b` crosses no boundary: [`segment_inside`](Self::segment_inside)
+    /// for ends already known to be inside (one ray cast, no containment tests).
+    pub fn segment_clear(&self, a: Point2, b: Point2) -> bool {
         let d = a.distance(b);
-        if !self.shape.contains(a) || !self.shape.contains(b) {
-            return false;
-        }
         d < 1e-9 || self.index.cast(a, (b - a) * (1.0 / d), d).is_none()
     }
 
@@ -134,10 +137,11 @@ pub struct Disc {
     pub radius_m: f64,
 }
 
-/// Simplification tolerance of the eroded boundary, metres.
-pub const SIMPLIFY_M: f64 = 0.01;
+/// Simplification tolerance of the eroded boundary, metres (every jagged corner of a
+/// scanned wall would otherwise be a node of the path planner's graph).
+pub const SIMPLIFY_M: f64 = 0.02;
 /// Extra erosion depth covering the simplification and the arc chords, metres.
-pub const EXTRA_DEPTH_M: f64 = 0.015;
+pub const EXTRA_DEPTH_M: f64 = 0.025;
 
 /// Shrinks `region` by `clearance_m` and returns the piece holding (or, failing that,
 /// nearest to within `clearance_m`) the robot at `robot`. `None` when nothing is left.
@@ -152,7 +156,18 @@ pub fn reachable_region_with(
     clearance_m: f64,
     obstacles: &[Disc],
 ) -> Option<Reachable> {
-    let pieces = without_discs(eroded(region, clearance_m), obstacles);
+    reachable_in(&eroded(region, clearance_m), robot, clearance_m, obstacles)
+}
+
+/// [`reachable_region_with`] on pieces already eroded by `clearance_m` (erode once, then
+/// pick for many robots).
+pub fn reachable_in(
+    eroded_pieces: &[FreeShape],
+    robot: Point2,
+    clearance_m: f64,
+    obstacles: &[Disc],
+) -> Option<Reachable> {
+    let pieces = without_discs(eroded_pieces.to_vec(), obstacles);
     if let Some(shape) = pieces.iter().find(|s| s.contains(robot)) {
         return Some(Reachable { shape: shape.clone(), robot_inside: true, entry: robot });
     }
@@ -194,6 +209,16 @@ fn from_shapes(shapes: Shapes) -> Vec<FreeShape> {
 }
 
 fn without_discs(pieces: Vec<FreeShape>, discs: &[Disc]) -> Vec<FreeShape> {
+    // Only discs that reach into some piece matter.
+    let discs: Vec<Disc> = discs
+        .iter()
+        .filter(|d| {
+            pieces
+                .iter()
+                .any(|p| p.contains(d.centre) || p.boundary_distance(d.centre) < d.radius_m * 1.1)
+        })
+        .copied()
+        .collect();
     if discs.is_empty() {
         return pieces;
     }
