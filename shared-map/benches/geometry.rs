@@ -104,8 +104,8 @@ fn bench_decision(c: &mut Criterion) {
         robots.len()
     );
     let nbv = NbvConfig::default();
-    for n in [1usize, 8] {
-        let d = decide(
+    let run = |n: usize| {
+        decide(
             &global,
             &robots[..n],
             &[],
@@ -113,25 +113,16 @@ fn bench_decision(c: &mut Criterion) {
             0.0,
             &nbv,
             &mut StdRng::seed_from_u64(1),
-        );
+        )
+    };
+    for n in [1usize, 8] {
+        let d = run(n);
         println!(
             "decision_{n}_robots: {} assignments from {} candidates",
             d.assignments.len(),
             d.candidates.len()
         );
-        c.bench_function(&format!("decision_{n}_robots"), |b| {
-            b.iter(|| {
-                decide(
-                    black_box(&global),
-                    &robots[..n],
-                    &[],
-                    &Blacklist::default(),
-                    0.0,
-                    &nbv,
-                    &mut StdRng::seed_from_u64(1),
-                )
-            })
-        });
+        c.bench_function(&format!("decision_{n}_robots"), |b| b.iter(|| run(black_box(n))));
     }
 }
 

@@ -215,9 +215,9 @@ fn free_edges_behind_a_gap_narrower_than_the_robot_are_nothing_reachable() {
     }
 }
 
-#[test]
-fn two_robots_at_a_symmetric_t_junction_take_different_branches() {
-    let region = map(&[
+/// A stem corridor from the south into a crossbar with unexplored ends east and west.
+fn t_junction() -> SafeRegion {
+    map(&[
         ((-0.5, -3.0), SOLID),
         ((0.5, -3.0), SOLID),
         ((0.5, 0.0), SOLID),
@@ -226,7 +226,12 @@ fn two_robots_at_a_symmetric_t_junction_take_different_branches() {
         ((-3.0, 1.0), FREE),
         ((-3.0, 0.0), SOLID),
         ((-0.5, 0.0), SOLID),
-    ]);
+    ])
+}
+
+#[test]
+fn two_robots_at_a_symmetric_t_junction_take_different_branches() {
+    let region = t_junction();
     let robots = [
         IdleRobot { id: 1, position: Point2::new(-0.2, -0.6) },
         IdleRobot { id: 2, position: Point2::new(0.2, -0.6) },
@@ -263,16 +268,7 @@ fn two_robots_at_a_symmetric_t_junction_take_different_branches() {
 
 #[test]
 fn a_busy_robots_target_discounts_the_same_view_for_idle_robots() {
-    let region = map(&[
-        ((-0.5, -3.0), SOLID),
-        ((0.5, -3.0), SOLID),
-        ((0.5, 0.0), SOLID),
-        ((3.0, 0.0), FREE),
-        ((3.0, 1.0), SOLID),
-        ((-3.0, 1.0), FREE),
-        ((-3.0, 0.0), SOLID),
-        ((-0.5, 0.0), SOLID),
-    ]);
+    let region = t_junction();
     let busy = [BusyRobot { position: Point2::new(1.5, 0.5), target: Point2::new(2.5, 0.5) }];
     let d = decide(
         &region,
