@@ -223,8 +223,22 @@ fn encode_any(msg: &AnyMessage) -> Vec<u8> {
     .unwrap()
 }
 
+/// Proptest with a fixed seed, so every run (and CI) tests the same cases; set
+/// `FLEET_PROPTEST_SEED` to explore others.
+fn config(cases: u32) -> ProptestConfig {
+    let seed = std::env::var("FLEET_PROPTEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0x5eed_f1ee7);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(512))]
+    #![proptest_config(config(512))]
 
     /// decode(encode(m)) re-encodes to the same bytes (byte equality also covers NaNs).
     #[test]

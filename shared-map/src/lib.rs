@@ -44,7 +44,9 @@
 //! let local = local_region(&scan, &ScanConfig::default()).unwrap();
 //! assert!(local.region.solid_edge_length() == 0.0);
 //! let global = merge(&SafeRegion::empty(), &local.region, &MergeConfig::default()).region;
-//! assert!((global.area() - std::f64::consts::PI * 4.0).abs() < 0.05);
+//! // "Out of range" is trusted to 2 m minus the noise margin of a 3-sample reading there.
+//! let r = 2.0 - (3.0 * 0.10 / 3f64.sqrt() - 0.05);
+//! assert!((global.area() - std::f64::consts::PI * r * r).abs() < 0.05);
 //! ```
 
 pub mod geom;

@@ -16,7 +16,10 @@
 //!    `margin = max(0, k·σ − tolerance)`, σ = σ(r)/√n of the *averaged* reading (see
 //!    [`RangeNoise`]). Close, precise readings are used as measured (every millimetre of
 //!    margin is coverage lost along every wall); far, noisy ones are pulled in (8.5 cm at
-//!    2 m). Measured on 5 × 4.5 m worlds from a dense scan grid, a fixed 1σ margin gave
+//!    2 m). "Out of range" gets the same treatment: near the limit a wall returns a
+//!    majority of out-of-range samples often enough (seen in the property tests: a wall
+//!    1.88 m away, 2 m limit), so free curves stop at `r_max − margin(r_max)` (1.92 m for
+//!    5 samples of the VL53L0X). Measured on 5 × 4.5 m worlds from a dense scan grid, a fixed 1σ margin gave
 //!    99.2–99.3 % coverage and a fixed 0.5σ margin let sparse far sightings put 24 cm² of
 //!    map deeper than 5 cm into walls; this rule avoids both.
 //! 3. **Clusters and groups.** Clusters are maximal runs of in-range bearings; the walk
@@ -224,6 +227,17 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     let origin = scan.pose.position;
     let r_min = scan.range_min_m;
     let r_cap = cfg.range_trust_m.map_or(scan.range_max_m, |t| t.min(scan.range_max_m));
+    // How far "out of range" may be trusted: a wall just inside the limit returns a
+    // majority of out-of-range samples often enough, so free curves stop short of the
+    // limit by the same margin a wall reading there would get.
+    let samples_per_bearing =
+        scan.bearings.iter().map(|b| b.samples.len()).max().unwrap_or(1).max(1);
+    let margin = |r: f64, n: usize| {
+        (cfg.confidence_sigmas * cfg.noise.sigma_m(r) / (n as f64).sqrt()
+            - cfg.false_free_tolerance_m)
+            .max(0.0)
+    };
+    let r_free = (r_cap - margin(r_cap, samples_per_bearing)).max(r_min);
 
     // Sort counter-clockwise, relative to the first bearing.
     let b0 = scan.bearings[0].bearing_rad;
@@ -264,11 +278,10 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             let r = valid_sum / valid as f64;
             let sigma = cfg.noise.sigma_m(r) / (valid as f64).sqrt();
             stats.hits += 1;
-            let margin = (cfg.confidence_sigmas * sigma - cfg.false_free_tolerance_m).max(0.0);
-            (BearingKind::Hit, r, (r - margin).max(r_min), sigma)
+            (BearingKind::Hit, r, (r - margin(r, valid)).max(r_min), sigma)
         } else if out > 0 {
             stats.out_of_range += 1;
-            (BearingKind::OutOfRange, 0.0, r_cap, 0.0)
+            (BearingKind::OutOfRange, 0.0, r_free, 0.0)
         } else {
             stats.faults += 1;
             (BearingKind::Fault, r_min, r_min, 0.0)
@@ -319,10 +332,10 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     let in_count = bearings.iter().filter(|b| is_in(b)).count();
 
     if in_count == 0 {
-        // Nothing seen anywhere: a disc of the trusted range, all free.
+        // Nothing seen anywhere: a disc of the trusted free range, all free.
         let steps = (TAU / cfg.free_curve_step_rad).ceil().max(8.0) as usize;
         for k in 0..steps {
-            ring.push(origin + Point2::from_polar(r_cap, TAU * k as f64 / steps as f64));
+            ring.push(origin + Point2::from_polar(r_free, TAU * k as f64 / steps as f64));
             labels.push(EdgeLabel::Free);
         }
     } else {
@@ -419,7 +432,7 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
                 theta_a,
                 b.placed_range,
                 theta_b,
-                r_cap,
+                r_free,
                 lambda,
                 cfg.free_curve_step_rad,
             ) {

@@ -37,8 +37,22 @@ fn world_strategy() -> impl Strategy<Value = World> {
         .prop_map(|(seed, w, h, islands)| random_world(seed, w, h, islands))
 }
 
+/// Proptest with a fixed seed, so every run (and CI) tests the same cases; set
+/// `FLEET_PROPTEST_SEED` to explore others.
+fn config(cases: u32) -> ProptestConfig {
+    let seed = std::env::var("FLEET_PROPTEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0x5eed_f1ee7);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        ..ProptestConfig::default()
+    }
+}
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+    #![proptest_config(config(24))]
 
     /// Random worlds with islands, random poses, seeded noise: every merge gives a valid
     /// region (checked inside `merge_all`), never loses the global map or the local scan
@@ -74,7 +88,7 @@ proptest! {
 
 proptest! {
     // Each case merges ~100 scans: few cases, no shrinking (a failure reports at once).
-    #![proptest_config(ProptestConfig { cases: 5, max_shrink_iters: 0, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { max_shrink_iters: 0, ..config(5) })]
 
     /// After scans from enough poses to see everything (a 0.5 m grid reaching 0.15 m from
     /// every wall, in shuffled order), coverage is ≥ 99 %, nothing is falsely free and
@@ -195,8 +209,9 @@ fn overlapping_maps_whose_free_edges_cross_merge_cleanly() {
     assert_eq!(merged.polygons().len(), 1);
     assert!(merged.polygons()[0].holes.is_empty());
     assert!(merged.solid_edge_length() < 1e-12);
-    // Union area of two discs (lens formula), the inscribed polygons slightly less.
-    let (r, d) = (2.0f64, 1.5f64.hypot(0.3));
+    // Union area of two discs (lens formula), the inscribed polygons slightly less. Out of
+    // range is trusted to 2 m minus the margin of a 3-sample reading there.
+    let (r, d) = (2.0 - (3.0 * 0.10 / 3f64.sqrt() - 0.05), 1.5f64.hypot(0.3));
     let lens = 2.0 * r * r * (d / (2.0 * r)).acos() - 0.5 * d * (4.0 * r * r - d * d).sqrt();
     let union = 2.0 * std::f64::consts::PI * r * r - lens;
     let area = merged.area();

@@ -152,10 +152,13 @@ fn all_out_of_range_gives_a_free_disc_of_the_range() {
     let region = &local.region;
     region.validate().unwrap();
     assert_eq!(region.solid_edge_length(), 0.0);
+    // "Out of range" is trusted up to 2 m minus the 3σ-beyond-tolerance margin of a
+    // 5-sample reading there: 2 − (3·0.10/√5 − 0.05) ≈ 1.916 m.
+    let radius = 2.0 - (3.0 * 0.10 / 5f64.sqrt() - 0.05);
     for v in region.polygons()[0].outer.vertices() {
-        assert!((v.distance(Point2::new(1.0, 2.0)) - 2.0).abs() < 1e-3, "{v:?}");
+        assert!((v.distance(Point2::new(1.0, 2.0)) - radius).abs() < 1e-3, "{v:?}");
     }
-    let disc = std::f64::consts::PI * 4.0;
+    let disc = std::f64::consts::PI * radius * radius;
     assert!(region.area() < disc && region.area() > 0.99 * disc, "area {}", region.area());
     assert_eq!(local.stats.clusters, 0);
 }
@@ -276,4 +279,24 @@ fn bad_scans_are_rejected_with_a_reason() {
 
     let cfg = ScanConfig { incidence_limit_rad: 2.0, ..ScanConfig::default() };
     assert!(matches!(local_region(&ok, &cfg).unwrap_err(), ScanError::BadConfig(_)));
+}
+
+#[test]
+fn a_wall_just_inside_the_range_limit_is_not_overrun_by_noisy_out_of_range_readings() {
+    // Found by the merge property test: walls 1.88 m away with a 2 m limit. At that range
+    // σ ≈ 9 cm per sample, so some bearings come back mostly out of range, and a free
+    // curve reaching the full 2 m claimed space 12 cm behind the wall.
+    let world = World::rectangle(Point2::new(0.0, 0.0), Point2::new(3.76, 3.76));
+    let index = world.wall_index();
+    for seed in 0..20u32 {
+        let scan = world.simulate_scan(
+            &index,
+            Pose2::new(1.88, 1.88, 0.1 * f64::from(seed)),
+            &SimSensor::default(),
+            &mut StdRng::seed_from_u64(u64::from(seed)),
+        );
+        let region = local_region(&scan, &ScanConfig::default()).unwrap().region;
+        let cov = shared_map::metrics::coverage(&world, &region, 0.05);
+        assert!(cov.false_free_m2 < 1e-5, "seed {seed}: {cov:?}");
+    }
 }
