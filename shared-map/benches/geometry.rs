@@ -80,10 +80,10 @@ fn bench(c: &mut Criterion) {
 
 fn bench_decision(c: &mut Criterion) {
     use shared_map::nbv::{Blacklist, IdleRobot, NbvConfig, decide};
-    // A partly explored 10 × 7 m world with islands: scans from its western half only.
-    let world = random_world(5, 10.0, 7.0, 6);
+    // A partly explored 14 × 9 m world with islands: scans from its western half only.
+    let world = random_world(5, 14.0, 9.0, 10);
     let poses: Vec<_> =
-        grid_poses(&world, 0.9, 0.3).into_iter().filter(|p| p.position.x < 5.0).collect();
+        grid_poses(&world, 0.9, 0.3).into_iter().filter(|p| p.position.x < 7.0).collect();
     let cfg = MergeConfig::default();
     let mut global = SafeRegion::empty();
     for local in local_regions(&world, &poses, 2) {
@@ -91,7 +91,7 @@ fn bench_decision(c: &mut Criterion) {
     }
     let robots: Vec<IdleRobot> = grid_poses(&world, 1.0, 0.5)
         .into_iter()
-        .filter(|p| p.position.x < 4.5 && global.contains(p.position))
+        .filter(|p| p.position.x < 6.5 && global.contains(p.position))
         .take(8)
         .enumerate()
         .map(|(i, p)| IdleRobot { id: i as u32, position: p.position })

@@ -90,12 +90,14 @@ proptest! {
     // Each case merges ~100 scans: few cases, no shrinking (a failure reports at once).
     #![proptest_config(ProptestConfig { max_shrink_iters: 0, ..config(5) })]
 
-    /// After scans from enough poses to see everything (a 0.5 m grid reaching 0.15 m from
-    /// every wall, in shuffled order), coverage is ≥ 99 %, nothing is falsely free and
-    /// every island is still a hole.
+    /// After scans from enough poses to see everything (a 0.4 m grid reaching the robot's
+    /// clearance of 0.12 m from every wall, in shuffled order), coverage is ≥ 99 %, nothing
+    /// is falsely free and every island is still a hole. (A 0.5 m grid stopping 0.15 m from
+    /// the walls left a 4 × 35 cm pocket unfilled at one wall: 98.96 %, the replayed case in
+    /// merge.proptest-regressions.)
     #[test]
     fn full_scan_coverage_keeps_every_island(world in world_strategy(), seed in any::<u64>()) {
-        let mut poses = grid_poses(&world, 0.5, 0.15);
+        let mut poses = grid_poses(&world, 0.4, 0.12);
         poses.shuffle(&mut StdRng::seed_from_u64(seed));
         let global = merge_all(&local_regions(&world, &poses, seed));
         let cov = coverage(&world, &global, DEFAULT_FALSE_FREE_TOLERANCE_M);
