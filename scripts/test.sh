@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The one test command (README "Run the tests"; .ci/run calls exactly this).
 # Installs what the tests need on a fresh Debian machine (as root), then runs formatting,
-# lints with warnings as errors, every test, and the no_std build of `protocol`.
+# lints with warnings as errors, every test, and the no_std builds for the ESP32-C3.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,7 +22,7 @@ if ((${#missing[@]})); then
 fi
 
 # --- rust components -----------------------------------------------------------------
-NO_STD_TARGET=riscv32imc-unknown-none-elf   # ESP32-C3; proves protocol is really no_std
+NO_STD_TARGET=riscv32imc-unknown-none-elf   # ESP32-C3; proves protocol and firmware-core are no_std
 rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy
 rustup target list --installed | grep -qx "$NO_STD_TARGET" || rustup target add "$NO_STD_TARGET"
@@ -40,8 +40,9 @@ cargo fmt --all -- --check
 log "cargo clippy (warnings are errors)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
-log "protocol without std, for $NO_STD_TARGET"
+log "protocol and firmware-core without std, for $NO_STD_TARGET"
 cargo build -p protocol --no-default-features --target "$NO_STD_TARGET" --locked
+cargo build -p firmware-core --target "$NO_STD_TARGET" --locked
 
 log "cargo test"
 cargo test --workspace --locked

@@ -1,0 +1,269 @@
+//! The robot state machine (seed §3):
+//!
+//! ```text
+//! Init ──start──▶ Scanning ──all bearings sampled──▶ WaitingForPath ──path──▶ Following
+//!                    ▲                                                          │
+//!                    └───────────────────────── arrived ────────────────────────┘
+//! ```
+//!
+//! *Scanning* turns on the spot to each bearing in turn (position control off while
+//! turning: only ω is commanded), holds still, asks the ranger for `samples_per_bearing`
+//! readings, and moves on; after the last bearing it emits one [`Scan`]. *Following* runs
+//! the [`PathFollower`]. Paths are idempotent per plan id (the MQTT link re-sends the latest
+//! command until acknowledged), so a repeated path changes nothing. Pause holds still in
+//! any state; resume continues where it stopped.
+//!
+//! [`Robot::step`] is a pure function of the state and the inputs of one control tick:
+//! the time step, the pose estimate and at most one new range sample.
+
+use crate::follower::{FollowCommand, FollowerConfig, PathFollower};
+use crate::kinematics::{
+    BodyVelocity, OmniGeometry, WheelSpeeds, body_to_wheels, command, saturate,
+};
+use crate::trig::wrap;
+use alloc::vec::Vec;
+use core::f32::consts::TAU;
+use protocol::{
+    BearingSamples, PathProgress, Pose2, RangeSample, RobotId, RobotState, RobotStatus, Scan,
+    SensorParams, TargetAssignment, Timestamp,
+};
+
+/// Robot parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotConfig {
+    /// Bearings per scan (evenly spaced).
+    pub bearings: u16,
+    /// Samples per bearing (the seed averages 5).
+    pub samples_per_bearing: u8,
+    /// Turn rate per radian of heading error, 1/s.
+    pub turn_gain_per_s: f32,
+    /// Largest turn rate, rad/s.
+    pub max_turn_rad_s: f32,
+    /// Aligned with a bearing when closer than this, radians.
+    pub heading_tolerance_rad: f32,
+    /// Path following.
+    pub follower: FollowerConfig,
+    /// Wheels.
+    pub geometry: OmniGeometry,
+    /// The ranger's limits (copied into every scan).
+    pub sensor: SensorParams,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            bearings: 180,
+            samples_per_bearing: 5,
+            turn_gain_per_s: 3.0,
+            max_turn_rad_s: 1.5,
+            heading_tolerance_rad: 0.005,
+            follower: FollowerConfig::default(),
+            geometry: OmniGeometry::default(),
+            sensor: SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
+        }
+    }
+}
+
+/// One control tick's inputs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Inputs {
+    /// Time now (robot clock, or the simulator's).
+    pub now: Timestamp,
+    /// Pose estimate.
+    pub pose: Pose2,
+    /// A range sample that arrived since the last tick (answering `request_sample`).
+    pub range: Option<RangeSample>,
+}
+
+/// One control tick's outputs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outputs {
+    /// Wheel speed set-points (saturated).
+    pub wheels: WheelSpeeds,
+    /// Ask the ranger for a sample (the robot is aligned and still).
+    pub request_sample: bool,
+    /// A scan that just completed.
+    pub scan: Option<Scan>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    Init,
+    Scanning { bearing: u16, samples: Vec<RangeSample> },
+    WaitingForPath,
+    Following(PathFollower),
+}
+
+/// The robot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Robot {
+    id: RobotId,
+    cfg: RobotConfig,
+    phase: Phase,
+    paused: bool,
+    scan_seq: u32,
+    scan_start: (Timestamp, Pose2),
+    bearings: Vec<BearingSamples>,
+    plan_id: Option<u32>,
+}
+
+impl Robot {
+    /// A robot in `Init`.
+    pub fn new(id: RobotId, cfg: RobotConfig) -> Self {
+        Self {
+            id,
+            cfg,
+            phase: Phase::Init,
+            paused: false,
+            scan_seq: 0,
+            scan_start: (Timestamp::default(), Pose2::default()),
+            bearings: Vec::new(),
+            plan_id: None,
+        }
+    }
+
+    /// The state as the protocol names it.
+    pub fn state(&self) -> RobotState {
+        if self.paused {
+            return RobotState::Paused;
+        }
+        match self.phase {
+            Phase::Init => RobotState::Init,
+            Phase::Scanning { .. } => RobotState::Scanning,
+            Phase::WaitingForPath => RobotState::WaitingForPath,
+            Phase::Following(_) => RobotState::Following,
+        }
+    }
+
+    /// Leaves `Init` and starts the first scan (after calibration on hardware).
+    pub fn start(&mut self) {
+        if self.phase == Phase::Init {
+            self.phase = Phase::Scanning { bearing: 0, samples: Vec::new() };
+            self.bearings.clear();
+        }
+    }
+
+    /// Holds still until [`resume`](Self::resume).
+    pub fn pause(&mut self) {
+        self.paused = true;
+    }
+
+    /// Continues after [`pause`](Self::pause).
+    pub fn resume(&mut self) {
+        self.paused = false;
+    }
+
+    /// Takes a path. Accepted when it is for this robot, has a new plan id and the robot is
+    /// waiting for a path (or following an older plan). Returns whether it was accepted.
+    pub fn on_path(&mut self, t: &TargetAssignment) -> bool {
+        let fresh = t.robot == self.id && self.plan_id != Some(t.plan_id);
+        let ready = matches!(self.phase, Phase::WaitingForPath | Phase::Following(_));
+        if fresh && ready {
+            self.plan_id = Some(t.plan_id);
+            self.phase = Phase::Following(PathFollower::new(t.path.clone()));
+        }
+        fresh && ready
+    }
+
+    /// A status message for `now`.
+    pub fn status(&self, now: Timestamp, pose: &Pose2, battery_v: f32) -> RobotStatus {
+        let progress = match &self.phase {
+            Phase::Following(f) => PathProgress {
+                waypoint_index: u16::try_from(f.waypoint_index()).unwrap_or(u16::MAX),
+                remaining_m: f.remaining_m(pose),
+            },
+            _ => PathProgress::default(),
+        };
+        RobotStatus {
+            robot: self.id,
+            stamp: now,
+            state: self.state(),
+            battery_v,
+            plan_id: self.plan_id,
+            progress,
+            failure: None,
+        }
+    }
+
+    fn still() -> Outputs {
+        Outputs { wheels: WheelSpeeds::default(), request_sample: false, scan: None }
+    }
+
+    /// One control tick.
+    pub fn step(&mut self, inp: &Inputs) -> Outputs {
+        if self.paused {
+            return Self::still();
+        }
+        let cfg = self.cfg;
+        match &mut self.phase {
+            Phase::Init | Phase::WaitingForPath => Self::still(),
+            Phase::Following(follower) => match follower.step(&inp.pose, &cfg.follower) {
+                FollowCommand::Move { vx_m_s, vy_m_s } => Outputs {
+                    wheels: command(&cfg.geometry, vx_m_s, vy_m_s, 0.0, inp.pose.heading_rad),
+                    request_sample: false,
+                    scan: None,
+                },
+                FollowCommand::Arrived => {
+                    self.phase = Phase::Scanning { bearing: 0, samples: Vec::new() };
+                    self.bearings.clear();
+                    Self::still()
+                }
+            },
+            Phase::Scanning { bearing, samples } => {
+                if *bearing == 0
+                    && samples.is_empty()
+                    && self.bearings.is_empty()
+                    && inp.range.is_none()
+                {
+                    self.scan_start = (inp.now, inp.pose);
+                }
+                let step = TAU / f32::from(cfg.bearings.max(1));
+                let target = self.scan_start.1.heading_rad + f32::from(*bearing) * step;
+                let error = wrap(target - inp.pose.heading_rad);
+                if error.abs() > cfg.heading_tolerance_rad {
+                    // Turning on the spot: position control is off, only ω.
+                    let omega = (cfg.turn_gain_per_s * error)
+                        .clamp(-cfg.max_turn_rad_s, cfg.max_turn_rad_s);
+                    let w = body_to_wheels(
+                        &cfg.geometry,
+                        BodyVelocity { omega_rad_s: omega, ..BodyVelocity::default() },
+                    );
+                    return Outputs {
+                        wheels: saturate(w, cfg.geometry.max_wheel_speed_rad_s).0,
+                        request_sample: false,
+                        scan: None,
+                    };
+                }
+                if let Some(s) = inp.range {
+                    samples.push(s);
+                }
+                if samples.len() < usize::from(cfg.samples_per_bearing) {
+                    return Outputs {
+                        wheels: WheelSpeeds::default(),
+                        request_sample: true,
+                        scan: None,
+                    };
+                }
+                self.bearings.push(BearingSamples {
+                    bearing_rad: f32::from(*bearing) * step,
+                    samples: core::mem::take(samples),
+                });
+                *bearing += 1;
+                if *bearing < cfg.bearings {
+                    return Self::still();
+                }
+                let scan = Scan {
+                    robot: self.id,
+                    seq: self.scan_seq,
+                    stamp: self.scan_start.0,
+                    pose: self.scan_start.1,
+                    sensor: cfg.sensor,
+                    bearings: core::mem::take(&mut self.bearings),
+                };
+                self.scan_seq += 1;
+                self.phase = Phase::WaitingForPath;
+                Outputs { wheels: WheelSpeeds::default(), request_sample: false, scan: Some(scan) }
+            }
+        }
+    }
+}
