@@ -541,8 +541,11 @@ fn assign(
         let target = candidates[ci].0.position;
         assignments.push(Assignment { robot: robot.id, target, path, gain_m2: gain, score });
         taken.push(target);
-        mark(&mut covered, target);
         open.retain(|&r| r != ri);
+        if !open.is_empty() {
+            // Only robots still to assign care what this target will see.
+            mark(&mut covered, target);
+        }
     }
     let waiting: Vec<u32> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
     (assignments, waiting)

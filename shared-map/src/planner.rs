@@ -1,9 +1,10 @@
 //! Path planning inside a reachable region (where the robot centre may go).
 //!
 //! **Visibility graph (default).** In a polygon, a shortest path bends only at reflex
-//! corners. The graph's nodes are the reflex vertices of the region (nudged 1 mm inside,
-//! so a straight move between them is a proper inside-segment test), edges are the pairs
-//! that see each other. It is built once per map; a query runs one Dijkstra from the
+//! corners, touching each tangentially. The graph's nodes are the reflex vertices of the
+//! region (nudged 1 mm inside, so a straight move between them is a proper inside-segment
+//! test), edges are the pairs that see each other along a line tangent at both corners
+//! (the *reduced* visibility graph: same shortest paths, far fewer ray casts). It is built once per map; a query runs one Dijkstra from the
 //! start and then, per goal, takes the cheapest visible node. This gives the *exact*
 //! shortest path length L(q) to every NBV candidate at once, deterministically, which is
 //! what scoring needs — so it is the default.
@@ -14,8 +15,8 @@
 //! a few independent trees wins. One RRT per candidate is far slower than one Dijkstra for
 //! all of them, its length is random, and uniform sampling rarely finds narrow passages
 //! (measured on an explored two-room map over 40 queries: median 1.000× the exact length,
-//! worst 1.063×; with a jagged 1 cm-simplified region one query in 40 took the long way
-//! round an island at 1.19×).
+//! 98–100 % within 1.15×, the worst 1.06–1.19× where a tree went the long way round an
+//! island).
 
 use crate::geom::Point2;
 use crate::reachable::{FreeShape, IndexedShape};
@@ -88,6 +89,14 @@ pub struct VisibilityGraph {
     adjacency: Vec<Vec<(u32, f64)>>,
 }
 
+/// Whether the line through corner `v` towards `w` is tangent at `v`: both boundary
+/// neighbours of `v` lie on one side of it. A shortest path only bends around a corner it
+/// touches tangentially, so edges that are not tangent at both ends are never used.
+fn tangent(v: Point2, neighbours: (Point2, Point2), w: Point2) -> bool {
+    let d = w - v;
+    d.cross(neighbours.0 - v) * d.cross(neighbours.1 - v) >= -1e-12
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Entry(f64, u32);
 impl Eq for Entry {}
@@ -105,7 +114,8 @@ impl PartialOrd for Entry {
 impl VisibilityGraph {
     /// Builds the graph of `shape`.
     pub fn new(shape: FreeShape) -> Self {
-        let mut nodes = Vec::new();
+        // (nudged node, corner, its boundary neighbours)
+        let mut corners: Vec<(Point2, Point2, (Point2, Point2))> = Vec::new();
         for ring in shape.rings() {
             let n = ring.len();
             for i in 0..n {
@@ -114,15 +124,20 @@ impl VisibilityGraph {
                 if (v - p).cross(q - v) < 0.0 {
                     let left = |d: Point2| Point2::new(-d.y, d.x).normalized();
                     let inward = (left(v - p) + left(q - v)).normalized();
-                    nodes.push(v + inward * 1e-3);
+                    corners.push((v + inward * 1e-3, v, (p, q)));
                 }
             }
         }
         let shape = IndexedShape::new(shape);
-        nodes.retain(|p| shape.shape.contains(*p));
+        corners.retain(|c| shape.shape.contains(c.0));
+        let nodes: Vec<Point2> = corners.iter().map(|c| c.0).collect();
         let mut adjacency = vec![Vec::new(); nodes.len()];
         for i in 0..nodes.len() {
             for j in i + 1..nodes.len() {
+                let (a, b) = (&corners[i], &corners[j]);
+                if !(tangent(a.1, a.2, b.1) && tangent(b.1, b.2, a.1)) {
+                    continue;
+                }
                 // Nodes are inside by construction: one ray cast per pair.
                 if shape.segment_clear(nodes[i], nodes[j]) {
                     let d = nodes[i].distance(nodes[j]);

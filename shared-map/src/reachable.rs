@@ -9,9 +9,11 @@
 //! out `d / sin(θ/2)` from a sharp corner — metres from a thin spike — and cut real maps
 //! into pieces in testing.)
 //!
-//! The erosion goes [`EXTRA_DEPTH_M`] deeper than asked and is then simplified with a
-//! smaller tolerance ([`SIMPLIFY_M`]): every simplified boundary point lies within the
-//! tolerance of the deeper erosion, the arc chords cut at most 3 % of the clearance, so
+//! The map is first simplified with [`PRE_SIMPLIFY_M`] (offsetting costs with the vertex
+//! count), the erosion goes that plus [`EXTRA_DEPTH_M`] deeper than asked, and the result
+//! is simplified with a smaller tolerance ([`SIMPLIFY_M`]): every original wall point lies
+//! within the first tolerance of the simplified map, every final boundary point within the
+//! last one of the deeper erosion, and the arc chords cut at most 3 % of the clearance, so
 //! the result stays at least the clearance from every wall, with far fewer vertices (a
 //! jagged scanned wall would otherwise give the path planner hundreds of corners).
 //! Other robots are cut out as discs. If the shrunk region falls apart, only the piece
@@ -178,7 +180,7 @@ pub fn reachable_in(
             (s, d)
         })
         .min_by(|a, b| a.1.total_cmp(&b.1))?;
-    if d > clearance_m + EXTRA_DEPTH_M {
+    if d > clearance_m + EXTRA_DEPTH_M + PRE_SIMPLIFY_M {
         return None;
     }
     let entry = shape.nearest_inside(robot, 1e-3)?;
@@ -245,13 +247,37 @@ fn without_discs(pieces: Vec<FreeShape>, discs: &[Disc]) -> Vec<FreeShape> {
     from_shapes(to_shapes(&pieces).overlay(&octagons, OverlayRule::Difference, FillRule::NonZero))
 }
 
+/// Tolerance of the simplification applied to the map before eroding it, metres (the
+/// erosion goes that much deeper, so the result stays conservative).
+pub const PRE_SIMPLIFY_M: f64 = 0.01;
+
 /// Every piece of `region` shrunk by at least `clearance_m` (see the module docs).
 pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
     if region.is_empty() {
         return Vec::new();
     }
-    let style = OutlineStyle::new(-(clearance_m + EXTRA_DEPTH_M)).line_join(LineJoin::Round(0.5));
-    let shapes: Shapes = region_shapes(region)
+    // Offsetting costs with the vertex count; a scanned wall has many. Simplify first
+    // (every original boundary point stays within PRE_SIMPLIFY_M of the simplified one)
+    // and erode that much deeper.
+    let coarse: Shapes = region_shapes(region)
+        .into_iter()
+        .map(|shape| {
+            shape
+                .into_iter()
+                .map(|ring| {
+                    let pts: Vec<Point2> = ring.iter().map(|p| Point2::new(p[0], p[1])).collect();
+                    simplify_ring(&pts, PRE_SIMPLIFY_M, |_, _| true)
+                        .into_iter()
+                        .map(|i| [pts[i].x, pts[i].y])
+                        .collect()
+                })
+                .collect()
+        })
+        .collect::<Shapes>()
+        .simplify_shape(FillRule::NonZero);
+    let depth = clearance_m + EXTRA_DEPTH_M + PRE_SIMPLIFY_M;
+    let style = OutlineStyle::new(-depth).line_join(LineJoin::Round(0.5));
+    let shapes: Shapes = coarse
         .outline(&style)
         .into_iter()
         .map(|shape| {

@@ -394,9 +394,9 @@ fn rrt_with_shortcuts_stays_close_to_the_exact_shortest_path() {
         ratios.len(),
         within * 100.0
     );
-    // Typical queries: within 15 % (measured: median 1.000, worst 1.063). RRT can miss
-    // narrow passages that the exact planner threads (seen once at 1.19 on a more jagged
-    // region), one reason the visibility graph is the default.
+    // Typical queries: within 15 % (measured: median 1.000, 98–100 % within 15 %). RRT can
+    // miss narrow passages the exact planner threads and go the long way round (worst seen
+    // 1.19), one reason the visibility graph is the default.
     assert!(median <= 1.05, "median RRT/exact {median:.3}");
     assert!(within >= 0.9, "only {:.0} % of RRT paths within 15 % of the shortest", within * 100.0);
 }
