@@ -247,6 +247,26 @@ fn without_discs(pieces: Vec<FreeShape>, discs: &[Disc]) -> Vec<FreeShape> {
     from_shapes(to_shapes(&pieces).overlay(&octagons, OverlayRule::Difference, FillRule::NonZero))
 }
 
+/// Every ring of `shapes` simplified (Douglas–Peucker) with `tolerance`; the result may
+/// self-touch and is normalised by the caller.
+fn simplified(shapes: Shapes, tolerance: f64) -> Shapes {
+    shapes
+        .into_iter()
+        .map(|shape| {
+            shape
+                .into_iter()
+                .map(|ring| {
+                    let pts: Vec<Point2> = ring.iter().map(|p| Point2::new(p[0], p[1])).collect();
+                    simplify_ring(&pts, tolerance, |_, _| true)
+                        .into_iter()
+                        .map(|i| [pts[i].x, pts[i].y])
+                        .collect()
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// Tolerance of the simplification applied to the map before eroding it, metres (the
 /// erosion goes that much deeper, so the result stays conservative).
 pub const PRE_SIMPLIFY_M: f64 = 0.01;
@@ -259,40 +279,11 @@ pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
     // Offsetting costs with the vertex count; a scanned wall has many. Simplify first
     // (every original boundary point stays within PRE_SIMPLIFY_M of the simplified one)
     // and erode that much deeper.
-    let coarse: Shapes = region_shapes(region)
-        .into_iter()
-        .map(|shape| {
-            shape
-                .into_iter()
-                .map(|ring| {
-                    let pts: Vec<Point2> = ring.iter().map(|p| Point2::new(p[0], p[1])).collect();
-                    simplify_ring(&pts, PRE_SIMPLIFY_M, |_, _| true)
-                        .into_iter()
-                        .map(|i| [pts[i].x, pts[i].y])
-                        .collect()
-                })
-                .collect()
-        })
-        .collect::<Shapes>()
-        .simplify_shape(FillRule::NonZero);
+    let coarse =
+        simplified(region_shapes(region), PRE_SIMPLIFY_M).simplify_shape(FillRule::NonZero);
     let depth = clearance_m + EXTRA_DEPTH_M + PRE_SIMPLIFY_M;
     let style = OutlineStyle::new(-depth).line_join(LineJoin::Round(0.5));
-    let shapes: Shapes = coarse
-        .outline(&style)
-        .into_iter()
-        .map(|shape| {
-            shape
-                .into_iter()
-                .map(|ring| {
-                    let pts: Vec<Point2> = ring.iter().map(|p| Point2::new(p[0], p[1])).collect();
-                    simplify_ring(&pts, SIMPLIFY_M, |_, _| true)
-                        .into_iter()
-                        .map(|i| [pts[i].x, pts[i].y])
-                        .collect()
-                })
-                .collect()
-        })
-        .collect();
+    let shapes = simplified(coarse.outline(&style), SIMPLIFY_M);
     // Simplification may make rings touch or cross: normalise.
     from_shapes(shapes.simplify_shape(FillRule::NonZero))
 }

@@ -334,25 +334,18 @@ fn a_failed_target_is_not_chosen_again_while_blacklisted() {
 fn decisions_are_deterministic_for_a_seed() {
     let cfg = NbvConfig::default();
     let robots = [IdleRobot { id: 1, position: Point2::new(0.8, 0.5) }];
-    let a = decide(
-        &corridor(),
-        &robots,
-        &[],
-        &Blacklist::default(),
-        0.0,
-        &cfg,
-        &mut StdRng::seed_from_u64(9),
-    );
-    let b = decide(
-        &corridor(),
-        &robots,
-        &[],
-        &Blacklist::default(),
-        0.0,
-        &cfg,
-        &mut StdRng::seed_from_u64(9),
-    );
-    assert_eq!(a, b);
+    let run = || {
+        decide(
+            &corridor(),
+            &robots,
+            &[],
+            &Blacklist::default(),
+            0.0,
+            &cfg,
+            &mut StdRng::seed_from_u64(9),
+        )
+    };
+    assert_eq!(run(), run());
 }
 
 #[test]
