@@ -15,8 +15,10 @@
 //!    sample points of the potential view, so overlaps between views can be measured.
 //! 4. **Assignment**, greedy and deterministic: repeatedly the (robot, candidate) pair
 //!    with the best `g = A'(q)·e^(−λ·L(q))` wins, where `L` is the exact path length in that
-//!    robot's reachable region (other robots cut out as discs) and `A'` the gain not already
-//!    expected from assigned or busy targets. So two robots do not chase the same area.
+//!    robot's reachable region (other robots, their targets and the routes busy robots
+//!    still drive cut out as discs; paths assigned in the same round kept apart) and `A'`
+//!    the gain not already expected from assigned or busy targets. So two robots do not
+//!    chase the same area, nor meet on the way.
 //! 5. **No silent stop.** If sampling finds nothing because no view sees enough wall to
 //!    register (the frontier of an open, barely known area), it samples again without that
 //!    rule. If still nothing is assigned and nobody is busy, every free edge is probed for
@@ -154,13 +156,16 @@ pub struct IdleRobot {
     pub position: Point2,
 }
 
-/// A robot on its way to a target.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A robot on its way to a target (or scanning).
+#[derive(Debug, Clone, PartialEq)]
 pub struct BusyRobot {
     /// Where it is.
     pub position: Point2,
     /// Where it is going (its view is already expected).
     pub target: Point2,
+    /// The part of its path still to drive (empty while scanning): other robots' paths
+    /// keep clear of it, since both move at once.
+    pub remaining_path: Vec<Point2>,
 }
 
 /// A scored candidate view.
@@ -423,6 +428,19 @@ fn evaluate(
     Some((Candidate { position: q, gain_m2, visible_solid_m }, view))
 }
 
+/// Whether two polylines come closer than `d` anywhere (segments that cross are at 0).
+fn paths_closer_than(a: &[Point2], b: &[Point2], d: f64) -> bool {
+    a.windows(2).any(|s| {
+        b.windows(2).any(|t| {
+            crate::geom::segment_intersection(s[0], s[1], t[0], t[1]).is_some()
+                || point_segment_distance(s[0], t[0], t[1]) < d
+                || point_segment_distance(s[1], t[0], t[1]) < d
+                || point_segment_distance(t[0], s[0], s[1]) < d
+                || point_segment_distance(t[1], s[0], s[1]) < d
+        })
+    })
+}
+
 /// Plans paths for every idle robot to every candidate and assigns greedily (see the module
 /// docs). Returns the assignments and the robots left without one.
 #[allow(clippy::too_many_arguments)]
@@ -447,6 +465,17 @@ fn assign(
         for b in busy {
             discs.push(Disc { centre: b.position, radius_m: sep });
             discs.push(Disc { centre: b.target, radius_m: sep });
+            // Its route, as discs every quarter metre.
+            for w in b.remaining_path.windows(2) {
+                let steps = (w[0].distance(w[1]) / 0.25).ceil().max(1.0) as usize;
+                for k in 1..steps {
+                    discs.push(Disc {
+                        centre: w[0] + (w[1] - w[0]) * (k as f64 / steps as f64),
+                        radius_m: sep,
+                    });
+                }
+                discs.push(Disc { centre: w[1], radius_m: sep });
+            }
         }
         let Some(reach) = reachable_in(pieces, robot.position, cfg.clearance_m(), &discs) else {
             per_robot.push((*robot, vec![None; candidates.len()]));
@@ -498,6 +527,8 @@ fn assign(
     }
     let mut assignments: Vec<Assignment> = Vec::new();
     let mut taken: Vec<Point2> = busy.iter().map(|b| b.target).collect();
+    // Paths assigned in this round: robots drive them at the same time.
+    let mut taken_paths: Vec<Vec<Point2>> = Vec::new();
     let mut open: Vec<usize> = (0..per_robot.len()).collect();
     while !open.is_empty() {
         let mut best: Option<(usize, usize, f64, f64)> = None;
@@ -513,7 +544,9 @@ fn assign(
                             .waypoints
                             .windows(2)
                             .any(|w| point_segment_distance(t, w[0], w[1]) < sep)
-                });
+                }) || taken_paths
+                    .iter()
+                    .any(|other| paths_closer_than(&path.waypoints, other, sep));
                 if blocked {
                     continue;
                 }
@@ -539,6 +572,7 @@ fn assign(
         let (robot, paths) = &per_robot[ri];
         let path = paths[ci].clone().unwrap_or_else(|| unreachable!("scored paths exist"));
         let target = candidates[ci].0.position;
+        taken_paths.push(path.waypoints.clone());
         assignments.push(Assignment { robot: robot.id, target, path, gain_m2: gain, score });
         taken.push(target);
         open.retain(|&r| r != ri);

@@ -269,7 +269,11 @@ fn two_robots_at_a_symmetric_t_junction_take_different_branches() {
 #[test]
 fn a_busy_robots_target_discounts_the_same_view_for_idle_robots() {
     let region = t_junction();
-    let busy = [BusyRobot { position: Point2::new(1.5, 0.5), target: Point2::new(2.5, 0.5) }];
+    let busy = [BusyRobot {
+        position: Point2::new(1.5, 0.5),
+        target: Point2::new(2.5, 0.5),
+        remaining_path: vec![Point2::new(1.5, 0.5), Point2::new(2.5, 0.5)],
+    }];
     let d = decide(
         &region,
         &one_robot(Point2::new(0.0, -1.0)),

@@ -1,0 +1,494 @@
+//! One simulated exploration run, in simulated time.
+//!
+//! Each *virtual robot* is `firmware_core::Robot` (the code the ESP32 runs) on an ideal
+//! omni body: wheel speeds are integrated every `dt`. Its ranger is a simulated VL53L0X
+//! (ray cast on the true world, σ from the datasheet table, whole millimetres, dropout past
+//! the incidence limit, out of range beyond the limit, one sample per timing budget), its
+//! pose comes from a simulated ceiling camera (true pose + Gaussian noise). Wall and
+//! robot–robot contacts are counted and the move that caused them is undone: never
+//! passed through silently.
+//!
+//! The coordinator logic runs in process: each scan becomes a local region (`shared-map`)
+//! merged into the global map, and whenever a robot waits for a path the NBV decision
+//! assigns targets. The run ends when the decision says exploration is done (or at the
+//! time limit), and the [`Report`] says why.
+
+use firmware_core::kinematics::{body_to_global, wheels_to_body};
+use firmware_core::robot::{Inputs, Robot, RobotConfig};
+use protocol::{
+    Point2 as WirePoint, Pose2 as WirePose, RangeSample, RobotId, Scan, SensorParams,
+    TargetAssignment, Timestamp,
+};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use serde::Serialize;
+use shared_map::geom::point_segment_distance;
+use shared_map::metrics::{DEFAULT_FALSE_FREE_TOLERANCE_M, coverage_from};
+use shared_map::nbv::{Blacklist, BusyRobot, DoneReason, IdleRobot, NbvConfig, decide};
+use shared_map::raycast::SegmentIndex;
+use shared_map::scan::{BearingReadings, RangeReading, ScanConfig, ScanInput, local_region};
+use shared_map::world::gaussian;
+use shared_map::{MergeConfig, Point2, Pose2, RangeNoise, SafeRegion, merge};
+use std::time::Instant;
+
+use crate::worlds::WorldSpec;
+
+/// Run parameters.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    /// Number of robots.
+    pub agents: usize,
+    /// Seed of every random choice (noise, candidate sampling).
+    pub seed: u64,
+    /// Stop after this much simulated time, seconds.
+    pub max_sim_time_s: f64,
+    /// Control period, seconds.
+    pub dt_s: f64,
+    /// Bearings per scan.
+    pub bearings: u16,
+    /// Samples per bearing.
+    pub samples_per_bearing: u8,
+    /// Ranger timing budget per sample, seconds (the seed used 100 ms).
+    pub timing_budget_s: f64,
+    /// Camera position noise σ, metres.
+    pub camera_sigma_m: f64,
+    /// Camera heading noise σ, radians.
+    pub camera_heading_sigma_rad: f64,
+    /// Ranger incidence dropout, radians.
+    pub incidence_dropout_rad: f64,
+    /// Print a progress line per scan.
+    pub progress: bool,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            agents: 2,
+            seed: 1,
+            max_sim_time_s: 14_400.0,
+            dt_s: 0.02,
+            bearings: 180,
+            samples_per_bearing: 5,
+            timing_budget_s: 0.1,
+            camera_sigma_m: 0.002,
+            camera_heading_sigma_rad: 0.003,
+            incidence_dropout_rad: 75f64.to_radians(),
+            progress: false,
+        }
+    }
+}
+
+/// Per-robot figures.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RobotReport {
+    /// Robot id.
+    pub id: u16,
+    /// Scans taken.
+    pub scans: usize,
+    /// Distance driven, metres.
+    pub path_length_m: f64,
+}
+
+/// Contacts counted.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+pub struct Collisions {
+    /// With walls or islands.
+    pub wall: usize,
+    /// Between robots.
+    pub robot: usize,
+}
+
+/// Wall-clock planning time of the decisions, milliseconds (machine dependent: not part of
+/// the deterministic outcome).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+pub struct PlanningMs {
+    /// Median.
+    pub p50: f64,
+    /// 95th percentile.
+    pub p95: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+/// The outcome of a run (`--report FILE.json`).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Report {
+    /// World name.
+    pub world: String,
+    /// Number of robots.
+    pub agents: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Exploration strategy.
+    pub strategy: String,
+    /// Why the run ended: `complete`, `nothing_reachable`, or `time_limit`.
+    pub done_reason: String,
+    /// Free-edge length left, metres.
+    pub free_edge_m: f64,
+    /// Simulated time, seconds.
+    pub sim_time_s: f64,
+    /// Share of the reachable ground-truth free area inside the final map.
+    pub coverage: f64,
+    /// Map area more than 5 cm inside obstacles, m².
+    pub false_free_m2: f64,
+    /// Ground-truth free area (the piece holding the starts), m².
+    pub free_area_m2: f64,
+    /// First simulated time with coverage ≥ 90 %, seconds.
+    pub t90_s: Option<f64>,
+    /// First simulated time with coverage ≥ 99 %, seconds.
+    pub t99_s: Option<f64>,
+    /// Scans taken by all robots.
+    pub scans: usize,
+    /// Distance driven by all robots, metres.
+    pub path_length_m: f64,
+    /// Per robot.
+    pub per_robot: Vec<RobotReport>,
+    /// Merges that failed (the merge cannot fail; kept for comparison with the seed).
+    pub merge_failures: usize,
+    /// Contacts.
+    pub collisions: Collisions,
+    /// Decision time.
+    pub planning_ms: PlanningMs,
+    /// (simulated time s, coverage) after every merge.
+    pub coverage_curve: Vec<(f64, f64)>,
+    /// Final map vertex count.
+    pub map_vertices: usize,
+    /// Targets whose scan revealed less than a quarter of what they promised (then
+    /// blacklisted for a while).
+    pub unproductive_views: usize,
+}
+
+struct VirtualRobot {
+    core: Robot,
+    pose: Pose2,
+    pending: Option<(f64, f64)>,
+    target: Option<Point2>,
+    expected_gain_m2: f64,
+    path: Vec<Point2>,
+    in_contact: bool,
+    scans: usize,
+    path_m: f64,
+}
+
+fn wire_pose(p: Pose2) -> WirePose {
+    #[allow(clippy::cast_possible_truncation)]
+    WirePose {
+        x_m: p.position.x as f32,
+        y_m: p.position.y as f32,
+        heading_rad: p.heading_rad as f32,
+    }
+}
+
+/// `protocol::Scan` → the geometry's scan (the conversion every agent does at its edge).
+pub fn scan_input(scan: &Scan) -> ScanInput {
+    ScanInput {
+        pose: Pose2::new(
+            f64::from(scan.pose.x_m),
+            f64::from(scan.pose.y_m),
+            f64::from(scan.pose.heading_rad),
+        ),
+        range_min_m: f64::from(scan.sensor.range_min_m),
+        range_max_m: f64::from(scan.sensor.range_max_m),
+        bearings: scan
+            .bearings
+            .iter()
+            .map(|b| BearingReadings {
+                bearing_rad: f64::from(b.bearing_rad),
+                samples: b
+                    .samples
+                    .iter()
+                    .map(|s| match *s {
+                        RangeSample::Mm(mm) => RangeReading::Range(f64::from(mm) / 1000.0),
+                        RangeSample::OutOfRange => RangeReading::OutOfRange,
+                        RangeSample::Fault => RangeReading::Fault,
+                    })
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
+/// One VL53L0X sample from `pose` along its heading.
+fn range_sample(
+    walls: &SegmentIndex<usize>,
+    pose: Pose2,
+    range_max_m: f64,
+    cfg: &RunConfig,
+    rng: &mut StdRng,
+) -> RangeSample {
+    let noise = RangeNoise::default();
+    let dir = Point2::from_polar(1.0, pose.heading_rad);
+    match walls.cast(pose.position, dir, range_max_m * 1.5) {
+        Some(hit) if hit.cos_incidence >= cfg.incidence_dropout_rad.cos() => {
+            let r = hit.distance + gaussian(rng) * noise.sigma_m(hit.distance);
+            if r < 0.03 {
+                RangeSample::Fault
+            } else if r > range_max_m {
+                RangeSample::OutOfRange
+            } else {
+                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                RangeSample::Mm((r * 1000.0).round() as u16)
+            }
+        }
+        _ => RangeSample::OutOfRange,
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+/// Runs one exploration of `spec` with `cfg`.
+pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Report {
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let walls = spec.world.wall_index();
+    #[allow(clippy::cast_possible_truncation)]
+    let sensor = SensorParams { range_min_m: 0.03, range_max_m: spec.range_max_m as f32 };
+    let nbv = NbvConfig { range_max_m: spec.range_max_m, ..NbvConfig::default() };
+    let robot_cfg = RobotConfig {
+        bearings: cfg.bearings,
+        samples_per_bearing: cfg.samples_per_bearing,
+        sensor,
+        ..RobotConfig::default()
+    };
+    let radius = nbv.robot_radius_m;
+    let mut robots: Vec<VirtualRobot> = (0..cfg.agents)
+        .map(|i| {
+            let start = spec.starts[i % spec.starts.len()];
+            let mut core = Robot::new(RobotId(u16::try_from(i).unwrap_or(u16::MAX)), robot_cfg);
+            core.start();
+            VirtualRobot {
+                core,
+                pose: start,
+                pending: None,
+                target: None,
+                expected_gain_m2: 0.0,
+                path: Vec::new(),
+                in_contact: false,
+                scans: 0,
+                path_m: 0.0,
+            }
+        })
+        .collect();
+    let reference = spec.starts[0].position;
+    let (scan_cfg, merge_cfg) = (ScanConfig::default(), MergeConfig::default());
+    let mut global = SafeRegion::empty();
+    let mut collisions = Collisions::default();
+    let mut planning = Vec::new();
+    let mut curve = Vec::new();
+    let (mut t90, mut t99) = (None, None);
+    let mut plan_id = 0u32;
+    let mut done: Option<DoneReason> = None;
+    let mut replan = false;
+    let mut blacklist = Blacklist::default();
+    let mut unproductive = 0usize;
+    let mut t = 0.0;
+    while t < cfg.max_sim_time_s && done.is_none() {
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let now = Timestamp { micros: (t * 1e6) as u64 };
+        for i in 0..robots.len() {
+            let r = &mut robots[i];
+            // Camera pose estimate.
+            let seen = Pose2 {
+                position: r.pose.position
+                    + Point2::new(gaussian(&mut rng), gaussian(&mut rng)) * cfg.camera_sigma_m,
+                heading_rad: r.pose.heading_rad + gaussian(&mut rng) * cfg.camera_heading_sigma_rad,
+            };
+            let range = match r.pending {
+                Some((due, _)) if due <= t => {
+                    r.pending = None;
+                    Some(range_sample(&walls, r.pose, spec.range_max_m, cfg, &mut rng))
+                }
+                _ => None,
+            };
+            let out = r.core.step(&Inputs { now, pose: wire_pose(seen), range });
+            if out.request_sample && r.pending.is_none() {
+                r.pending = Some((t + cfg.timing_budget_s, 0.0));
+            }
+            // Integrate the body; undo and count any move into a wall or another robot.
+            #[allow(clippy::cast_possible_truncation)]
+            let (vx, vy, w) = body_to_global(
+                wheels_to_body(&robot_cfg.geometry, out.wheels),
+                r.pose.heading_rad as f32,
+            );
+            let next = Pose2 {
+                position: r.pose.position + Point2::new(f64::from(vx), f64::from(vy)) * cfg.dt_s,
+                heading_rad: r.pose.heading_rad + f64::from(w) * cfg.dt_s,
+            };
+            let moved = next.position.distance(r.pose.position);
+            let wall = spec
+                .world
+                .walls()
+                .any(|(a, b, _)| point_segment_distance(next.position, a, b) < radius);
+            let other = (0..robots.len())
+                .filter(|&j| j != i)
+                .any(|j| robots[j].pose.position.distance(next.position) < 2.0 * radius);
+            let r = &mut robots[i];
+            if moved > 1e-9 && (wall || other) {
+                // One contact per event, not per blocked tick.
+                if !r.in_contact {
+                    if wall {
+                        collisions.wall += 1;
+                    } else {
+                        collisions.robot += 1;
+                    }
+                }
+                r.in_contact = true;
+            } else {
+                r.in_contact = false;
+                r.path_m += moved;
+                r.pose = next;
+            }
+            if let Some(scan) = out.scan {
+                r.scans += 1;
+                let before = global.area();
+                if let Ok(local) = local_region(&scan_input(&scan), &scan_cfg) {
+                    global = merge(&global, &local.region, &merge_cfg).region;
+                }
+                // View memory: a target whose scan revealed far less than it promised (A(q)
+                // is optimistic behind thin free edges) is not worth visiting again soon.
+                if let Some(target) = r.target.take()
+                    && global.area() - before < 0.25 * r.expected_gain_m2
+                {
+                    blacklist.insert(target, t, &nbv);
+                    unproductive += 1;
+                }
+                r.path.clear();
+                let cov =
+                    coverage_from(&spec.world, reference, &global, DEFAULT_FALSE_FREE_TOLERANCE_M)
+                        .coverage;
+                curve.push((t, cov));
+                if cov >= 0.9 && t90.is_none() {
+                    t90 = Some(t);
+                }
+                if cov >= 0.99 && t99.is_none() {
+                    t99 = Some(t);
+                }
+                if cfg.progress {
+                    let scans: usize = robots.iter().map(|r| r.scans).sum();
+                    eprintln!(
+                        "t={t:7.1} s  scans={scans:3}  coverage={:5.1} %  free edge={:5.2} m",
+                        cov * 100.0,
+                        global.free_edge_length()
+                    );
+                }
+                replan = true;
+            }
+        }
+        // Coordinator: assign robots that wait for a path.
+        if replan {
+            replan = false;
+            let idle: Vec<IdleRobot> = robots
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| r.core.state() == protocol::RobotState::WaitingForPath)
+                .map(|(i, r)| IdleRobot {
+                    id: u32::try_from(i).unwrap_or(u32::MAX),
+                    position: r.pose.position,
+                })
+                .collect();
+            let busy: Vec<BusyRobot> = robots
+                .iter()
+                .filter(|r| r.core.state() != protocol::RobotState::WaitingForPath)
+                .map(|r| {
+                    // What is left of its route: from the waypoint it approaches on.
+                    let ahead = r
+                        .path
+                        .iter()
+                        .position(|p| p.distance(r.pose.position) < 0.05)
+                        .map_or(0, |k| k);
+                    let mut remaining = vec![r.pose.position];
+                    remaining.extend(r.path.iter().skip(ahead).copied());
+                    BusyRobot {
+                        position: r.pose.position,
+                        target: r.target.unwrap_or(r.pose.position),
+                        remaining_path: remaining,
+                    }
+                })
+                .collect();
+            if !idle.is_empty() {
+                let started = Instant::now();
+                blacklist.expire(t);
+                let d = decide(&global, &idle, &busy, &blacklist, t, &nbv, &mut rng);
+                planning.push(started.elapsed().as_secs_f64() * 1e3);
+                for a in &d.assignments {
+                    plan_id += 1;
+                    let r = &mut robots[a.robot as usize];
+                    #[allow(clippy::cast_possible_truncation)]
+                    let path = a
+                        .path
+                        .waypoints
+                        .iter()
+                        .map(|p| WirePoint { x_m: p.x as f32, y_m: p.y as f32 })
+                        .collect();
+                    let assignment = TargetAssignment {
+                        robot: RobotId(u16::try_from(a.robot).unwrap_or(u16::MAX)),
+                        plan_id,
+                        map_version: 0,
+                        target: wire_pose(Pose2 {
+                            position: a.target,
+                            heading_rad: r.pose.heading_rad,
+                        }),
+                        path,
+                        #[allow(clippy::cast_possible_truncation)]
+                        expected_gain_m2: a.gain_m2 as f32,
+                    };
+                    if r.core.on_path(&assignment) {
+                        r.target = Some(a.target);
+                        r.expected_gain_m2 = a.gain_m2;
+                        r.path = a.path.waypoints.clone();
+                    }
+                }
+                done = d.done;
+            }
+        }
+        t += cfg.dt_s;
+    }
+    let cov = coverage_from(&spec.world, reference, &global, DEFAULT_FALSE_FREE_TOLERANCE_M);
+    planning.sort_by(f64::total_cmp);
+    let (done_reason, free_edge_m) = match done {
+        Some(DoneReason::Complete { free_edge_m, .. }) => ("complete", free_edge_m),
+        Some(DoneReason::NothingReachable { free_edge_m }) => ("nothing_reachable", free_edge_m),
+        None => ("time_limit", global.free_edge_length()),
+    };
+    Report {
+        world: spec.name.to_string(),
+        agents: cfg.agents,
+        seed: cfg.seed,
+        strategy: "nbv".to_string(),
+        done_reason: done_reason.to_string(),
+        free_edge_m,
+        sim_time_s: t,
+        coverage: cov.coverage,
+        false_free_m2: cov.false_free_m2,
+        free_area_m2: cov.free_area_m2,
+        t90_s: t90,
+        t99_s: t99,
+        scans: robots.iter().map(|r| r.scans).sum(),
+        path_length_m: robots.iter().map(|r| r.path_m).sum(),
+        per_robot: robots
+            .iter()
+            .enumerate()
+            .map(|(i, r)| RobotReport {
+                id: u16::try_from(i).unwrap_or(u16::MAX),
+                scans: r.scans,
+                path_length_m: r.path_m,
+            })
+            .collect(),
+        merge_failures: 0,
+        collisions,
+        planning_ms: PlanningMs {
+            p50: percentile(&planning, 0.5),
+            p95: percentile(&planning, 0.95),
+            max: planning.last().copied().unwrap_or(0.0),
+        },
+        coverage_curve: curve,
+        map_vertices: global.vertex_count(),
+        unproductive_views: unproductive,
+    }
+}

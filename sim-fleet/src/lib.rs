@@ -1,0 +1,8 @@
+//! # sim-fleet: simulated robots exploring built-in worlds
+//!
+//! Stands in for the robots and the ceiling camera only: every virtual robot runs
+//! `firmware-core` (the ESP32's logic) on a simulated body with a simulated VL53L0X, and
+//! the exploration logic is `shared-map`'s. See [`fleet::run`].
+
+pub mod fleet;
+pub mod worlds;

@@ -1,0 +1,119 @@
+//! `sim-fleet`: run a simulated fleet on a built-in world and print the summary.
+#![allow(clippy::print_stdout)]
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use sim_fleet::fleet::{RunConfig, run};
+use sim_fleet::worlds;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "sim-fleet",
+    version,
+    about = "Simulated fleet exploring a built-in world (robots, ranger and camera simulated; exploration logic real)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List the built-in worlds with their free area.
+    Worlds,
+    /// Explore one world until done (or the time limit) and print the summary.
+    Run {
+        /// Built-in world (see `sim-fleet worlds`).
+        #[arg(long, default_value = "two-rooms")]
+        world: String,
+        /// Number of robots.
+        #[arg(long, default_value_t = 2)]
+        agents: usize,
+        /// Seed of every random choice: same seed, same run.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Simulated-time limit, seconds.
+        #[arg(long, default_value_t = 14_400.0)]
+        max_sim_time: f64,
+        /// Write the full report as JSON to this file.
+        #[arg(long)]
+        report: Option<std::path::PathBuf>,
+        /// Print a progress line per scan.
+        #[arg(long)]
+        progress: bool,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Worlds => {
+            for w in worlds::builtin() {
+                println!("{:18} {:6.2} m²  {}", w.name, w.world.free_area(), w.description);
+            }
+        }
+        Command::Run { world, agents, seed, max_sim_time, report, progress } => {
+            let Some(spec) = worlds::by_name(&world) else {
+                let names: Vec<&str> = worlds::builtin().iter().map(|w| w.name).collect();
+                bail!("unknown world {world:?}; built-in worlds: {}", names.join(", "));
+            };
+            if agents == 0 || agents > 32 {
+                bail!("--agents must be between 1 and 32, got {agents}");
+            }
+            if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
+                bail!("--max-sim-time must be a positive number of seconds");
+            }
+            let started = std::time::Instant::now();
+            let r = run(
+                &spec,
+                &RunConfig {
+                    agents,
+                    seed,
+                    max_sim_time_s: max_sim_time,
+                    progress,
+                    ..RunConfig::default()
+                },
+            );
+            let wall = started.elapsed().as_secs_f64();
+            println!("world {} · {} robots · seed {}", r.world, r.agents, r.seed);
+            println!(
+                "done: {} (free edge left {:.2} m) after {:.0} s simulated ({:.1} s wall, {:.0}× real time)",
+                r.done_reason,
+                r.free_edge_m,
+                r.sim_time_s,
+                wall,
+                r.sim_time_s / wall.max(1e-9)
+            );
+            println!(
+                "coverage {:.2} % of {:.2} m², false-free {:.4} m², t90 {}, t99 {}",
+                r.coverage * 100.0,
+                r.free_area_m2,
+                r.false_free_m2,
+                fmt_t(r.t90_s),
+                fmt_t(r.t99_s)
+            );
+            println!(
+                "scans {}, path {:.1} m, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
+                r.scans,
+                r.path_length_m,
+                r.collisions.wall,
+                r.collisions.robot,
+                r.planning_ms.p50,
+                r.planning_ms.p95
+            );
+            for p in &r.per_robot {
+                println!("  robot {}: {} scans, {:.1} m", p.id, p.scans, p.path_length_m);
+            }
+            if let Some(path) = report {
+                let json = serde_json::to_string_pretty(&r).context("serialising the report")?;
+                std::fs::write(&path, json)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                println!("report: {}", path.display());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn fmt_t(t: Option<f64>) -> String {
+    t.map_or_else(|| "—".to_string(), |t| format!("{t:.0} s"))
+}

@@ -1,0 +1,122 @@
+//! sim-fleet end to end: runs finish on their own with the map safe and complete, same seed
+//! same run, and the command line answers bad input clearly.
+#![allow(clippy::unwrap_used)]
+
+use sim_fleet::fleet::{Report, RunConfig, run, scan_input};
+use sim_fleet::worlds;
+use std::process::Command;
+
+fn quick(world: &str, agents: usize, seed: u64) -> Report {
+    let spec = worlds::by_name(world).unwrap();
+    run(&spec, &RunConfig { agents, seed, ..RunConfig::default() })
+}
+
+fn check_complete(r: &Report) {
+    assert_eq!(r.done_reason, "complete", "{} x{}: {r:?}", r.world, r.agents);
+    assert!(r.coverage >= 0.97, "{} x{}: coverage {}", r.world, r.agents, r.coverage);
+    assert!(r.false_free_m2 <= 1e-3, "{} x{}: false free {}", r.world, r.agents, r.false_free_m2);
+    assert_eq!(
+        (r.collisions.wall, r.collisions.robot),
+        (0, 0),
+        "{} x{}: collisions",
+        r.world,
+        r.agents
+    );
+    assert_eq!(r.per_robot.len(), r.agents);
+    assert_eq!(r.per_robot.iter().map(|p| p.scans).sum::<usize>(), r.scans);
+    assert!(r.coverage_curve.windows(2).all(|w| w[1].0 >= w[0].0), "curve ordered in time");
+}
+
+#[test]
+fn small_worlds_are_explored_completely_and_safely_by_one_and_three_robots() {
+    for (world, agents) in [("seed-single-view", 1), ("seed-multi-step", 1), ("seed-multi-step", 3)]
+    {
+        check_complete(&quick(world, agents, 1));
+    }
+}
+
+#[test]
+fn the_same_seed_gives_the_same_run() {
+    let (a, b) = (quick("seed-multi-step", 2, 7), quick("seed-multi-step", 2, 7));
+    // Planning times are wall-clock measurements of this machine; everything else is the
+    // simulated outcome and must match exactly.
+    let strip = |r: &Report| Report { planning_ms: Default::default(), ..r.clone() };
+    assert_eq!(strip(&a), strip(&b));
+    let c = quick("seed-multi-step", 2, 8);
+    assert_ne!(strip(&a).coverage_curve, strip(&c).coverage_curve, "another seed, another run");
+}
+
+#[test]
+fn scans_convert_sample_by_sample() {
+    let scan = protocol::fixtures::scan(8, 3);
+    let input = scan_input(&scan);
+    assert_eq!(input.bearings.len(), 8);
+    assert!((input.range_max_m - 2.0).abs() < 1e-9);
+    for (b, w) in input.bearings.iter().zip(&scan.bearings) {
+        for (s, t) in b.samples.iter().zip(&w.samples) {
+            match (s, t) {
+                (shared_map::scan::RangeReading::Range(m), protocol::RangeSample::Mm(mm)) => {
+                    assert!((m * 1000.0 - f64::from(*mm)).abs() < 1e-6)
+                }
+                (shared_map::scan::RangeReading::OutOfRange, protocol::RangeSample::OutOfRange)
+                | (shared_map::scan::RangeReading::Fault, protocol::RangeSample::Fault) => {}
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+}
+
+#[test]
+fn the_command_line_lists_worlds_and_rejects_bad_input() {
+    let exe = env!("CARGO_BIN_EXE_sim-fleet");
+    let out = Command::new(exe).arg("worlds").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    for w in worlds::builtin() {
+        assert!(text.contains(w.name), "{text}");
+    }
+    let out = Command::new(exe).args(["run", "--world", "atlantis"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("unknown world") && err.contains("two-rooms"), "{err}");
+    let out = Command::new(exe).args(["run", "--agents", "0"]).output().unwrap();
+    assert!(!out.status.success());
+    let out = Command::new(exe)
+        .args([
+            "run",
+            "--world",
+            "seed-single-view",
+            "--agents",
+            "1",
+            "--report",
+            "/tmp/sim-fleet-test-report.json",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string("/tmp/sim-fleet-test-report.json").unwrap())
+            .unwrap();
+    for key in [
+        "world",
+        "agents",
+        "seed",
+        "strategy",
+        "done_reason",
+        "sim_time_s",
+        "coverage",
+        "false_free_m2",
+        "free_area_m2",
+        "t90_s",
+        "t99_s",
+        "scans",
+        "path_length_m",
+        "per_robot",
+        "merge_failures",
+        "collisions",
+        "planning_ms",
+        "coverage_curve",
+    ] {
+        assert!(json.get(key).is_some(), "report lacks {key}");
+    }
+}
