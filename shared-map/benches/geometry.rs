@@ -18,8 +18,8 @@ use std::hint::black_box;
 fn global_map(target: usize) -> (World, SafeRegion) {
     let (w, h, islands, spacing) = match target {
         0..=200 => (2.0, 1.6, 0, 0.8),
-        201..=2000 => (8.0, 6.0, 4, 0.8),
-        _ => (45.0, 30.0, 80, 0.7),
+        201..=2000 => (9.0, 7.0, 6, 0.8),
+        _ => (55.0, 36.0, 120, 0.7),
     };
     let world = random_world(target as u64, w, h, islands);
     let poses = grid_poses(&world, spacing, 0.3);
