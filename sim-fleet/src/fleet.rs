@@ -58,6 +58,12 @@ pub struct RunConfig {
     pub incidence_dropout_rad: f64,
     /// Print a progress line per scan.
     pub progress: bool,
+    /// Start poses, one per robot (default: the world's).
+    pub starts: Option<Vec<Pose2>>,
+    /// Robot radius override, metres.
+    pub robot_radius_m: Option<f64>,
+    /// Ranger maximum range override, metres.
+    pub range_max_m: Option<f64>,
 }
 
 impl Default for RunConfig {
@@ -74,6 +80,9 @@ impl Default for RunConfig {
             camera_heading_sigma_rad: 0.003,
             incidence_dropout_rad: 75f64.to_radians(),
             progress: false,
+            starts: None,
+            robot_radius_m: None,
+            range_max_m: None,
         }
     }
 }
@@ -243,23 +252,90 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[i]
 }
 
+/// A run's report and the final map.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// The report.
+    pub report: Report,
+    /// The final global map.
+    pub map: SafeRegion,
+}
+
+/// Why a run cannot start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RunError {
+    /// `starts` does not give one pose per robot.
+    #[error("{given} start poses for {agents} robots: give one --start per robot")]
+    StartCount {
+        /// Poses given.
+        given: usize,
+        /// Robots.
+        agents: usize,
+    },
+    /// A start is in an obstacle or closer to a wall than the robot radius.
+    #[error(
+        "start {index} at ({x:.2}, {y:.2}) is not in free space at least one robot radius from every wall"
+    )]
+    StartBlocked {
+        /// Which start.
+        index: usize,
+        /// Its x.
+        x: f64,
+        /// Its y.
+        y: f64,
+    },
+    /// Two starts overlap.
+    #[error("starts {0} and {1} are closer than two robot radii")]
+    StartsOverlap(usize, usize),
+    /// Nonsensical override.
+    #[error("invalid run parameter: {0}")]
+    Invalid(&'static str),
+}
+
 /// Runs one exploration of `spec` with `cfg`.
-pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Report {
+pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let walls = spec.world.wall_index();
+    let range_max_m = cfg.range_max_m.unwrap_or(spec.range_max_m);
+    if !(range_max_m > 0.1 && range_max_m < 60.0) {
+        return Err(RunError::Invalid("range_max_m must be in (0.1, 60) m"));
+    }
+    let mut nbv = NbvConfig { range_max_m, ..NbvConfig::default() };
+    if let Some(r) = cfg.robot_radius_m {
+        if !(r > 0.01 && r < 2.0) {
+            return Err(RunError::Invalid("robot_radius_m must be in (0.01, 2) m"));
+        }
+        nbv.robot_radius_m = r;
+    }
+    let radius = nbv.robot_radius_m;
+    let starts: Vec<Pose2> = match &cfg.starts {
+        Some(s) if s.len() != cfg.agents => {
+            return Err(RunError::StartCount { given: s.len(), agents: cfg.agents });
+        }
+        Some(s) => s.clone(),
+        None => (0..cfg.agents).map(|i| spec.starts[i % spec.starts.len()]).collect(),
+    };
+    for (i, s) in starts.iter().enumerate() {
+        let clear =
+            spec.world.walls().all(|(a, b, _)| point_segment_distance(s.position, a, b) >= radius);
+        if !(s.position.is_finite() && spec.world.is_free(s.position) && clear) {
+            return Err(RunError::StartBlocked { index: i, x: s.position.x, y: s.position.y });
+        }
+        if let Some(j) = (0..i).find(|&j| starts[j].position.distance(s.position) < 2.0 * radius) {
+            return Err(RunError::StartsOverlap(j, i));
+        }
+    }
     #[allow(clippy::cast_possible_truncation)]
-    let sensor = SensorParams { range_min_m: 0.03, range_max_m: spec.range_max_m as f32 };
-    let nbv = NbvConfig { range_max_m: spec.range_max_m, ..NbvConfig::default() };
+    let sensor = SensorParams { range_min_m: 0.03, range_max_m: range_max_m as f32 };
     let robot_cfg = RobotConfig {
         bearings: cfg.bearings,
         samples_per_bearing: cfg.samples_per_bearing,
         sensor,
         ..RobotConfig::default()
     };
-    let radius = nbv.robot_radius_m;
     let mut robots: Vec<VirtualRobot> = (0..cfg.agents)
         .map(|i| {
-            let start = spec.starts[i % spec.starts.len()];
+            let start = starts[i];
             let mut core = Robot::new(RobotId(u16::try_from(i).unwrap_or(u16::MAX)), robot_cfg);
             core.start();
             VirtualRobot {
@@ -275,7 +351,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Report {
             }
         })
         .collect();
-    let reference = spec.starts[0].position;
+    let reference = starts[0].position;
     let (scan_cfg, merge_cfg) = (ScanConfig::default(), MergeConfig::default());
     let mut global = SafeRegion::empty();
     let mut collisions = Collisions::default();
@@ -302,7 +378,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Report {
             let range = match r.pending {
                 Some((due, _)) if due <= t => {
                     r.pending = None;
-                    Some(range_sample(&walls, r.pose, spec.range_max_m, cfg, &mut rng))
+                    Some(range_sample(&walls, r.pose, range_max_m, cfg, &mut rng))
                 }
                 _ => None,
             };
@@ -456,7 +532,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Report {
         Some(DoneReason::NothingReachable { free_edge_m }) => ("nothing_reachable", free_edge_m),
         None => ("time_limit", global.free_edge_length()),
     };
-    Report {
+    let report = Report {
         world: spec.name.to_string(),
         agents: cfg.agents,
         seed: cfg.seed,
@@ -490,5 +566,6 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Report {
         coverage_curve: curve,
         map_vertices: global.vertex_count(),
         unproductive_views: unproductive,
-    }
+    };
+    Ok(Outcome { report, map: global })
 }

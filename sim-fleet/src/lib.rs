@@ -5,4 +5,5 @@
 //! the exploration logic is `shared-map`'s. See [`fleet::run`].
 
 pub mod fleet;
+pub mod geojson;
 pub mod worlds;

@@ -41,6 +41,18 @@ enum Command {
         /// Print a progress line per scan.
         #[arg(long)]
         progress: bool,
+        /// Start pose `x,y,theta` (metres, radians); repeat once per robot.
+        #[arg(long = "start", value_parser = parse_pose)]
+        starts: Vec<shared_map::Pose2>,
+        /// Robot radius override, metres.
+        #[arg(long)]
+        robot_radius_m: Option<f64>,
+        /// Ranger maximum range override, metres.
+        #[arg(long)]
+        range_max_m: Option<f64>,
+        /// Write the final map as GeoJSON (map metres) to this file.
+        #[arg(long)]
+        map_out: Option<std::path::PathBuf>,
     },
 }
 
@@ -51,7 +63,18 @@ fn main() -> anyhow::Result<()> {
                 println!("{:18} {:6.2} m²  {}", w.name, w.world.free_area(), w.description);
             }
         }
-        Command::Run { world, agents, seed, max_sim_time, report, progress } => {
+        Command::Run {
+            world,
+            agents,
+            seed,
+            max_sim_time,
+            report,
+            progress,
+            starts,
+            robot_radius_m,
+            range_max_m,
+            map_out,
+        } => {
             let Some(spec) = worlds::by_name(&world) else {
                 let names: Vec<&str> = worlds::builtin().iter().map(|w| w.name).collect();
                 bail!("unknown world {world:?}; built-in worlds: {}", names.join(", "));
@@ -63,16 +86,18 @@ fn main() -> anyhow::Result<()> {
                 bail!("--max-sim-time must be a positive number of seconds");
             }
             let started = std::time::Instant::now();
-            let r = run(
-                &spec,
-                &RunConfig {
-                    agents,
-                    seed,
-                    max_sim_time_s: max_sim_time,
-                    progress,
-                    ..RunConfig::default()
-                },
-            );
+            let cfg = RunConfig {
+                agents,
+                seed,
+                max_sim_time_s: max_sim_time,
+                progress,
+                starts: (!starts.is_empty()).then_some(starts),
+                robot_radius_m,
+                range_max_m,
+                ..RunConfig::default()
+            };
+            let outcome = run(&spec, &cfg)?;
+            let r = &outcome.report;
             let wall = started.elapsed().as_secs_f64();
             println!("world {} · {} robots · seed {}", r.world, r.agents, r.seed);
             println!(
@@ -103,6 +128,13 @@ fn main() -> anyhow::Result<()> {
             for p in &r.per_robot {
                 println!("  robot {}: {} scans, {:.1} m", p.id, p.scans, p.path_length_m);
             }
+            if let Some(path) = map_out {
+                let json = serde_json::to_string(&sim_fleet::geojson::map_geojson(&outcome.map))
+                    .context("serialising the map")?;
+                std::fs::write(&path, json)
+                    .with_context(|| format!("writing {}", path.display()))?;
+                println!("map: {}", path.display());
+            }
             if let Some(path) = report {
                 let json = serde_json::to_string_pretty(&r).context("serialising the report")?;
                 std::fs::write(&path, json)
@@ -112,6 +144,19 @@ fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn parse_pose(s: &str) -> Result<shared_map::Pose2, String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let [x, y, theta] = parts.as_slice() else {
+        return Err(format!("expected x,y,theta (three numbers), got {s:?}"));
+    };
+    let num = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("{v:?} is not a number: {e}"));
+    let (x, y, theta) = (num(x)?, num(y)?, num(theta)?);
+    if !(x.is_finite() && y.is_finite() && theta.is_finite()) {
+        return Err("start pose must be finite".to_string());
+    }
+    Ok(shared_map::Pose2::new(x, y, theta))
 }
 
 fn fmt_t(t: Option<f64>) -> String {

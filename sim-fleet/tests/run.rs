@@ -2,13 +2,14 @@
 //! same run, and the command line answers bad input clearly.
 #![allow(clippy::unwrap_used)]
 
-use sim_fleet::fleet::{Report, RunConfig, run, scan_input};
+use shared_map::Pose2;
+use sim_fleet::fleet::{Report, RunConfig, RunError, run, scan_input};
 use sim_fleet::worlds;
 use std::process::Command;
 
 fn quick(world: &str, agents: usize, seed: u64) -> Report {
     let spec = worlds::by_name(world).unwrap();
-    run(&spec, &RunConfig { agents, seed, ..RunConfig::default() })
+    run(&spec, &RunConfig { agents, seed, ..RunConfig::default() }).unwrap().report
 }
 
 fn check_complete(r: &Report) {
@@ -119,4 +120,84 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
     ] {
         assert!(json.get(key).is_some(), "report lacks {key}");
     }
+}
+
+#[test]
+fn starts_and_overrides_are_checked_and_used() {
+    let spec = worlds::by_name("seed-multi-step").unwrap();
+    let bad = |starts: Vec<Pose2>| {
+        run(
+            &spec,
+            &RunConfig {
+                agents: starts.len().max(1),
+                starts: Some(starts),
+                ..RunConfig::default()
+            },
+        )
+        .unwrap_err()
+    };
+    assert!(
+        matches!(bad(vec![Pose2::new(3.0, 3.0, 0.0)]), RunError::StartBlocked { index: 0, .. }),
+        "inside the missing corner of the L"
+    );
+    assert!(
+        matches!(bad(vec![Pose2::new(0.02, 0.7, 0.0)]), RunError::StartBlocked { .. }),
+        "too close to a wall"
+    );
+    assert!(matches!(
+        bad(vec![Pose2::new(0.7, 0.7, 0.0), Pose2::new(0.75, 0.7, 0.0)]),
+        RunError::StartsOverlap(0, 1)
+    ));
+    let count = run(
+        &spec,
+        &RunConfig {
+            agents: 2,
+            starts: Some(vec![Pose2::new(0.7, 0.7, 0.0)]),
+            ..RunConfig::default()
+        },
+    )
+    .unwrap_err();
+    assert_eq!(count, RunError::StartCount { given: 1, agents: 2 });
+    let out = run(
+        &spec,
+        &RunConfig {
+            agents: 1,
+            starts: Some(vec![Pose2::new(4.2, 0.7, 3.1)]),
+            range_max_m: Some(1.5),
+            ..RunConfig::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(out.report.done_reason, "complete");
+    assert!(out.report.coverage >= 0.97, "{}", out.report.coverage);
+}
+
+#[test]
+fn the_map_exports_as_geojson_with_solid_and_free_edges() {
+    let spec = worlds::by_name("seed-single-view").unwrap();
+    let out = run(&spec, &RunConfig { agents: 1, ..RunConfig::default() }).unwrap();
+    let gj = sim_fleet::geojson::map_geojson(&out.map);
+    let features = gj["features"].as_array().unwrap();
+    let polygons: Vec<_> =
+        features.iter().filter(|f| f["properties"]["kind"] == "safe_region").collect();
+    assert_eq!(polygons.len(), out.map.polygons().len());
+    let ring = polygons[0]["geometry"]["coordinates"][0].as_array().unwrap();
+    assert_eq!(ring.first(), ring.last(), "rings are closed");
+    // The solid and free lines together are exactly the boundary.
+    let length: f64 = features
+        .iter()
+        .filter(|f| f["geometry"]["type"] == "LineString")
+        .map(|f| {
+            let c = f["geometry"]["coordinates"].as_array().unwrap();
+            c.windows(2)
+                .map(|w| {
+                    (w[0][0].as_f64().unwrap() - w[1][0].as_f64().unwrap())
+                        .hypot(w[0][1].as_f64().unwrap() - w[1][1].as_f64().unwrap())
+                })
+                .sum::<f64>()
+        })
+        .sum();
+    let boundary = out.map.solid_edge_length() + out.map.free_edge_length();
+    assert!((length - boundary).abs() < 1e-6, "{length} vs {boundary}");
+    assert!(features.iter().any(|f| f["properties"]["kind"] == "solid"));
 }
