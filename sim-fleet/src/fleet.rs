@@ -217,8 +217,10 @@ pub fn scan_input(scan: &Scan) -> ScanInput {
     }
 }
 
-/// One VL53L0X sample from `pose` along its heading.
-fn range_sample(
+/// One simulated VL53L0X sample from `pose` along its heading: true range + N(0, σ(r)) with
+/// σ from the datasheet table, whole millimetres; out of range beyond `range_max_m` or past
+/// the incidence dropout, a fault below 3 cm.
+pub fn range_sample(
     walls: &SegmentIndex<usize>,
     pose: Pose2,
     range_max_m: f64,

@@ -201,3 +201,42 @@ fn the_map_exports_as_geojson_with_solid_and_free_edges() {
     assert!((length - boundary).abs() < 1e-6, "{length} vs {boundary}");
     assert!(features.iter().any(|f| f["properties"]["kind"] == "solid"));
 }
+
+#[test]
+fn the_ranger_noise_matches_the_datasheet_table() {
+    use rand::SeedableRng;
+    // A wall straight ahead at several distances: sample mean and σ of 4 000 readings.
+    let noise = shared_map::RangeNoise::default();
+    let cfg = RunConfig::default();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    for d in [0.5, 1.2, 1.6, 1.9] {
+        let world = shared_map::World::rectangle(
+            shared_map::Point2::new(-1.0, -1.0),
+            shared_map::Point2::new(d, 1.0),
+        );
+        let walls = world.wall_index();
+        let n = 4000;
+        let samples: Vec<f64> = (0..n)
+            .filter_map(|_| {
+                match sim_fleet::fleet::range_sample(
+                    &walls,
+                    Pose2::new(0.0, 0.0, 0.0),
+                    3.0,
+                    &cfg,
+                    &mut rng,
+                ) {
+                    protocol::RangeSample::Mm(mm) => Some(f64::from(mm) / 1000.0),
+                    _ => None,
+                }
+            })
+            .collect();
+        assert_eq!(samples.len(), n, "all in range at {d} m");
+        let mean = samples.iter().sum::<f64>() / n as f64;
+        let sd =
+            (samples.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / (n as f64 - 1.0)).sqrt();
+        let sigma = noise.sigma_m(d);
+        // Sampling error of σ̂ is σ/√(2n) ≈ 1.1 % here; allow 5 % plus the 1 mm rounding.
+        assert!((mean - d).abs() < 4.0 * sigma / (n as f64).sqrt() + 5e-4, "mean {mean} at {d} m");
+        assert!((sd - sigma).abs() < 0.05 * sigma + 5e-4, "σ {sd} vs table {sigma} at {d} m");
+    }
+}
