@@ -141,9 +141,9 @@ pub struct Disc {
 
 /// Simplification tolerance of the eroded boundary, metres (every jagged corner of a
 /// scanned wall would otherwise be a node of the path planner's graph).
-pub const SIMPLIFY_M: f64 = 0.02;
+pub const SIMPLIFY_M: f64 = 0.01;
 /// Extra erosion depth covering the simplification and the arc chords, metres.
-pub const EXTRA_DEPTH_M: f64 = 0.025;
+pub const EXTRA_DEPTH_M: f64 = 0.015;
 
 /// Shrinks `region` by `clearance_m` and returns the piece holding (or, failing that,
 /// nearest to within `clearance_m`) the robot at `robot`. `None` when nothing is left.
@@ -269,7 +269,7 @@ fn simplified(shapes: Shapes, tolerance: f64) -> Shapes {
 
 /// Tolerance of the simplification applied to the map before eroding it, metres (the
 /// erosion goes that much deeper, so the result stays conservative).
-pub const PRE_SIMPLIFY_M: f64 = 0.01;
+pub const PRE_SIMPLIFY_M: f64 = 0.005;
 
 /// Every piece of `region` shrunk by at least `clearance_m` (see the module docs).
 pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
