@@ -535,7 +535,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
         None => ("time_limit", global.free_edge_length()),
     };
     let report = Report {
-        world: spec.name.to_string(),
+        world: spec.name.clone(),
         agents: cfg.agents,
         seed: cfg.seed,
         strategy: "nbv".to_string(),

@@ -6,4 +6,5 @@
 
 pub mod fleet;
 pub mod geojson;
+pub mod world_file;
 pub mod worlds;

@@ -21,11 +21,19 @@ struct Cli {
 enum Command {
     /// List the built-in worlds with their free area.
     Worlds,
+    /// Print a built-in world as a world file (TOML; see `sim-fleet/worlds/example.toml`).
+    ExportWorld {
+        /// Built-in world name.
+        name: String,
+    },
     /// Explore one world until done (or the time limit) and print the summary.
     Run {
         /// Built-in world (see `sim-fleet worlds`).
-        #[arg(long, default_value = "two-rooms")]
+        #[arg(long, default_value = "two-rooms", conflicts_with = "world_file")]
         world: String,
+        /// A world file instead (TOML; documented in `sim-fleet/worlds/example.toml`).
+        #[arg(long)]
+        world_file: Option<std::path::PathBuf>,
         /// Number of robots.
         #[arg(long, default_value_t = 2)]
         agents: usize,
@@ -63,8 +71,13 @@ fn main() -> anyhow::Result<()> {
                 println!("{:18} {:6.2} m²  {}", w.name, w.world.free_area(), w.description);
             }
         }
+        Command::ExportWorld { name } => {
+            let Some(spec) = worlds::by_name(&name) else { bail!("unknown world {name:?}") };
+            print!("{}", sim_fleet::world_file::export(&spec));
+        }
         Command::Run {
             world,
+            world_file,
             agents,
             seed,
             max_sim_time,
@@ -75,10 +88,28 @@ fn main() -> anyhow::Result<()> {
             range_max_m,
             map_out,
         } => {
-            let Some(spec) = worlds::by_name(&world) else {
-                let names: Vec<&str> = worlds::builtin().iter().map(|w| w.name).collect();
-                bail!("unknown world {world:?}; built-in worlds: {}", names.join(", "));
+            let (spec, file_radius) = match &world_file {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    let stem = path
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_default();
+                    let loaded = sim_fleet::world_file::parse(&text, &stem)
+                        .with_context(|| format!("loading {}", path.display()))?;
+                    (loaded.spec, loaded.robot_radius_m)
+                }
+                None => {
+                    let Some(spec) = worlds::by_name(&world) else {
+                        let names: Vec<String> =
+                            worlds::builtin().into_iter().map(|w| w.name).collect();
+                        bail!("unknown world {world:?}; built-in worlds: {}", names.join(", "));
+                    };
+                    (spec, None)
+                }
             };
+            let robot_radius_m = robot_radius_m.or(file_radius);
             if agents == 0 || agents > 32 {
                 bail!("--agents must be between 1 and 32, got {agents}");
             }

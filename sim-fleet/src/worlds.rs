@@ -6,9 +6,9 @@ use shared_map::{Point2, Pose2, World};
 #[derive(Debug, Clone)]
 pub struct WorldSpec {
     /// Name used on the command line.
-    pub name: &'static str,
+    pub name: String,
     /// One line about it.
-    pub description: &'static str,
+    pub description: String,
     /// Walls and islands.
     pub world: World,
     /// Start poses, one per robot (cycled when more robots are asked for).
@@ -33,7 +33,13 @@ fn spec(
         World::new(outer, islands).unwrap_or_else(|e| unreachable!("built-in world {name}: {e}"));
     let starts =
         starts.iter().enumerate().map(|(i, &(x, y))| Pose2::new(x, y, 0.5 * i as f64)).collect();
-    WorldSpec { name, description, world, starts, range_max_m }
+    WorldSpec {
+        name: name.to_string(),
+        description: description.to_string(),
+        world,
+        starts,
+        range_max_m,
+    }
 }
 
 /// Every built-in world.

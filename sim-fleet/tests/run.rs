@@ -74,7 +74,7 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
     for w in worlds::builtin() {
-        assert!(text.contains(w.name), "{text}");
+        assert!(text.contains(&w.name), "{text}");
     }
     let out = Command::new(exe).args(["run", "--world", "atlantis"]).output().unwrap();
     assert!(!out.status.success());
@@ -239,4 +239,57 @@ fn the_ranger_noise_matches_the_datasheet_table() {
         assert!((mean - d).abs() < 4.0 * sigma / (n as f64).sqrt() + 5e-4, "mean {mean} at {d} m");
         assert!((sd - sigma).abs() < 0.05 * sigma + 5e-4, "σ {sd} vs table {sigma} at {d} m");
     }
+}
+
+#[test]
+fn the_documented_world_file_loads_and_explores() {
+    let text = include_str!("../worlds/example.toml");
+    let loaded = sim_fleet::world_file::parse(text, "example").unwrap();
+    assert_eq!(loaded.spec.name, "example-l-room");
+    assert_eq!(loaded.spec.world.islands.len(), 1);
+    assert_eq!(loaded.spec.starts.len(), 2);
+    assert_eq!(loaded.robot_radius_m, Some(0.08));
+    let out = run(
+        &loaded.spec,
+        &RunConfig { agents: 2, robot_radius_m: loaded.robot_radius_m, ..RunConfig::default() },
+    )
+    .unwrap();
+    assert_eq!(out.report.done_reason, "complete");
+    assert!(out.report.coverage >= 0.97 && out.report.false_free_m2 <= 1e-3, "{:?}", out.report);
+    // Unknown keys and bad geometry are errors that say what is wrong.
+    let err = sim_fleet::world_file::parse(&text.replace("name =", "nmae ="), "x").unwrap_err();
+    assert!(err.to_string().contains("nmae"), "{err}");
+    let err = sim_fleet::world_file::parse("outer = [[0.0, 0.0], [1.0, 0.0]]", "x").unwrap_err();
+    assert!(err.to_string().contains("degenerate"), "{err}");
+    let err = sim_fleet::world_file::parse(
+        "outer = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]\nstarts = [[5.0, 5.0, 0.0]]",
+        "x",
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("start 0"), "{err}");
+}
+
+#[test]
+fn built_in_worlds_round_trip_through_the_file_format() {
+    for spec in worlds::builtin() {
+        let loaded =
+            sim_fleet::world_file::parse(&sim_fleet::world_file::export(&spec), "x").unwrap();
+        assert_eq!(loaded.spec.name, spec.name);
+        assert_eq!(loaded.spec.world, spec.world);
+        assert_eq!(loaded.spec.starts, spec.starts);
+        assert!((loaded.spec.range_max_m - spec.range_max_m).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn a_world_without_starts_places_robots_at_the_clearest_points() {
+    let loaded = sim_fleet::world_file::parse(
+        "outer = [[0.0, 0.0], [4.0, 0.0], [4.0, 2.0], [0.0, 2.0]]",
+        "box",
+    )
+    .unwrap();
+    assert_eq!(loaded.spec.name, "box");
+    let first = loaded.spec.starts[0].position;
+    assert!((first.y - 1.0).abs() < 0.05, "the widest clearance is on the mid line: {first:?}");
+    assert!(loaded.spec.starts.windows(2).all(|w| w[0].position.distance(w[1].position) >= 0.5));
 }
