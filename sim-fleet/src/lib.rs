@@ -6,5 +6,6 @@
 
 pub mod fleet;
 pub mod geojson;
+pub mod ros_map;
 pub mod world_file;
 pub mod worlds;

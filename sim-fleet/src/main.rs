@@ -31,7 +31,8 @@ enum Command {
         /// Built-in world (see `sim-fleet worlds`).
         #[arg(long, default_value = "two-rooms", conflicts_with = "world_file")]
         world: String,
-        /// A world file instead (TOML; documented in `sim-fleet/worlds/example.toml`).
+        /// A world file instead: TOML (documented in `sim-fleet/worlds/example.toml`) or a ROS
+        /// map_server map (`.yaml` next to its PGM image).
         #[arg(long)]
         world_file: Option<std::path::PathBuf>,
         /// Number of robots.
@@ -89,6 +90,11 @@ fn main() -> anyhow::Result<()> {
             map_out,
         } => {
             let (spec, file_radius) = match &world_file {
+                Some(path) if path.extension().is_some_and(|e| e == "yaml" || e == "yml") => {
+                    let spec = sim_fleet::ros_map::load(path)
+                        .with_context(|| format!("loading ROS map {}", path.display()))?;
+                    (spec, None)
+                }
                 Some(path) => {
                     let text = std::fs::read_to_string(path)
                         .with_context(|| format!("reading {}", path.display()))?;

@@ -293,3 +293,61 @@ fn a_world_without_starts_places_robots_at_the_clearest_points() {
     assert!((first.y - 1.0).abs() < 0.05, "the widest clearance is on the mid line: {first:?}");
     assert!(loaded.spec.starts.windows(2).all(|w| w[0].position.distance(w[1].position) >= 0.5));
 }
+
+#[test]
+fn a_ros_map_loads_with_the_right_scale_and_origin() {
+    // 40 × 30 px at 5 cm: a 2-px wall around, a 4 × 4 px pillar; origin (−1, 2).
+    let (w, h, res) = (40usize, 30usize, 0.05);
+    let mut px = vec![254u8; w * h];
+    for r in 0..h {
+        for c in 0..w {
+            let wall = r < 2 || c < 2 || r >= h - 2 || c >= w - 2;
+            let pillar = (12..16).contains(&r) && (20..24).contains(&c);
+            if wall || pillar {
+                px[r * w + c] = 0;
+            }
+        }
+    }
+    let dir = std::env::temp_dir().join(format!("fleet-rosmap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut pgm = format!("P5\n# made by a test\n{w} {h}\n255\n").into_bytes();
+    pgm.extend(&px);
+    std::fs::write(dir.join("room.pgm"), pgm).unwrap();
+    std::fs::write(dir.join("room.yaml"), "image: room.pgm\nresolution: 0.05\norigin: [-1.0, 2.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196  # map_server default\n").unwrap();
+    let spec = sim_fleet::ros_map::load(&dir.join("room.yaml")).unwrap();
+    let free_px = (w - 4) * (h - 4) - 16;
+    // Polygon booleans snap to a fine grid: micrometre tolerances.
+    assert!(
+        (spec.world.free_area() - free_px as f64 * res * res).abs() < 1e-6,
+        "{}",
+        spec.world.free_area()
+    );
+    let xs: Vec<f64> = spec.world.outer.iter().map(|p| p.x).collect();
+    let ys: Vec<f64> = spec.world.outer.iter().map(|p| p.y).collect();
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    assert!(
+        (min(&xs) - (-1.0 + 2.0 * res)).abs() < 1e-6
+            && (max(&xs) - (-1.0 + 38.0 * res)).abs() < 1e-6
+    );
+    assert!(
+        (min(&ys) - (2.0 + 2.0 * res)).abs() < 1e-6 && (max(&ys) - (2.0 + 28.0 * res)).abs() < 1e-6
+    );
+    assert_eq!(spec.world.islands.len(), 1, "the pillar is an island");
+    // Image row 0 is north: the pillar (rows 12..16) lies at y = 2 + (30 − 16..12) · 0.05.
+    let pillar_y: Vec<f64> = spec.world.islands[0].iter().map(|p| p.y).collect();
+    assert!(
+        (min(&pillar_y) - (2.0 + 14.0 * res)).abs() < 1e-6
+            && (max(&pillar_y) - (2.0 + 18.0 * res)).abs() < 1e-6
+    );
+    let out = run(&spec, &RunConfig { agents: 1, ..RunConfig::default() }).unwrap();
+    assert_eq!(out.report.done_reason, "complete");
+    assert!(out.report.coverage >= 0.97 && out.report.false_free_m2 <= 1e-3, "{:?}", out.report);
+    // Bad input says what is wrong.
+    std::fs::write(dir.join("bad.yaml"), "image: room.pgm\nresolution: -1\norigin: [0, 0, 0]\n")
+        .unwrap();
+    let err = sim_fleet::ros_map::load(&dir.join("bad.yaml")).unwrap_err();
+    assert!(err.to_string().contains("resolution"), "{err}");
+    assert!(sim_fleet::ros_map::parse_pgm(b"P6\n1 1\n255\n\0\0\0").is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,247 @@
+//! ROS `map_server` maps (PGM image + YAML), the format most robotics maps are shared in.
+//!
+//! YAML keys read: `image` (path relative to the YAML file), `resolution` (m/pixel),
+//! `origin` ([x, y, yaw] of the lower-left pixel; yaw must be 0), `negate`,
+//! `occupied_thresh`, `free_thresh` (defaults 0.65 / 0.196 as in map_server). A pixel's
+//! occupancy is `(255 − v) / 255` (`v / 255` when negated); below `free_thresh` it is free,
+//! everything else (occupied or unknown) is obstacle. Image row 0 is the top (north) of
+//! the map. Free pixels are merged row by row into runs, unioned into polygons, and the
+//! largest free component becomes the world: its outline the outer wall, its holes islands.
+
+use crate::worlds::WorldSpec;
+use i_overlay::core::fill_rule::FillRule;
+use i_overlay::float::simplify::SimplifyShape;
+use shared_map::geom::signed_area;
+use shared_map::{Point2, World};
+use std::path::{Path, PathBuf};
+
+/// Why a map could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum RosMapError {
+    /// File could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// YAML key missing or malformed.
+    #[error("map YAML: {0}")]
+    Yaml(String),
+    /// PGM malformed.
+    #[error("PGM image: {0}")]
+    Pgm(String),
+    /// No free pixels, or the free space is not a valid world.
+    #[error("map has no usable free space: {0}")]
+    NoFreeSpace(String),
+}
+
+/// The YAML of a map_server map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapYaml {
+    /// Image path (relative to the YAML's folder when not absolute).
+    pub image: String,
+    /// Metres per pixel.
+    pub resolution: f64,
+    /// Lower-left pixel position, metres.
+    pub origin: (f64, f64),
+    /// Invert the image.
+    pub negate: bool,
+    /// Occupied above this occupancy (unused: not free is obstacle here).
+    pub occupied_thresh: f64,
+    /// Free below this occupancy.
+    pub free_thresh: f64,
+}
+
+/// Parses the flat `key: value` YAML of map_server (comments allowed).
+pub fn parse_yaml(text: &str) -> Result<MapYaml, RosMapError> {
+    let mut get = std::collections::HashMap::new();
+    for line in text.lines() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if let Some((k, v)) = line.split_once(':') {
+            get.insert(k.trim().to_string(), v.trim().trim_matches(['"', '\'']).to_string());
+        }
+    }
+    let num = |k: &str, default: Option<f64>| -> Result<f64, RosMapError> {
+        match get.get(k) {
+            Some(v) => {
+                v.parse().map_err(|_| RosMapError::Yaml(format!("{k}: {v:?} is not a number")))
+            }
+            None => default.ok_or_else(|| RosMapError::Yaml(format!("missing key {k}"))),
+        }
+    };
+    let image =
+        get.get("image").cloned().ok_or_else(|| RosMapError::Yaml("missing key image".into()))?;
+    let resolution = num("resolution", None)?;
+    if !(resolution > 0.0 && resolution.is_finite()) {
+        return Err(RosMapError::Yaml(format!("resolution {resolution} must be positive")));
+    }
+    let origin = get.get("origin").ok_or_else(|| RosMapError::Yaml("missing key origin".into()))?;
+    let parts: Vec<f64> = origin
+        .trim_matches(['[', ']'])
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| RosMapError::Yaml(format!("origin {origin:?} is not [x, y, yaw]")))?;
+    let [x, y, yaw] = parts.as_slice() else {
+        return Err(RosMapError::Yaml(format!("origin {origin:?} is not [x, y, yaw]")));
+    };
+    if yaw.abs() > 1e-9 {
+        return Err(RosMapError::Yaml("rotated maps (origin yaw ≠ 0) are not supported".into()));
+    }
+    Ok(MapYaml {
+        image,
+        resolution,
+        origin: (*x, *y),
+        negate: num("negate", Some(0.0))? != 0.0,
+        occupied_thresh: num("occupied_thresh", Some(0.65))?,
+        free_thresh: num("free_thresh", Some(0.196))?,
+    })
+}
+
+/// A decoded grey image: width, height, maxval, row-major values (row 0 on top).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pgm {
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Largest value.
+    pub maxval: u32,
+    /// Values, row 0 first.
+    pub pixels: Vec<u32>,
+}
+
+/// Decodes a binary (P5) or ASCII (P2) PGM.
+pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, RosMapError> {
+    let mut pos = 0;
+    let mut token = || -> Option<String> {
+        loop {
+            while pos < bytes.len() && bytes[pos].is_ascii_whitespace() {
+                pos += 1;
+            }
+            if pos < bytes.len() && bytes[pos] == b'#' {
+                while pos < bytes.len() && bytes[pos] != b'\n' {
+                    pos += 1;
+                }
+                continue;
+            }
+            break;
+        }
+        let start = pos;
+        while pos < bytes.len() && !bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        (pos > start).then(|| String::from_utf8_lossy(&bytes[start..pos]).into_owned())
+    };
+    let magic = token().ok_or_else(|| RosMapError::Pgm("empty file".into()))?;
+    let mut header = || -> Result<u32, RosMapError> {
+        let t = token().ok_or_else(|| RosMapError::Pgm("truncated header".into()))?;
+        t.parse().map_err(|_| RosMapError::Pgm(format!("{t:?} is not a number")))
+    };
+    let (width, height, maxval) = (header()? as usize, header()? as usize, header()?);
+    if width == 0 || height == 0 || width * height > 50_000_000 || maxval == 0 || maxval > 65_535 {
+        return Err(RosMapError::Pgm(format!(
+            "unsupported size {width}×{height} or maxval {maxval}"
+        )));
+    }
+    let n = width * height;
+    let pixels = match magic.as_str() {
+        "P5" => {
+            let data = &bytes[(pos + 1).min(bytes.len())..];
+            let wide = maxval > 255;
+            let need = if wide { 2 * n } else { n };
+            if data.len() < need {
+                return Err(RosMapError::Pgm(format!(
+                    "{} bytes of pixel data, {need} needed",
+                    data.len()
+                )));
+            }
+            if wide {
+                data.chunks(2)
+                    .take(n)
+                    .map(|c| u32::from(u16::from_be_bytes([c[0], c[1]])))
+                    .collect()
+            } else {
+                data[..n].iter().map(|&b| u32::from(b)).collect()
+            }
+        }
+        "P2" => {
+            let mut px = Vec::with_capacity(n);
+            for _ in 0..n {
+                px.push(header()?);
+            }
+            px
+        }
+        other => {
+            return Err(RosMapError::Pgm(format!(
+                "unsupported format {other:?} (P5 or P2 expected)"
+            )));
+        }
+    };
+    Ok(Pgm { width, height, maxval, pixels })
+}
+
+/// The world of an occupancy image: the largest free component.
+pub fn world_from_grid(pgm: &Pgm, yaml: &MapYaml) -> Result<World, RosMapError> {
+    let res = yaml.resolution;
+    let (ox, oy) = yaml.origin;
+    let mut runs: Vec<Vec<[f64; 2]>> = Vec::new();
+    for row in 0..pgm.height {
+        let y0 = oy + (pgm.height - 1 - row) as f64 * res;
+        let mut col = 0;
+        while col < pgm.width {
+            let free = |c: usize| {
+                let v = f64::from(pgm.pixels[row * pgm.width + c]) / f64::from(pgm.maxval);
+                let occupancy = if yaml.negate { v } else { 1.0 - v };
+                occupancy < yaml.free_thresh
+            };
+            if !free(col) {
+                col += 1;
+                continue;
+            }
+            let start = col;
+            while col < pgm.width && free(col) {
+                col += 1;
+            }
+            let (x0, x1) = (ox + start as f64 * res, ox + col as f64 * res);
+            runs.push(vec![[x0, y0], [x1, y0], [x1, y0 + res], [x0, y0 + res]]);
+        }
+    }
+    if runs.is_empty() {
+        return Err(RosMapError::NoFreeSpace("no free pixels".into()));
+    }
+    let shapes = runs.simplify_shape(FillRule::NonZero);
+    let pts = |r: &Vec<[f64; 2]>| r.iter().map(|p| Point2::new(p[0], p[1])).collect::<Vec<_>>();
+    let largest = shapes
+        .iter()
+        .max_by(|a, b| signed_area(&pts(&a[0])).abs().total_cmp(&signed_area(&pts(&b[0])).abs()))
+        .ok_or_else(|| RosMapError::NoFreeSpace("no free component".into()))?;
+    World::new(pts(&largest[0]), largest[1..].iter().map(pts).collect())
+        .map_err(|e| RosMapError::NoFreeSpace(e.to_string()))
+}
+
+/// Loads `file.yaml` and its image as a world (robots at the clearest points).
+pub fn load(yaml_path: &Path) -> Result<WorldSpec, RosMapError> {
+    let read = |p: &Path| {
+        std::fs::read(p).map_err(|source| RosMapError::Io { path: p.to_path_buf(), source })
+    };
+    let yaml = parse_yaml(&String::from_utf8_lossy(&read(yaml_path)?))?;
+    let image = Path::new(&yaml.image);
+    let image = if image.is_absolute() {
+        image.to_path_buf()
+    } else {
+        yaml_path.parent().unwrap_or(Path::new(".")).join(image)
+    };
+    let world = world_from_grid(&parse_pgm(&read(&image)?)?, &yaml)?;
+    let starts = crate::world_file::clearest_points(&world, 4);
+    let name = yaml_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    Ok(WorldSpec {
+        name,
+        description: format!("ROS map {}", yaml_path.display()),
+        world,
+        starts,
+        range_max_m: 2.0,
+    })
+}
