@@ -126,7 +126,12 @@ pub struct Blacklist {
 impl Blacklist {
     /// Blocks the area around `target` until `now_s + blacklist_duration_s`.
     pub fn insert(&mut self, target: Point2, now_s: f64, cfg: &NbvConfig) {
-        self.entries.push((target, now_s + cfg.blacklist_duration_s));
+        self.insert_for(target, now_s, cfg.blacklist_duration_s);
+    }
+
+    /// Blocks the area around `target` for `duration_s`.
+    pub fn insert_for(&mut self, target: Point2, now_s: f64, duration_s: f64) {
+        self.entries.push((target, now_s + duration_s));
     }
 
     /// `true` when `p` is near a target blocked at `now_s`.

@@ -71,7 +71,7 @@ impl Default for RunConfig {
         Self {
             agents: 2,
             seed: 1,
-            max_sim_time_s: 14_400.0,
+            max_sim_time_s: 86_400.0,
             dt_s: 0.02,
             bearings: 180,
             samples_per_bearing: 5,
@@ -433,7 +433,9 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 if let Some(target) = r.target.take()
                     && global.area() - before < 0.25 * r.expected_gain_m2
                 {
-                    blacklist.insert(target, t, &nbv);
+                    // A view that disappointed once will again: keep it out for an hour
+                    // (a target that *failed* is retried after the shorter default).
+                    blacklist.insert_for(target, t, 3600.0);
                     unproductive += 1;
                 }
                 r.path.clear();

@@ -42,7 +42,7 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Simulated-time limit, seconds.
-        #[arg(long, default_value_t = 14_400.0)]
+        #[arg(long, default_value_t = 86_400.0)]
         max_sim_time: f64,
         /// Write the full report as JSON to this file.
         #[arg(long)]

@@ -100,6 +100,134 @@ pub fn builtin() -> Vec<WorldSpec> {
             2.0,
         ),
     ]
+    .into_iter()
+    .chain(larger_worlds())
+    .collect()
+}
+
+/// A world drawn as wall rectangles `(x0, y0, x1, y1)` on a 5 cm raster inside a
+/// `width × height` box (whose border is wall), converted like a ROS map: interior walls
+/// become part of the outer boundary, free-standing blocks islands.
+fn raster(width_m: f64, height_m: f64, walls: &[(f64, f64, f64, f64)]) -> World {
+    let res = 0.05;
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    let (w, h) = ((width_m / res).round() as usize + 2, (height_m / res).round() as usize + 2);
+    let mut pixels = vec![254u32; w * h];
+    for row in 0..h {
+        for col in 0..w {
+            // Cell centre in map metres (one border cell of wall all round).
+            let x = (col as f64 - 0.5) * res;
+            let y = ((h - 1 - row) as f64 - 0.5) * res;
+            let border = row == 0 || col == 0 || row == h - 1 || col == w - 1;
+            if border || walls.iter().any(|&(x0, y0, x1, y1)| x > x0 && x < x1 && y > y0 && y < y1)
+            {
+                pixels[row * w + col] = 0;
+            }
+        }
+    }
+    let pgm = crate::ros_map::Pgm { width: w, height: h, maxval: 255, pixels };
+    let yaml = crate::ros_map::MapYaml {
+        image: String::new(),
+        resolution: res,
+        origin: (-res, -res),
+        negate: false,
+        occupied_thresh: 0.65,
+        free_thresh: 0.196,
+    };
+    crate::ros_map::world_from_grid(&pgm, &yaml)
+        .unwrap_or_else(|e| unreachable!("built-in raster world: {e}"))
+}
+
+fn raster_spec(
+    name: &'static str,
+    description: &'static str,
+    world: World,
+    starts: &[(f64, f64)],
+) -> WorldSpec {
+    let starts =
+        starts.iter().enumerate().map(|(i, &(x, y))| Pose2::new(x, y, 0.5 * i as f64)).collect();
+    WorldSpec {
+        name: name.to_string(),
+        description: description.to_string(),
+        world,
+        starts,
+        range_max_m: 2.0,
+    }
+}
+
+fn larger_worlds() -> Vec<WorldSpec> {
+    // seed (c): a snake of walls close together with 0.55 m passages.
+    let complex = raster(
+        5.0,
+        4.0,
+        &[(1.6, 0.0, 1.7, 3.45), (3.3, 0.55, 3.4, 4.0), (0.6, 1.8, 1.0, 2.2), (4.2, 1.0, 4.6, 1.3)],
+    );
+    // office: 16 × 10 m, a corridor (y 4.5–5.5) between four rooms on each side, 0.9 m doors.
+    let mut office = Vec::new();
+    for (y0, y1) in [(0.0, 4.5), (5.5, 10.0)] {
+        for k in 1..4 {
+            let x = f64::from(k) * 4.0;
+            office.push((x - 0.05, y0, x + 0.05, y1));
+        }
+    }
+    for (y0, y1) in [(4.4, 4.5), (5.5, 5.6)] {
+        for k in 0..4 {
+            let x = f64::from(k) * 4.0;
+            office.push((x, y0, x + 1.5, y1));
+            office.push((x + 2.4, y0, x + 4.0, y1));
+        }
+    }
+    office.extend([(1.5, 1.5, 2.3, 2.1), (9.2, 7.2, 10.0, 7.8), (13.5, 1.6, 14.1, 2.4)]);
+    // warehouse: 26 × 16 m with rows of shelves.
+    let mut warehouse = Vec::new();
+    for row in 0..4 {
+        let y = 2.5 + f64::from(row) * 3.2;
+        for col in 0..5 {
+            let x = 2.5 + f64::from(col) * 4.6;
+            warehouse.push((x, y, x + 3.0, y + 0.8));
+        }
+    }
+    // maze: 8 × 8 m of 1.6 m cells.
+    let maze = raster(
+        8.0,
+        8.0,
+        &[
+            (1.55, 0.0, 1.65, 4.8),
+            (3.15, 1.6, 3.25, 8.0),
+            (4.75, 0.0, 4.85, 3.2),
+            (4.75, 4.8, 4.85, 8.0),
+            (6.35, 1.6, 6.45, 6.4),
+            (3.25, 4.75, 4.75, 4.85),
+            (0.0, 6.35, 1.6, 6.45),
+            (4.85, 3.15, 6.35, 3.25),
+        ],
+    );
+    vec![
+        raster_spec(
+            "seed-complex",
+            "seed world (c): walls close together, 0.55 m passages",
+            complex,
+            &[(0.6, 0.6), (0.6, 1.2), (1.1, 0.6)],
+        ),
+        raster_spec(
+            "office",
+            "16 × 10 m: a corridor between eight rooms with 0.9 m doors, furniture",
+            raster(16.0, 10.0, &office),
+            &[(1.0, 5.0), (2.0, 5.0), (3.0, 5.0), (4.0, 5.0)],
+        ),
+        raster_spec(
+            "warehouse",
+            "26 × 16 m with twenty rows of shelves",
+            raster(26.0, 16.0, &warehouse),
+            &[(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)],
+        ),
+        raster_spec(
+            "maze",
+            "8 × 8 m maze of 1.6 m cells",
+            maze,
+            &[(0.8, 0.8), (0.8, 2.0), (0.8, 3.2)],
+        ),
+    ]
 }
 
 /// The built-in world called `name`.
