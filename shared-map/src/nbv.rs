@@ -240,6 +240,9 @@ pub struct CandidateStats {
     /// Viewpoints from the exhaustive free-edge probe that still add area (tried when
     /// sampling gave nothing to do).
     pub probe_views: usize,
+    /// Nothing to do now only because the views that would add area are blacklisted:
+    /// exploration is not over; decide again when the blacklist expires.
+    pub waiting_for_blacklist: bool,
 }
 
 /// The outcome of one decision.
@@ -409,10 +412,6 @@ fn evaluate(
         stats.unreachable += 1;
         return None;
     }
-    if blacklist.blocks(q, now_s, cfg) {
-        stats.blacklisted += 1;
-        return None;
-    }
     if p.is_some_and(|p| !index.is_visible(q, p, cfg.range_max_m, cfg.incidence_limit_rad)) {
         stats.not_visible += 1;
         return None;
@@ -427,6 +426,11 @@ fn evaluate(
     let gain_m2: f64 = view.samples.iter().map(|s| s.1).sum();
     if gain_m2 < cfg.min_gain_m2 {
         stats.low_gain += 1;
+        return None;
+    }
+    // Last, so only views that would otherwise be taken count as blocked by the blacklist.
+    if blacklist.blocks(q, now_s, cfg) {
+        stats.blacklisted += 1;
         return None;
     }
     stats.accepted += 1;
@@ -655,7 +659,11 @@ pub fn decide(
             (assignments, waiting) = assign(&pieces, &index, &extra, idle, busy, cfg, rng);
             candidates.extend(extra);
         }
-        if assignments.is_empty() {
+        if assignments.is_empty() && candidate_stats.blacklisted + probe_stats.blacklisted > 0 {
+            // Views that would add area exist but are blacklisted for now: wait and decide
+            // again later (a blacklist delays, it never ends exploration).
+            candidate_stats.waiting_for_blacklist = true;
+        } else if assignments.is_empty() {
             done = Some(
                 if free_edge_m < cfg.free_edge_limit_m || unreachable_m < cfg.free_edge_limit_m {
                     DoneReason::Complete { free_edge_m, unreachable_m }

@@ -445,3 +445,27 @@ fn three_robots_explore_the_rooms_together() {
     assert!(cov.coverage >= 0.99, "{cov:?}");
     assert!(cov.false_free_m2 <= 1e-3, "{cov:?}");
 }
+
+#[test]
+fn a_blacklist_delays_exploration_but_never_ends_it() {
+    // Every view of the corridor blacklisted: nothing to do now, but not done either.
+    let cfg = NbvConfig { blacklist_radius_m: 10.0, ..NbvConfig::default() };
+    let mut blacklist = Blacklist::default();
+    blacklist.insert(Point2::new(3.0, 1.0), 0.0, &cfg);
+    let robot = one_robot(Point2::new(0.8, 0.5));
+    let d = decide(&corridor(), &robot, &[], &blacklist, 1.0, &cfg, &mut StdRng::seed_from_u64(4));
+    assert!(d.assignments.is_empty());
+    assert_eq!(d.done, None, "a blacklist must not end exploration");
+    assert!(d.candidate_stats.waiting_for_blacklist);
+    // Once it expires, exploration goes on.
+    let later = decide(
+        &corridor(),
+        &robot,
+        &[],
+        &blacklist,
+        cfg.blacklist_duration_s + 1.0,
+        &cfg,
+        &mut StdRng::seed_from_u64(4),
+    );
+    assert_eq!(later.assignments.len(), 1);
+}

@@ -364,6 +364,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
     let mut done: Option<DoneReason> = None;
     let mut replan = false;
     let mut blacklist = Blacklist::default();
+    let mut last_plan = 0.0f64;
     let mut unproductive = 0usize;
     let mut t = 0.0;
     while t < cfg.max_sim_time_s && done.is_none() {
@@ -460,8 +461,14 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 replan = true;
             }
         }
-        // Coordinator: assign robots that wait for a path.
+        // Coordinator: assign robots that wait for a path, after every scan and every 30 s
+        // while some wait (blacklist entries expire; busy robots' routes free up).
+        let waiting = robots.iter().any(|r| r.core.state() == protocol::RobotState::WaitingForPath);
+        if waiting && t - last_plan >= 30.0 {
+            replan = true;
+        }
         if replan {
+            last_plan = t;
             replan = false;
             let idle: Vec<IdleRobot> = robots
                 .iter()
