@@ -117,10 +117,12 @@ impl NbvConfig {
     }
 }
 
-/// Targets that failed recently, with when they may be tried again.
+/// Targets that failed recently, with when they may be tried again, and views found
+/// exhausted for good.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Blacklist {
     entries: Vec<(Point2, f64)>,
+    exhausted: Vec<Point2>,
 }
 
 impl Blacklist {
@@ -134,14 +136,33 @@ impl Blacklist {
         self.entries.push((target, now_s + duration_s));
     }
 
-    /// `true` when `p` is near a target blocked at `now_s`.
-    pub fn blocks(&self, p: Point2, now_s: f64, cfg: &NbvConfig) -> bool {
-        self.entries
-            .iter()
-            .any(|&(t, until)| now_s < until && t.distance(p) < cfg.blacklist_radius_m)
+    /// A view at `target` revealed far less than it promised. The first time it is blocked
+    /// for `retry_s`; if it disappoints again it is exhausted for good (A(q) is optimistic
+    /// behind thin free edges, and looking again will not change that).
+    pub fn disappointed(&mut self, target: Point2, now_s: f64, retry_s: f64, cfg: &NbvConfig) {
+        let near = |p: &Point2| p.distance(target) < cfg.blacklist_radius_m;
+        if self.entries.iter().any(|(p, _)| near(p)) || self.exhausted.iter().any(near) {
+            self.exhausted.push(target);
+        } else {
+            self.insert_for(target, now_s, retry_s);
+        }
     }
 
-    /// Forgets expired entries.
+    /// `true` when `p` is near a target blocked at `now_s`, or near an exhausted view.
+    pub fn blocks(&self, p: Point2, now_s: f64, cfg: &NbvConfig) -> bool {
+        self.is_exhausted(p, cfg)
+            || self
+                .entries
+                .iter()
+                .any(|&(t, until)| now_s < until && t.distance(p) < cfg.blacklist_radius_m)
+    }
+
+    /// `true` when `p` is near a view found exhausted.
+    pub fn is_exhausted(&self, p: Point2, cfg: &NbvConfig) -> bool {
+        self.exhausted.iter().any(|t| t.distance(p) < cfg.blacklist_radius_m)
+    }
+
+    /// Forgets expired entries (exhausted views stay).
     pub fn expire(&mut self, now_s: f64) {
         self.entries.retain(|&(_, until)| now_s < until);
     }
@@ -149,6 +170,11 @@ impl Blacklist {
     /// Entries still held (target, until).
     pub fn entries(&self) -> &[(Point2, f64)] {
         &self.entries
+    }
+
+    /// Views found exhausted.
+    pub fn exhausted(&self) -> &[Point2] {
+        &self.exhausted
     }
 }
 
@@ -225,8 +251,10 @@ pub struct CandidateStats {
     pub sampled: usize,
     /// Outside the reachable region.
     pub unreachable: usize,
-    /// Near a blacklisted target.
+    /// Near a blacklisted target (for now).
     pub blacklisted: usize,
+    /// Near a view found exhausted (for good).
+    pub exhausted: usize,
     /// The free-edge point is not visible from them.
     pub not_visible: usize,
     /// Too little wall in view to register the scan.
@@ -429,6 +457,10 @@ fn evaluate(
         return None;
     }
     // Last, so only views that would otherwise be taken count as blocked by the blacklist.
+    if blacklist.is_exhausted(q, cfg) {
+        stats.exhausted += 1;
+        return None;
+    }
     if blacklist.blocks(q, now_s, cfg) {
         stats.blacklisted += 1;
         return None;

@@ -469,3 +469,20 @@ fn a_blacklist_delays_exploration_but_never_ends_it() {
     );
     assert_eq!(later.assignments.len(), 1);
 }
+
+#[test]
+fn a_view_that_disappoints_twice_is_exhausted_and_ends_the_wait() {
+    let cfg = NbvConfig { blacklist_radius_m: 10.0, ..NbvConfig::default() };
+    let robot = one_robot(Point2::new(0.8, 0.5));
+    let mut blacklist = Blacklist::default();
+    let view = Point2::new(3.0, 1.0);
+    blacklist.disappointed(view, 0.0, 3600.0, &cfg);
+    assert!(blacklist.exhausted().is_empty(), "the first disappointment only delays");
+    blacklist.disappointed(view, 10.0, 3600.0, &cfg);
+    assert_eq!(blacklist.exhausted(), &[view]);
+    // Everything in view is exhausted now: the decision ends instead of waiting forever.
+    let d =
+        decide(&corridor(), &robot, &[], &blacklist, 4000.0, &cfg, &mut StdRng::seed_from_u64(4));
+    assert!(d.done.is_some(), "{:?}", d.candidate_stats);
+    assert!(!d.candidate_stats.waiting_for_blacklist);
+}

@@ -434,9 +434,8 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 if let Some(target) = r.target.take()
                     && global.area() - before < 0.25 * r.expected_gain_m2
                 {
-                    // A view that disappointed once will again: keep it out for an hour
-                    // (a target that *failed* is retried after the shorter default).
-                    blacklist.insert_for(target, t, 3600.0);
+                    // Out for an hour; a second disappointment there exhausts it for good.
+                    blacklist.disappointed(target, t, 3600.0, &nbv);
                     unproductive += 1;
                 }
                 r.path.clear();
