@@ -165,6 +165,8 @@ pub struct Report {
     /// Targets whose scan revealed less than a quarter of what they promised (then
     /// blacklisted for a while).
     pub unproductive_views: usize,
+    /// Targets given up because the robot was stuck against something for 10 s.
+    pub stuck_targets: usize,
 }
 
 struct VirtualRobot {
@@ -175,6 +177,7 @@ struct VirtualRobot {
     expected_gain_m2: f64,
     path: Vec<Point2>,
     in_contact: bool,
+    stuck_s: f64,
     scans: usize,
     path_m: f64,
 }
@@ -348,6 +351,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 expected_gain_m2: 0.0,
                 path: Vec::new(),
                 in_contact: false,
+                stuck_s: 0.0,
                 scans: 0,
                 path_m: 0.0,
             }
@@ -365,6 +369,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
     let mut replan = false;
     let mut blacklist = Blacklist::default();
     let mut last_plan = 0.0f64;
+    let mut stuck_targets = 0usize;
     let mut unproductive = 0usize;
     let mut t = 0.0;
     while t < cfg.max_sim_time_s && done.is_none() {
@@ -418,8 +423,10 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                     }
                 }
                 r.in_contact = true;
+                r.stuck_s += cfg.dt_s;
             } else {
                 r.in_contact = false;
+                r.stuck_s = 0.0;
                 r.path_m += moved;
                 r.pose = next;
             }
@@ -462,17 +469,62 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
         }
         // Coordinator: assign robots that wait for a path, after every scan and every 30 s
         // while some wait (blacklist entries expire; busy robots' routes free up).
-        let waiting = robots.iter().any(|r| r.core.state() == protocol::RobotState::WaitingForPath);
+        let waiting = robots
+            .iter()
+            .any(|r| r.core.state() == protocol::RobotState::WaitingForPath || r.stuck_s >= 10.0);
         if waiting && t - last_plan >= 30.0 {
             replan = true;
         }
         if replan {
             last_plan = t;
             replan = false;
+            // Watchdog: a robot pressed against something for 10 s has failed its target:
+            // blacklist it and plan again from where the robot stands.
+            let stuck: Vec<usize> =
+                (0..robots.len()).filter(|&i| robots[i].stuck_s >= 10.0).collect();
+            if !stuck.is_empty() {
+                let pieces = shared_map::reachable::eroded(&global, nbv.clearance_m());
+                for i in stuck {
+                    let r = &mut robots[i];
+                    if let Some(target) = r.target.take() {
+                        blacklist.insert(target, t, &nbv);
+                    }
+                    stuck_targets += 1;
+                    r.stuck_s = 0.0;
+                    // Back off first: to the reachable region if the robot left it, else to
+                    // where its last path started (the map is wrong here).
+                    let back = match shared_map::reachable::reachable_in(
+                        &pieces,
+                        r.pose.position,
+                        nbv.clearance_m(),
+                        &[],
+                    ) {
+                        Some(reach) if !reach.robot_inside => reach.entry,
+                        _ => r.path.first().copied().unwrap_or(r.pose.position),
+                    };
+                    r.path.clear();
+                    plan_id += 1;
+                    #[allow(clippy::cast_possible_truncation)]
+                    let back_off = TargetAssignment {
+                        robot: RobotId(u16::try_from(i).unwrap_or(u16::MAX)),
+                        plan_id,
+                        map_version: 0,
+                        target: wire_pose(Pose2 {
+                            position: back,
+                            heading_rad: r.pose.heading_rad,
+                        }),
+                        path: vec![WirePoint { x_m: back.x as f32, y_m: back.y as f32 }],
+                        expected_gain_m2: 0.0,
+                    };
+                    r.core.on_path(&back_off);
+                }
+            }
+            let needs_plan =
+                |r: &VirtualRobot| r.core.state() == protocol::RobotState::WaitingForPath;
             let idle: Vec<IdleRobot> = robots
                 .iter()
                 .enumerate()
-                .filter(|(_, r)| r.core.state() == protocol::RobotState::WaitingForPath)
+                .filter(|(_, r)| needs_plan(r))
                 .map(|(i, r)| IdleRobot {
                     id: u32::try_from(i).unwrap_or(u32::MAX),
                     position: r.pose.position,
@@ -480,7 +532,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 .collect();
             let busy: Vec<BusyRobot> = robots
                 .iter()
-                .filter(|r| r.core.state() != protocol::RobotState::WaitingForPath)
+                .filter(|r| !needs_plan(r))
                 .map(|r| {
                     // What is left of its route: from the waypoint it approaches on.
                     let ahead = r
@@ -576,6 +628,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
         coverage_curve: curve,
         map_vertices: global.vertex_count(),
         unproductive_views: unproductive,
+        stuck_targets,
     };
     Ok(Outcome { report, map: global })
 }
