@@ -31,6 +31,17 @@ fn spec(
 ) -> WorldSpec {
     let world =
         World::new(outer, islands).unwrap_or_else(|e| unreachable!("built-in world {name}: {e}"));
+    with_starts(name, description, world, starts, range_max_m)
+}
+
+/// A spec from a world and start positions (headings fanned out so scans differ).
+fn with_starts(
+    name: &str,
+    description: &str,
+    world: World,
+    starts: &[(f64, f64)],
+    range_max_m: f64,
+) -> WorldSpec {
     let starts =
         starts.iter().enumerate().map(|(i, &(x, y))| Pose2::new(x, y, 0.5 * i as f64)).collect();
     WorldSpec {
@@ -144,15 +155,7 @@ fn raster_spec(
     world: World,
     starts: &[(f64, f64)],
 ) -> WorldSpec {
-    let starts =
-        starts.iter().enumerate().map(|(i, &(x, y))| Pose2::new(x, y, 0.5 * i as f64)).collect();
-    WorldSpec {
-        name: name.to_string(),
-        description: description.to_string(),
-        world,
-        starts,
-        range_max_m: 2.0,
-    }
+    with_starts(name, description, world, starts, 2.0)
 }
 
 fn larger_worlds() -> Vec<WorldSpec> {
