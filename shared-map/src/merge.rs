@@ -478,8 +478,7 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
         overlay::into_region(union.run(OverlayRule::Union))
     };
     let region = fill_slivers(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
-    let region = remove_cracks(region, &near_box, cfg, &mut stats);
-    let region = compact(region, &near_box, cfg);
+    let region = tidy_near(region, &near_box, cfg, &mut stats);
     let region = close_wall_gaps(region, &near_box, cfg, &mut stats);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
@@ -591,68 +590,82 @@ fn fill_slivers(mut region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStat
     region
 }
 
-/// Unzips thin free-free cracks (see [`remove_free_spikes`]).
-fn remove_cracks(
+/// Unzips thin free-free cracks in one ring (see [`remove_free_spikes`]); `None` when
+/// nothing changed.
+fn unzip_cracks(
+    vertices: &[Point2],
+    labels: &[EdgeLabel],
+    cfg: &MergeConfig,
+) -> Option<LabelledRing> {
+    if cfg.crack_width_m <= 0.0 {
+        return None;
+    }
+    let mut pts = vertices.to_vec();
+    let mut free: Vec<bool> = labels.iter().map(|l| l.is_free()).collect();
+    if !remove_free_spikes(&mut pts, &mut free, cfg.crack_width_m, 0.6) {
+        return None;
+    }
+    // Kept vertices keep their outgoing label unless it now spans a removed tip.
+    let mut new_labels = Vec::with_capacity(pts.len());
+    let mut j = 0;
+    for (k, p) in pts.iter().enumerate() {
+        while vertices[j] != *p {
+            j += 1;
+        }
+        new_labels.push(if free[k] { EdgeLabel::Free } else { labels[j] });
+    }
+    Some((pts, new_labels))
+}
+
+/// Simplifies one ring: solid runs with a tolerance of their own placement σ (a wiggle
+/// smaller than the wall's uncertainty is noise, not shape), clamped to
+/// `simplify_tolerance_m..=solid_simplify_max_m`; free runs with `simplify_tolerance_m`.
+/// This is what keeps the vertex count proportional to the explored boundary. `None` when
+/// nothing changed.
+fn compact_ring(pts: &[Point2], labels: &[EdgeLabel], cfg: &MergeConfig) -> Option<LabelledRing> {
+    if cfg.solid_simplify_max_m <= 0.0 {
+        return None;
+    }
+    let sigma = |i: usize| labels[i].sigma_m().unwrap_or(0.0);
+    let solid = |i: usize| labels[i].is_solid();
+    // Runs: same kind; solid runs also split where σ differs by more than 2×.
+    let keep = crate::simplify::simplify_ring_with(
+        pts,
+        |i, j| {
+            solid(i) == solid(j)
+                && (!solid(i) || sigma(i).max(sigma(j)) <= 2.0 * sigma(i).min(sigma(j)))
+        },
+        |i| {
+            if solid(i) {
+                sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m)
+            } else {
+                cfg.simplify_tolerance_m
+            }
+        },
+    );
+    (keep.len() < pts.len())
+        .then(|| (keep.iter().map(|&i| pts[i]).collect(), merged_labels(labels, &keep)))
+}
+
+/// Crack unzipping, then compaction, of every ring near the merge, re-normalised once.
+fn tidy_near(
     region: SafeRegion,
     near: &Bbox,
     cfg: &MergeConfig,
     stats: &mut MergeStats,
 ) -> SafeRegion {
-    if cfg.crack_width_m <= 0.0 {
-        return region;
-    }
-    let (region, changed) = edit_near(region, near, |ring| {
-        let mut pts = ring.vertices().to_vec();
-        let mut free: Vec<bool> = ring.labels().iter().map(|l| l.is_free()).collect();
-        if !remove_free_spikes(&mut pts, &mut free, cfg.crack_width_m, 0.6) {
-            return None;
-        }
-        // Kept vertices keep their outgoing label unless it now spans a removed tip.
-        let mut labels = Vec::with_capacity(pts.len());
-        let mut j = 0;
-        for (k, p) in pts.iter().enumerate() {
-            while ring.vertices()[j] != *p {
-                j += 1;
-            }
-            labels.push(if free[k] { EdgeLabel::Free } else { ring.labels()[j] });
-        }
-        Some((pts, labels))
+    let mut cracked = 0;
+    let (region, _) = edit_near(region, near, |ring| {
+        let unzipped = unzip_cracks(ring.vertices(), ring.labels(), cfg);
+        cracked += usize::from(unzipped.is_some());
+        let (pts, labels) = match &unzipped {
+            Some((p, l)) => (p.as_slice(), l.as_slice()),
+            None => (ring.vertices(), ring.labels()),
+        };
+        compact_ring(pts, labels, cfg).or(unzipped)
     });
-    stats.cracks_closed += changed;
+    stats.cracks_closed += cracked;
     region
-}
-
-/// Simplifies the rings near the merge: solid runs with a tolerance of their own placement
-/// σ (a wiggle smaller than the wall's uncertainty is noise, not shape), clamped to
-/// `simplify_tolerance_m..=solid_simplify_max_m`; free runs with `simplify_tolerance_m`.
-/// This is what keeps the vertex count proportional to the explored boundary.
-fn compact(region: SafeRegion, near: &Bbox, cfg: &MergeConfig) -> SafeRegion {
-    if cfg.solid_simplify_max_m <= 0.0 {
-        return region;
-    }
-    edit_near(region, near, |ring| {
-        let (pts, labels) = (ring.vertices(), ring.labels());
-        let sigma = |i: usize| labels[i].sigma_m().unwrap_or(0.0);
-        let solid = |i: usize| labels[i].is_solid();
-        // Runs: same kind; solid runs also split where σ differs by more than 2×.
-        let keep = crate::simplify::simplify_ring_with(
-            pts,
-            |i, j| {
-                solid(i) == solid(j)
-                    && (!solid(i) || sigma(i).max(sigma(j)) <= 2.0 * sigma(i).min(sigma(j)))
-            },
-            |i| {
-                if solid(i) {
-                    sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m)
-                } else {
-                    cfg.simplify_tolerance_m
-                }
-            },
-        );
-        (keep.len() < pts.len())
-            .then(|| (keep.iter().map(|&i| pts[i]).collect(), merged_labels(labels, &keep)))
-    })
-    .0
 }
 
 /// Relabels as wall every run of free edges that lies between two walls, whose ends are
