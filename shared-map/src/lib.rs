@@ -17,6 +17,7 @@
 //! | [`visibility`] | NBV visibility, visible solid length, potential gain A(q) |
 //! | [`world`] | ground-truth worlds and a seeded scan simulator for tests |
 //! | [`metrics`] | coverage and false-free area against a world |
+//! | [`frontier`] | the baseline: occupancy grid, nearest-frontier exploration |
 //!
 //! Booleans run on a fixed 0.1 mm integer grid with edge provenance (`overlay`), so
 //! labels survive every union and repeated merges are exact and deterministic.
@@ -49,6 +50,7 @@
 //! assert!((global.area() - std::f64::consts::PI * r * r).abs() < 0.05);
 //! ```
 
+pub mod frontier;
 pub mod geom;
 pub mod label;
 pub mod merge;

@@ -123,7 +123,50 @@ impl NbvConfig {
 pub struct Blacklist {
     entries: Vec<(Point2, f64)>,
     exhausted: Vec<Point2>,
+    /// Free-edge points a close, clear look did not resolve (see [`Blacklist::looked_at`]).
+    unresolved: Vec<Point2>,
 }
+
+/// Points hashed on a 10 cm grid, for "is there one within a few cm" queries.
+struct PointSet {
+    cells: std::collections::HashMap<(i64, i64), Vec<Point2>>,
+}
+
+impl PointSet {
+    const CELL_M: f64 = 0.1;
+
+    fn new(points: &[Point2]) -> Self {
+        let mut cells: std::collections::HashMap<(i64, i64), Vec<Point2>> =
+            std::collections::HashMap::new();
+        for &p in points {
+            cells.entry(Self::key(p)).or_default().push(p);
+        }
+        Self { cells }
+    }
+
+    #[allow(clippy::cast_possible_truncation)]
+    fn key(p: Point2) -> (i64, i64) {
+        ((p.x / Self::CELL_M).floor() as i64, (p.y / Self::CELL_M).floor() as i64)
+    }
+
+    /// Whether a point lies within `r` (≤ one cell) of `p`.
+    fn near(&self, p: Point2, r: f64) -> bool {
+        if self.cells.is_empty() {
+            return false;
+        }
+        let (kx, ky) = Self::key(p);
+        (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| {
+                self.cells
+                    .get(&(kx + dx, ky + dy))
+                    .is_some_and(|v| v.iter().any(|q| q.distance(p) < r))
+            })
+        })
+    }
+}
+
+/// Free-edge points closer than this to an unresolved point count as unresolved, metres.
+const UNRESOLVED_RADIUS_M: f64 = 0.04;
 
 impl Blacklist {
     /// Blocks the area around `target` until `now_s + blacklist_duration_s`.
@@ -175,6 +218,43 @@ impl Blacklist {
     /// Views found exhausted.
     pub fn exhausted(&self) -> &[Point2] {
         &self.exhausted
+    }
+
+    /// Free-edge memory, called with the map merged *after* a scan taken at `from`. Free
+    /// edge still in plain view of the scan — within half the range, below the incidence
+    /// limit, nothing between — is something this sensor does not resolve by looking
+    /// (a crack between wall sightings, a sliver behind a corner): it no longer promises
+    /// area, is not sampled for candidates, and does not keep exploration going. Point
+    /// memory alone (blacklisting targets) let robots chase the same edge from ever new
+    /// viewpoints.
+    pub fn looked_at(&mut self, map: &SafeRegion, from: Point2, cfg: &NbvConfig) {
+        let index = VisibilityIndex::new(map);
+        let known = PointSet::new(&self.unresolved);
+        let reach = 0.5 * cfg.range_max_m;
+        let mut added = Vec::new();
+        for e in map.edges().filter(|e| e.label.is_free()) {
+            if point_segment_distance(from, e.a, e.b) > reach {
+                continue;
+            }
+            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            let n = (e.length() / 0.05).ceil().max(1.0) as usize;
+            for k in 0..n {
+                #[allow(clippy::cast_precision_loss)]
+                let p = e.a + (e.b - e.a) * ((k as f64 + 0.5) / n as f64);
+                if p.distance(from) <= reach
+                    && !known.near(p, 0.02)
+                    && index.is_visible(from, p, reach, cfg.incidence_limit_rad)
+                {
+                    added.push(p);
+                }
+            }
+        }
+        self.unresolved.extend(added);
+    }
+
+    /// Free-edge points found unresolved.
+    pub fn unresolved(&self) -> &[Point2] {
+        &self.unresolved
     }
 }
 
@@ -255,6 +335,8 @@ pub struct CandidateStats {
     pub blacklisted: usize,
     /// Near a view found exhausted (for good).
     pub exhausted: usize,
+    /// Sampled free-edge point found unresolved by an earlier close look.
+    pub unresolved: usize,
     /// The free-edge point is not visible from them.
     pub not_visible: usize,
     /// Too little wall in view to register the scan.
@@ -293,14 +375,19 @@ struct View {
     samples: Vec<(Point2, f64)>,
 }
 
-fn potential_view(index: &VisibilityIndex, q: Point2, cfg: &NbvConfig) -> View {
+fn potential_view(
+    index: &VisibilityIndex,
+    unresolved: &PointSet,
+    q: Point2,
+    cfg: &NbvConfig,
+) -> View {
     let dtheta = TAU / cfg.gain_rays as f64;
     let step = 0.25;
     let mut samples = Vec::new();
     for k in 0..cfg.gain_rays {
         let dir = Point2::from_polar(1.0, k as f64 * dtheta);
         let Some(exit) = index.index().cast(q, dir, cfg.range_max_m) else { continue };
-        if exit.data.is_solid() {
+        if exit.data.is_solid() || unresolved.near(q + dir * exit.distance, UNRESOLVED_RADIUS_M) {
             continue;
         }
         let start = exit.distance + 1e-4;
@@ -344,6 +431,7 @@ fn sees(index: &VisibilityIndex, target: Point2, s: Point2, cfg: &NbvConfig) -> 
 fn sample_candidates(
     map: &SafeRegion,
     index: &VisibilityIndex,
+    unresolved: &PointSet,
     reachable: &[crate::reachable::FreeShape],
     blacklist: &Blacklist,
     now_s: f64,
@@ -371,6 +459,10 @@ fn sample_candidates(
         });
         let Some(edge) = edge.or(free.last()) else { break };
         let p = edge.a + (edge.b - edge.a) * rng.random::<f64>();
+        if unresolved.near(p, UNRESOLVED_RADIUS_M) {
+            stats.unresolved += 1;
+            continue;
+        }
         let inward = -(edge.b - edge.a).normalized().right_normal();
         let turn = rng.random_range(-cfg.incidence_limit_rad..=cfg.incidence_limit_rad);
         let dir = Point2::from_polar(1.0, inward.angle() + turn);
@@ -379,7 +471,9 @@ fn sample_candidates(
         );
         let q = p + dir * s;
         stats.sampled += 1;
-        if let Some(c) = evaluate(q, Some(p), index, reachable, blacklist, now_s, cfg, stats) {
+        if let Some(c) =
+            evaluate(q, Some(p), index, unresolved, reachable, blacklist, now_s, cfg, stats)
+        {
             out.push(c);
         }
     }
@@ -392,6 +486,7 @@ fn sample_candidates(
 fn probe_free_edges(
     map: &SafeRegion,
     index: &VisibilityIndex,
+    unresolved: &PointSet,
     reachable: &[crate::reachable::FreeShape],
     cfg: &NbvConfig,
 ) -> (Vec<Point2>, f64) {
@@ -405,6 +500,11 @@ fn probe_free_edges(
         let mut seen = false;
         for t in [0.25, 0.5, 0.75] {
             let p = e.a + (e.b - e.a) * t;
+            if unresolved.near(p, UNRESOLVED_RADIUS_M) {
+                // Looked at closely already: tried, not unreachable.
+                seen = true;
+                continue;
+            }
             let view = (0..16).find_map(|k| {
                 let dir = Point2::from_polar(1.0, f64::from(k) * TAU / 16.0);
                 [0.15, 0.35, 0.6, 0.9].iter().find_map(|&f| {
@@ -430,6 +530,7 @@ fn evaluate(
     q: Point2,
     p: Option<Point2>,
     index: &VisibilityIndex,
+    unresolved: &PointSet,
     reachable: &[crate::reachable::FreeShape],
     blacklist: &Blacklist,
     now_s: f64,
@@ -450,7 +551,7 @@ fn evaluate(
         stats.low_overlap += 1;
         return None;
     }
-    let view = potential_view(index, q, cfg);
+    let view = potential_view(index, unresolved, q, cfg);
     let gain_m2: f64 = view.samples.iter().map(|s| s.1).sum();
     if gain_m2 < cfg.min_gain_m2 {
         stats.low_gain += 1;
@@ -640,8 +741,18 @@ pub fn decide(
     let index = VisibilityIndex::new(map);
     let pieces = eroded(map, cfg.clearance_m());
     let mut candidate_stats = CandidateStats::default();
-    let mut candidates =
-        sample_candidates(map, &index, &pieces, blacklist, now_s, cfg, rng, &mut candidate_stats);
+    let unresolved = PointSet::new(&blacklist.unresolved);
+    let mut candidates = sample_candidates(
+        map,
+        &index,
+        &unresolved,
+        &pieces,
+        blacklist,
+        now_s,
+        cfg,
+        rng,
+        &mut candidate_stats,
+    );
     if candidates.is_empty() && candidate_stats.low_overlap > 0 {
         // At the frontier of an open, barely known area few views see enough wall to
         // register. Poses are known (camera), so prefer such views but do not stop for
@@ -651,6 +762,7 @@ pub fn decide(
         candidates = sample_candidates(
             map,
             &index,
+            &unresolved,
             &pieces,
             blacklist,
             now_s,
@@ -675,13 +787,24 @@ pub fn decide(
             })
             .cloned()
             .collect();
-        let (viewpoints, unreachable_m) = probe_free_edges(map, &index, &reachable, cfg);
+        let (viewpoints, unreachable_m) =
+            probe_free_edges(map, &index, &unresolved, &reachable, cfg);
         let relaxed = NbvConfig { registration_min_solid_m: 0.0, ..cfg.clone() };
         let mut probe_stats = CandidateStats::default();
         let mut extra: Vec<(Candidate, View)> = viewpoints
             .into_iter()
             .filter_map(|q| {
-                evaluate(q, None, &index, &reachable, blacklist, now_s, &relaxed, &mut probe_stats)
+                evaluate(
+                    q,
+                    None,
+                    &index,
+                    &unresolved,
+                    &reachable,
+                    blacklist,
+                    now_s,
+                    &relaxed,
+                    &mut probe_stats,
+                )
             })
             .collect();
         extra.sort_by(|a, b| b.0.gain_m2.total_cmp(&a.0.gain_m2));

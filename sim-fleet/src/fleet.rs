@@ -13,7 +13,7 @@
 //! assigns targets. The run ends when the decision says exploration is done (or at the
 //! time limit), and the [`Report`] says why.
 
-use firmware_core::kinematics::{body_to_global, wheels_to_body};
+use firmware_core::kinematics::{WheelSpeeds, body_to_global, wheels_to_body};
 use firmware_core::robot::{Inputs, Robot, RobotConfig};
 use protocol::{
     Point2 as WirePoint, Pose2 as WirePose, RangeSample, RobotId, Scan, SensorParams,
@@ -22,6 +22,7 @@ use protocol::{
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::Serialize;
+use shared_map::frontier::{FrontierConfig, OccupancyGrid, decide_frontier};
 use shared_map::geom::point_segment_distance;
 use shared_map::metrics::{DEFAULT_FALSE_FREE_TOLERANCE_M, coverage_from};
 use shared_map::nbv::{Blacklist, BusyRobot, DoneReason, IdleRobot, NbvConfig, decide};
@@ -64,6 +65,45 @@ pub struct RunConfig {
     pub robot_radius_m: Option<f64>,
     /// Ranger maximum range override, metres.
     pub range_max_m: Option<f64>,
+    /// Wheel-speed noise of the simulated motors: each tick each wheel turns at the
+    /// commanded speed × (1 + N(0, σ)); σ as a fraction.
+    pub wheel_noise_frac: f64,
+    /// Physical wheel-speed limit of the simulated motors, rad/s (the firmware scales its
+    /// commands below its own limit; a motor never exceeds this one).
+    pub wheel_limit_rad_s: f64,
+    /// Exploration strategy.
+    pub strategy: Strategy,
+}
+
+/// How targets are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Strategy {
+    /// Next-best-view on the safe region (González-Baños & Latombe).
+    #[default]
+    Nbv,
+    /// Nearest frontier on an occupancy grid (the explore_lite baseline).
+    Frontier,
+}
+
+impl Strategy {
+    /// Name in reports and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Nbv => "nbv",
+            Self::Frontier => "frontier",
+        }
+    }
+}
+
+impl std::str::FromStr for Strategy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "nbv" => Ok(Self::Nbv),
+            "frontier" => Ok(Self::Frontier),
+            other => Err(format!("unknown strategy `{other}` (nbv or frontier)")),
+        }
+    }
 }
 
 impl Default for RunConfig {
@@ -83,6 +123,9 @@ impl Default for RunConfig {
             starts: None,
             robot_radius_m: None,
             range_max_m: None,
+            wheel_noise_frac: 0.03,
+            wheel_limit_rad_s: 12.0,
+            strategy: Strategy::Nbv,
         }
     }
 }
@@ -180,6 +223,104 @@ struct VirtualRobot {
     stuck_s: f64,
     scans: usize,
     path_m: f64,
+}
+
+/// The map and target memory of one strategy.
+enum Explorer {
+    Nbv {
+        global: SafeRegion,
+        blacklist: Blacklist,
+    },
+    Frontier {
+        grid: OccupancyGrid,
+        /// Goals already scanned at (their leftover frontier is blacklisted).
+        scanned_goals: Vec<Point2>,
+        cfg: FrontierConfig,
+        /// The grid's free cells (what coverage is measured on).
+        region: SafeRegion,
+    },
+}
+
+/// Grid cell size for the frontier baseline: ROS's usual 5 cm, finer for short-range
+/// sensors in small arenas (2 cm at the arena's 0.8 m), as a user would configure it.
+fn frontier_resolution_m(range_max_m: f64) -> f64 {
+    (range_max_m / 40.0).clamp(0.02, 0.05)
+}
+
+/// A target for one robot, whichever strategy chose it.
+struct Assignment {
+    robot: u32,
+    target: Point2,
+    waypoints: Vec<Point2>,
+    gain_m2: f64,
+}
+
+impl Explorer {
+    fn map(&self) -> &SafeRegion {
+        match self {
+            Self::Nbv { global, .. } => global,
+            Self::Frontier { region, .. } => region,
+        }
+    }
+
+    /// Free-edge (NBV) or frontier (grid) length, metres.
+    fn frontier_m(&self) -> f64 {
+        match self {
+            Self::Nbv { global, .. } => global.free_edge_length(),
+            Self::Frontier { grid, cfg, .. } => {
+                grid.frontiers(cfg).iter().map(|c| c.length_m).sum()
+            }
+        }
+    }
+
+    fn decide(
+        &mut self,
+        idle: &[IdleRobot],
+        busy: &[BusyRobot],
+        t: f64,
+        nbv: &NbvConfig,
+        rng: &mut StdRng,
+    ) -> (Vec<Assignment>, Option<DoneReason>) {
+        match self {
+            Self::Nbv { global, blacklist } => {
+                blacklist.expire(t);
+                let d = decide(global, idle, busy, blacklist, t, nbv, rng);
+                let a = d
+                    .assignments
+                    .into_iter()
+                    .map(|a| Assignment {
+                        robot: a.robot,
+                        target: a.target,
+                        waypoints: a.path.waypoints,
+                        gain_m2: a.gain_m2,
+                    })
+                    .collect();
+                (a, d.done)
+            }
+            Self::Frontier { grid, scanned_goals, cfg, .. } => {
+                let d = decide_frontier(grid, idle, busy, scanned_goals, cfg);
+                let a = d
+                    .assignments
+                    .into_iter()
+                    .map(|a| Assignment {
+                        robot: a.robot,
+                        target: a.target,
+                        waypoints: a.waypoints,
+                        gain_m2: 0.0,
+                    })
+                    .collect();
+                // Same rule as NBV: done is complete when what no robot can reach is short.
+                let done = d.done.map(|unreachable_m| {
+                    if unreachable_m < nbv.free_edge_limit_m {
+                        DoneReason::Complete { free_edge_m: d.frontier_m, unreachable_m }
+                    } else {
+                        DoneReason::NothingReachable { free_edge_m: unreachable_m }
+                    }
+                });
+                (a, done)
+            }
+        }
+    }
 }
 
 fn wire_pose(p: Pose2) -> WirePose {
@@ -359,7 +500,26 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
         .collect();
     let reference = starts[0].position;
     let (scan_cfg, merge_cfg) = (ScanConfig::default(), MergeConfig::default());
-    let mut global = SafeRegion::empty();
+    let mut explorer = match cfg.strategy {
+        Strategy::Nbv => {
+            Explorer::Nbv { global: SafeRegion::empty(), blacklist: Blacklist::default() }
+        }
+        Strategy::Frontier => Explorer::Frontier {
+            grid: OccupancyGrid::new(frontier_resolution_m(range_max_m)),
+            scanned_goals: Vec::new(),
+            cfg: FrontierConfig {
+                robot_radius_m: nbv.robot_radius_m,
+                wall_margin_m: nbv.wall_margin_m,
+                robot_margin_m: nbv.robot_margin_m,
+                // explore_lite's minimum frontier size is in metres; scale it with the
+                // sensor (0.3 m at the VL53L0X's 2 m) so small arenas are not cut short.
+                min_frontier_m: 0.15 * range_max_m,
+                resolution_m: frontier_resolution_m(range_max_m),
+                ..FrontierConfig::default()
+            },
+            region: SafeRegion::empty(),
+        },
+    };
     let mut collisions = Collisions::default();
     let mut planning = Vec::new();
     let mut curve = Vec::new();
@@ -367,7 +527,6 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
     let mut plan_id = 0u32;
     let mut done: Option<DoneReason> = None;
     let mut replan = false;
-    let mut blacklist = Blacklist::default();
     let mut last_plan = 0.0f64;
     let mut stuck_targets = 0usize;
     let mut unproductive = 0usize;
@@ -396,8 +555,13 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
             }
             // Integrate the body; undo and count any move into a wall or another robot.
             #[allow(clippy::cast_possible_truncation)]
+            let wheels = WheelSpeeds(out.wheels.0.map(|w| {
+                let noisy = f64::from(w) * (1.0 + gaussian(&mut rng) * cfg.wheel_noise_frac);
+                noisy.clamp(-cfg.wheel_limit_rad_s, cfg.wheel_limit_rad_s) as f32
+            }));
+            #[allow(clippy::cast_possible_truncation)]
             let (vx, vy, w) = body_to_global(
-                wheels_to_body(&robot_cfg.geometry, out.wheels),
+                wheels_to_body(&robot_cfg.geometry, wheels),
                 r.pose.heading_rad as f32,
             );
             let next = Pose2 {
@@ -432,19 +596,36 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
             }
             if let Some(scan) = out.scan {
                 r.scans += 1;
-                let before = global.area();
-                if let Ok(local) = local_region(&scan_input(&scan), &scan_cfg) {
-                    global = merge(&global, &local.region, &merge_cfg).region;
+                let input = scan_input(&scan);
+                match &mut explorer {
+                    Explorer::Nbv { global, blacklist } => {
+                        let before = global.area();
+                        if let Ok(local) = local_region(&input, &scan_cfg) {
+                            *global = merge(global, &local.region, &merge_cfg).region;
+                        }
+                        blacklist.looked_at(global, r.pose.position, &nbv);
+                        // View memory: a target whose scan revealed far less than it promised
+                        // (A(q) is optimistic behind thin free edges) is not worth visiting
+                        // again soon.
+                        if let Some(target) = r.target.take()
+                            && global.area() - before < 0.25 * r.expected_gain_m2
+                        {
+                            // Out for an hour; a second disappointment there exhausts it.
+                            blacklist.disappointed(target, t, 3600.0, &nbv);
+                            unproductive += 1;
+                        }
+                    }
+                    Explorer::Frontier { grid, scanned_goals, cfg: fcfg, region } => {
+                        grid.integrate(&input, fcfg);
+                        *region = grid.free_region();
+                        // Frontier cells still near a goal just scanned at cannot be
+                        // resolved from there.
+                        if let Some(target) = r.target.take() {
+                            scanned_goals.push(target);
+                        }
+                    }
                 }
-                // View memory: a target whose scan revealed far less than it promised (A(q)
-                // is optimistic behind thin free edges) is not worth visiting again soon.
-                if let Some(target) = r.target.take()
-                    && global.area() - before < 0.25 * r.expected_gain_m2
-                {
-                    // Out for an hour; a second disappointment there exhausts it for good.
-                    blacklist.disappointed(target, t, 3600.0, &nbv);
-                    unproductive += 1;
-                }
+                let global = explorer.map();
                 r.path.clear();
                 let cov =
                     coverage_from(&spec.world, reference, &global, DEFAULT_FALSE_FREE_TOLERANCE_M)
@@ -461,7 +642,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                     eprintln!(
                         "t={t:7.1} s  scans={scans:3}  coverage={:5.1} %  free edge={:5.2} m",
                         cov * 100.0,
-                        global.free_edge_length()
+                        explorer.frontier_m()
                     );
                 }
                 replan = true;
@@ -483,11 +664,14 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
             let stuck: Vec<usize> =
                 (0..robots.len()).filter(|&i| robots[i].stuck_s >= 10.0).collect();
             if !stuck.is_empty() {
-                let pieces = shared_map::reachable::eroded(&global, nbv.clearance_m());
+                let pieces = shared_map::reachable::eroded(explorer.map(), nbv.clearance_m());
                 for i in stuck {
                     let r = &mut robots[i];
                     if let Some(target) = r.target.take() {
-                        blacklist.insert(target, t, &nbv);
+                        match &mut explorer {
+                            Explorer::Nbv { blacklist, .. } => blacklist.insert(target, t, &nbv),
+                            Explorer::Frontier { scanned_goals, .. } => scanned_goals.push(target),
+                        }
                     }
                     stuck_targets += 1;
                     r.stuck_s = 0.0;
@@ -551,15 +735,13 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 .collect();
             if !idle.is_empty() {
                 let started = Instant::now();
-                blacklist.expire(t);
-                let d = decide(&global, &idle, &busy, &blacklist, t, &nbv, &mut rng);
+                let (assignments, decided) = explorer.decide(&idle, &busy, t, &nbv, &mut rng);
                 planning.push(started.elapsed().as_secs_f64() * 1e3);
-                for a in &d.assignments {
+                for a in &assignments {
                     plan_id += 1;
                     let r = &mut robots[a.robot as usize];
                     #[allow(clippy::cast_possible_truncation)]
                     let path = a
-                        .path
                         .waypoints
                         .iter()
                         .map(|p| WirePoint { x_m: p.x as f32, y_m: p.y as f32 })
@@ -579,26 +761,27 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                     if r.core.on_path(&assignment) {
                         r.target = Some(a.target);
                         r.expected_gain_m2 = a.gain_m2;
-                        r.path = a.path.waypoints.clone();
+                        r.path.clone_from(&a.waypoints);
                     }
                 }
-                done = d.done;
+                done = decided;
             }
         }
         t += cfg.dt_s;
     }
+    let global = explorer.map().clone();
     let cov = coverage_from(&spec.world, reference, &global, DEFAULT_FALSE_FREE_TOLERANCE_M);
     planning.sort_by(f64::total_cmp);
     let (done_reason, free_edge_m) = match done {
         Some(DoneReason::Complete { free_edge_m, .. }) => ("complete", free_edge_m),
         Some(DoneReason::NothingReachable { free_edge_m }) => ("nothing_reachable", free_edge_m),
-        None => ("time_limit", global.free_edge_length()),
+        None => ("time_limit", explorer.frontier_m()),
     };
     let report = Report {
         world: spec.name.clone(),
         agents: cfg.agents,
         seed: cfg.seed,
-        strategy: "nbv".to_string(),
+        strategy: cfg.strategy.name().to_string(),
         done_reason: done_reason.to_string(),
         free_edge_m,
         sim_time_s: t,

@@ -4,6 +4,7 @@
 //! `firmware-core` (the ESP32's logic) on a simulated body with a simulated VL53L0X, and
 //! the exploration logic is `shared-map`'s. See [`fleet::run`].
 
+pub mod bench;
 pub mod fleet;
 pub mod geojson;
 pub mod ros_map;

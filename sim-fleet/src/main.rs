@@ -3,7 +3,7 @@
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
-use sim_fleet::fleet::{RunConfig, run};
+use sim_fleet::fleet::{RunConfig, Strategy, run};
 use sim_fleet::worlds;
 
 #[derive(Debug, Parser)]
@@ -62,6 +62,41 @@ enum Command {
         /// Write the final map as GeoJSON (map metres) to this file.
         #[arg(long)]
         map_out: Option<std::path::PathBuf>,
+        /// Exploration strategy: `nbv` (next-best-view on the safe region) or `frontier`
+        /// (nearest frontier on an occupancy grid, the explore_lite-style baseline).
+        #[arg(long, default_value = "nbv")]
+        strategy: Strategy,
+        /// Wheel-speed noise of the simulated motors (σ as a fraction of the command).
+        #[arg(long, default_value_t = 0.03)]
+        wheel_noise: f64,
+    },
+    /// Run the grid worlds × agents × strategies × seeds on every core; write
+    /// results.json, summary.csv and PNG plots to --out.
+    Bench {
+        /// Comma-separated built-in worlds, or `all`.
+        #[arg(long, default_value = "all")]
+        worlds: String,
+        /// Comma-separated robot counts.
+        #[arg(long, default_value = "1,2,4", value_delimiter = ',')]
+        agents: Vec<usize>,
+        /// Number of seeds per configuration (seeds 1..=K).
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
+        /// Comma-separated strategies (`nbv`, `frontier`).
+        #[arg(long, default_value = "nbv,frontier", value_delimiter = ',')]
+        strategy: Vec<Strategy>,
+        /// Output directory (created).
+        #[arg(long, default_value = "bench-out")]
+        out: std::path::PathBuf,
+        /// Worker threads (default: every core).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Simulated-time limit per run, seconds.
+        #[arg(long, default_value_t = 86_400.0)]
+        max_sim_time: f64,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
     },
 }
 
@@ -71,6 +106,9 @@ fn main() -> anyhow::Result<()> {
             for w in worlds::builtin() {
                 println!("{:18} {:6.2} m²  {}", w.name, w.world.free_area(), w.description);
             }
+        }
+        Command::Bench { worlds, agents, seeds, strategy, out, jobs, max_sim_time, quiet } => {
+            bench(&worlds, agents, seeds, strategy, &out, jobs, max_sim_time, quiet)?;
         }
         Command::ExportWorld { name } => {
             let Some(spec) = worlds::by_name(&name) else { bail!("unknown world {name:?}") };
@@ -88,6 +126,8 @@ fn main() -> anyhow::Result<()> {
             robot_radius_m,
             range_max_m,
             map_out,
+            strategy,
+            wheel_noise,
         } => {
             let (spec, file_radius) = match &world_file {
                 Some(path) if path.extension().is_some_and(|e| e == "yaml" || e == "yml") => {
@@ -119,6 +159,9 @@ fn main() -> anyhow::Result<()> {
             if agents == 0 || agents > 32 {
                 bail!("--agents must be between 1 and 32, got {agents}");
             }
+            if !(0.0..0.5).contains(&wheel_noise) {
+                bail!("--wheel-noise must be a fraction in [0, 0.5), got {wheel_noise}");
+            }
             if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
                 bail!("--max-sim-time must be a positive number of seconds");
             }
@@ -131,12 +174,17 @@ fn main() -> anyhow::Result<()> {
                 starts: (!starts.is_empty()).then_some(starts),
                 robot_radius_m,
                 range_max_m,
+                strategy,
+                wheel_noise_frac: wheel_noise,
                 ..RunConfig::default()
             };
             let outcome = run(&spec, &cfg)?;
             let r = &outcome.report;
             let wall = started.elapsed().as_secs_f64();
-            println!("world {} · {} robots · seed {}", r.world, r.agents, r.seed);
+            println!(
+                "world {} · {} robots · seed {} · strategy {}",
+                r.world, r.agents, r.seed, r.strategy
+            );
             println!(
                 "done: {} (free edge left {:.2} m) after {:.0} s simulated ({:.1} s wall, {:.0}× real time)",
                 r.done_reason,
@@ -179,6 +227,70 @@ fn main() -> anyhow::Result<()> {
                 println!("report: {}", path.display());
             }
         }
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn bench(
+    worlds: &str,
+    agents: Vec<usize>,
+    seeds: u64,
+    strategies: Vec<Strategy>,
+    out: &std::path::Path,
+    jobs: Option<usize>,
+    max_sim_time: f64,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let all = worlds::builtin();
+    let worlds: Vec<_> = if worlds == "all" {
+        all
+    } else {
+        worlds
+            .split(',')
+            .map(|name| {
+                worlds::by_name(name.trim()).ok_or_else(|| {
+                    let names: Vec<&str> = all.iter().map(|w| w.name.as_str()).collect();
+                    anyhow::anyhow!("unknown world {name:?}; built-in worlds: {}", names.join(", "))
+                })
+            })
+            .collect::<anyhow::Result<_>>()?
+    };
+    if let Some(&bad) = agents.iter().find(|&&n| n == 0 || n > 32) {
+        bail!("--agents values must be between 1 and 32, got {bad}");
+    }
+    if seeds == 0 || strategies.is_empty() || agents.is_empty() {
+        bail!("--seeds, --agents and --strategy must each give at least one value");
+    }
+    if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
+        bail!("--max-sim-time must be a positive number of seconds");
+    }
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let spec = sim_fleet::bench::BenchSpec {
+        worlds,
+        agents,
+        seeds: (1..=seeds).collect(),
+        strategies,
+        jobs,
+        max_sim_time_s: max_sim_time,
+        progress: !quiet,
+    };
+    let results = sim_fleet::bench::run_bench(&spec);
+    for w in sim_fleet::bench::write_outputs(&results, out)? {
+        eprintln!("warning: {w}");
+    }
+    for e in &results.meta.errors {
+        eprintln!("error: {e}");
+    }
+    let m = &results.meta;
+    println!(
+        "{} runs on {} workers in {:.1} s wall; {:.0} s simulated; {:.0} simulated s per wall s per core; peak RSS {:.1} MiB",
+        m.runs, m.jobs, m.wall_s, m.sim_s, m.sim_speed_per_core, m.peak_rss_mib
+    );
+    print!("{}", sim_fleet::bench::summary_csv(&results.reports));
+    println!("written: {}/{{results.json, summary.csv, *.png}}", out.display());
+    if !m.errors.is_empty() {
+        bail!("{} runs could not start", m.errors.len());
     }
     Ok(())
 }
