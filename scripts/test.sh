@@ -8,8 +8,9 @@ cd "$(dirname "$0")/.."
 log() { printf '\n==> %s\n' "$*"; }
 
 # --- system packages ---------------------------------------------------------------
-# Debian packages later crates need get added here (opencv, mosquitto-clients, ...).
-DEBS=()
+# Debian packages the tests need (later: opencv, mosquitto-clients, ...).
+# fonts-dejavu-core: the TrueType font `sim-fleet bench` draws its PNG plots with.
+DEBS=(fonts-dejavu-core)
 missing=()
 for pkg in "${DEBS[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")

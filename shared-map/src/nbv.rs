@@ -125,6 +125,8 @@ pub struct Blacklist {
     exhausted: Vec<Point2>,
     /// Free-edge points a close, clear look did not resolve (see [`Blacklist::looked_at`]).
     unresolved: Vec<Point2>,
+    /// Every view that ever disappointed (kept past expiry: the retry comes after it).
+    disappointments: Vec<Point2>,
 }
 
 /// Points hashed on a 10 cm grid, for "is there one within a few cm" queries.
@@ -184,11 +186,12 @@ impl Blacklist {
     /// behind thin free edges, and looking again will not change that).
     pub fn disappointed(&mut self, target: Point2, now_s: f64, retry_s: f64, cfg: &NbvConfig) {
         let near = |p: &Point2| p.distance(target) < cfg.blacklist_radius_m;
-        if self.entries.iter().any(|(p, _)| near(p)) || self.exhausted.iter().any(near) {
+        if self.disappointments.iter().any(near) || self.exhausted.iter().any(near) {
             self.exhausted.push(target);
         } else {
             self.insert_for(target, now_s, retry_s);
         }
+        self.disappointments.push(target);
     }
 
     /// `true` when `p` is near a target blocked at `now_s`, or near an exhausted view.
@@ -221,16 +224,18 @@ impl Blacklist {
     }
 
     /// Free-edge memory, called with the map merged *after* a scan taken at `from`. Free
-    /// edge still in plain view of the scan — within half the range, below the incidence
-    /// limit, nothing between — is something this sensor does not resolve by looking
-    /// (a crack between wall sightings, a sliver behind a corner): it no longer promises
-    /// area, is not sampled for candidates, and does not keep exploration going. Point
-    /// memory alone (blacklisting targets) let robots chase the same edge from ever new
-    /// viewpoints.
-    pub fn looked_at(&mut self, map: &SafeRegion, from: Point2, cfg: &NbvConfig) {
+    /// edge still in plain view of the scan — within `reach_m`, below the incidence limit,
+    /// nothing between — is something this sensor does not resolve by looking (a crack
+    /// between wall sightings, a sliver behind a corner): it no longer promises area, is
+    /// not sampled for candidates, and does not keep exploration going. Point memory alone
+    /// (blacklisting targets) let robots chase the same edge from ever new viewpoints.
+    ///
+    /// Callers use half the range after every scan (edges nearer than that are seen
+    /// well), and the whole range after a view that revealed far less than it promised.
+    pub fn looked_at(&mut self, map: &SafeRegion, from: Point2, reach_m: f64, cfg: &NbvConfig) {
         let index = VisibilityIndex::new(map);
         let known = PointSet::new(&self.unresolved);
-        let reach = 0.5 * cfg.range_max_m;
+        let reach = reach_m.min(cfg.range_max_m);
         let mut added = Vec::new();
         for e in map.edges().filter(|e| e.label.is_free()) {
             if point_segment_distance(from, e.a, e.b) > reach {

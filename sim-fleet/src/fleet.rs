@@ -603,17 +603,20 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                         if let Ok(local) = local_region(&input, &scan_cfg) {
                             *global = merge(global, &local.region, &merge_cfg).region;
                         }
-                        blacklist.looked_at(global, r.pose.position, &nbv);
                         // View memory: a target whose scan revealed far less than it promised
                         // (A(q) is optimistic behind thin free edges) is not worth visiting
-                        // again soon.
-                        if let Some(target) = r.target.take()
-                            && global.area() - before < 0.25 * r.expected_gain_m2
-                        {
-                            // Out for an hour; a second disappointment there exhausts it.
-                            blacklist.disappointed(target, t, 3600.0, &nbv);
-                            unproductive += 1;
-                        }
+                        // again soon, and the free edge in its view is unresolvable from here.
+                        let disappointing = r.target.take().is_some_and(|target| {
+                            let poor = global.area() - before < 0.25 * r.expected_gain_m2;
+                            if poor {
+                                // Out for an hour; a second disappointment there exhausts it.
+                                blacklist.disappointed(target, t, 3600.0, &nbv);
+                                unproductive += 1;
+                            }
+                            poor
+                        });
+                        let reach = if disappointing { 0.75 } else { 0.5 } * nbv.range_max_m;
+                        blacklist.looked_at(global, r.pose.position, reach, &nbv);
                     }
                     Explorer::Frontier { grid, scanned_goals, cfg: fcfg, region } => {
                         grid.integrate(&input, fcfg);

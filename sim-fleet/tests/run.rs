@@ -3,7 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 use shared_map::Pose2;
-use sim_fleet::fleet::{Report, RunConfig, RunError, run, scan_input};
+use sim_fleet::bench::{BenchSpec, run_bench, write_outputs};
+use sim_fleet::fleet::{Report, RunConfig, RunError, Strategy, run, scan_input};
 use sim_fleet::worlds;
 use std::process::Command;
 
@@ -29,11 +30,88 @@ fn check_complete(r: &Report) {
 }
 
 #[test]
-fn small_worlds_are_explored_completely_and_safely_by_one_and_three_robots() {
-    for (world, agents) in [("seed-single-view", 1), ("seed-multi-step", 1), ("seed-multi-step", 3)]
-    {
-        check_complete(&quick(world, agents, 1));
+fn every_built_in_world_is_explored_completely_and_safely_by_one_and_three_robots() {
+    // The bench runner, so both cores share the grid (worlds × {1, 3} robots, seed 1).
+    let spec = BenchSpec {
+        worlds: worlds::builtin(),
+        agents: vec![1, 3],
+        seeds: vec![1],
+        strategies: vec![Strategy::Nbv],
+        jobs: 2,
+        max_sim_time_s: 86_400.0,
+        progress: false,
+    };
+    let results = run_bench(&spec);
+    assert!(results.meta.errors.is_empty(), "{:?}", results.meta.errors);
+    assert_eq!(results.reports.len(), 2 * worlds::builtin().len());
+    for r in &results.reports {
+        check_complete(r);
     }
+}
+
+#[test]
+fn the_frontier_baseline_explores_with_the_same_robots_and_reports_itself() {
+    let spec = worlds::by_name("two-rooms").unwrap();
+    let cfg =
+        RunConfig { agents: 2, seed: 3, strategy: Strategy::Frontier, ..RunConfig::default() };
+    let a = run(&spec, &cfg).unwrap().report;
+    assert_eq!(a.strategy, "frontier");
+    assert_ne!(a.done_reason, "time_limit", "it ends on its own: {a:?}");
+    assert!(a.coverage > 0.85, "a working baseline: {}", a.coverage);
+    assert!(a.scans >= 5 && a.per_robot.iter().all(|p| p.scans >= 2), "both robots explore");
+    // Its map is an occupancy grid; errors are measured the same way as NBV's (and may
+    // be non-zero: that is part of the comparison), but must stay small.
+    assert!(a.false_free_m2 < 0.05 * a.free_area_m2, "{}", a.false_free_m2);
+    let b = run(&spec, &cfg).unwrap().report;
+    let strip = |r: &Report| Report { planning_ms: Default::default(), ..r.clone() };
+    assert_eq!(strip(&a), strip(&b), "deterministic too");
+}
+
+#[test]
+fn the_bench_writes_results_summary_and_plots() {
+    let dir = std::env::temp_dir().join(format!("fleet-bench-{}", std::process::id()));
+    let spec = BenchSpec {
+        worlds: vec![
+            worlds::by_name("seed-single-view").unwrap(),
+            worlds::by_name("arena").unwrap(),
+        ],
+        agents: vec![1, 2],
+        seeds: vec![1, 2],
+        strategies: vec![Strategy::Nbv, Strategy::Frontier],
+        jobs: 2,
+        max_sim_time_s: 86_400.0,
+        progress: false,
+    };
+    let results = run_bench(&spec);
+    assert_eq!(results.reports.len(), 16);
+    assert!(results.meta.sim_speed_per_core > 1.0 && results.meta.sim_s > 0.0);
+    let warnings = write_outputs(&results, &dir).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    assert_eq!(json["reports"].as_array().unwrap().len(), 16);
+    assert!(json["meta"]["peak_rss_mib"].as_f64().unwrap() > 0.0);
+    let csv = std::fs::read_to_string(dir.join("summary.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert_eq!(rows.len(), 1 + 2 * 2 * 2, "{csv}");
+    let header: Vec<&str> = rows[0].split(',').collect();
+    for col in [
+        "coverage_median",
+        "t99_s_median",
+        "scans_median",
+        "path_m_median",
+        "planning_p95_ms_median",
+    ] {
+        assert!(header.contains(&col), "{col}");
+    }
+    assert!(rows.iter().all(|r| r.split(',').count() == header.len()));
+    assert!(rows.iter().any(|r| r.starts_with("arena,2,frontier,2,")));
+    // Plots need a TrueType font (fonts-dejavu-core, installed by the test command).
+    assert!(warnings.is_empty(), "{warnings:?}");
+    for png in ["coverage_arena.png", "coverage_seed-single-view.png", "speedup.png"] {
+        let bytes = std::fs::read(dir.join(png)).unwrap();
+        assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 5_000, "{png}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -81,6 +159,14 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("unknown world") && err.contains("two-rooms"), "{err}");
     let out = Command::new(exe).args(["run", "--agents", "0"]).output().unwrap();
+    assert!(!out.status.success());
+    let out = Command::new(exe).args(["run", "--strategy", "random"]).output().unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success() && err.contains("nbv or frontier"), "{err}");
+    let out = Command::new(exe).args(["bench", "--worlds", "arena,atlantis"]).output().unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success() && err.contains("unknown world \"atlantis\""), "{err}");
+    let out = Command::new(exe).args(["bench", "--agents", "1,0"]).output().unwrap();
     assert!(!out.status.success());
     let out = Command::new(exe)
         .args([
