@@ -438,6 +438,43 @@ pub enum RunError {
     Invalid(&'static str),
 }
 
+/// The world's starts, and for more robots than it has, deterministic extra starts
+/// beside them: the first free spot on rings of 0.3 m steps around the given starts that
+/// keeps clear of walls (radius + 5 cm) and of every other robot (2 radii + 10 cm).
+pub fn extra_starts(spec: &WorldSpec, agents: usize, radius_m: f64) -> Vec<Pose2> {
+    let mut starts: Vec<Pose2> = spec.starts.iter().take(agents).copied().collect();
+    let ok = |p: Point2, taken: &[Pose2]| {
+        spec.world.is_free(p)
+            && spec
+                .world
+                .walls()
+                .all(|(a, b, _)| point_segment_distance(p, a, b) >= radius_m + 0.05)
+            && taken.iter().all(|s| s.position.distance(p) >= 2.0 * radius_m + 0.1)
+    };
+    'robots: while starts.len() < agents {
+        for ring in 1..=20 {
+            for base in 0..spec.starts.len().max(1) {
+                let centre = spec.starts.get(base).map_or(Point2::new(0.0, 0.0), |s| s.position);
+                for k in 0..12 {
+                    let p = centre
+                        + Point2::from_polar(
+                            0.3 * f64::from(ring),
+                            f64::from(k) * std::f64::consts::TAU / 12.0,
+                        );
+                    if ok(p, &starts) {
+                        #[allow(clippy::cast_precision_loss)]
+                        starts.push(Pose2 { position: p, heading_rad: 0.5 * starts.len() as f64 });
+                        continue 'robots;
+                    }
+                }
+            }
+        }
+        // No room: repeat a start; `run` reports the overlap clearly.
+        starts.push(spec.starts[starts.len() % spec.starts.len()]);
+    }
+    starts
+}
+
 /// Runs one exploration of `spec` with `cfg`.
 pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
     let mut rng = StdRng::seed_from_u64(cfg.seed);
@@ -459,7 +496,7 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
             return Err(RunError::StartCount { given: s.len(), agents: cfg.agents });
         }
         Some(s) => s.clone(),
-        None => (0..cfg.agents).map(|i| spec.starts[i % spec.starts.len()]).collect(),
+        None => extra_starts(spec, cfg.agents, radius),
     };
     for (i, s) in starts.iter().enumerate() {
         let clear =
