@@ -10,7 +10,8 @@ log() { printf '\n==> %s\n' "$*"; }
 # --- system packages ---------------------------------------------------------------
 # Debian packages the tests need (later: opencv, mosquitto-clients, ...).
 # fonts-dejavu-core: the TrueType font `sim-fleet bench` draws its PNG plots with.
-DEBS=(fonts-dejavu-core)
+# python3-venv: a venv for rerun-sdk, which reads recordings back in the tests.
+DEBS=(fonts-dejavu-core python3-venv)
 missing=()
 for pkg in "${DEBS[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
@@ -34,6 +35,19 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/fleet/target}"
 mkdir -p "$CARGO_TARGET_DIR"
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
 log "target dir: $CARGO_TARGET_DIR"
+
+# --- rerun-sdk for reading recordings back (same version as the Rust crate) ----------
+RERUN_VERSION=$(sed -n 's/^rerun = { version = "=\([0-9.]*\)".*/\1/p' Cargo.toml)
+[[ -n "$RERUN_VERSION" ]] || { echo "cannot find the pinned rerun version in Cargo.toml" >&2; exit 1; }
+VENV="${FLEET_VENV:-$HOME/.cache/fleet/venv}"
+if ! "$VENV/bin/python" -c "import rerun, sys; sys.exit(rerun.__version__ != '$RERUN_VERSION')" 2>/dev/null; then
+  log "installing rerun-sdk==$RERUN_VERSION into $VENV"
+  python3 -m venv "$VENV"
+  "$VENV/bin/pip" install -q "rerun-sdk==$RERUN_VERSION"
+fi
+# The viewer's usage analytics stay off on test machines.
+"$VENV/bin/rerun" analytics disable >/dev/null 2>&1 || true
+export FLEET_PYTHON="$VENV/bin/python"
 
 log "cargo fmt --check"
 cargo fmt --all -- --check

@@ -89,6 +89,8 @@ pub struct FrontierConfig {
     pub goal_reach_m: f64,
     /// Frontier cells within this of a goal already scanned are blacklisted, metres.
     pub blacklist_radius_m: f64,
+    /// No goal closer than this to a spot already scanned at, metres.
+    pub rescan_distance_m: f64,
     /// Frontier cells within this of another robot's goal are left to it, metres.
     pub claim_radius_m: f64,
     /// Robot radius, metres.
@@ -115,6 +117,7 @@ impl Default for FrontierConfig {
             goal_reach_m: 0.1,
             blacklist_radius_m: 0.4,
             claim_radius_m: 1.0,
+            rescan_distance_m: 0.3,
             robot_radius_m: 0.1,
             wall_margin_m: 0.04,
             robot_margin_m: 0.05,
@@ -357,9 +360,14 @@ impl OccupancyGrid {
             }
         }
         let mut cleared: Vec<Cell> = Vec::new();
+        // The robot stands in its own footprint: cells there are free whatever an earlier
+        // noisy reading said, and must not stop a cautious ray.
+        let body = cfg.robot_radius_m;
         for (a, reach, cautious) in clearing {
             for c in self.ray_cells(origin, origin + Point2::from_polar(reach, a)) {
+                let in_body = self.centre(c).distance(origin) < body;
                 if cautious
+                    && !in_body
                     && (self.log_odds[c.1 * self.width + c.0] > 0.0
                         || hits.binary_search(&c).is_ok())
                 {
@@ -424,9 +432,23 @@ impl OccupancyGrid {
             .filter(move |&(a, b)| a < w && b < h)
     }
 
+    /// The state planning uses: an unknown pinhole (all four neighbours free, left between
+    /// rays) counts as free, so it neither makes a frontier nor blocks a robot.
+    fn planning_state(&self, c: Cell) -> CellState {
+        match self.state(c) {
+            CellState::Unknown
+                if self.neighbours4(c).count() == 4
+                    && self.neighbours4(c).all(|n| self.state(n) == CellState::Free) =>
+            {
+                CellState::Free
+            }
+            s => s,
+        }
+    }
+
     fn is_frontier(&self, c: Cell) -> bool {
-        self.state(c) == CellState::Free
-            && (self.neighbours4(c).any(|n| self.state(n) == CellState::Unknown)
+        self.planning_state(c) == CellState::Free
+            && (self.neighbours4(c).any(|n| self.planning_state(n) == CellState::Unknown)
                 || c.0 == 0
                 || c.1 == 0
                 || c.0 + 1 == self.width
@@ -541,16 +563,16 @@ impl OccupancyGrid {
     fn masks(&self, cfg: &FrontierConfig) -> Masks {
         let n = self.width * self.height;
         let free: Vec<bool> = (0..n)
-            .map(|i| self.state((i % self.width, i / self.width)) == CellState::Free)
+            .map(|i| self.planning_state((i % self.width, i / self.width)) == CellState::Free)
             .collect();
         let mut standable = free.clone();
-        let mut touchable = free;
+        let mut touchable = free.clone();
         let offsets = disc_offsets(cfg.clearance_m(), self.resolution_m);
         let body = disc_offsets(cfg.robot_radius_m, self.resolution_m);
         for y in 0..self.height {
             for x in 0..self.width {
                 // Non-free cells next to free space block a disc of the clearance around them.
-                let is_free = |c: Cell| self.state(c) == CellState::Free;
+                let is_free = |c: Cell| free[c.1 * self.width + c.0];
                 if is_free((x, y)) || !self.neighbours4((x, y)).any(is_free) {
                     continue;
                 }
@@ -711,6 +733,15 @@ pub fn decide_frontier(
                     if nx < grid.width && ny < grid.height {
                         goal[ny * grid.width + nx] = true;
                     }
+                }
+            }
+        }
+        // Never scan twice at the same spot.
+        for (i, g) in goal.iter_mut().enumerate() {
+            if *g {
+                let c = grid.centre((i % grid.width, i / grid.width));
+                if blacklist.iter().any(|b| b.distance(c) < cfg.rescan_distance_m) {
+                    *g = false;
                 }
             }
         }

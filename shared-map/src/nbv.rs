@@ -373,6 +373,9 @@ pub struct Decision {
     pub done: Option<DoneReason>,
     /// Every candidate considered (for display).
     pub candidates: Vec<Candidate>,
+    /// The path planned from each idle robot to each candidate it can reach (robot id,
+    /// waypoints; for display: the planner's search, beside the chosen paths).
+    pub candidate_paths: Vec<(u32, Vec<Point2>)>,
 }
 
 /// Weighted sample points of the area a candidate may reveal.
@@ -599,7 +602,7 @@ fn assign(
     busy: &[BusyRobot],
     cfg: &NbvConfig,
     rng: &mut impl Rng,
-) -> (Vec<Assignment>, Vec<u32>) {
+) -> (Vec<Assignment>, Vec<u32>, Vec<(u32, Vec<Point2>)>) {
     let sep = cfg.separation_m();
     // Per idle robot: its reachable region (other robots cut out) and path lengths.
     let mut per_robot: Vec<(IdleRobot, Vec<Option<Path>>)> = Vec::new();
@@ -729,7 +732,11 @@ fn assign(
         }
     }
     let waiting: Vec<u32> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
-    (assignments, waiting)
+    let searched = per_robot
+        .iter()
+        .flat_map(|(r, paths)| paths.iter().flatten().map(|p| (r.id, p.waypoints.clone())))
+        .collect();
+    (assignments, waiting, searched)
 }
 
 /// Plans the next targets. Deterministic for a given `rng` state. See the module docs.
@@ -776,7 +783,8 @@ pub fn decide(
             &mut candidate_stats,
         );
     }
-    let (mut assignments, mut waiting) = assign(&pieces, &index, &candidates, idle, busy, cfg, rng);
+    let (mut assignments, mut waiting, mut candidate_paths) =
+        assign(&pieces, &index, &candidates, idle, busy, cfg, rng);
 
     let mut done = None;
     if assignments.is_empty() && busy.is_empty() {
@@ -816,7 +824,8 @@ pub fn decide(
         extra.truncate(cfg.candidates);
         candidate_stats.probe_views = extra.len();
         if !extra.is_empty() {
-            (assignments, waiting) = assign(&pieces, &index, &extra, idle, busy, cfg, rng);
+            (assignments, waiting, candidate_paths) =
+                assign(&pieces, &index, &extra, idle, busy, cfg, rng);
             candidates.extend(extra);
         }
         if assignments.is_empty() && candidate_stats.blacklisted + probe_stats.blacklisted > 0 {
@@ -839,5 +848,6 @@ pub fn decide(
         waiting,
         done,
         candidates: candidates.into_iter().map(|c| c.0).collect(),
+        candidate_paths,
     }
 }

@@ -267,6 +267,9 @@ fn simplified(shapes: Shapes, tolerance: f64) -> Shapes {
         .collect()
 }
 
+/// Gaps between free pieces narrower than twice this are welded before eroding, metres.
+pub const SEAM_M: f64 = 0.0025;
+
 /// Tolerance of the simplification applied to the map before eroding it, metres (the
 /// erosion goes that much deeper, so the result stays conservative).
 pub const PRE_SIMPLIFY_M: f64 = 0.005;
@@ -281,9 +284,14 @@ pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
     // and erode that much deeper.
     let coarse =
         simplified(region_shapes(region), PRE_SIMPLIFY_M).simplify_shape(FillRule::NonZero);
-    let depth = clearance_m + EXTRA_DEPTH_M + PRE_SIMPLIFY_M;
+    // Close hairline gaps first: merges can leave two pieces of free space a millimetre
+    // or two apart along a free edge (a seam, not a wall), which erosion would turn into a
+    // wall across a doorway. Growing by SEAM_M and eroding that much deeper welds them;
+    // real walls are centimetres thick in the map, far beyond 2 × SEAM_M.
+    let welded = coarse.outline(&OutlineStyle::new(SEAM_M).line_join(LineJoin::Round(0.5)));
+    let depth = clearance_m + EXTRA_DEPTH_M + PRE_SIMPLIFY_M + SEAM_M;
     let style = OutlineStyle::new(-depth).line_join(LineJoin::Round(0.5));
-    let shapes = simplified(coarse.outline(&style), SIMPLIFY_M);
+    let shapes = simplified(welded.outline(&style), SIMPLIFY_M);
     // Simplification may make rings touch or cross: normalise.
     from_shapes(shapes.simplify_shape(FillRule::NonZero))
 }

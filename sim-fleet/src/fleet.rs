@@ -280,11 +280,12 @@ impl Explorer {
         t: f64,
         nbv: &NbvConfig,
         rng: &mut StdRng,
-    ) -> (Vec<Assignment>, Option<DoneReason>) {
+    ) -> (Vec<Assignment>, Option<DoneReason>, Vec<(Point2, f64)>, Vec<(u32, Vec<Point2>)>) {
         match self {
             Self::Nbv { global, blacklist } => {
                 blacklist.expire(t);
                 let d = decide(global, idle, busy, blacklist, t, nbv, rng);
+                let candidates = d.candidates.iter().map(|c| (c.position, c.gain_m2)).collect();
                 let a = d
                     .assignments
                     .into_iter()
@@ -295,7 +296,7 @@ impl Explorer {
                         gain_m2: a.gain_m2,
                     })
                     .collect();
-                (a, d.done)
+                (a, d.done, candidates, d.candidate_paths)
             }
             Self::Frontier { grid, scanned_goals, cfg, .. } => {
                 let d = decide_frontier(grid, idle, busy, scanned_goals, cfg);
@@ -317,7 +318,7 @@ impl Explorer {
                         DoneReason::NothingReachable { free_edge_m: unreachable_m }
                     }
                 });
-                (a, done)
+                (a, done, Vec::new(), Vec::new())
             }
         }
     }
@@ -330,6 +331,22 @@ fn wire_pose(p: Pose2) -> WirePose {
         y_m: p.position.y as f32,
         heading_rad: p.heading_rad as f32,
     }
+}
+
+/// Every valid sample of a scan as a map point (for the view).
+fn raw_points(scan: &ScanInput) -> Vec<Point2> {
+    scan.bearings
+        .iter()
+        .flat_map(|b| {
+            b.samples.iter().filter_map(move |s| match *s {
+                RangeReading::Range(r) => Some(
+                    scan.pose.position
+                        + Point2::from_polar(r, scan.pose.heading_rad + b.bearing_rad),
+                ),
+                _ => None,
+            })
+        })
+        .collect()
 }
 
 /// `protocol::Scan` → the geometry's scan (the conversion every agent does at its edge).
@@ -477,6 +494,16 @@ pub fn extra_starts(spec: &WorldSpec, agents: usize, radius_m: f64) -> Vec<Pose2
 
 /// Runs one exploration of `spec` with `cfg`.
 pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
+    run_with_view(spec, cfg, &viz::Viewer::off())
+}
+
+/// [`run`], drawing it in Rerun: ground truth once, the maps after every merge, robots and
+/// camera markers once a simulated second, decisions when they are made.
+pub fn run_with_view(
+    spec: &WorldSpec,
+    cfg: &RunConfig,
+    view: &viz::Viewer,
+) -> Result<Outcome, RunError> {
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let walls = spec.world.wall_index();
     let range_max_m = cfg.range_max_m.unwrap_or(spec.range_max_m);
@@ -550,7 +577,15 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 robot_margin_m: nbv.robot_margin_m,
                 // explore_lite's minimum frontier size is in metres; scale it with the
                 // sensor (0.3 m at the VL53L0X's 2 m) so small arenas are not cut short.
-                min_frontier_m: 0.15 * range_max_m,
+                min_frontier_m: 0.2 * range_max_m,
+                // A scan sees 2 m; a goal a quarter of that from the frontier is close
+                // enough (standing on it drives robots into corners).
+                goal_reach_m: 0.25 * range_max_m,
+                // Every frontier cell that made a goal a goal is within this of it: still
+                // there after the scan means not resolvable from there.
+                blacklist_radius_m: nbv.clearance_m()
+                    + 0.25 * range_max_m
+                    + 2.0 * frontier_resolution_m(range_max_m),
                 resolution_m: frontier_resolution_m(range_max_m),
                 ..FrontierConfig::default()
             },
@@ -568,7 +603,25 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
     let mut stuck_targets = 0usize;
     let mut unproductive = 0usize;
     let mut t = 0.0;
+    let mut trails: Vec<Vec<Point2>> = robots.iter().map(|r| vec![r.pose.position]).collect();
+    let mut next_view_s = 0.0;
+    let mut scans_total = 0usize;
+    view.set_sim_time(0.0);
+    view.ground_truth(&spec.world);
+    view.event(&format!(
+        "{} · {} robots · seed {} · strategy {}",
+        spec.name,
+        cfg.agents,
+        cfg.seed,
+        cfg.strategy.name()
+    ));
     while t < cfg.max_sim_time_s && done.is_none() {
+        let draw_robots = view.is_enabled() && t >= next_view_s;
+        if draw_robots {
+            next_view_s = t + 1.0;
+            view.set_sim_time(t);
+        }
+        let mut markers: Vec<(u16, Pose2)> = Vec::new();
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let now = Timestamp { micros: (t * 1e6) as u64 };
         for i in 0..robots.len() {
@@ -579,6 +632,14 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                     + Point2::new(gaussian(&mut rng), gaussian(&mut rng)) * cfg.camera_sigma_m,
                 heading_rad: r.pose.heading_rad + gaussian(&mut rng) * cfg.camera_heading_sigma_rad,
             };
+            if draw_robots {
+                let id = u16::try_from(i).unwrap_or(u16::MAX);
+                view.robot(id, seen, radius, Some(r.pose));
+                markers.push((id, seen));
+                if trails[i].last().is_none_or(|p| p.distance(r.pose.position) > 0.05) {
+                    trails[i].push(r.pose.position);
+                }
+            }
             let range = match r.pending {
                 Some((due, _)) if due <= t => {
                     r.pending = None;
@@ -639,6 +700,16 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                         let before = global.area();
                         if let Ok(local) = local_region(&input, &scan_cfg) {
                             *global = merge(global, &local.region, &merge_cfg).region;
+                            if view.is_enabled() {
+                                let averaged: Vec<Point2> = local
+                                    .points
+                                    .iter()
+                                    .filter(|p| p.samples > 0)
+                                    .map(|p| p.point)
+                                    .collect();
+                                view.set_sim_time(t);
+                                view.scan(&local.region, &raw_points(&input), &averaged);
+                            }
                         }
                         // View memory: a target whose scan revealed far less than it promised
                         // (A(q) is optimistic behind thin free edges) is not worth visiting
@@ -666,11 +737,20 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                     }
                 }
                 let global = explorer.map();
+                scans_total += 1;
                 r.path.clear();
                 let cov =
                     coverage_from(&spec.world, reference, &global, DEFAULT_FALSE_FREE_TOLERANCE_M)
                         .coverage;
                 curve.push((t, cov));
+                if view.is_enabled() {
+                    view.set_sim_time(t);
+                    #[allow(clippy::cast_possible_truncation)]
+                    view.set_scan(scans_total as u64);
+                    view.global_map(global);
+                    view.plots(Some(cov * 100.0), explorer.frontier_m(), scans_total);
+                    view.trail(u16::try_from(i).unwrap_or(u16::MAX), &trails[i]);
+                }
                 if cov >= 0.9 && t90.is_none() {
                     t90 = Some(t);
                 }
@@ -775,8 +855,31 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 .collect();
             if !idle.is_empty() {
                 let started = Instant::now();
-                let (assignments, decided) = explorer.decide(&idle, &busy, t, &nbv, &mut rng);
-                planning.push(started.elapsed().as_secs_f64() * 1e3);
+                let (assignments, decided, candidates, searched) =
+                    explorer.decide(&idle, &busy, t, &nbv, &mut rng);
+                let ms = started.elapsed().as_secs_f64() * 1e3;
+                planning.push(ms);
+                if view.is_enabled() {
+                    view.set_sim_time(t);
+                    view.planning_ms(ms);
+                    view.candidates(&candidates);
+                    view.candidate_paths(&searched);
+                    if matches!(explorer, Explorer::Nbv { .. }) {
+                        let rings: Vec<Vec<Point2>> =
+                            shared_map::reachable::eroded(explorer.map(), nbv.clearance_m())
+                                .into_iter()
+                                .flat_map(|s| std::iter::once(s.outer).chain(s.holes))
+                                .collect();
+                        view.reachable(&rings);
+                    }
+                    for a in &assignments {
+                        view.plan(
+                            u16::try_from(a.robot).unwrap_or(u16::MAX),
+                            &a.waypoints,
+                            a.target,
+                        );
+                    }
+                }
                 for a in &assignments {
                     plan_id += 1;
                     let r = &mut robots[a.robot as usize];
@@ -806,6 +909,9 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
                 }
                 done = decided;
             }
+        }
+        if draw_robots {
+            view.markers(&markers);
         }
         t += cfg.dt_s;
     }
@@ -853,5 +959,13 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
         unproductive_views: unproductive,
         stuck_targets,
     };
+    view.set_sim_time(t);
+    view.event(&format!(
+        "done: {} after {:.0} s, coverage {:.2} %",
+        report.done_reason,
+        t,
+        report.coverage * 100.0
+    ));
+    view.flush();
     Ok(Outcome { report, map: global })
 }

@@ -3,7 +3,7 @@
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
-use sim_fleet::fleet::{RunConfig, Strategy, run};
+use sim_fleet::fleet::{RunConfig, Strategy, run_with_view};
 use sim_fleet::worlds;
 
 #[derive(Debug, Parser)]
@@ -69,6 +69,10 @@ enum Command {
         /// Wheel-speed noise of the simulated motors (σ as a fraction of the command).
         #[arg(long, default_value_t = 0.03)]
         wheel_noise: f64,
+        /// Rerun view: `spawn` (start a viewer), `connect[=URL]` (a running one),
+        /// `save=FILE.rrd`, or `off`. Default: saved next to `--report` (FILE.rrd), else off.
+        #[arg(long)]
+        rerun: Option<viz::RerunSink>,
     },
     /// Run the grid worlds × agents × strategies × seeds on every core; write
     /// results.json, summary.csv and PNG plots to --out.
@@ -128,6 +132,7 @@ fn main() -> anyhow::Result<()> {
             map_out,
             strategy,
             wheel_noise,
+            rerun,
         } => {
             let (spec, file_radius) = match &world_file {
                 Some(path) if path.extension().is_some_and(|e| e == "yaml" || e == "yml") => {
@@ -178,7 +183,22 @@ fn main() -> anyhow::Result<()> {
                 wheel_noise_frac: wheel_noise,
                 ..RunConfig::default()
             };
-            let outcome = run(&spec, &cfg)?;
+            let sink = rerun.unwrap_or_else(|| {
+                report
+                    .as_ref()
+                    .map_or(viz::RerunSink::Off, |p| viz::RerunSink::Save(p.with_extension("rrd")))
+            });
+            let view = viz::Viewer::open("fleet-sim", &sink)
+                .with_context(|| format!("opening the Rerun view ({sink})"))?;
+            let outcome = run_with_view(&spec, &cfg, &view)?;
+            view.flush();
+            if view.errors() > 0 {
+                eprintln!(
+                    "warning: {} Rerun log calls failed (first: {})",
+                    view.errors(),
+                    view.first_error().unwrap_or_default()
+                );
+            }
             let r = &outcome.report;
             let wall = started.elapsed().as_secs_f64();
             println!(
@@ -219,6 +239,9 @@ fn main() -> anyhow::Result<()> {
                 std::fs::write(&path, json)
                     .with_context(|| format!("writing {}", path.display()))?;
                 println!("map: {}", path.display());
+            }
+            if let viz::RerunSink::Save(path) = &sink {
+                println!("recording: {} (open with `rerun {}`)", path.display(), path.display());
             }
             if let Some(path) = report {
                 let json = serde_json::to_string_pretty(&r).context("serialising the report")?;

@@ -437,3 +437,71 @@ fn a_ros_map_loads_with_the_right_scale_and_origin() {
     assert!(sim_fleet::ros_map::parse_pgm(b"P6\n1 1\n255\n\0\0\0").is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The Python with `rerun-sdk` (pinned like the Rust crate) the test command installs.
+fn rerun_python() -> std::path::PathBuf {
+    std::env::var_os("FLEET_PYTHON").map(Into::into).unwrap_or_else(|| {
+        std::path::PathBuf::from(std::env::var("HOME").unwrap())
+            .join(".cache/fleet/venv/bin/python")
+    })
+}
+
+#[test]
+fn a_run_saves_a_recording_that_reads_back_with_every_entity() {
+    let dir = std::env::temp_dir().join(format!("fleet-rrd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let report = dir.join("run.json");
+    let exe = env!("CARGO_BIN_EXE_sim-fleet");
+    let out = Command::new(exe)
+        .args(["run", "--world", "seed-multi-step", "--agents", "2", "--seed", "1", "--report"])
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    let rrd = dir.join("run.rrd");
+    assert!(stdout.contains("recording:") && rrd.exists(), "saved next to the report: {stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let scans = json["scans"].as_u64().unwrap();
+    assert!(scans >= 3);
+
+    let python = rerun_python();
+    assert!(
+        python.exists(),
+        "{} missing: run ./scripts/test.sh (it installs rerun-sdk into a venv) or set FLEET_PYTHON",
+        python.display()
+    );
+    // The CLI shipped with the same rerun-sdk.
+    let rerun = python.with_file_name("rerun");
+    let verify = Command::new(&rerun).args(["rrd", "verify"]).arg(&rrd).output().unwrap();
+    assert!(
+        verify.status.success(),
+        "rerun rrd verify: {}{}",
+        String::from_utf8_lossy(&verify.stdout),
+        String::from_utf8_lossy(&verify.stderr)
+    );
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../viz/scripts/check_rrd.py");
+    let check = Command::new(&python)
+        .arg(script)
+        .arg(&rrd)
+        .args(["--scans", &scans.to_string(), "--agents", "2"])
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "check_rrd.py: {}", String::from_utf8_lossy(&check.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
+    assert_eq!(summary["entities"]["world/scan/raw"]["rows"].as_u64(), Some(scans));
+
+    // `--rerun off` writes nothing; a bad sink is refused clearly.
+    std::fs::remove_file(&rrd).unwrap();
+    let out = Command::new(exe)
+        .args(["run", "--world", "seed-single-view", "--agents", "1", "--rerun", "off", "--report"])
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(out.status.success() && !rrd.exists());
+    let out = Command::new(exe).args(["run", "--rerun", "record"]).output().unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success() && err.contains("save=FILE.rrd"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
