@@ -375,8 +375,11 @@ pub struct Decision {
     pub candidates: Vec<Candidate>,
     /// The path planned from each idle robot to each candidate it can reach (robot id,
     /// waypoints; for display: the planner's search, beside the chosen paths).
-    pub candidate_paths: Vec<(u32, Vec<Point2>)>,
+    pub candidate_paths: CandidatePaths,
 }
+
+/// Paths planned to candidates: (robot id, waypoints).
+pub type CandidatePaths = Vec<(u32, Vec<Point2>)>;
 
 /// Weighted sample points of the area a candidate may reveal.
 struct View {
@@ -602,7 +605,7 @@ fn assign(
     busy: &[BusyRobot],
     cfg: &NbvConfig,
     rng: &mut impl Rng,
-) -> (Vec<Assignment>, Vec<u32>, Vec<(u32, Vec<Point2>)>) {
+) -> (Vec<Assignment>, Vec<u32>, CandidatePaths) {
     let sep = cfg.separation_m();
     // Per idle robot: its reachable region (other robots cut out) and path lengths.
     let mut per_robot: Vec<(IdleRobot, Vec<Option<Path>>)> = Vec::new();

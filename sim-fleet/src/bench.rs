@@ -69,6 +69,15 @@ pub struct BenchResults {
     pub reports: Vec<Report>,
 }
 
+/// A run's report and wall seconds, or why it could not start.
+type RunResult = Result<(Report, f64), String>;
+
+/// (world, agents, strategy).
+type ConfigKey = (String, usize, String);
+
+/// A plot line: label, world index, whether NBV, points.
+type Line = (String, usize, bool, Vec<(f64, f64)>);
+
 struct Job {
     world: usize,
     agents: usize,
@@ -96,7 +105,7 @@ pub fn run_bench(spec: &BenchSpec) -> BenchResults {
     });
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<(Report, f64), String>>>> =
+    let results: Mutex<Vec<Option<RunResult>>> =
         Mutex::new((0..jobs.len()).map(|_| None).collect());
     let started = Instant::now();
     let workers = spec.jobs.clamp(1, jobs.len().max(1));
@@ -208,8 +217,8 @@ pub fn spread(values: &mut [f64]) -> Option<(f64, f64, f64)> {
 }
 
 /// One configuration's runs.
-fn groups(reports: &[Report]) -> Vec<((String, usize, String), Vec<&Report>)> {
-    let mut out: Vec<((String, usize, String), Vec<&Report>)> = Vec::new();
+fn groups(reports: &[Report]) -> Vec<(ConfigKey, Vec<&Report>)> {
+    let mut out: Vec<(ConfigKey, Vec<&Report>)> = Vec::new();
     for r in reports {
         let key = (r.world.clone(), r.agents, r.strategy.clone());
         match out.iter_mut().find(|(k, _)| *k == key) {
@@ -403,7 +412,7 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
     let mut strategies: Vec<&str> = reports.iter().map(|r| r.strategy.as_str()).collect();
     strategies.sort_unstable();
     strategies.dedup();
-    let mut lines: Vec<(String, usize, bool, Vec<(f64, f64)>)> = Vec::new();
+    let mut lines: Vec<Line> = Vec::new();
     for (wi, world) in worlds.iter().enumerate() {
         for strategy in &strategies {
             let Some(base) = median_t99(world, 1, strategy) else { continue };

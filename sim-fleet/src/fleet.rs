@@ -247,6 +247,16 @@ fn frontier_resolution_m(range_max_m: f64) -> f64 {
     (range_max_m / 40.0).clamp(0.02, 0.05)
 }
 
+/// One decision, whichever strategy made it.
+struct Decided {
+    assignments: Vec<Assignment>,
+    done: Option<DoneReason>,
+    /// Candidates with their gain (for the view).
+    candidates: Vec<(Point2, f64)>,
+    /// Paths planned to candidates (for the view).
+    searched: shared_map::nbv::CandidatePaths,
+}
+
 /// A target for one robot, whichever strategy chose it.
 struct Assignment {
     robot: u32,
@@ -280,7 +290,7 @@ impl Explorer {
         t: f64,
         nbv: &NbvConfig,
         rng: &mut StdRng,
-    ) -> (Vec<Assignment>, Option<DoneReason>, Vec<(Point2, f64)>, Vec<(u32, Vec<Point2>)>) {
+    ) -> Decided {
         match self {
             Self::Nbv { global, blacklist } => {
                 blacklist.expire(t);
@@ -296,7 +306,7 @@ impl Explorer {
                         gain_m2: a.gain_m2,
                     })
                     .collect();
-                (a, d.done, candidates, d.candidate_paths)
+                Decided { assignments: a, done: d.done, candidates, searched: d.candidate_paths }
             }
             Self::Frontier { grid, scanned_goals, cfg, .. } => {
                 let d = decide_frontier(grid, idle, busy, scanned_goals, cfg);
@@ -318,7 +328,7 @@ impl Explorer {
                         DoneReason::NothingReachable { free_edge_m: unreachable_m }
                     }
                 });
-                (a, done, Vec::new(), Vec::new())
+                Decided { assignments: a, done, candidates: Vec::new(), searched: Vec::new() }
             }
         }
     }
@@ -740,7 +750,7 @@ pub fn run_with_view(
                 scans_total += 1;
                 r.path.clear();
                 let cov =
-                    coverage_from(&spec.world, reference, &global, DEFAULT_FALSE_FREE_TOLERANCE_M)
+                    coverage_from(&spec.world, reference, global, DEFAULT_FALSE_FREE_TOLERANCE_M)
                         .coverage;
                 curve.push((t, cov));
                 if view.is_enabled() {
@@ -855,7 +865,7 @@ pub fn run_with_view(
                 .collect();
             if !idle.is_empty() {
                 let started = Instant::now();
-                let (assignments, decided, candidates, searched) =
+                let Decided { assignments, done: decided, candidates, searched } =
                     explorer.decide(&idle, &busy, t, &nbv, &mut rng);
                 let ms = started.elapsed().as_secs_f64() * 1e3;
                 planning.push(ms);

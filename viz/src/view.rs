@@ -66,6 +66,9 @@ fn robot_colour(id: u16) -> Color {
     rgb(robot_rgb(id))
 }
 
+/// A polyline in map metres, as Rerun takes it.
+type Strip = Vec<[f32; 2]>;
+
 #[allow(clippy::cast_possible_truncation)]
 fn xy(p: Point2) -> [f32; 2] {
     [p.x as f32, p.y as f32]
@@ -199,7 +202,7 @@ impl Viewer {
     }
 
     /// Solid and free boundary runs of a region as polylines.
-    fn runs(region: &SafeRegion) -> (Vec<Vec<[f32; 2]>>, Vec<Vec<[f32; 2]>>) {
+    fn runs(region: &SafeRegion) -> (Vec<Strip>, Vec<Strip>) {
         let (mut solid, mut free) = (Vec::new(), Vec::new());
         for poly in region.polygons() {
             for ring in poly.rings() {
