@@ -142,6 +142,10 @@ fn string_literals(src: &str) -> Vec<String> {
 }
 
 fn looks_like_key(lit: &str) -> bool {
+    // Absolute file paths (`/proc/self/status`) are not key expressions.
+    if lit.starts_with('/') {
+        return false;
+    }
     let parts: Vec<&str> = lit.split('/').collect();
     parts.len() >= 2 && parts.iter().any(|p| CHUNKS.contains(p))
 }
@@ -151,11 +155,14 @@ fn no_key_expression_outside_the_keys_module() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let keys_rs = root.join("protocol/src/keys.rs");
     let this = root.join("protocol/tests/keys.rs");
+    // Rerun entity paths (`world/map/solid`) are a namespace of their own with the same
+    // one-file rule: they live only in viz's entity table.
+    let entities_rs = root.join("viz/src/entities.rs");
     let mut files = Vec::new();
     rust_files(root, &mut files);
     assert!(files.len() > 5, "found only {} .rs files under {}", files.len(), root.display());
     let mut offenders = Vec::new();
-    for file in files.iter().filter(|f| **f != keys_rs && **f != this) {
+    for file in files.iter().filter(|f| **f != keys_rs && **f != this && **f != entities_rs) {
         let src = std::fs::read_to_string(file).unwrap();
         for lit in string_literals(&src) {
             if looks_like_key(&lit) {

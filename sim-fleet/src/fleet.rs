@@ -520,7 +520,11 @@ pub fn run_with_view(
     if !(range_max_m > 0.1 && range_max_m < 60.0) {
         return Err(RunError::Invalid("range_max_m must be in (0.1, 60) m"));
     }
-    let mut nbv = NbvConfig { range_max_m, ..NbvConfig::default() };
+    // Clearance from map walls: a map wall may lie up to the false-free tolerance (5 cm)
+    // beyond the true one where readings are far and noisy (2 m VL53L0X), while a 0.8 m
+    // sensor places walls within ~2 cm — and the arena's 0.30 m gap needs that margin small.
+    let wall_margin_m = (0.025 * range_max_m).clamp(0.02, 0.05);
+    let mut nbv = NbvConfig { range_max_m, wall_margin_m, ..NbvConfig::default() };
     if let Some(r) = cfg.robot_radius_m {
         if !(r > 0.01 && r < 2.0) {
             return Err(RunError::Invalid("robot_radius_m must be in (0.01, 2) m"));

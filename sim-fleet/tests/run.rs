@@ -490,7 +490,7 @@ fn a_run_saves_a_recording_that_reads_back_with_every_entity() {
         .unwrap();
     assert!(check.status.success(), "check_rrd.py: {}", String::from_utf8_lossy(&check.stderr));
     let summary: serde_json::Value = serde_json::from_slice(&check.stdout).unwrap();
-    assert_eq!(summary["entities"]["world/scan/raw"]["rows"].as_u64(), Some(scans));
+    assert_eq!(summary["entities"][viz::entities::SCAN_RAW]["rows"].as_u64(), Some(scans));
 
     // `--rerun off` writes nothing; a bad sink is refused clearly.
     std::fs::remove_file(&rrd).unwrap();
