@@ -288,7 +288,7 @@ pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
     // or two apart along a free edge (a seam, not a wall), which erosion would turn into a
     // wall across a doorway. Growing by SEAM_M and eroding that much deeper welds them;
     // real walls are centimetres thick in the map, far beyond 2 × SEAM_M.
-    let welded = coarse.outline(&OutlineStyle::new(SEAM_M).line_join(LineJoin::Round(0.5)));
+    let welded = coarse.outline(&OutlineStyle::new(SEAM_M).line_join(LineJoin::Bevel));
     let depth = clearance_m + EXTRA_DEPTH_M + PRE_SIMPLIFY_M + SEAM_M;
     let style = OutlineStyle::new(-depth).line_join(LineJoin::Round(0.5));
     let shapes = simplified(welded.outline(&style), SIMPLIFY_M);
