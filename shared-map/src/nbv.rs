@@ -358,6 +358,9 @@ pub struct CandidateStats {
     /// Nothing to do now only because the views that would add area are blacklisted:
     /// exploration is not over; decide again when the blacklist expires.
     pub waiting_for_blacklist: bool,
+    /// Views that add area exist but idle robots block each other's way to all of them:
+    /// not done (a robot must make way; see the issue notes).
+    pub blocked_by_robots: bool,
 }
 
 /// The outcome of one decision.
@@ -831,7 +834,14 @@ pub fn decide(
                 assign(&pieces, &index, &extra, idle, busy, cfg, rng);
             candidates.extend(extra);
         }
-        if assignments.is_empty() && candidate_stats.blacklisted + probe_stats.blacklisted > 0 {
+        if assignments.is_empty() && idle.len() > 1 && candidate_stats.probe_views > 0 {
+            // Views that add area exist in the robots' own free pieces, yet no robot got
+            // one: idle robots block each other (each is cut out of the others' regions).
+            // Exploration is not over — saying so would be a false `Complete`.
+            candidate_stats.blocked_by_robots = true;
+        } else if assignments.is_empty()
+            && candidate_stats.blacklisted + probe_stats.blacklisted > 0
+        {
             // Views that would add area exist but are blacklisted for now: wait and decide
             // again later (a blacklist delays, it never ends exploration).
             candidate_stats.waiting_for_blacklist = true;
