@@ -2,6 +2,7 @@
 #![allow(clippy::unwrap_used)]
 
 use serde::Deserialize;
+use shared_map::frontier::FrontierConfig;
 use shared_map::nbv::NbvConfig;
 use shared_map::{MergeConfig, ScanConfig};
 
@@ -11,6 +12,7 @@ struct File {
     scan: ScanConfig,
     merge: MergeConfig,
     nbv: NbvConfig,
+    frontier: FrontierConfig,
 }
 
 const DEFAULT: &str = include_str!("../config/default.toml");
@@ -23,7 +25,8 @@ fn default_file_parses_to_the_code_defaults() {
         File {
             scan: ScanConfig::default(),
             merge: MergeConfig::default(),
-            nbv: NbvConfig::default()
+            nbv: NbvConfig::default(),
+            frontier: FrontierConfig::default(),
         }
     );
 }
@@ -39,7 +42,8 @@ fn every_key_is_documented_in_the_default_file() {
     .unwrap();
     let merge = toml::to_string(&MergeConfig::default()).unwrap();
     let nbv = toml::to_string(&NbvConfig::default()).unwrap();
-    for line in scan.lines().chain(merge.lines()).chain(nbv.lines()) {
+    let frontier = toml::to_string(&FrontierConfig::default()).unwrap();
+    for line in scan.lines().chain(merge.lines()).chain(nbv.lines()).chain(frontier.lines()) {
         let Some((key, _)) = line.split_once(" = ") else { continue };
         let documented = DEFAULT.lines().any(|l| {
             let l = l.trim_start_matches('#').trim();
