@@ -592,6 +592,29 @@ impl OccupancyGrid {
         Masks { standable, free: touchable }
     }
 
+    /// Cells whose centre lies within `radius_m` of any of `points`.
+    fn near_points(&self, points: &[Point2], radius_m: f64) -> Vec<bool> {
+        let mut mask = vec![false; self.width * self.height];
+        #[allow(clippy::cast_possible_truncation)]
+        let k = (radius_m / self.resolution_m).ceil() as i64 + 1;
+        for &p in points {
+            let Some((cx, cy)) = self.cell_of(p) else { continue };
+            for dy in -k..=k {
+                for dx in -k..=k {
+                    #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
+                    let (x, y) = ((cx as i64 + dx) as usize, (cy as i64 + dy) as usize);
+                    if x < self.width
+                        && y < self.height
+                        && self.centre((x, y)).distance(p) < radius_m
+                    {
+                        mask[y * self.width + x] = true;
+                    }
+                }
+            }
+        }
+        mask
+    }
+
     fn stamp(&self, mask: &mut [bool], (x, y): Cell, offsets: &[(i64, i64)]) {
         for &(dx, dy) in offsets {
             #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
@@ -716,14 +739,21 @@ pub fn decide_frontier(
         .collect();
     let mut assignments: Vec<FrontierAssignment> = Vec::new();
     let reach_offsets = disc_offsets(cfg.clearance_m() + cfg.goal_reach_m, grid.resolution_m);
+    // Once per decision (the blacklist grows with every scan): frontier cells not yet
+    // tried, and cells too close to a spot already scanned at to be a goal.
+    let untried: Vec<Point2> = clusters
+        .iter()
+        .flat_map(|c| &c.cells)
+        .filter(|c| !blacklist.iter().any(|b| b.distance(**c) < cfg.blacklist_radius_m))
+        .copied()
+        .collect();
+    let rescan = grid.near_points(blacklist, cfg.rescan_distance_m);
     let mut remaining: Vec<&IdleRobot> = idle.iter().collect();
     while !remaining.is_empty() {
-        // Goal cells: standable cells near a frontier cell not blacklisted or claimed.
+        // Goal cells: standable cells near an untried frontier cell no other robot claimed.
         let mut goal = vec![false; masks.free.len()];
-        for c in clusters.iter().flat_map(|c| &c.cells) {
-            if blacklist.iter().any(|b| b.distance(*c) < cfg.blacklist_radius_m)
-                || claimed.iter().any(|b| b.distance(*c) < cfg.claim_radius_m)
-            {
+        for c in &untried {
+            if claimed.iter().any(|b| b.distance(*c) < cfg.claim_radius_m) {
                 continue;
             }
             if let Some(cell) = grid.cell_of(*c) {
@@ -737,13 +767,8 @@ pub fn decide_frontier(
             }
         }
         // Never scan twice at the same spot.
-        for (i, g) in goal.iter_mut().enumerate() {
-            if *g {
-                let c = grid.centre((i % grid.width, i / grid.width));
-                if blacklist.iter().any(|b| b.distance(c) < cfg.rescan_distance_m) {
-                    *g = false;
-                }
-            }
+        for (g, &near) in goal.iter_mut().zip(&rescan) {
+            *g &= !near;
         }
         // Nearest goal per remaining robot; the cheapest pair wins this round.
         let mut best: Option<(usize, Vec<Cell>, f64, Vec<bool>)> = None;
@@ -754,9 +779,7 @@ pub fn decide_frontier(
                     grid.stamp(&mut pass, c, &robot_offsets);
                 }
             }
-            for a in &assignments {
-                grid.stamp_path(&mut pass, &a.waypoints, &robot_offsets);
-            }
+            // Busy robots' routes and the paths assigned so far in this decision.
             for r in &routes {
                 grid.stamp_path(&mut pass, r, &robot_offsets);
             }
@@ -794,13 +817,8 @@ pub fn decide_frontier(
         routes.push(waypoints.clone());
         assignments.push(FrontierAssignment { robot: robot.id, target, waypoints, length_m: len });
     }
-    let untried: usize = clusters
-        .iter()
-        .flat_map(|c| &c.cells)
-        .filter(|c| !blacklist.iter().any(|b| b.distance(**c) < cfg.blacklist_radius_m))
-        .count();
     #[allow(clippy::cast_precision_loss)]
-    let untried_m = untried as f64 * grid.resolution_m;
+    let untried_m = untried.len() as f64 * grid.resolution_m;
     let done = (assignments.is_empty() && busy.is_empty()).then_some(untried_m);
     FrontierDecision { assignments, done, frontier_m }
 }
