@@ -25,8 +25,8 @@
 //! ```
 
 use crate::msg::{
-    Control, GlobalMap, LocalMap, MarkerPose, PoseEstimate, RobotStatus, Scan, TargetAssignment,
-    Telemetry,
+    Control, GlobalMap, LocalMap, MarkerPose, NodeStats, PoseEstimate, RobotStatus, Scan,
+    TargetAssignment, Telemetry,
 };
 use alloc::string::{String, ToString};
 use alloc::vec::Vec;
@@ -66,13 +66,15 @@ pub enum MessageKind {
     Telemetry = 7,
     /// [`MarkerPose`]
     MarkerPose = 8,
-    /// [`Control`] (kind 9 is reserved for a future stats message)
+    /// [`NodeStats`]
+    NodeStats = 9,
+    /// [`Control`]
     Control = 10,
 }
 
 impl MessageKind {
     /// Every kind, in byte order.
-    pub const ALL: [MessageKind; 9] = [
+    pub const ALL: [MessageKind; 10] = [
         Self::Scan,
         Self::PoseEstimate,
         Self::LocalMap,
@@ -81,6 +83,7 @@ impl MessageKind {
         Self::RobotStatus,
         Self::Telemetry,
         Self::MarkerPose,
+        Self::NodeStats,
         Self::Control,
     ];
 
@@ -118,6 +121,7 @@ wire!(
     RobotStatus,
     Telemetry,
     MarkerPose,
+    NodeStats,
     Control
 );
 
@@ -273,6 +277,7 @@ pub enum AnyMessage {
     RobotStatus(RobotStatus),
     Telemetry(Telemetry),
     MarkerPose(MarkerPose),
+    NodeStats(NodeStats),
     Control(Control),
 }
 
@@ -288,6 +293,7 @@ pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
         MessageKind::RobotStatus => AnyMessage::RobotStatus(decode_body(kind, body)?),
         MessageKind::Telemetry => AnyMessage::Telemetry(decode_body(kind, body)?),
         MessageKind::MarkerPose => AnyMessage::MarkerPose(decode_body(kind, body)?),
+        MessageKind::NodeStats => AnyMessage::NodeStats(decode_body(kind, body)?),
         MessageKind::Control => AnyMessage::Control(decode_body(kind, body)?),
     })
 }

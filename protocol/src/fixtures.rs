@@ -149,3 +149,25 @@ pub fn controls() -> Vec<Control> {
     let name = RunName::new("lab-run_1").unwrap_or_else(|_| unreachable!("valid literal"));
     vec![Control::Reset, Control::Pause, Control::Resume, Control::StartRun { name }]
 }
+
+/// Coordinator counters with two rejection reasons and one plan.
+pub fn node_stats() -> NodeStats {
+    NodeStats {
+        node: NodeRole::Coordinator,
+        stamp: Timestamp { micros: 7_000 },
+        processed_until: Timestamp { micros: 6_500 },
+        map_version: 9,
+        accepted: 120,
+        bytes_in: 48_000,
+        published: 30,
+        bytes_out: 9_000,
+        rejected: vec![
+            RejectCount { reason: RejectReason::Undecodable, count: 2 },
+            RejectCount { reason: RejectReason::PoseJump, count: 1 },
+        ],
+        exploration: ExplorationState::Running,
+        last_plans: vec![PlanRef { robot: RobotId(2), plan_id: 5 }],
+        decision_ms_p50: 4.5,
+        decision_ms_p95: 12.25,
+    }
+}

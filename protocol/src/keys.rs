@@ -6,7 +6,7 @@
 //! | key (below root) | payload | publisher | subscribers | reliability |
 //! |---|---|---|---|---|
 //! | `robot/<robot>/scan` | [`Scan`](crate::Scan) | robot (ESP32 via MQTT, or sim-fleet) | agent, coordinator (recorder) | reliable; MQTT QoS 1 |
-//! | `robot/<robot>/pose` | [`PoseEstimate`](crate::PoseEstimate) | robot (fused estimate) | agent | best effort, latest wins |
+//! | `robot/<robot>/pose` | [`PoseEstimate`](crate::PoseEstimate) | robot (fused estimate) | agent, coordinator | best effort, latest wins |
 //! | `robot/<robot>/status` | [`RobotStatus`](crate::RobotStatus) | robot | agent, coordinator | reliable; MQTT QoS 1 |
 //! | `robot/<robot>/telemetry` | [`Telemetry`](crate::Telemetry) | robot | viewers | best effort |
 //! | `robot/<robot>/path` | [`TargetAssignment`](crate::TargetAssignment) | agent | robot | reliable, re-sent until the status acknowledges its plan id |
@@ -15,6 +15,8 @@
 //! | `agent/<robot>/alive` | liveliness token (no payload) | agent | coordinator | liveliness |
 //! | `map/global` | [`GlobalMap`](crate::GlobalMap) | coordinator (also a queryable for late joiners) | agents, viewers | reliable |
 //! | `camera/<camera>/marker/<marker>` | [`MarkerPose`](crate::MarkerPose) | camera-tracker (or sim-fleet) | agent of the robot wearing the marker | best effort |
+//! | `agent/<robot>/stats` | [`NodeStats`](crate::NodeStats) | agent | operators, tests | reliable, ~1 Hz |
+//! | `coordinator/stats` | [`NodeStats`](crate::NodeStats) | coordinator (also after every decision) | sim-fleet (clock lock-step), agents, operators | reliable |
 //! | `control` | [`Control`](crate::Control) | operator tools | coordinator, agents | reliable |
 //!
 //! `robot/…` keys are the MQTT-facing ones: the Zenoh-MQTT bridge runs with scope = root,
@@ -51,13 +53,30 @@ const PATH: &str = "path";
 const LOCAL_MAP: &str = "local_map";
 const TARGET: &str = "target";
 const ALIVE: &str = "alive";
+const STATS: &str = "stats";
+const COORDINATOR: &str = "coordinator";
 const ANY_CHUNK: &str = "*";
 
 /// Every literal chunk used below the root; the workspace test that no key string appears
 /// outside this module looks for these.
 pub const CHUNKS: &[&str] = &[
-    ROBOT, AGENT, CAMERA, MARKER, MAP, GLOBAL, CONTROL, SCAN, POSE, STATUS, TELEMETRY, PATH,
-    LOCAL_MAP, TARGET, ALIVE,
+    ROBOT,
+    AGENT,
+    CAMERA,
+    MARKER,
+    MAP,
+    GLOBAL,
+    CONTROL,
+    SCAN,
+    POSE,
+    STATUS,
+    TELEMETRY,
+    PATH,
+    LOCAL_MAP,
+    TARGET,
+    ALIVE,
+    STATS,
+    COORDINATOR,
 ];
 
 /// One concrete key of the key table.
@@ -79,6 +98,10 @@ pub enum Topic {
     Target(RobotId),
     /// `agent/<robot>/alive`
     AgentAlive(RobotId),
+    /// `agent/<robot>/stats`
+    AgentStats(RobotId),
+    /// `coordinator/stats`
+    CoordinatorStats,
     /// `map/global`
     GlobalMap,
     /// `camera/<camera>/marker/<marker>`
@@ -106,6 +129,8 @@ pub enum RobotTopic {
     Target,
     /// `agent/*/alive`
     AgentAlive,
+    /// `agent/*/stats`
+    AgentStats,
 }
 
 impl RobotTopic {
@@ -119,10 +144,11 @@ impl RobotTopic {
             Self::LocalMap => (AGENT, LOCAL_MAP),
             Self::Target => (AGENT, TARGET),
             Self::AgentAlive => (AGENT, ALIVE),
+            Self::AgentStats => (AGENT, STATS),
         }
     }
 
-    const ALL: [RobotTopic; 8] = [
+    const ALL: [RobotTopic; 9] = [
         Self::Scan,
         Self::RobotPose,
         Self::RobotStatus,
@@ -131,6 +157,7 @@ impl RobotTopic {
         Self::LocalMap,
         Self::Target,
         Self::AgentAlive,
+        Self::AgentStats,
     ];
 
     fn with(self, robot: RobotId) -> Topic {
@@ -143,6 +170,7 @@ impl RobotTopic {
             Self::LocalMap => Topic::LocalMap(robot),
             Self::Target => Topic::Target(robot),
             Self::AgentAlive => Topic::AgentAlive(robot),
+            Self::AgentStats => Topic::AgentStats(robot),
         }
     }
 }
@@ -185,6 +213,8 @@ impl KeySpace {
             Topic::LocalMap(r) => format!("{root}/{AGENT}/{r}/{LOCAL_MAP}"),
             Topic::Target(r) => format!("{root}/{AGENT}/{r}/{TARGET}"),
             Topic::AgentAlive(r) => format!("{root}/{AGENT}/{r}/{ALIVE}"),
+            Topic::AgentStats(r) => format!("{root}/{AGENT}/{r}/{STATS}"),
+            Topic::CoordinatorStats => format!("{root}/{COORDINATOR}/{STATS}"),
             Topic::GlobalMap => format!("{root}/{MAP}/{GLOBAL}"),
             Topic::MarkerPose(c, m) => format!("{root}/{CAMERA}/{c}/{MARKER}/{m}"),
             Topic::Control => format!("{root}/{CONTROL}"),
@@ -231,6 +261,7 @@ impl KeySpace {
         match chunks.as_slice() {
             [CONTROL] => Some(Topic::Control),
             [MAP, GLOBAL] => Some(Topic::GlobalMap),
+            [COORDINATOR, STATS] => Some(Topic::CoordinatorStats),
             [CAMERA, c, MARKER, m] => {
                 Some(Topic::MarkerPose(CameraId(parse_number(c)?), MarkerId(parse_number(m)?)))
             }

@@ -18,6 +18,7 @@
 
 extern crate alloc;
 
+pub mod check;
 pub mod codec;
 pub mod fixtures;
 pub mod ids;

@@ -334,3 +334,122 @@ pub enum Control {
         name: RunName,
     },
 }
+
+/// Why a node dropped an input (counted in [`NodeStats::rejected`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum RejectReason {
+    /// The payload is not a fleet message (bad magic, truncated, garbage body).
+    Undecodable,
+    /// Longer than the codec's limit.
+    Oversized,
+    /// Another protocol version.
+    WrongVersion,
+    /// A valid message of the wrong kind for its key.
+    WrongKind,
+    /// NaN or infinite numbers, or values outside their physical range.
+    Invalid,
+    /// From a robot the node does not serve or know (no live agent).
+    UnknownRobot,
+    /// The robot id inside the message differs from the one in its key.
+    IdMismatch,
+    /// A second agent for a robot that already has one.
+    DuplicateRobot,
+    /// A pose farther from the last one than the robot can travel.
+    PoseJump,
+    /// Older than what the node already holds (a reordered or replayed message).
+    Stale,
+}
+
+impl RejectReason {
+    /// Every reason, in wire order.
+    pub const ALL: [RejectReason; 10] = [
+        Self::Undecodable,
+        Self::Oversized,
+        Self::WrongVersion,
+        Self::WrongKind,
+        Self::Invalid,
+        Self::UnknownRobot,
+        Self::IdMismatch,
+        Self::DuplicateRobot,
+        Self::PoseJump,
+        Self::Stale,
+    ];
+}
+
+/// How many inputs were dropped for one reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RejectCount {
+    /// The reason.
+    pub reason: RejectReason,
+    /// Inputs dropped for it since the node started.
+    pub count: u64,
+}
+
+/// Which node a [`NodeStats`] is from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum NodeRole {
+    /// The coordinator.
+    Coordinator,
+    /// The agent of a robot.
+    Agent(RobotId),
+}
+
+/// Where exploration stands, as the coordinator sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum ExplorationState {
+    /// Targets are being assigned.
+    Running,
+    /// Paused by a `Control::Pause`.
+    Paused,
+    /// No free edge worth a view is left.
+    Complete {
+        /// Free edge left, metres.
+        free_edge_m: f32,
+    },
+    /// Free edges are left but no robot can reach a view of them.
+    NothingReachable {
+        /// Free edge left, metres.
+        free_edge_m: f32,
+    },
+}
+
+/// A plan the coordinator sent in its last decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlanRef {
+    /// For whom.
+    pub robot: RobotId,
+    /// Its plan id.
+    pub plan_id: u32,
+}
+
+/// A node's counters, published about once a second and after every decision. The
+/// coordinator's also mark its progress, so a simulator can keep its clock in step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeStats {
+    /// Who.
+    pub node: NodeRole,
+    /// Latest input stamp the node has seen (its clock follows its inputs).
+    pub stamp: Timestamp,
+    /// Every input stamped at or before this has been handled (merged, decided on).
+    pub processed_until: Timestamp,
+    /// Global map version (coordinator) or last one received (agent).
+    pub map_version: u64,
+    /// Messages accepted since start.
+    pub accepted: u64,
+    /// Payload bytes received since start.
+    pub bytes_in: u64,
+    /// Messages published since start.
+    pub published: u64,
+    /// Payload bytes published since start.
+    pub bytes_out: u64,
+    /// Rejections by reason (reasons never seen are left out).
+    pub rejected: Vec<RejectCount>,
+    /// Exploration state (agents repeat the last one they heard).
+    pub exploration: ExplorationState,
+    /// Plans sent by the last decision.
+    pub last_plans: Vec<PlanRef>,
+    /// Decision time, median and 95th percentile so far, milliseconds.
+    pub decision_ms_p50: f32,
+    /// See `decision_ms_p50`.
+    pub decision_ms_p95: f32,
+}

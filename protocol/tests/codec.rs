@@ -205,6 +205,34 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
                 reprojection_error_px: err,
             })),
         control().prop_map(AnyMessage::Control),
+        (any::<u64>(), any::<u64>(), any::<u64>(), vec(any::<u64>(), 0..4), any::<u16>(), f())
+            .prop_map(|(t, done, version, counts, robot, ms)| AnyMessage::NodeStats(NodeStats {
+                node: if robot % 2 == 0 {
+                    NodeRole::Coordinator
+                } else {
+                    NodeRole::Agent(RobotId(robot))
+                },
+                stamp: Timestamp { micros: t },
+                processed_until: Timestamp { micros: done },
+                map_version: version,
+                accepted: t,
+                bytes_in: done,
+                published: version,
+                bytes_out: t ^ done,
+                rejected: counts
+                    .iter()
+                    .zip(RejectReason::ALL)
+                    .map(|(&count, reason)| RejectCount { reason, count })
+                    .collect(),
+                exploration: if robot % 3 == 0 {
+                    ExplorationState::Running
+                } else {
+                    ExplorationState::Complete { free_edge_m: ms }
+                },
+                last_plans: vec![PlanRef { robot: RobotId(robot), plan_id: 7 }],
+                decision_ms_p50: ms,
+                decision_ms_p95: ms,
+            })),
     ]
 }
 
@@ -219,6 +247,7 @@ fn encode_any(msg: &AnyMessage) -> Vec<u8> {
         AnyMessage::Telemetry(m) => codec::encode(m),
         AnyMessage::MarkerPose(m) => codec::encode(m),
         AnyMessage::Control(m) => codec::encode(m),
+        AnyMessage::NodeStats(m) => codec::encode(m),
     }
     .unwrap()
 }

@@ -90,3 +90,11 @@ fn controls() {
         check(msg, golden);
     }
 }
+
+#[test]
+fn node_stats() {
+    check(
+        &fixtures::node_stats(),
+        "f1010900d836e432097880f7021ea8460200020801000102050000904000004441",
+    );
+}

@@ -17,6 +17,8 @@ fn every_topic() -> Vec<Topic> {
         Topic::LocalMap(r),
         Topic::Target(r),
         Topic::AgentAlive(r),
+        Topic::AgentStats(r),
+        Topic::CoordinatorStats,
         Topic::GlobalMap,
         Topic::MarkerPose(CameraId(0), MarkerId(17)),
         Topic::Control,

@@ -5,6 +5,7 @@
 //! the exploration logic is `shared-map`'s. See [`fleet::run`].
 
 pub mod bench;
+pub mod bus_run;
 pub mod fleet;
 pub mod geojson;
 pub mod ros_map;

@@ -122,6 +122,11 @@ impl Robot {
         }
     }
 
+    /// Which robot this is.
+    pub fn id(&self) -> RobotId {
+        self.id
+    }
+
     /// The state as the protocol names it.
     pub fn state(&self) -> RobotState {
         if self.paused {

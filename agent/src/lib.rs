@@ -1,0 +1,307 @@
+//! The agent of one robot, as a plain state machine (no clock, no I/O): the `agent` binary
+//! feeds it decoded messages and publishes what it returns; `sim-fleet` drives the same
+//! code in process.
+//!
+//! What it does with each input:
+//!
+//! | input | checks | output |
+//! |---|---|---|
+//! | robot scan | robot id, finite, sensor limits, sequence, pose jump against the last pose estimate | [`LocalScan`]: the local safe region (`shared-map`), as geometry and as a wire `LocalMap` |
+//! | robot pose estimate | robot id, finite, jump faster than the robot can drive | remembered for the scan check |
+//! | coordinator target | robot id, finite | the path to send to the robot |
+//! | robot status | robot id | the latest path again while the robot has not acknowledged its plan id (commands are idempotent per plan id, so re-sending is safe) |
+//!
+//! Every rejection names its [`RejectReason`]; the binary counts and logs them.
+
+pub mod wire;
+
+use protocol::check::Check;
+use protocol::{
+    LocalMap, PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, TargetAssignment,
+    Timestamp,
+};
+use shared_map::scan::{LocalRegion, ScanConfig, local_region};
+use shared_map::{Point2, SafeRegion};
+
+pub use wire::scan_input;
+
+/// Agent tuning (`[agent]` of the config file; `[scan]` is shared-map's table).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentConfig {
+    /// Scan → local region parameters.
+    #[serde(skip)]
+    pub scan: ScanConfig,
+    /// Fastest the robot can drive, m/s (pose jumps beyond it are rejected).
+    pub max_speed_m_s: f64,
+    /// Slack on top of `max_speed × Δt` for camera noise and latency, metres.
+    pub pose_jump_slack_m: f64,
+    /// Counter publication period, seconds.
+    pub stats_period_s: f64,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            scan: ScanConfig::default(),
+            max_speed_m_s: 0.5,
+            pose_jump_slack_m: 0.3,
+            stats_period_s: 1.0,
+        }
+    }
+}
+
+/// The agent's config file: `[agent]` and `[scan]`, both optional.
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentFile {
+    /// `[agent]`.
+    pub agent: AgentConfig,
+    /// `[scan]`.
+    pub scan: ScanConfig,
+}
+
+impl AgentFile {
+    /// Parses a config file's text.
+    pub fn parse(text: &str) -> Result<AgentConfig, toml::de::Error> {
+        let file: AgentFile = toml::from_str(text)?;
+        Ok(AgentConfig { scan: file.scan, ..file.agent })
+    }
+}
+
+/// Why an input was dropped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{reason:?}: {detail}")]
+pub struct Rejection {
+    /// The counted reason.
+    pub reason: RejectReason,
+    /// For the log line.
+    pub detail: String,
+}
+
+impl Rejection {
+    fn new(reason: RejectReason, detail: impl Into<String>) -> Self {
+        Self { reason, detail: detail.into() }
+    }
+}
+
+/// A scan turned into a local map.
+#[derive(Debug, Clone)]
+pub struct LocalScan {
+    /// For the coordinator.
+    pub wire: LocalMap,
+    /// The same region in full precision, with the per-bearing points.
+    pub local: LocalRegion,
+}
+
+impl LocalScan {
+    /// The region.
+    pub fn region(&self) -> &SafeRegion {
+        &self.local.region
+    }
+}
+
+/// One robot's agent.
+#[derive(Debug, Clone)]
+pub struct Agent {
+    robot: RobotId,
+    cfg: AgentConfig,
+    last_pose: Option<(Timestamp, Point2)>,
+    last_scan_seq: Option<u32>,
+    /// The latest plan from the coordinator, and whether the robot acknowledged it.
+    plan: Option<TargetAssignment>,
+    acked: bool,
+}
+
+impl Agent {
+    /// The agent of `robot`.
+    pub fn new(robot: RobotId, cfg: AgentConfig) -> Self {
+        Self { robot, cfg, last_pose: None, last_scan_seq: None, plan: None, acked: false }
+    }
+
+    /// Whose agent.
+    pub fn robot(&self) -> RobotId {
+        self.robot
+    }
+
+    fn own(&self, robot: RobotId) -> Result<(), Rejection> {
+        if robot == self.robot {
+            Ok(())
+        } else {
+            Err(Rejection::new(
+                RejectReason::IdMismatch,
+                format!("message for robot {robot} at the agent of robot {}", self.robot),
+            ))
+        }
+    }
+
+    fn check<M: Check>(msg: &M) -> Result<(), Rejection> {
+        msg.check().map_err(|e| Rejection::new(RejectReason::Invalid, e.to_string()))
+    }
+
+    /// A scan: checked, then turned into a local safe region.
+    pub fn on_scan(&mut self, scan: &Scan) -> Result<LocalScan, Rejection> {
+        self.own(scan.robot)?;
+        Self::check(scan)?;
+        // A robot that reboots starts counting at 0 again; anything else must move on.
+        if let Some(last) = self.last_scan_seq
+            && scan.seq <= last
+            && scan.seq != 0
+        {
+            return Err(Rejection::new(
+                RejectReason::Stale,
+                format!("scan {} after scan {last}", scan.seq),
+            ));
+        }
+        let input = scan_input(scan);
+        if let Some((stamp, at)) = self.last_pose {
+            let dt = scan.stamp.as_secs_f64() - stamp.as_secs_f64();
+            let moved = at.distance(input.pose.position);
+            if dt.abs() < 5.0
+                && moved > self.cfg.max_speed_m_s * dt.abs() + self.cfg.pose_jump_slack_m
+            {
+                return Err(Rejection::new(
+                    RejectReason::PoseJump,
+                    format!("scan pose {moved:.2} m from the pose estimate {dt:.1} s earlier"),
+                ));
+            }
+        }
+        let local = local_region(&input, &self.cfg.scan)
+            .map_err(|e| Rejection::new(RejectReason::Invalid, e.to_string()))?;
+        self.last_scan_seq = Some(scan.seq);
+        let wire = LocalMap {
+            robot: self.robot,
+            scan_seq: scan.seq,
+            stamp: scan.stamp,
+            pose: scan.pose,
+            polygons: wire::region_to_wire(&local.region),
+        };
+        Ok(LocalScan { wire, local })
+    }
+
+    /// A pose estimate of the robot.
+    pub fn on_pose(&mut self, pose: &PoseEstimate) -> Result<(), Rejection> {
+        self.own(pose.robot)?;
+        Self::check(pose)?;
+        let p = wire::point_from_wire(protocol::Point2 { x_m: pose.pose.x_m, y_m: pose.pose.y_m });
+        if let Some((stamp, at)) = self.last_pose {
+            let dt = pose.stamp.as_secs_f64() - stamp.as_secs_f64();
+            if dt < 0.0 {
+                return Err(Rejection::new(RejectReason::Stale, "pose older than the last one"));
+            }
+            let moved = at.distance(p);
+            // After a long silence anything goes (the robot may have been carried).
+            if dt < 5.0 && moved > self.cfg.max_speed_m_s * dt + self.cfg.pose_jump_slack_m {
+                return Err(Rejection::new(
+                    RejectReason::PoseJump,
+                    format!("pose moved {moved:.2} m in {dt:.2} s"),
+                ));
+            }
+        }
+        self.last_pose = Some((pose.stamp, p));
+        Ok(())
+    }
+
+    /// A target from the coordinator: returns the path to send to the robot (`None` when it
+    /// repeats the plan already being forwarded).
+    pub fn on_target(
+        &mut self,
+        target: TargetAssignment,
+    ) -> Result<Option<TargetAssignment>, Rejection> {
+        self.own(target.robot)?;
+        Self::check(&target)?;
+        if self.plan.as_ref().is_some_and(|p| p.plan_id == target.plan_id) {
+            return Ok(None);
+        }
+        self.plan = Some(target.clone());
+        self.acked = false;
+        Ok(Some(target))
+    }
+
+    /// A robot status: returns the latest plan again while the robot waits for a path and
+    /// has not acknowledged it (the path was lost on the way).
+    pub fn on_status(
+        &mut self,
+        status: &RobotStatus,
+    ) -> Result<Option<TargetAssignment>, Rejection> {
+        self.own(status.robot)?;
+        Self::check(status)?;
+        let Some(plan) = &self.plan else { return Ok(None) };
+        if status.plan_id == Some(plan.plan_id) {
+            self.acked = true;
+        }
+        let resend = !self.acked && status.state == RobotState::WaitingForPath;
+        Ok(resend.then(|| plan.clone()))
+    }
+
+    /// The plan being forwarded, if any.
+    pub fn plan(&self) -> Option<&TargetAssignment> {
+        self.plan.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::{PathProgress, fixtures};
+
+    fn status(plan_id: Option<u32>, state: RobotState) -> RobotStatus {
+        RobotStatus {
+            robot: RobotId(2),
+            stamp: Timestamp { micros: 1 },
+            state,
+            battery_v: 12.0,
+            plan_id,
+            progress: PathProgress::default(),
+            failure: None,
+        }
+    }
+
+    #[test]
+    fn a_scan_becomes_a_local_map() {
+        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let local = agent.on_scan(&fixtures::scan(180, 3)).unwrap_or_else(|e| panic!("{e}"));
+        assert!(local.region().area() > 0.5);
+        assert_eq!(local.wire.scan_seq, 42);
+        let back = wire::region_from_wire(&local.wire.polygons).unwrap_or_else(|e| panic!("{e}"));
+        assert!((back.area() - local.region().area()).abs() < 1e-4);
+    }
+
+    #[test]
+    fn bad_scans_are_rejected_with_a_reason() {
+        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut nan = fixtures::scan(16, 1);
+        nan.pose.y_m = f32::INFINITY;
+        assert_eq!(agent.on_scan(&nan).map(|_| ()).unwrap_err().reason, RejectReason::Invalid);
+        let mut other = fixtures::scan(16, 1);
+        other.robot = RobotId(4);
+        assert_eq!(agent.on_scan(&other).map(|_| ()).unwrap_err().reason, RejectReason::IdMismatch);
+        assert!(agent.on_scan(&fixtures::scan(16, 1)).is_ok());
+        assert_eq!(
+            agent.on_scan(&fixtures::scan(16, 1)).map(|_| ()).unwrap_err().reason,
+            RejectReason::Stale
+        );
+    }
+
+    #[test]
+    fn pose_jumps_are_rejected() {
+        let mut agent = Agent::new(RobotId(1), AgentConfig::default());
+        let mut pose = fixtures::pose_estimate();
+        assert!(agent.on_pose(&pose).is_ok());
+        pose.stamp.micros += 100_000;
+        pose.pose.x_m += 3.0;
+        assert_eq!(agent.on_pose(&pose).unwrap_err().reason, RejectReason::PoseJump);
+    }
+
+    #[test]
+    fn paths_are_resent_until_acknowledged() {
+        let mut agent = Agent::new(RobotId(2), AgentConfig::default());
+        let plan = fixtures::target_assignment();
+        assert_eq!(agent.on_target(plan.clone()), Ok(Some(plan.clone())));
+        assert_eq!(agent.on_target(plan.clone()), Ok(None), "same plan id: not forwarded twice");
+        let waiting = status(None, RobotState::WaitingForPath);
+        assert_eq!(agent.on_status(&waiting), Ok(Some(plan.clone())));
+        assert_eq!(agent.on_status(&status(Some(5), RobotState::Following)), Ok(None));
+        assert_eq!(agent.on_status(&waiting), Ok(None), "acknowledged: never re-sent");
+    }
+}

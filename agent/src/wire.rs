@@ -1,0 +1,150 @@
+//! The one place where wire types (`protocol`, `f32`) become geometry types (`shared-map`,
+//! `f64`) and back. Every process converts here: agents, the coordinator, the simulator.
+
+use protocol::{
+    EdgeLabel as WireLabel, MapPolygon, MapRing, Point2 as WirePoint, Pose2 as WirePose,
+    RangeSample, Scan,
+};
+use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
+use shared_map::{EdgeLabel, Point2, Polygon, Pose2, RegionError, Ring, SafeRegion};
+
+/// Map point to wire point (f32: sub-millimetre over kilometres).
+#[allow(clippy::cast_possible_truncation)]
+pub fn point_to_wire(p: Point2) -> WirePoint {
+    WirePoint { x_m: p.x as f32, y_m: p.y as f32 }
+}
+
+/// Wire point to map point.
+pub fn point_from_wire(p: WirePoint) -> Point2 {
+    Point2::new(f64::from(p.x_m), f64::from(p.y_m))
+}
+
+/// Map pose to wire pose.
+#[allow(clippy::cast_possible_truncation)]
+pub fn pose_to_wire(p: Pose2) -> WirePose {
+    WirePose {
+        x_m: p.position.x as f32,
+        y_m: p.position.y as f32,
+        heading_rad: p.heading_rad as f32,
+    }
+}
+
+/// Wire pose to map pose.
+pub fn pose_from_wire(p: WirePose) -> Pose2 {
+    Pose2::new(f64::from(p.x_m), f64::from(p.y_m), f64::from(p.heading_rad))
+}
+
+fn label_to_wire(l: EdgeLabel) -> WireLabel {
+    match l {
+        EdgeLabel::Solid { observations, sigma_mm } => WireLabel::Solid { observations, sigma_mm },
+        EdgeLabel::Free => WireLabel::Free,
+    }
+}
+
+fn label_from_wire(l: WireLabel) -> EdgeLabel {
+    match l {
+        WireLabel::Solid { observations, sigma_mm } => EdgeLabel::Solid { observations, sigma_mm },
+        WireLabel::Free => EdgeLabel::Free,
+    }
+}
+
+fn ring_to_wire(r: &Ring) -> MapRing {
+    MapRing {
+        vertices: r.vertices().iter().map(|&p| point_to_wire(p)).collect(),
+        labels: r.labels().iter().map(|&l| label_to_wire(l)).collect(),
+    }
+}
+
+fn ring_from_wire(r: &MapRing) -> Result<Ring, RegionError> {
+    Ring::new(
+        r.vertices.iter().map(|&p| point_from_wire(p)).collect(),
+        r.labels.iter().map(|&l| label_from_wire(l)).collect(),
+    )
+}
+
+/// A safe region as wire polygons.
+pub fn region_to_wire(region: &SafeRegion) -> Vec<MapPolygon> {
+    region
+        .polygons()
+        .iter()
+        .map(|p| MapPolygon {
+            outer: ring_to_wire(&p.outer),
+            holes: p.holes.iter().map(ring_to_wire).collect(),
+        })
+        .collect()
+}
+
+/// Wire polygons as a safe region, validated (orientation, simple rings, disjoint pieces):
+/// a region that fails is rejected, never merged.
+pub fn region_from_wire(polygons: &[MapPolygon]) -> Result<SafeRegion, RegionError> {
+    let polygons = polygons
+        .iter()
+        .map(|p| {
+            Ok(Polygon {
+                outer: ring_from_wire(&p.outer)?,
+                holes: p.holes.iter().map(ring_from_wire).collect::<Result<_, _>>()?,
+            })
+        })
+        .collect::<Result<Vec<_>, RegionError>>()?;
+    SafeRegion::new(polygons)
+}
+
+/// `protocol::Scan` → the geometry's scan.
+pub fn scan_input(scan: &Scan) -> ScanInput {
+    ScanInput {
+        pose: pose_from_wire(scan.pose),
+        range_min_m: f64::from(scan.sensor.range_min_m),
+        range_max_m: f64::from(scan.sensor.range_max_m),
+        bearings: scan
+            .bearings
+            .iter()
+            .map(|b| BearingReadings {
+                bearing_rad: f64::from(b.bearing_rad),
+                samples: b
+                    .samples
+                    .iter()
+                    .map(|s| match *s {
+                        RangeSample::Mm(mm) => RangeReading::Range(f64::from(mm) / 1000.0),
+                        RangeSample::OutOfRange => RangeReading::OutOfRange,
+                        RangeSample::Fault => RangeReading::Fault,
+                    })
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn region_round_trips_through_the_wire() {
+        let ring = Ring::new(
+            vec![
+                Point2::new(0.0, 0.0),
+                Point2::new(2.0, 0.0),
+                Point2::new(2.0, 1.5),
+                Point2::new(0.0, 1.5),
+            ],
+            vec![EdgeLabel::solid(0.01), EdgeLabel::Free, EdgeLabel::solid(0.02), EdgeLabel::Free],
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let region = SafeRegion::new(vec![Polygon { outer: ring, holes: vec![] }])
+            .unwrap_or_else(|e| panic!("{e}"));
+        let back = region_from_wire(&region_to_wire(&region)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back, region);
+    }
+
+    #[test]
+    fn a_malformed_wire_region_is_an_error() {
+        let bad = MapPolygon {
+            outer: MapRing {
+                vertices: vec![WirePoint::default(); 3],
+                labels: vec![WireLabel::Free; 3],
+            },
+            holes: vec![],
+        };
+        assert!(region_from_wire(&[bad]).is_err());
+    }
+}

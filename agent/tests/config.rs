@@ -1,0 +1,20 @@
+//! The documented default file is the code's default, key for key.
+#![allow(clippy::unwrap_used)]
+
+use agent::{AgentConfig, AgentFile};
+
+const DEFAULT: &str = include_str!("../config/default.toml");
+
+#[test]
+fn default_file_is_the_code_default_and_documents_every_key() {
+    assert_eq!(AgentFile::parse(DEFAULT).unwrap(), AgentConfig::default());
+    let keys = toml::to_string(&AgentConfig::default()).unwrap();
+    for line in keys.lines() {
+        let Some((key, _)) = line.split_once(" = ") else { continue };
+        assert!(DEFAULT.lines().any(|l| l.starts_with(&format!("{key} ="))), "{key} undocumented");
+    }
+    let err = AgentFile::parse("[agent]\nmax_sped_m_s = 1.0\n").unwrap_err();
+    assert!(err.to_string().contains("max_sped_m_s"), "{err}");
+    let trust = AgentFile::parse("[scan]\nrange_trust_m = 0.8\n").unwrap();
+    assert_eq!(trust.scan.range_trust_m, Some(0.8));
+}

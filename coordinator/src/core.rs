@@ -1,0 +1,688 @@
+//! The coordinator's decision logic as a state machine: no clock, no I/O, no global RNG.
+//! `sim-fleet` drives it in process; the `coordinator` binary drives it from Zenoh
+//! messages. Time `t` (seconds on the fleet clock) and the RNG are passed in.
+//!
+//! It holds the global map (merged local maps), the view memory (blacklist of targets
+//! that disappointed or failed, free edges looked at and left unresolved), one slot per
+//! robot (last observed position and state, the target and path it was given), and turns
+//! that into assignments:
+//!
+//! * after every merge, and every `replan_period_s` while a robot waits, it plans;
+//! * a robot reported stuck (pressed against something / blocked) gets its target
+//!   blacklisted and a *back-off* path: to the reachable region if it left it, else back to
+//!   where its last path started;
+//! * idle robots get next-best-view targets (or nearest frontiers) from `shared-map`;
+//! * a robot whose agent is *lost* (liveliness gone) is never assigned; its target is
+//!   released and it stays in the map as an obstacle at its last position.
+
+use protocol::{Point2 as WirePoint, RobotId, TargetAssignment};
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+use shared_map::frontier::{FrontierConfig, OccupancyGrid, decide_frontier};
+use shared_map::nbv::{
+    Blacklist, BusyRobot, CandidatePaths, DoneReason, IdleRobot, NbvConfig, decide,
+};
+use shared_map::scan::ScanInput;
+use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, merge};
+use std::collections::BTreeMap;
+
+use agent::wire::{point_to_wire, pose_to_wire};
+
+/// How targets are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Strategy {
+    /// Next-best-view on the safe region (González-Baños & Latombe).
+    #[default]
+    Nbv,
+    /// Nearest frontier on an occupancy grid (the explore_lite baseline; in process only).
+    Frontier,
+}
+
+impl Strategy {
+    /// Name in reports and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Nbv => "nbv",
+            Self::Frontier => "frontier",
+        }
+    }
+}
+
+impl std::str::FromStr for Strategy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "nbv" => Ok(Self::Nbv),
+            "frontier" => Ok(Self::Frontier),
+            other => Err(format!("unknown strategy `{other}` (nbv or frontier)")),
+        }
+    }
+}
+
+/// Everything the coordinator core is tuned by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoordinatorConfig {
+    /// Strategy.
+    pub strategy: Strategy,
+    /// NBV parameters (robot size and clearances are used by both strategies).
+    pub nbv: NbvConfig,
+    /// Frontier parameters.
+    pub frontier: FrontierConfig,
+    /// Merge parameters.
+    pub merge: MergeConfig,
+    /// Plan again this often while a robot waits, seconds (blacklist entries expire, busy
+    /// robots' routes free up).
+    pub replan_period_s: f64,
+}
+
+/// A parameter out of its range.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("invalid coordinator parameter: {0}")]
+pub struct ConfigError(pub &'static str);
+
+/// Grid cell size for the frontier baseline: ROS's usual 5 cm, finer for short-range
+/// sensors in small arenas (2 cm at the arena's 0.8 m), as a user would configure it.
+fn frontier_resolution_m(range_max_m: f64) -> f64 {
+    (range_max_m / 40.0).clamp(0.02, 0.05)
+}
+
+impl CoordinatorConfig {
+    /// Defaults scaled to a sensor of `range_max_m` and robots of `robot_radius_m`
+    /// (`None`: the NBV default).
+    pub fn for_sensor(
+        strategy: Strategy,
+        range_max_m: f64,
+        robot_radius_m: Option<f64>,
+    ) -> Result<Self, ConfigError> {
+        if !(range_max_m > 0.1 && range_max_m < 60.0) {
+            return Err(ConfigError("range_max_m must be in (0.1, 60) m"));
+        }
+        // Clearance from map walls: a map wall may lie up to the false-free tolerance (5 cm)
+        // beyond the true one where readings are far and noisy (2 m VL53L0X), while a 0.8 m
+        // sensor places walls within ~2 cm — and the arena's 0.30 m gap needs it small.
+        let wall_margin_m = (0.025 * range_max_m).clamp(0.02, 0.05);
+        let mut nbv = NbvConfig { range_max_m, wall_margin_m, ..NbvConfig::default() };
+        if let Some(r) = robot_radius_m {
+            if !(r > 0.01 && r < 2.0) {
+                return Err(ConfigError("robot_radius_m must be in (0.01, 2) m"));
+            }
+            nbv.robot_radius_m = r;
+        }
+        let resolution_m = frontier_resolution_m(range_max_m);
+        let frontier = FrontierConfig {
+            robot_radius_m: nbv.robot_radius_m,
+            wall_margin_m: nbv.wall_margin_m,
+            robot_margin_m: nbv.robot_margin_m,
+            // explore_lite's minimum frontier size is in metres; scale it with the sensor
+            // (0.4 m at the VL53L0X's 2 m) so small arenas are not cut short.
+            min_frontier_m: 0.2 * range_max_m,
+            // A scan sees 2 m; a goal a quarter of that from the frontier is close enough
+            // (standing on it drives robots into corners).
+            goal_reach_m: 0.25 * range_max_m,
+            // Every frontier cell that made a goal a goal is within this of it: still there
+            // after the scan means not resolvable from there.
+            blacklist_radius_m: nbv.clearance_m() + 0.25 * range_max_m + 2.0 * resolution_m,
+            resolution_m,
+            ..FrontierConfig::default()
+        };
+        Ok(Self { strategy, nbv, frontier, merge: MergeConfig::default(), replan_period_s: 30.0 })
+    }
+}
+
+/// What the coordinator last heard about a robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotObservation {
+    /// Where it is.
+    pub pose: Pose2,
+    /// Waiting for a path.
+    pub waiting: bool,
+    /// Reports that it cannot make progress (pressed against something).
+    pub stuck: bool,
+}
+
+/// The coordinator's memory of one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotSlot {
+    /// Last observed pose.
+    pub pose: Pose2,
+    /// Waiting for a path.
+    pub waiting: bool,
+    /// Reported stuck.
+    pub stuck: bool,
+    /// Its agent is gone: never assigned, an obstacle where it stands.
+    pub lost: bool,
+    /// The target it was sent to, until its scan there is merged.
+    pub target: Option<Point2>,
+    /// What that target promised, m².
+    pub expected_gain_m2: f64,
+    /// The path it was given (waypoints, target last).
+    pub path: Vec<Point2>,
+    /// Its latest plan id.
+    pub plan_id: Option<u32>,
+}
+
+/// The map and target memory of one strategy.
+#[derive(Debug, Clone)]
+enum Explorer {
+    Nbv {
+        global: SafeRegion,
+        blacklist: Blacklist,
+    },
+    Frontier {
+        grid: OccupancyGrid,
+        /// Goals already scanned at (their leftover frontier is blacklisted).
+        scanned_goals: Vec<Point2>,
+        /// The grid's free cells (what coverage is measured on).
+        region: SafeRegion,
+    },
+}
+
+/// One planning round's result.
+#[derive(Debug, Clone, Default)]
+pub struct Plan {
+    /// Back-off moves for stuck robots (send these first).
+    pub back_offs: Vec<TargetAssignment>,
+    /// New targets for idle robots.
+    pub assignments: Vec<TargetAssignment>,
+    /// Set when exploration is over.
+    pub done: Option<DoneReason>,
+    /// Whether a decision ran (some robot was idle); the caller times it.
+    pub decided: bool,
+    /// Candidates with their gain (for the view).
+    pub candidates: Vec<(Point2, f64)>,
+    /// Paths planned to candidates (for the view).
+    pub candidate_paths: CandidatePaths,
+}
+
+/// Counters of the core.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct CoreCounters {
+    /// Local maps merged.
+    pub merges: u64,
+    /// Targets whose scan revealed less than a quarter of their promise.
+    pub unproductive_views: u64,
+    /// Targets given up because the robot was stuck.
+    pub stuck_targets: u64,
+    /// Targets released because their robot's agent was lost.
+    pub released_targets: u64,
+}
+
+/// Everything needed to resume after a restart (NBV only: the frontier grid is not kept).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Snapshot {
+    /// Format version of this struct.
+    pub format: u32,
+    /// Fleet clock at the snapshot, seconds.
+    pub t_s: f64,
+    /// The global map.
+    pub global: SafeRegion,
+    /// View memory.
+    pub blacklist: Blacklist,
+    /// Robot slots.
+    pub robots: BTreeMap<u16, RobotSlot>,
+    /// Last plan id handed out.
+    pub plan_id: u32,
+    /// Global map version.
+    pub map_version: u64,
+    /// Counters.
+    pub counters: CoreCounters,
+}
+
+/// Snapshot format this build writes and reads.
+pub const SNAPSHOT_FORMAT: u32 = 1;
+
+/// The coordinator core.
+#[derive(Debug, Clone)]
+pub struct Coordinator {
+    cfg: CoordinatorConfig,
+    explorer: Explorer,
+    robots: BTreeMap<u16, RobotSlot>,
+    plan_id: u32,
+    map_version: u64,
+    replan: bool,
+    last_plan_s: f64,
+    done: Option<DoneReason>,
+    counters: CoreCounters,
+    /// Targets of robots whose agent was lost, with their promised gain: handed to the
+    /// nearest live robot at the next plan (preempting it if it is busy).
+    orphans: Vec<(Point2, f64)>,
+}
+
+impl Coordinator {
+    /// An empty map, no robots.
+    pub fn new(cfg: CoordinatorConfig) -> Self {
+        let explorer = Self::empty_explorer(&cfg);
+        Self {
+            cfg,
+            explorer,
+            robots: BTreeMap::new(),
+            plan_id: 0,
+            map_version: 0,
+            replan: false,
+            last_plan_s: 0.0,
+            done: None,
+            counters: CoreCounters::default(),
+            orphans: Vec::new(),
+        }
+    }
+
+    fn empty_explorer(cfg: &CoordinatorConfig) -> Explorer {
+        match cfg.strategy {
+            Strategy::Nbv => {
+                Explorer::Nbv { global: SafeRegion::empty(), blacklist: Blacklist::default() }
+            }
+            Strategy::Frontier => Explorer::Frontier {
+                grid: OccupancyGrid::new(cfg.frontier.resolution_m),
+                scanned_goals: Vec::new(),
+                region: SafeRegion::empty(),
+            },
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CoordinatorConfig {
+        &self.cfg
+    }
+
+    /// The global map (NBV) or the grid's free cells (frontier).
+    pub fn map(&self) -> &SafeRegion {
+        match &self.explorer {
+            Explorer::Nbv { global, .. } => global,
+            Explorer::Frontier { region, .. } => region,
+        }
+    }
+
+    /// Increases with every merge.
+    pub fn map_version(&self) -> u64 {
+        self.map_version
+    }
+
+    /// Free-edge (NBV) or frontier (grid) length, metres.
+    pub fn frontier_m(&self) -> f64 {
+        match &self.explorer {
+            Explorer::Nbv { global, .. } => global.free_edge_length(),
+            Explorer::Frontier { grid, .. } => {
+                grid.frontiers(&self.cfg.frontier).iter().map(|c| c.length_m).sum()
+            }
+        }
+    }
+
+    /// Set when the last decision found exploration over.
+    pub fn done(&self) -> Option<DoneReason> {
+        self.done
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> CoreCounters {
+        self.counters
+    }
+
+    /// The robots' slots.
+    pub fn robots(&self) -> &BTreeMap<u16, RobotSlot> {
+        &self.robots
+    }
+
+    /// Records what a robot reports about itself (adds it on first sight; a lost robot
+    /// that reports again is still lost until [`Coordinator::found`]).
+    pub fn observe(&mut self, robot: RobotId, obs: RobotObservation) {
+        let slot = self.robots.entry(robot.0).or_insert_with(|| RobotSlot {
+            pose: obs.pose,
+            waiting: false,
+            stuck: false,
+            lost: false,
+            target: None,
+            expected_gain_m2: 0.0,
+            path: Vec::new(),
+            plan_id: None,
+        });
+        slot.pose = obs.pose;
+        slot.waiting = obs.waiting;
+        slot.stuck = obs.stuck;
+    }
+
+    /// Its agent is back (liveliness token seen again).
+    pub fn found(&mut self, robot: RobotId) {
+        if let Some(slot) = self.robots.get_mut(&robot.0)
+            && slot.lost
+        {
+            slot.lost = false;
+            self.replan = true;
+        }
+    }
+
+    /// Its agent is gone: the target is released (returned) and a plan is due now, so an
+    /// idle robot can take over the view.
+    pub fn lose(&mut self, robot: RobotId) -> Option<Point2> {
+        let slot = self.robots.get_mut(&robot.0)?;
+        slot.lost = true;
+        slot.waiting = false;
+        slot.path.clear();
+        let released = slot.target.take();
+        if let Some(target) = released {
+            self.counters.released_targets += 1;
+            self.orphans.push((target, slot.expected_gain_m2));
+        }
+        self.replan = true;
+        released
+    }
+
+    /// Orphaned targets waiting for a robot.
+    pub fn orphans(&self) -> usize {
+        self.orphans.len()
+    }
+
+    /// Merges a robot's local region (NBV), scanned at `scan_position`, at time `t`.
+    pub fn integrate_region(
+        &mut self,
+        robot: RobotId,
+        local: &SafeRegion,
+        scan_position: Point2,
+        t: f64,
+    ) {
+        let Explorer::Nbv { global, blacklist } = &mut self.explorer else { return };
+        let before = global.area();
+        *global = merge(global, local, &self.cfg.merge).region;
+        self.map_version += 1;
+        self.counters.merges += 1;
+        let nbv = &self.cfg.nbv;
+        let slot = self.robots.get_mut(&robot.0);
+        // View memory: a target whose scan revealed far less than it promised (A(q) is
+        // optimistic behind thin free edges) is not worth visiting again soon, and the
+        // free edge in its view is unresolvable from here.
+        let (target, expected) = match slot {
+            Some(s) => {
+                s.path.clear();
+                (s.target.take(), s.expected_gain_m2)
+            }
+            None => (None, 0.0),
+        };
+        let disappointing = target.is_some_and(|target| {
+            let poor = global.area() - before < 0.25 * expected;
+            if poor {
+                // Out for an hour; a second disappointment there exhausts it.
+                blacklist.disappointed(target, t, 3600.0, nbv);
+                self.counters.unproductive_views += 1;
+            }
+            poor
+        });
+        let reach = if disappointing { 0.75 } else { 0.5 } * nbv.range_max_m;
+        blacklist.looked_at(global, scan_position, reach, nbv);
+        self.replan = true;
+    }
+
+    /// Integrates a raw scan into the occupancy grid (frontier strategy).
+    pub fn integrate_scan(&mut self, robot: RobotId, input: &ScanInput) {
+        let Explorer::Frontier { grid, scanned_goals, region } = &mut self.explorer else { return };
+        grid.integrate(input, &self.cfg.frontier);
+        *region = grid.free_region();
+        self.map_version += 1;
+        self.counters.merges += 1;
+        if let Some(s) = self.robots.get_mut(&robot.0) {
+            s.path.clear();
+            // Frontier cells still near a goal just scanned at cannot be resolved from there.
+            if let Some(target) = s.target.take() {
+                scanned_goals.push(target);
+            }
+        }
+        self.replan = true;
+    }
+
+    /// Whether [`Coordinator::plan`] should run at `t`: after a merge or a robot loss, and
+    /// every `replan_period_s` while a robot waits or is stuck.
+    pub fn wants_plan(&self, t: f64) -> bool {
+        self.replan
+            || (t - self.last_plan_s >= self.cfg.replan_period_s
+                && self.robots.values().any(|s| !s.lost && (s.waiting || s.stuck)))
+    }
+
+    fn next_plan(
+        &mut self,
+        robot: u16,
+        target: Pose2,
+        path: &[Point2],
+        gain_m2: f64,
+    ) -> TargetAssignment {
+        self.plan_id += 1;
+        #[allow(clippy::cast_possible_truncation)]
+        TargetAssignment {
+            robot: RobotId(robot),
+            plan_id: self.plan_id,
+            map_version: self.map_version,
+            target: pose_to_wire(target),
+            path: path.iter().map(|&p| point_to_wire(p)).collect::<Vec<WirePoint>>(),
+            expected_gain_m2: gain_m2 as f32,
+        }
+    }
+
+    /// One planning round at `t`.
+    pub fn plan(&mut self, t: f64, rng: &mut StdRng) -> Plan {
+        self.last_plan_s = t;
+        self.replan = false;
+        let mut plan = Plan::default();
+        let nbv = self.cfg.nbv.clone();
+        // Watchdog: a robot pressed against something has failed its target: blacklist it
+        // and back off, then plan again from where the robot stands.
+        let stuck: Vec<u16> =
+            self.robots.iter().filter(|(_, s)| s.stuck && !s.lost).map(|(&id, _)| id).collect();
+        if !stuck.is_empty() {
+            let pieces = shared_map::reachable::eroded(self.map(), nbv.clearance_m());
+            for id in stuck {
+                let Some(slot) = self.robots.get_mut(&id) else { continue };
+                if let Some(target) = slot.target.take() {
+                    match &mut self.explorer {
+                        Explorer::Nbv { blacklist, .. } => blacklist.insert(target, t, &nbv),
+                        Explorer::Frontier { scanned_goals, .. } => scanned_goals.push(target),
+                    }
+                }
+                self.counters.stuck_targets += 1;
+                slot.stuck = false;
+                // Back off first: to the reachable region if the robot left it, else to
+                // where its last path started (the map is wrong here).
+                let position = slot.pose.position;
+                let back = match shared_map::reachable::reachable_in(
+                    &pieces,
+                    position,
+                    nbv.clearance_m(),
+                    &[],
+                ) {
+                    Some(reach) if !reach.robot_inside => reach.entry,
+                    _ => slot.path.first().copied().unwrap_or(position),
+                };
+                slot.path.clear();
+                slot.waiting = false;
+                let heading = slot.pose.heading_rad;
+                let a = self.next_plan(
+                    id,
+                    Pose2 { position: back, heading_rad: heading },
+                    &[back],
+                    0.0,
+                );
+                if let Some(slot) = self.robots.get_mut(&id) {
+                    slot.plan_id = Some(a.plan_id);
+                }
+                plan.back_offs.push(a);
+            }
+        }
+        self.adopt_orphans(&mut plan);
+        let idle: Vec<IdleRobot> = self
+            .robots
+            .iter()
+            .filter(|(_, s)| s.waiting && !s.lost)
+            .map(|(&id, s)| IdleRobot { id: u32::from(id), position: s.pose.position })
+            .collect();
+        if idle.is_empty() {
+            return plan;
+        }
+        let busy: Vec<BusyRobot> = self
+            .robots
+            .values()
+            .filter(|s| !s.waiting || s.lost)
+            .map(|s| {
+                let at = s.pose.position;
+                // What is left of its route: from the waypoint it approaches on.
+                let ahead = s.path.iter().position(|p| p.distance(at) < 0.05).unwrap_or(0);
+                let mut remaining = vec![at];
+                remaining.extend(s.path.iter().skip(ahead).copied());
+                BusyRobot {
+                    position: at,
+                    target: s.target.unwrap_or(at),
+                    remaining_path: remaining,
+                }
+            })
+            .collect();
+        plan.decided = true;
+        let chosen: Vec<(u32, Point2, Vec<Point2>, f64)> = match &mut self.explorer {
+            Explorer::Nbv { global, blacklist } => {
+                blacklist.expire(t);
+                let d = decide(global, &idle, &busy, blacklist, t, &nbv, rng);
+                plan.candidates = d.candidates.iter().map(|c| (c.position, c.gain_m2)).collect();
+                plan.candidate_paths = d.candidate_paths;
+                plan.done = d.done;
+                d.assignments
+                    .into_iter()
+                    .map(|a| (a.robot, a.target, a.path.waypoints, a.gain_m2))
+                    .collect()
+            }
+            Explorer::Frontier { grid, scanned_goals, .. } => {
+                let d = decide_frontier(grid, &idle, &busy, scanned_goals, &self.cfg.frontier);
+                // Same rule as NBV: done is complete when what no robot can reach is short.
+                plan.done = d.done.map(|unreachable_m| {
+                    if unreachable_m < nbv.free_edge_limit_m {
+                        DoneReason::Complete { free_edge_m: d.frontier_m, unreachable_m }
+                    } else {
+                        DoneReason::NothingReachable { free_edge_m: unreachable_m }
+                    }
+                });
+                d.assignments.into_iter().map(|a| (a.robot, a.target, a.waypoints, 0.0)).collect()
+            }
+        };
+        for (robot, target, waypoints, gain) in chosen {
+            let id = u16::try_from(robot).unwrap_or(u16::MAX);
+            let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
+            let a = self.next_plan(
+                id,
+                Pose2 { position: target, heading_rad: heading },
+                &waypoints,
+                gain,
+            );
+            if let Some(slot) = self.robots.get_mut(&id) {
+                slot.target = Some(target);
+                slot.expected_gain_m2 = gain;
+                slot.path = waypoints;
+                slot.waiting = false;
+                slot.plan_id = Some(a.plan_id);
+            }
+            plan.assignments.push(a);
+        }
+        self.done = plan.done;
+        plan
+    }
+
+    /// Hands each orphaned target to the nearest live robot that has a path to it (idle
+    /// robots first, else the busy robot closest to it, whose own target is given up: the
+    /// view the lost robot was heading for is the one already planned and promised).
+    fn adopt_orphans(&mut self, plan: &mut Plan) {
+        if self.orphans.is_empty() {
+            return;
+        }
+        let clearance = self.cfg.nbv.clearance_m();
+        let pieces = shared_map::reachable::eroded(self.map(), clearance);
+        for (target, gain) in std::mem::take(&mut self.orphans) {
+            let mut best: Option<(bool, f64, u16, Vec<Point2>)> = None;
+            for (&id, s) in self.robots.iter().filter(|(_, s)| !s.lost) {
+                let at = s.pose.position;
+                let Some(reach) = shared_map::reachable::reachable_in(&pieces, at, clearance, &[])
+                else {
+                    continue;
+                };
+                let graph = shared_map::planner::VisibilityGraph::new(reach.shape.clone());
+                let Some(Some(path)) = graph.paths(reach.entry, &[target]).into_iter().next()
+                else {
+                    continue;
+                };
+                let mut waypoints = path.waypoints;
+                if !reach.robot_inside {
+                    waypoints.insert(0, at);
+                }
+                // Idle robots first, then by path length.
+                let key = (!s.waiting, path.length_m);
+                if best.as_ref().is_none_or(|b| key < (b.0, b.1)) {
+                    best = Some((key.0, key.1, id, waypoints));
+                }
+            }
+            let Some((_, _, id, waypoints)) = best else {
+                // Nobody can get there now; the next NBV decision samples it again anyway.
+                continue;
+            };
+            let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
+            let a = self.next_plan(
+                id,
+                Pose2 { position: target, heading_rad: heading },
+                &waypoints,
+                gain,
+            );
+            if let Some(slot) = self.robots.get_mut(&id) {
+                slot.target = Some(target);
+                slot.expected_gain_m2 = gain;
+                slot.path = waypoints;
+                slot.waiting = false;
+                slot.plan_id = Some(a.plan_id);
+            }
+            plan.assignments.push(a);
+        }
+    }
+
+    /// Clears the map and the view memory (`Control::Reset`); robots and plan ids stay.
+    pub fn reset(&mut self) {
+        self.explorer = Self::empty_explorer(&self.cfg);
+        self.map_version += 1;
+        self.done = None;
+        for s in self.robots.values_mut() {
+            s.target = None;
+            s.path.clear();
+        }
+        self.replan = true;
+    }
+
+    /// The state to resume from (`None` for the frontier strategy, whose grid is not kept).
+    pub fn snapshot(&self, t_s: f64) -> Option<Snapshot> {
+        let Explorer::Nbv { global, blacklist } = &self.explorer else { return None };
+        Some(Snapshot {
+            format: SNAPSHOT_FORMAT,
+            t_s,
+            global: global.clone(),
+            blacklist: blacklist.clone(),
+            robots: self.robots.clone(),
+            plan_id: self.plan_id,
+            map_version: self.map_version,
+            counters: self.counters,
+        })
+    }
+
+    /// Resumes from a snapshot (NBV). Every robot starts out lost until its agent's
+    /// liveliness token is seen again; targets given before the restart stay claimed.
+    pub fn from_snapshot(cfg: CoordinatorConfig, snap: Snapshot) -> Result<Self, ConfigError> {
+        if snap.format != SNAPSHOT_FORMAT {
+            return Err(ConfigError("snapshot format not supported by this build"));
+        }
+        if cfg.strategy != Strategy::Nbv {
+            return Err(ConfigError("snapshots hold NBV state only"));
+        }
+        let mut robots = snap.robots;
+        for s in robots.values_mut() {
+            s.lost = true;
+        }
+        Ok(Self {
+            cfg,
+            explorer: Explorer::Nbv { global: snap.global, blacklist: snap.blacklist },
+            robots,
+            plan_id: snap.plan_id,
+            map_version: snap.map_version,
+            replan: true,
+            last_plan_s: snap.t_s,
+            done: None,
+            counters: snap.counters,
+            orphans: Vec::new(),
+        })
+    }
+}

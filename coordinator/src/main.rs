@@ -1,0 +1,106 @@
+//! `coordinator`: the fleet coordinator as a Zenoh process, and the replay of its logs.
+//!
+//! `coordinator run` subscribes to everything under the key-space root in one ordered
+//! stream (so the run log holds exactly the order things were handled in), watches agent
+//! liveliness, merges local maps, plans, publishes targets, the versioned global map (also
+//! served by a queryable for late joiners) and its counters. `--state-dir` keeps a snapshot
+//! to resume from; `--runs-dir` keeps an append-only log of every run.
+//!
+//! `coordinator replay runs/<name>` rebuilds the global map from a log without robots.
+
+mod runtime;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use coordinator::{CoordinatorConfig, Strategy};
+use std::path::PathBuf;
+
+#[derive(Debug, Parser)]
+#[command(
+    version,
+    about = "fleet coordinator: merges local maps, assigns next-best-view targets, records runs"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Robot and sensor parameters both subcommands need.
+#[derive(Debug, Clone, clap::Args)]
+struct FleetParams {
+    /// Ranger maximum range of the fleet's robots, metres (VL53L0X: 2).
+    #[arg(long, default_value_t = 2.0)]
+    range_max_m: f64,
+    /// Robot radius, metres (default: the NBV default, 0.08).
+    #[arg(long)]
+    robot_radius_m: Option<f64>,
+}
+
+impl FleetParams {
+    fn config(&self) -> Result<CoordinatorConfig> {
+        Ok(CoordinatorConfig::for_sensor(Strategy::Nbv, self.range_max_m, self.robot_radius_m)?)
+    }
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Coordinate a fleet over Zenoh until interrupted.
+    Run(runtime::RunArgs),
+    /// Rebuild the global map of a recorded run and compare it with the recorded one.
+    Replay {
+        /// The run folder (`runs/<name>`) or its `messages.log`.
+        dir: PathBuf,
+        /// Key-space root the run used.
+        #[arg(long, default_value = "fleet")]
+        root: String,
+        #[command(flatten)]
+        params: FleetParams,
+        /// Write the rebuilt map as JSON (safe region, map metres) to this file.
+        #[arg(long)]
+        map_out: Option<PathBuf>,
+    },
+}
+
+fn main() -> Result<()> {
+    bus::init_logging();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run(args) => {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()
+                .context("starting the async runtime")?;
+            rt.block_on(runtime::run(args))
+        }
+        Command::Replay { dir, root, params, map_out } => {
+            let keys = protocol::keys::KeySpace::new(&root).context("--root")?;
+            let replay = coordinator::record::replay(&dir, &keys, params.config()?)?;
+            let area = replay.map.area();
+            #[allow(clippy::print_stdout)]
+            {
+                println!("records:      {}", replay.records);
+                println!("merged:       {} local maps, {} resets", replay.merged, replay.resets);
+                println!("rebuilt area: {area:.4} m²");
+                match replay.recorded_area_m2 {
+                    Some(rec) => println!(
+                        "recorded:     {rec:.4} m² (difference {:.4} %)",
+                        100.0 * (area - rec).abs() / rec.max(1e-9)
+                    ),
+                    None => println!("recorded:     no global map in the log"),
+                }
+                if replay.torn_tail_bytes > 0 {
+                    println!(
+                        "torn tail:    {} bytes after the last complete record (crash)",
+                        replay.torn_tail_bytes
+                    );
+                }
+            }
+            if let Some(path) = map_out {
+                std::fs::write(&path, serde_json::to_string(&replay.map)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            Ok(())
+        }
+    }
+}

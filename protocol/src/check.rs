@@ -1,0 +1,173 @@
+//! Plausibility checks a receiver runs after decoding: the codec guarantees a message
+//! *parses*, these that its numbers mean something (finite, within physical bounds,
+//! consistent lengths). A message failing them is dropped and counted as
+//! [`RejectReason::Invalid`](crate::RejectReason::Invalid), never used.
+//!
+//! ```
+//! use protocol::{check::Check, fixtures};
+//! assert!(fixtures::scan(8, 2).check().is_ok());
+//! let mut bad = fixtures::scan(8, 2);
+//! bad.pose.x_m = f32::NAN;
+//! assert!(bad.check().is_err());
+//! ```
+
+use crate::msg::*;
+
+/// Coordinates beyond this are not an indoor map, metres.
+pub const MAX_COORDINATE_M: f32 = 10_000.0;
+/// Most bearings a scan may have.
+pub const MAX_BEARINGS: usize = 4096;
+/// Most vertices one map ring may have.
+pub const MAX_RING_VERTICES: usize = 200_000;
+
+/// What is wrong with a decoded message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Invalid {
+    /// A NaN, an infinity or an absurd magnitude in the named field.
+    #[error("non-finite or out-of-range value in {0}")]
+    NotFinite(&'static str),
+    /// A ring whose label count differs from its vertex count, or with < 3 vertices.
+    #[error("malformed ring: {0}")]
+    Ring(&'static str),
+    /// Sensor limits that cannot be (min ≥ max, negative).
+    #[error("impossible sensor limits")]
+    Sensor,
+    /// More elements than any real message has.
+    #[error("too many {0}")]
+    TooMany(&'static str),
+}
+
+/// A receiver-side plausibility check.
+pub trait Check {
+    /// `Ok` when the message can be used.
+    fn check(&self) -> Result<(), Invalid>;
+}
+
+fn coordinate(v: f32, what: &'static str) -> Result<(), Invalid> {
+    if v.is_finite() && v.abs() <= MAX_COORDINATE_M {
+        Ok(())
+    } else {
+        Err(Invalid::NotFinite(what))
+    }
+}
+
+fn pose(p: &Pose2, what: &'static str) -> Result<(), Invalid> {
+    coordinate(p.x_m, what)?;
+    coordinate(p.y_m, what)?;
+    if p.heading_rad.is_finite() { Ok(()) } else { Err(Invalid::NotFinite(what)) }
+}
+
+fn point(p: &Point2, what: &'static str) -> Result<(), Invalid> {
+    coordinate(p.x_m, what)?;
+    coordinate(p.y_m, what)
+}
+
+fn ring(r: &MapRing) -> Result<(), Invalid> {
+    if r.vertices.len() != r.labels.len() {
+        return Err(Invalid::Ring("label count differs from vertex count"));
+    }
+    if r.vertices.len() < 3 {
+        return Err(Invalid::Ring("fewer than 3 vertices"));
+    }
+    if r.vertices.len() > MAX_RING_VERTICES {
+        return Err(Invalid::TooMany("ring vertices"));
+    }
+    r.vertices.iter().try_for_each(|p| point(p, "ring vertex"))
+}
+
+fn polygons(ps: &[MapPolygon]) -> Result<(), Invalid> {
+    ps.iter().try_for_each(|p| {
+        ring(&p.outer)?;
+        p.holes.iter().try_for_each(ring)
+    })
+}
+
+impl Check for Scan {
+    fn check(&self) -> Result<(), Invalid> {
+        pose(&self.pose, "scan pose")?;
+        let s = self.sensor;
+        if !(s.range_min_m.is_finite()
+            && s.range_max_m.is_finite()
+            && s.range_min_m >= 0.0
+            && s.range_min_m < s.range_max_m
+            && s.range_max_m <= 100.0)
+        {
+            return Err(Invalid::Sensor);
+        }
+        if self.bearings.len() > MAX_BEARINGS {
+            return Err(Invalid::TooMany("bearings"));
+        }
+        if self.bearings.iter().any(|b| !b.bearing_rad.is_finite()) {
+            return Err(Invalid::NotFinite("bearing"));
+        }
+        Ok(())
+    }
+}
+
+impl Check for PoseEstimate {
+    fn check(&self) -> Result<(), Invalid> {
+        pose(&self.pose, "pose")?;
+        if self.covariance.0.iter().all(|c| c.is_finite()) {
+            Ok(())
+        } else {
+            Err(Invalid::NotFinite("covariance"))
+        }
+    }
+}
+
+impl Check for LocalMap {
+    fn check(&self) -> Result<(), Invalid> {
+        pose(&self.pose, "local map pose")?;
+        polygons(&self.polygons)
+    }
+}
+
+impl Check for GlobalMap {
+    fn check(&self) -> Result<(), Invalid> {
+        polygons(&self.polygons)
+    }
+}
+
+impl Check for TargetAssignment {
+    fn check(&self) -> Result<(), Invalid> {
+        pose(&self.target, "target")?;
+        if self.path.len() > MAX_RING_VERTICES {
+            return Err(Invalid::TooMany("waypoints"));
+        }
+        self.path.iter().try_for_each(|p| point(p, "waypoint"))
+    }
+}
+
+impl Check for RobotStatus {
+    fn check(&self) -> Result<(), Invalid> {
+        if self.progress.remaining_m.is_finite() && self.battery_v.is_finite() {
+            Ok(())
+        } else {
+            Err(Invalid::NotFinite("status"))
+        }
+    }
+}
+
+impl Check for MarkerPose {
+    fn check(&self) -> Result<(), Invalid> {
+        pose(&self.pose, "marker pose")
+    }
+}
+
+impl Check for NodeStats {
+    fn check(&self) -> Result<(), Invalid> {
+        Ok(())
+    }
+}
+
+impl Check for Control {
+    fn check(&self) -> Result<(), Invalid> {
+        Ok(())
+    }
+}
+
+impl Check for Telemetry {
+    fn check(&self) -> Result<(), Invalid> {
+        Ok(())
+    }
+}
