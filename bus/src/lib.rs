@@ -230,3 +230,36 @@ mod tests {
         assert!(text.contains("127.0.0.1"), "{text}");
     }
 }
+
+/// A received sample: its key and payload bytes.
+#[derive(Debug, Clone)]
+pub struct Inbound {
+    /// Concrete key.
+    pub key: String,
+    /// Payload.
+    pub payload: Vec<u8>,
+}
+
+/// Subscribes to `key_expr` with a callback that hands each sample to `deliver`
+/// (typically the sender of an unbounded channel). Callbacks never block Zenoh's network
+/// threads, and several subscriptions feeding one channel keep their arrival order. Keep
+/// the returned handle: dropping it ends the subscription.
+pub async fn subscribe<F>(
+    session: &zenoh::Session,
+    key_expr: &str,
+    deliver: F,
+) -> Result<zenoh::pubsub::Subscriber<()>, BusError>
+where
+    F: Fn(Inbound) + Send + Sync + 'static,
+{
+    session
+        .declare_subscriber(key_expr.to_string())
+        .callback(move |sample| {
+            deliver(Inbound {
+                key: sample.key_expr().as_str().to_string(),
+                payload: sample.payload().to_bytes().to_vec(),
+            });
+        })
+        .await
+        .map_err(|e| BusError::Zenoh(e.to_string()))
+}

@@ -68,6 +68,8 @@ struct Shell {
     counters: Arc<Counters>,
     /// Fleet clock: the latest input stamp, seconds.
     t: f64,
+    /// The same, exact.
+    clock: Timestamp,
     alive: BTreeSet<u16>,
     poses: BTreeMap<u16, Pose2>,
     last_seq: BTreeMap<u16, u32>,
@@ -184,6 +186,9 @@ impl Shell {
     }
 
     fn advance(&mut self, s: Timestamp) {
+        // The clock is kept in whole microseconds: a round trip through f64 seconds can
+        // lose one, and a simulator waiting for `processed_until >= now` would wait forever.
+        self.clock = self.clock.max(s);
         self.t = self.t.max(s.as_secs_f64());
     }
 
@@ -208,7 +213,13 @@ impl Shell {
                 let scan: Scan = decode(payload)?;
                 own(robot, scan.robot)?;
                 self.advance(scan.stamp);
-                if self.alive.contains(&robot.0) {
+                // Its local map travels through the agent and may overtake the scan: wait
+                // only for maps not merged yet.
+                let merged = self
+                    .last_seq
+                    .get(&robot.0)
+                    .is_some_and(|&last| last >= scan.seq && scan.seq != 0);
+                if self.alive.contains(&robot.0) && !merged {
                     self.pending.insert(robot.0, (scan.seq, scan.stamp, Instant::now()));
                 }
                 Ok(Some(Disposition::Received))
@@ -320,7 +331,7 @@ impl Shell {
     fn processed_until(&self) -> Timestamp {
         match self.pending.values().map(|p| p.1).min() {
             Some(oldest) => Timestamp { micros: oldest.micros.saturating_sub(1) },
-            None => stamp(self.t),
+            None => self.clock,
         }
     }
 
@@ -358,7 +369,7 @@ impl Shell {
         let (accepted, bytes_in, published, bytes_out) = self.counters.traffic();
         NodeStats {
             node: NodeRole::Coordinator,
-            stamp: stamp(self.t),
+            stamp: self.clock,
             processed_until: self.processed_until(),
             map_version: self.core.map_version(),
             accepted,
@@ -538,6 +549,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         rng: StdRng::seed_from_u64(args.seed),
         counters: Arc::new(Counters::default()),
         t: t0,
+        clock: stamp(t0),
         alive: BTreeSet::new(),
         poses: BTreeMap::new(),
         last_seq: BTreeMap::new(),
@@ -582,27 +594,47 @@ pub async fn run(args: RunArgs) -> Result<()> {
             }
         }
     });
-    let everything =
-        session.declare_subscriber(keys.everything()).await.map_err(|e| anyhow!("{e}"))?;
-    let alive = session
+    // One ordered input stream: every subscription's callback feeds the same channel (never
+    // blocking Zenoh). Our own publications (targets, global map, counters) are not
+    // subscribed: a process must not wait on itself.
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Input>();
+    let mut subscriptions = Vec::new();
+    let inputs = [
+        keys.all_robots(RobotTopic::Scan),
+        keys.all_robots(RobotTopic::RobotPose),
+        keys.all_robots(RobotTopic::RobotStatus),
+        keys.all_robots(RobotTopic::Telemetry),
+        keys.all_robots(RobotTopic::RobotPath),
+        keys.all_robots(RobotTopic::LocalMap),
+        keys.all_robots(RobotTopic::AgentStats),
+        keys.all_marker_poses(),
+        keys.key(Topic::Control),
+    ];
+    for key in inputs {
+        let tx = tx.clone();
+        subscriptions.push(
+            bus::subscribe(&session, &key, move |m| {
+                let _ = tx.send(Input::Sample { key: m.key, payload: m.payload });
+            })
+            .await?,
+        );
+    }
+    let alive_tx = tx.clone();
+    let _alive = session
         .liveliness()
         .declare_subscriber(keys.all_robots(RobotTopic::AgentAlive))
         .history(true)
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str().to_string();
+            let _ = alive_tx.send(Input::Alive { key, alive: sample.kind() == SampleKind::Put });
+        })
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let mut tick = tokio::time::interval(Duration::from_millis(500));
     tracing::info!(root = keys.root(), "coordinator up");
     loop {
         let (input, ack) = tokio::select! {
-            Ok(sample) = everything.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                let payload = sample.payload().to_bytes().to_vec();
-                (Some(Input::Sample { key, payload }), false)
-            }
-            Ok(sample) = alive.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                (Some(Input::Alive { key, alive: sample.kind() == SampleKind::Put }), false)
-            }
+            Some(input) = rx.recv() => (Some(input), false),
             _ = tick.tick() => {
                 shell.snapshot();
                 (None, true)

@@ -17,6 +17,53 @@ struct Cli {
     command: Command,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum BusMode {
+    Inproc,
+    Zenoh,
+}
+
+/// Options of `--bus zenoh` runs.
+#[derive(Debug, Clone, clap::Args)]
+struct ZenohRun {
+    #[command(flatten)]
+    bus: bus::BusArgs,
+    /// Where the `agent` and `coordinator` binaries are (default: next to this one).
+    #[arg(long)]
+    bin_dir: Option<std::path::PathBuf>,
+    /// Children's logs (default: a temporary folder).
+    #[arg(long)]
+    log_dir: Option<std::path::PathBuf>,
+    /// Coordinator `--state-dir` (snapshots to resume from).
+    #[arg(long)]
+    state_dir: Option<std::path::PathBuf>,
+    /// Coordinator `--runs-dir` (default: the coordinator records nothing).
+    #[arg(long)]
+    runs_dir: Option<std::path::PathBuf>,
+    /// Coordinator `--run-name`.
+    #[arg(long)]
+    run_name: Option<String>,
+    /// Test hook: drop this fraction of scan and path messages at random (seeded).
+    #[arg(long, default_value_t = 0.0)]
+    drop_fraction: f64,
+    /// Test hook: kill the agent of robot R at simulated time T (`R@T`).
+    #[arg(long, value_parser = parse_kill)]
+    kill_agent: Option<(u16, f64)>,
+    /// Test hook: kill the coordinator at simulated time T and start it again.
+    #[arg(long)]
+    restart_coordinator_at: Option<f64>,
+    /// Longest wait for the coordinator per synchronisation, ms.
+    #[arg(long, default_value_t = 3000)]
+    sync_timeout_ms: u64,
+}
+
+fn parse_kill(s: &str) -> Result<(u16, f64), String> {
+    let (r, t) = s.split_once('@').ok_or("expected ROBOT@SECONDS, e.g. 1@300")?;
+    let r = r.parse().map_err(|_| format!("bad robot id `{r}`"))?;
+    let t: f64 = t.parse().map_err(|_| format!("bad time `{t}`"))?;
+    Ok((r, t))
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// List the built-in worlds with their free area.
@@ -73,6 +120,17 @@ enum Command {
         /// `save=FILE.rrd`, or `off`. Default: saved next to `--report` (FILE.rrd), else off.
         #[arg(long)]
         rerun: Option<viz::RerunSink>,
+        /// How robots reach the exploration logic: `inproc` (agent and coordinator logic in
+        /// this process) or `zenoh` (robots publish on the fleet's Zenoh keys; agents and a
+        /// coordinator must be running, or use `--processes`).
+        #[arg(long, default_value = "inproc")]
+        bus: BusMode,
+        /// With `--bus zenoh`: start the coordinator and one agent per robot as child
+        /// processes on this machine.
+        #[arg(long)]
+        processes: bool,
+        #[command(flatten)]
+        zenoh: Box<ZenohRun>,
     },
     /// Run the grid worlds × agents × strategies × seeds on every core; write
     /// results.json, summary.csv and PNG plots to --out.
@@ -133,6 +191,9 @@ fn main() -> anyhow::Result<()> {
             strategy,
             wheel_noise,
             rerun,
+            bus,
+            processes,
+            zenoh,
         } => {
             let (spec, file_radius) = match &world_file {
                 Some(path) if path.extension().is_some_and(|e| e == "yaml" || e == "yml") => {
@@ -190,7 +251,38 @@ fn main() -> anyhow::Result<()> {
             });
             let view = viz::Viewer::open("fleet-sim", &sink)
                 .with_context(|| format!("opening the Rerun view ({sink})"))?;
-            let outcome = run_with_view(&spec, &cfg, &view)?;
+            let mut bus_figures = None;
+            let outcome = match bus {
+                BusMode::Inproc => {
+                    if processes {
+                        bail!("--processes needs --bus zenoh");
+                    }
+                    run_with_view(&spec, &cfg, &view)?
+                }
+                BusMode::Zenoh => {
+                    bus::init_logging();
+                    if !(0.0..1.0).contains(&zenoh.drop_fraction) {
+                        bail!("--drop-fraction must be in [0, 1)");
+                    }
+                    let z = *zenoh;
+                    let opts = sim_fleet::bus_run::BusOptions {
+                        bus: z.bus,
+                        processes,
+                        bin_dir: z.bin_dir,
+                        log_dir: z.log_dir,
+                        drop_fraction: z.drop_fraction,
+                        state_dir: z.state_dir,
+                        runs_dir: z.runs_dir,
+                        run_name: z.run_name,
+                        kill_agent: z.kill_agent,
+                        restart_coordinator_at: z.restart_coordinator_at,
+                        sync_timeout_ms: z.sync_timeout_ms,
+                    };
+                    let out = sim_fleet::bus_run::run_on_bus(&spec, &cfg, &opts, &view)?;
+                    bus_figures = Some(out.figures);
+                    out.outcome
+                }
+            };
             view.flush();
             if view.errors() > 0 {
                 eprintln!(
@@ -243,8 +335,34 @@ fn main() -> anyhow::Result<()> {
             if let viz::RerunSink::Save(path) = &sink {
                 println!("recording: {} (open with `rerun {}`)", path.display(), path.display());
             }
+            if let Some(f) = &bus_figures {
+                println!(
+                    "bus: {:.0} messages/m², {:.0} bytes/m² (sim {} / coordinator {} / agents {} messages), decision p50 {:.1} ms p95 {:.1} ms, sync timeouts {}, dropped scans {} paths {}",
+                    f.messages_per_m2,
+                    f.bytes_per_m2,
+                    f.sim_messages,
+                    f.coordinator_messages,
+                    f.agent_messages,
+                    f.decision_ms_p50,
+                    f.decision_ms_p95,
+                    f.sync_timeouts,
+                    f.dropped_scans,
+                    f.dropped_paths
+                );
+                if !f.coordinator_rejected.is_empty() || !f.agent_rejected.is_empty() {
+                    println!(
+                        "rejected: coordinator {:?}, agents {:?}",
+                        f.coordinator_rejected, f.agent_rejected
+                    );
+                }
+            }
             if let Some(path) = report {
-                let json = serde_json::to_string_pretty(&r).context("serialising the report")?;
+                let mut value = serde_json::to_value(r).context("serialising the report")?;
+                if let (Some(f), Some(obj)) = (&bus_figures, value.as_object_mut()) {
+                    obj.insert("bus".into(), serde_json::to_value(f)?);
+                }
+                let json =
+                    serde_json::to_string_pretty(&value).context("serialising the report")?;
                 std::fs::write(&path, json)
                     .with_context(|| format!("writing {}", path.display()))?;
                 println!("report: {}", path.display());
