@@ -527,6 +527,7 @@ impl Coordinator {
                     position: at,
                     target: s.target.unwrap_or(at),
                     remaining_path: remaining,
+                    parked: s.lost,
                 }
             })
             .collect();

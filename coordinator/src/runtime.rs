@@ -467,6 +467,9 @@ impl Shell {
             }
             self.publish(session, &key, &global).await?;
         }
+        // Snapshot before acknowledging: whatever a simulator saw acknowledged survives a
+        // crash of this process.
+        self.snapshot();
         if planned || ack {
             let key = self.keys.key(Topic::CoordinatorStats);
             let stats = self.stats();

@@ -819,7 +819,7 @@ pub fn decide_frontier(
     }
     #[allow(clippy::cast_precision_loss)]
     let untried_m = untried.len() as f64 * grid.resolution_m;
-    let done = (assignments.is_empty() && busy.is_empty()).then_some(untried_m);
+    let done = (assignments.is_empty() && busy.iter().all(|b| b.parked)).then_some(untried_m);
     FrontierDecision { assignments, done, frontier_m }
 }
 

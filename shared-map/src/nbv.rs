@@ -282,6 +282,9 @@ pub struct BusyRobot {
     /// The part of its path still to drive (empty while scanning): other robots' paths
     /// keep clear of it, since both move at once.
     pub remaining_path: Vec<Point2>,
+    /// Stopped for good (its agent is gone): still an obstacle, but it will reveal nothing,
+    /// so it does not keep exploration from being done.
+    pub parked: bool,
 }
 
 /// A scored candidate view.
@@ -793,7 +796,7 @@ pub fn decide(
         assign(&pieces, &index, &candidates, idle, busy, cfg, rng);
 
     let mut done = None;
-    if assignments.is_empty() && busy.is_empty() {
+    if assignments.is_empty() && busy.iter().all(|b| b.parked) {
         // Before calling it done: every free edge is probed for a reachable viewpoint, and
         // any probe view that still adds area is assigned. Only free edge that no robot can
         // view, or whose views add nothing, is left behind.

@@ -273,6 +273,7 @@ fn a_busy_robots_target_discounts_the_same_view_for_idle_robots() {
         position: Point2::new(1.5, 0.5),
         target: Point2::new(2.5, 0.5),
         remaining_path: vec![Point2::new(1.5, 0.5), Point2::new(2.5, 0.5)],
+        parked: false,
     }];
     let d = decide(
         &region,

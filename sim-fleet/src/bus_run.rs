@@ -102,6 +102,8 @@ pub struct BusFigures {
     pub area_before_restart_m2: Option<f64>,
     /// See `area_before_restart_m2`.
     pub area_after_restart_m2: Option<f64>,
+    /// Child processes that exited on their own during the run (name and status).
+    pub children_exited: Vec<String>,
     /// Wall time, seconds.
     pub wall_s: f64,
 }
@@ -120,6 +122,24 @@ struct Children {
     coordinator: Option<Child>,
     agents: BTreeMap<u16, Child>,
     coordinator_cmd: Option<Command>,
+}
+
+impl Children {
+    /// Children that are no longer running.
+    fn exited(&mut self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(c) = self.coordinator.as_mut()
+            && let Ok(Some(status)) = c.try_wait()
+        {
+            out.push(format!("coordinator exited: {status}"));
+        }
+        for (id, c) in &mut self.agents {
+            if let Ok(Some(status)) = c.try_wait() {
+                out.push(format!("agent {id} exited: {status}"));
+            }
+        }
+        out
+    }
 }
 
 impl Drop for Children {
@@ -297,9 +317,14 @@ async fn run_async(
     while sim.t < cfg.max_sim_time_s && done.is_none() {
         let t = sim.t;
         // Fault hooks, in simulated time.
+        // The agent is killed while its robot drives to a target (so there is one to hand over).
         if let Some((robot, at)) = opts.kill_agent
             && !killed_agent
             && t >= at
+            && sim
+                .robots
+                .get(usize::from(robot))
+                .is_some_and(|r| r.core.state() == RobotState::Following)
         {
             killed_agent = true;
             if let Some(mut c) = children.agents.remove(&robot) {
@@ -338,6 +363,12 @@ async fn run_async(
             tokio::time::sleep(Duration::from_millis(1000)).await;
         }
 
+        if opts.processes && figures.children_exited.is_empty() && t >= next_status_s {
+            figures.children_exited = children.exited();
+            for c in &figures.children_exited {
+                tracing::error!("{c}");
+            }
+        }
         // Paths that arrived.
         while let Ok(Some(sample)) = paths.try_recv() {
             let Ok(a) = bus::decode::<TargetAssignment>(&sample.payload) else { continue };
@@ -369,7 +400,7 @@ async fn run_async(
         if status_round {
             next_status_s = t + 1.0;
         }
-        for i in 0..sim.robots.len() {
+        for (i, last) in last_state.iter_mut().enumerate() {
             let tick = sim.step_robot(i, draw);
             let r = &sim.robots[i];
             let id = r.id();
@@ -386,7 +417,7 @@ async fn run_async(
             }
             let state = r.core.state();
             let stuck = r.stuck_s >= 10.0;
-            let changed = last_state[i] != Some(state);
+            let changed = *last != Some(state);
             if changed || status_round || stuck {
                 if changed && state == RobotState::WaitingForPath {
                     sync = true;
@@ -397,7 +428,7 @@ async fn run_async(
                 if stuck {
                     sync = true;
                 }
-                last_state[i] = Some(state);
+                *last = Some(state);
                 let now = sim.now();
                 let pose = PoseEstimate {
                     robot: id,

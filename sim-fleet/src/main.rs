@@ -46,7 +46,8 @@ struct ZenohRun {
     /// Test hook: drop this fraction of scan and path messages at random (seeded).
     #[arg(long, default_value_t = 0.0)]
     drop_fraction: f64,
-    /// Test hook: kill the agent of robot R at simulated time T (`R@T`).
+    /// Test hook: kill the agent of robot R at simulated time T, or as soon after as its
+    /// robot follows a path (`R@T`).
     #[arg(long, value_parser = parse_kill)]
     kill_agent: Option<(u16, f64)>,
     /// Test hook: kill the coordinator at simulated time T and start it again.

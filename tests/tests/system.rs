@@ -1,0 +1,402 @@
+//! The fleet as a distributed system: coordinator, agents and the simulated fleet as
+//! separate OS processes talking Zenoh over loopback (multicast scouting off, explicit
+//! endpoints), with faults injected.
+//!
+//! Every test uses its own key-space root and ports, and the tests take turns (each run
+//! starts five processes on a 2-core machine). Binaries come from the same target folder
+//! as this test (`cargo test --workspace` builds them first).
+#![allow(clippy::unwrap_used, clippy::print_stdout)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn bin_dir() -> PathBuf {
+    // target/<profile>/deps/system-<hash> → target/<profile>
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().and_then(Path::parent).unwrap().to_path_buf()
+}
+
+fn bin(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.is_file(),
+        "{} missing: run `cargo build -p {name}` (cargo test --workspace builds it)",
+        path.display()
+    );
+    path
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("fleet-system-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A child process killed when the test ends, however it ends.
+struct Proc {
+    name: String,
+    child: Child,
+}
+
+impl Proc {
+    fn spawn(name: &str, cmd: &mut Command, log_dir: &Path) -> Self {
+        let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).unwrap();
+        let child = cmd.stdout(Stdio::piped()).stderr(Stdio::from(log)).spawn().unwrap();
+        Self { name: name.to_string(), child }
+    }
+
+    fn running(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+
+    /// Waits for it to exit (killing it after `limit`); returns its stdout.
+    fn finish(mut self, limit: Duration) -> (bool, String) {
+        let start = Instant::now();
+        while self.running() {
+            if start.elapsed() > limit {
+                let _ = self.child.kill();
+                panic!("{} still running after {limit:?}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let status = self.child.wait().unwrap();
+        let mut out = String::new();
+        if let Some(mut o) = self.child.stdout.take() {
+            use std::io::Read;
+            let _ = o.read_to_string(&mut out);
+        }
+        (status.success(), out)
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn report(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn assert_explored(r: &serde_json::Value) {
+    assert_eq!(r["done_reason"], "complete", "{r:#}");
+    assert!(r["coverage"].as_f64().unwrap() >= 0.97, "coverage {}", r["coverage"]);
+    assert!(r["false_free_m2"].as_f64().unwrap() <= 1e-3, "false free {}", r["false_free_m2"]);
+    assert_eq!(r["bus"]["children_exited"].as_array().map(Vec::len), Some(0), "{:#}", r["bus"]);
+}
+
+/// `sim-fleet run --bus zenoh --processes` with extra arguments; returns the report.
+fn sim_with_processes(name: &str, extra: &[&str]) -> (serde_json::Value, PathBuf) {
+    let dir = scratch(name);
+    let port = free_port();
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args([
+        "run",
+        "--world",
+        "two-rooms",
+        "--agents",
+        "3",
+        "--seed",
+        "1",
+        "--bus",
+        "zenoh",
+        "--processes",
+    ]);
+    cmd.args([
+        "--no-multicast",
+        "--listen",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--root",
+        &format!("{name}/fleet"),
+    ]);
+    cmd.args(["--max-sim-time", "40000", "--rerun", "off"]);
+    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
+    cmd.arg("--report").arg(dir.join("report.json"));
+    cmd.args(extra);
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    let (ok, out) = sim.finish(Duration::from_secs(300));
+    assert!(
+        ok,
+        "sim-fleet failed: {out}\n{}",
+        std::fs::read_to_string(dir.join("sim-fleet.log")).unwrap_or_default()
+    );
+    println!("{out}");
+    (report(&dir.join("report.json")), dir)
+}
+
+#[test]
+fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_replays() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("system");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let root = "system/fleet";
+    let bus = ["--connect", endpoint.as_str(), "--no-multicast", "--root", root];
+    let mut sim_cmd = Command::new(bin("sim-fleet"));
+    sim_cmd.args(["run", "--world", "two-rooms", "--agents", "3", "--seed", "1", "--bus", "zenoh"]);
+    sim_cmd.args([
+        "--listen",
+        &endpoint,
+        "--no-multicast",
+        "--root",
+        root,
+        "--max-sim-time",
+        "40000",
+        "--rerun",
+        "off",
+    ]);
+    sim_cmd.arg("--report").arg(dir.join("report.json"));
+    let sim = Proc::spawn("sim-fleet", &mut sim_cmd, &dir);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut agents: Vec<Proc> = (0..3)
+        .map(|i| {
+            let mut cmd = Command::new(bin("agent"));
+            cmd.args(["--robot-id", &i.to_string()]).args(bus);
+            Proc::spawn(&format!("agent-{i}"), &mut cmd, &dir)
+        })
+        .collect();
+    let mut coordinator_cmd = Command::new(bin("coordinator"));
+    coordinator_cmd.arg("run").args(bus).args(["--range-max-m", "2", "--run-name", "system-1"]);
+    coordinator_cmd.arg("--runs-dir").arg(dir.join("runs"));
+    let mut coordinator = Proc::spawn("coordinator", &mut coordinator_cmd, &dir);
+
+    let (ok, out) = sim.finish(Duration::from_secs(300));
+    assert!(
+        ok,
+        "sim-fleet failed: {out}\n{}",
+        std::fs::read_to_string(dir.join("sim-fleet.log")).unwrap_or_default()
+    );
+    println!("{out}");
+    let r = report(&dir.join("report.json"));
+    assert_eq!(r["done_reason"], "complete", "{r:#}");
+    assert!(r["coverage"].as_f64().unwrap() >= 0.97, "coverage {}", r["coverage"]);
+    assert!(r["false_free_m2"].as_f64().unwrap() <= 1e-3);
+    assert!(r["bus"]["maps_received"].as_u64().unwrap() > 5);
+    // Everybody is still up after the run.
+    assert!(coordinator.running(), "the coordinator exited");
+    for a in &mut agents {
+        assert!(a.running(), "{} exited", a.name);
+    }
+    drop(coordinator);
+    drop(agents);
+
+    // The log rebuilds the same map.
+    let replay = Command::new(bin("coordinator"))
+        .arg("replay")
+        .arg(dir.join("runs/system-1"))
+        .args(["--root", root, "--range-max-m", "2"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&replay.stdout).to_string();
+    assert!(replay.status.success(), "{text}{}", String::from_utf8_lossy(&replay.stderr));
+    let number = |label: &str| -> f64 {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(label))
+            .unwrap_or_else(|| panic!("no {label} in {text}"));
+        line[label.len()..].split_whitespace().next().unwrap().parse().unwrap()
+    };
+    let rebuilt = number("rebuilt area:");
+    let recorded = number("recorded:");
+    assert!(recorded > 20.0, "{text}");
+    assert!(
+        (rebuilt - recorded).abs() <= 1e-3 * recorded,
+        "replay {rebuilt} vs recorded {recorded}"
+    );
+}
+
+#[test]
+fn a_killed_agents_target_is_reassigned_within_two_simulated_seconds() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (r, dir) = sim_with_processes("kill-agent", &["--kill-agent", "1@600"]);
+    assert_explored(&r);
+    let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
+    assert!(log.contains("agent lost"), "liveliness loss not seen:\n{log}");
+    let line = log
+        .lines()
+        .find(|l| l.contains("released target reassigned"))
+        .unwrap_or_else(|| panic!("the released target was never reassigned:\n{log}"));
+    let field = |name: &str| -> f64 {
+        let plain: String = line.chars().filter(|c| !c.is_control()).collect();
+        let plain = plain.replace("[0m", "").replace("[2m", "").replace("[3m", "");
+        let at = plain.find(&format!("{name}=")).unwrap() + name.len() + 1;
+        plain[at..].split_whitespace().next().unwrap().parse().unwrap()
+    };
+    let (lost, assigned) = (field("lost_at_s"), field("assigned_at_s"));
+    assert!(assigned - lost <= 2.0, "reassigned {:.2} s after the loss", assigned - lost);
+}
+
+#[test]
+fn a_restarted_coordinator_resumes_from_its_state_dir_without_losing_area() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let state = scratch("restart-state");
+    let state_arg = state.to_string_lossy().to_string();
+    let (r, dir) = sim_with_processes(
+        "restart",
+        &["--restart-coordinator-at", "900", "--state-dir", &state_arg],
+    );
+    assert_explored(&r);
+    let before = r["bus"]["area_before_restart_m2"].as_f64().unwrap();
+    let after = r["bus"]["area_after_restart_m2"].as_f64().unwrap();
+    assert!(before > 5.0, "nothing explored before the restart ({before} m²)");
+    assert!(after >= before - 1e-6, "area lost across the restart: {before} → {after} m²");
+    let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
+    assert!(log.contains("resuming from snapshot"), "{log}");
+}
+
+#[test]
+fn exploration_completes_with_a_fifth_of_scans_and_paths_dropped() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (r, _) = sim_with_processes("drop", &["--drop-fraction", "0.2"]);
+    assert_explored(&r);
+    assert!(r["bus"]["dropped_scans"].as_u64().unwrap() > 0);
+    assert!(r["bus"]["dropped_paths"].as_u64().unwrap() > 0);
+}
+
+/// Garbage of every kind on every key of the table, while a run goes on.
+fn garbage() -> Vec<(String, Vec<u8>)> {
+    use protocol::codec::encode;
+    use protocol::keys::{KeySpace, Topic};
+    use protocol::{CameraId, MarkerId, RobotId, fixtures};
+    let keys = KeySpace::new("garbage/fleet").unwrap();
+    let mut nan_scan = fixtures::scan(16, 1);
+    nan_scan.robot = RobotId(0);
+    nan_scan.pose.x_m = f32::NAN;
+    let mut foreign_scan = fixtures::scan(16, 1);
+    foreign_scan.robot = RobotId(5);
+    let mut stranger_map = fixtures::local_map();
+    stranger_map.robot = RobotId(9);
+    let mut wrong_version = encode(&fixtures::robot_status()).unwrap();
+    wrong_version[1] = 200;
+    let wrong_kind = encode(&fixtures::telemetry()).unwrap();
+    let mut topics = Vec::new();
+    for r in 0..3u16 {
+        let r = RobotId(r);
+        topics.extend([
+            Topic::Scan(r),
+            Topic::RobotPose(r),
+            Topic::RobotStatus(r),
+            Topic::Telemetry(r),
+            Topic::RobotPath(r),
+            Topic::LocalMap(r),
+            Topic::Target(r),
+            Topic::AgentStats(r),
+        ]);
+    }
+    topics.extend([
+        Topic::GlobalMap,
+        Topic::CoordinatorStats,
+        Topic::Control,
+        Topic::MarkerPose(CameraId(0), MarkerId(1)),
+    ]);
+    let mut out = Vec::new();
+    for t in topics {
+        let key = keys.key(t);
+        out.push((key.clone(), b"\xde\xad\xbe\xef not a fleet payload".to_vec()));
+        out.push((key.clone(), vec![0xF1, 1]));
+        out.push((key.clone(), wrong_version.clone()));
+        if !matches!(t, Topic::Telemetry(_)) {
+            out.push((key.clone(), wrong_kind.clone()));
+        }
+    }
+    out.push((keys.key(Topic::Scan(RobotId(0))), encode(&nan_scan).unwrap()));
+    out.push((keys.key(Topic::Scan(RobotId(1))), encode(&foreign_scan).unwrap()));
+    out.push((keys.key(Topic::LocalMap(RobotId(9))), encode(&stranger_map).unwrap()));
+    out.push((
+        keys.key(Topic::Scan(RobotId(2))),
+        vec![0xF1; protocol::codec::MAX_MESSAGE_BYTES + 1],
+    ));
+    out
+}
+
+#[test]
+fn garbage_on_every_key_is_counted_and_nobody_falls_over() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("garbage");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args([
+        "run",
+        "--world",
+        "two-rooms",
+        "--agents",
+        "3",
+        "--seed",
+        "1",
+        "--bus",
+        "zenoh",
+        "--processes",
+    ]);
+    cmd.args([
+        "--no-multicast",
+        "--listen",
+        &endpoint,
+        "--root",
+        "garbage/fleet",
+        "--max-sim-time",
+        "40000",
+        "--rerun",
+        "off",
+    ]);
+    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
+    cmd.arg("--report").arg(dir.join("report.json"));
+    let mut sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let args = bus::BusArgs {
+        connect: vec![endpoint.clone()],
+        no_multicast: true,
+        root: "garbage/fleet".into(),
+        ..bus::BusArgs::default()
+    };
+    let session = rt.block_on(args.open()).unwrap();
+    let payloads = garbage();
+    let start = Instant::now();
+    let mut rounds = 0;
+    while sim.running() {
+        assert!(start.elapsed() < Duration::from_secs(300), "run did not end");
+        for (key, bytes) in &payloads {
+            rt.block_on(async { session.put(key.as_str(), bytes.clone()).await.unwrap() });
+        }
+        rounds += 1;
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(rounds > 3, "the run ended before the garbage got going");
+    let (ok, out) = sim.finish(Duration::from_secs(10));
+    assert!(ok, "{out}");
+    println!("{out}");
+    let r = report(&dir.join("report.json"));
+    assert_explored(&r);
+    let coordinator = &r["bus"]["coordinator_rejected"];
+    for reason in [
+        "Undecodable",
+        "WrongVersion",
+        "WrongKind",
+        "Invalid",
+        "IdMismatch",
+        "UnknownRobot",
+        "Oversized",
+    ] {
+        assert!(
+            coordinator[reason].as_u64().unwrap_or(0) > 0,
+            "coordinator counted no {reason}: {coordinator}"
+        );
+    }
+    let agents = &r["bus"]["agent_rejected"];
+    for reason in ["Undecodable", "WrongVersion", "WrongKind", "Invalid", "IdMismatch"] {
+        assert!(agents[reason].as_u64().unwrap_or(0) > 0, "agents counted no {reason}: {agents}");
+    }
+}
