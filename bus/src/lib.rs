@@ -210,7 +210,7 @@ mod tests {
         let c = Counters::default();
         let r = decode::<protocol::Scan>(b"hello").unwrap_err();
         assert_eq!(r.reason, RejectReason::Undecodable);
-        c.reject("fleet/robot/1/scan", &r);
+        c.reject(&KeySpace::default().key(protocol::keys::Topic::Scan(protocol::RobotId(1))), &r);
         let mut wrong = codec::encode(&protocol::Control::Pause).unwrap_or_default();
         let r = decode::<protocol::Scan>(&wrong).unwrap_err();
         assert_eq!(r.reason, RejectReason::WrongKind);

@@ -216,10 +216,12 @@ mod tests {
     fn records_round_trip_and_a_torn_tail_is_cut_off() {
         let dir = std::env::temp_dir().join(format!("fleet-log-test-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
+        let keys = protocol::keys::KeySpace::default();
+        use protocol::{RobotId, keys::Topic};
         let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
-        log.append(Disposition::Applied, 5, "fleet/agent/1/local_map", &[1, 2, 3])
+        log.append(Disposition::Applied, 5, &keys.key(Topic::LocalMap(RobotId(1))), &[1, 2, 3])
             .unwrap_or_else(|e| panic!("{e}"));
-        log.append(Disposition::Rejected, 6, "fleet/robot/1/scan", b"garbage")
+        log.append(Disposition::Rejected, 6, &keys.key(Topic::Scan(RobotId(1))), b"garbage")
             .unwrap_or_else(|e| panic!("{e}"));
         drop(log);
         // A crash in the middle of a record.
