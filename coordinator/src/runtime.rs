@@ -88,6 +88,8 @@ struct Shell {
     view: viz::Viewer,
     /// Released targets: robot → (lost at, target).
     released: BTreeMap<u16, (f64, Point2)>,
+    /// The input just handled is one a simulator may be waiting on.
+    ack_due: bool,
 }
 
 fn stamp(t: f64) -> Timestamp {
@@ -180,7 +182,7 @@ impl Shell {
                         self.record(Disposition::Rejected, &key, &payload);
                     }
                 }
-                matches!(topic, Topic::RobotStatus(_) | Topic::LocalMap(_) | Topic::Scan(_))
+                std::mem::take(&mut self.ack_due)
             }
         }
     }
@@ -213,6 +215,7 @@ impl Shell {
                 let scan: Scan = decode(payload)?;
                 own(robot, scan.robot)?;
                 self.advance(scan.stamp);
+                self.ack_due = true;
                 // Its local map travels through the agent and may overtake the scan: wait
                 // only for maps not merged yet.
                 let merged = self
@@ -243,6 +246,7 @@ impl Shell {
                         detail: format!("local map region: {e}"),
                     })?;
                 self.advance(local.stamp);
+                self.ack_due = true;
                 self.last_seq.insert(robot.0, local.scan_seq);
                 if self.pending.get(&robot.0).is_some_and(|p| p.0 <= local.scan_seq) {
                     self.pending.remove(&robot.0);
@@ -269,6 +273,9 @@ impl Shell {
                 self.advance(status.stamp);
                 let known =
                     self.alive.contains(&robot.0) || self.core.robots().contains_key(&robot.0);
+                // A simulator waits for our word on waiting or failed robots only.
+                self.ack_due |=
+                    status.state == RobotState::WaitingForPath || status.failure.is_some();
                 if let (true, Some(&pose)) = (known, self.poses.get(&robot.0)) {
                     self.core.observe(
                         robot,
@@ -569,6 +576,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         latest_map: latest_map.clone(),
         view,
         released: BTreeMap::new(),
+        ack_due: false,
     };
     if !args.no_record {
         let name = args.run_name.clone().unwrap_or_else(|| {
