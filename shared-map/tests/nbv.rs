@@ -487,3 +487,32 @@ fn a_view_that_disappoints_twice_is_exhausted_and_ends_the_wait() {
     assert!(d.done.is_some(), "{:?}", d.candidate_stats);
     assert!(!d.candidate_stats.waiting_for_blacklist);
 }
+
+#[test]
+fn a_parked_robot_is_an_obstacle_but_does_not_keep_exploration_going() {
+    // A closed room: nothing left to see.
+    let room =
+        map(&[((0.0, 0.0), SOLID), ((4.0, 0.0), SOLID), ((4.0, 3.0), SOLID), ((0.0, 3.0), SOLID)]);
+    let other = |parked| {
+        [shared_map::nbv::BusyRobot {
+            position: Point2::new(3.0, 2.0),
+            target: Point2::new(3.0, 2.0),
+            remaining_path: vec![Point2::new(3.0, 2.0)],
+            parked,
+        }]
+    };
+    let decide_with = |busy: &[shared_map::nbv::BusyRobot]| {
+        let mut rng = StdRng::seed_from_u64(1);
+        decide(
+            &room,
+            &one_robot(Point2::new(1.0, 1.0)),
+            busy,
+            &Blacklist::default(),
+            0.0,
+            &NbvConfig::default(),
+            &mut rng,
+        )
+    };
+    assert!(decide_with(&other(false)).done.is_none(), "a moving robot may still reveal area");
+    assert!(matches!(decide_with(&other(true)).done, Some(DoneReason::Complete { .. })));
+}
