@@ -17,8 +17,8 @@ pub mod wire;
 
 use protocol::check::Check;
 use protocol::{
-    LocalMap, PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, TargetAssignment,
-    Timestamp,
+    LocalMap, MarkerPose, PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan,
+    TargetAssignment, Timestamp,
 };
 use shared_map::scan::{LocalRegion, ScanConfig, local_region};
 use shared_map::{Point2, SafeRegion};
@@ -111,12 +111,22 @@ pub struct Agent {
     /// The latest plan from the coordinator, and whether the robot acknowledged it.
     plan: Option<TargetAssignment>,
     acked: bool,
+    /// Last camera sighting of the robot's marker (camera clock: compared only with itself).
+    last_marker: Option<(Timestamp, Point2)>,
 }
 
 impl Agent {
     /// The agent of `robot`.
     pub fn new(robot: RobotId, cfg: AgentConfig) -> Self {
-        Self { robot, cfg, last_pose: None, last_scan_seq: None, plan: None, acked: false }
+        Self {
+            robot,
+            cfg,
+            last_pose: None,
+            last_scan_seq: None,
+            plan: None,
+            acked: false,
+            last_marker: None,
+        }
     }
 
     /// Whose agent.
@@ -199,6 +209,32 @@ impl Agent {
             }
         }
         self.last_pose = Some((pose.stamp, p));
+        Ok(())
+    }
+
+    /// A camera sighting of the robot's marker: checked for plausibility and for jumps
+    /// against the previous sighting (camera stamps are another clock than the robot's).
+    pub fn on_marker(&mut self, marker: &MarkerPose) -> Result<(), Rejection> {
+        Self::check(marker)?;
+        let p =
+            wire::point_from_wire(protocol::Point2 { x_m: marker.pose.x_m, y_m: marker.pose.y_m });
+        if let Some((stamp, at)) = self.last_marker {
+            let dt = marker.stamp.as_secs_f64() - stamp.as_secs_f64();
+            if dt < 0.0 {
+                return Err(Rejection::new(
+                    RejectReason::Stale,
+                    "marker pose older than the last one",
+                ));
+            }
+            let moved = at.distance(p);
+            if dt < 5.0 && moved > self.cfg.max_speed_m_s * dt + self.cfg.pose_jump_slack_m {
+                return Err(Rejection::new(
+                    RejectReason::PoseJump,
+                    format!("marker moved {moved:.2} m in {dt:.2} s"),
+                ));
+            }
+        }
+        self.last_marker = Some((marker.stamp, p));
         Ok(())
     }
 

@@ -27,6 +27,9 @@ struct Args {
     /// The robot this agent serves.
     #[arg(long)]
     robot_id: u16,
+    /// ArUco marker the robot wears (default: the robot id).
+    #[arg(long)]
+    marker_id: Option<u16>,
     /// Config file (`[agent]`, `[scan]`; documented in agent/config/default.toml).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -80,6 +83,10 @@ async fn main() -> Result<()> {
     let statuses = sub(Topic::RobotStatus(robot)).await?;
     let targets = sub(Topic::Target(robot)).await?;
     let controls = sub(Topic::Control).await?;
+    let marker_key =
+        keys.marker_from_any_camera(protocol::MarkerId(args.marker_id.unwrap_or(robot.0)));
+    let markers =
+        session.declare_subscriber(marker_key).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let stats_sub = sub(Topic::CoordinatorStats).await?;
     let (local_key, path_key, stats_key) = (
         keys.key(Topic::LocalMap(robot)),
@@ -144,6 +151,14 @@ async fn main() -> Result<()> {
                             bus::put(&session, &path_key, &plan, &counters).await?;
                         }
                     }
+                    Err(r) => counters.reject(&key, &r),
+                }
+            }
+            Ok(sample) = markers.recv_async() => {
+                let key = sample.key_expr().as_str().to_string();
+                let bytes = sample.payload().to_bytes();
+                match bus::decode::<protocol::MarkerPose>(&bytes).and_then(|m| agent.on_marker(&m).map_err(to_rejected)) {
+                    Ok(()) => counters.accepted(bytes.len()),
                     Err(r) => counters.reject(&key, &r),
                 }
             }

@@ -227,6 +227,11 @@ impl KeySpace {
         format!("{}/{a}/{ANY_CHUNK}/{b}", self.root)
     }
 
+    /// Key expression matching one marker's pose from every camera.
+    pub fn marker_from_any_camera(&self, marker: MarkerId) -> String {
+        format!("{}/{CAMERA}/{ANY_CHUNK}/{MARKER}/{marker}", self.root)
+    }
+
     /// Key expression matching every marker pose of every camera.
     pub fn all_marker_poses(&self) -> String {
         format!("{}/{CAMERA}/{ANY_CHUNK}/{MARKER}/{ANY_CHUNK}", self.root)

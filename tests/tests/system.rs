@@ -188,6 +188,12 @@ fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_repla
     for a in &mut agents {
         assert!(a.running(), "{} exited", a.name);
     }
+    // A second agent for robot 0 refuses to start.
+    let duplicate =
+        Command::new(bin("agent")).args(["--robot-id", "0"]).args(bus).output().unwrap();
+    let err = String::from_utf8_lossy(&duplicate.stderr);
+    assert!(!duplicate.status.success(), "a duplicate agent started:\n{err}");
+    assert!(err.contains("already has an agent"), "{err}");
     drop(coordinator);
     drop(agents);
 
