@@ -494,14 +494,14 @@ fn a_parked_robot_is_an_obstacle_but_does_not_keep_exploration_going() {
     let room =
         map(&[((0.0, 0.0), SOLID), ((4.0, 0.0), SOLID), ((4.0, 3.0), SOLID), ((0.0, 3.0), SOLID)]);
     let other = |parked| {
-        [shared_map::nbv::BusyRobot {
+        [BusyRobot {
             position: Point2::new(3.0, 2.0),
             target: Point2::new(3.0, 2.0),
             remaining_path: vec![Point2::new(3.0, 2.0)],
             parked,
         }]
     };
-    let decide_with = |busy: &[shared_map::nbv::BusyRobot]| {
+    let decide_with = |busy: &[BusyRobot]| {
         let mut rng = StdRng::seed_from_u64(1);
         decide(
             &room,
