@@ -38,6 +38,11 @@ pub struct AgentConfig {
     pub pose_jump_slack_m: f64,
     /// Counter publication period, seconds.
     pub stats_period_s: f64,
+    /// A robot following a path whose remaining length has not shrunk by
+    /// `stall_progress_m` for this long (robot clock) has stalled, seconds.
+    pub stall_s: f64,
+    /// See `stall_s`, metres.
+    pub stall_progress_m: f64,
 }
 
 impl Default for AgentConfig {
@@ -47,6 +52,8 @@ impl Default for AgentConfig {
             max_speed_m_s: 0.5,
             pose_jump_slack_m: 0.3,
             stats_period_s: 1.0,
+            stall_s: 20.0,
+            stall_progress_m: 0.05,
         }
     }
 }
@@ -113,6 +120,20 @@ pub struct Agent {
     acked: bool,
     /// Last camera sighting of the robot's marker (camera clock: compared only with itself).
     last_marker: Option<(Timestamp, Point2)>,
+    /// Progress watch: (plan id, shortest remaining length seen, when it was seen).
+    progress: Option<(u32, f32, Timestamp)>,
+    /// Plan whose stall was already reported.
+    stall_reported: Option<u32>,
+}
+
+/// What a robot status calls for.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StatusOutcome {
+    /// The plan to send again (the robot waits without having acknowledged it).
+    pub resend: Option<TargetAssignment>,
+    /// The robot stalled on its path: this status, with `failure` set, asks the
+    /// coordinator for a new plan (published once per plan on `agent/<robot>/status`).
+    pub stalled: Option<RobotStatus>,
 }
 
 impl Agent {
@@ -126,6 +147,8 @@ impl Agent {
             plan: None,
             acked: false,
             last_marker: None,
+            progress: None,
+            stall_reported: None,
         }
     }
 
@@ -254,20 +277,43 @@ impl Agent {
         Ok(Some(target))
     }
 
-    /// A robot status: returns the latest plan again while the robot waits for a path and
-    /// has not acknowledged it (the path was lost on the way).
-    pub fn on_status(
-        &mut self,
-        status: &RobotStatus,
-    ) -> Result<Option<TargetAssignment>, Rejection> {
+    /// A robot status: the latest plan again while the robot waits without having
+    /// acknowledged it (the path was lost on the way), and a stall report when the robot
+    /// has made no progress on its path for `stall_s`.
+    pub fn on_status(&mut self, status: &RobotStatus) -> Result<StatusOutcome, Rejection> {
         self.own(status.robot)?;
         Self::check(status)?;
-        let Some(plan) = &self.plan else { return Ok(None) };
+        let mut out = StatusOutcome::default();
+        if status.state == RobotState::Following
+            && let Some(plan_id) = status.plan_id
+        {
+            let remaining = status.progress.remaining_m;
+            match self.progress {
+                Some((id, best, _))
+                    if id == plan_id && remaining > best - self.cfg.stall_progress_m as f32 =>
+                {
+                    let since = self.progress.map_or(status.stamp, |p| p.2);
+                    let stuck_s = status.stamp.as_secs_f64() - since.as_secs_f64();
+                    if stuck_s >= self.cfg.stall_s && self.stall_reported != Some(plan_id) {
+                        self.stall_reported = Some(plan_id);
+                        let mut report = status.clone();
+                        report.failure = Some(protocol::FailureReason::Blocked);
+                        out.stalled = Some(report);
+                    }
+                }
+                _ => self.progress = Some((plan_id, remaining, status.stamp)),
+            }
+        } else {
+            self.progress = None;
+        }
+        let Some(plan) = &self.plan else { return Ok(out) };
         if status.plan_id == Some(plan.plan_id) {
             self.acked = true;
         }
-        let resend = !self.acked && status.state == RobotState::WaitingForPath;
-        Ok(resend.then(|| plan.clone()))
+        if !self.acked && status.state == RobotState::WaitingForPath {
+            out.resend = Some(plan.clone());
+        }
+        Ok(out)
     }
 
     /// The plan being forwarded, if any.
@@ -336,8 +382,41 @@ mod tests {
         assert_eq!(agent.on_target(plan.clone()), Ok(Some(plan.clone())));
         assert_eq!(agent.on_target(plan.clone()), Ok(None), "same plan id: not forwarded twice");
         let waiting = status(None, RobotState::WaitingForPath);
-        assert_eq!(agent.on_status(&waiting), Ok(Some(plan.clone())));
-        assert_eq!(agent.on_status(&status(Some(5), RobotState::Following)), Ok(None));
-        assert_eq!(agent.on_status(&waiting), Ok(None), "acknowledged: never re-sent");
+        assert_eq!(agent.on_status(&waiting).map(|o| o.resend), Ok(Some(plan.clone())));
+        assert_eq!(
+            agent.on_status(&status(Some(5), RobotState::Following)).map(|o| o.resend),
+            Ok(None)
+        );
+        assert_eq!(
+            agent.on_status(&waiting).map(|o| o.resend),
+            Ok(None),
+            "acknowledged: never re-sent"
+        );
+    }
+
+    #[test]
+    fn a_robot_without_progress_is_reported_stalled_once() {
+        let mut agent = Agent::new(RobotId(2), AgentConfig::default());
+        let at = |t_s: u64, remaining_m: f32| RobotStatus {
+            stamp: Timestamp { micros: t_s * 1_000_000 },
+            progress: PathProgress { waypoint_index: 0, remaining_m },
+            ..status(Some(5), RobotState::Following)
+        };
+        // Moving: no report.
+        for t in 0..30 {
+            let out = agent.on_status(&at(t, 10.0 - 0.2 * t as f32)).unwrap_or_default();
+            assert!(out.stalled.is_none());
+        }
+        // Stuck at 4 m left from t = 30 s.
+        let mut reports = 0;
+        for t in 30..80 {
+            let out = agent.on_status(&at(t, 4.0)).unwrap_or_default();
+            if let Some(r) = out.stalled {
+                assert!(t >= 49, "reported after {t} s");
+                assert_eq!(r.failure, Some(protocol::FailureReason::Blocked));
+                reports += 1;
+            }
+        }
+        assert_eq!(reports, 1);
     }
 }

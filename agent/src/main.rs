@@ -57,11 +57,13 @@ async fn main() -> Result<()> {
     let keys = args.bus.keys()?;
     let session = args.bus.open().await.context("opening the Zenoh session")?;
     let alive = keys.key(Topic::AgentAlive(robot));
-    // One agent per robot: a second one would fight over the robot's paths.
+    // One agent per robot: a second one would fight over the robot's paths. Peers found
+    // through gossip need a moment to link up before the query can reach them.
+    tokio::time::sleep(Duration::from_millis(500)).await;
     let existing = session
         .liveliness()
         .get(&alive)
-        .timeout(Duration::from_millis(500))
+        .timeout(Duration::from_millis(1500))
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     while let Ok(reply) = existing.recv_async().await {
@@ -93,6 +95,7 @@ async fn main() -> Result<()> {
         keys.key(Topic::RobotPath(robot)),
         keys.key(Topic::AgentStats(robot)),
     );
+    let status_key = keys.key(Topic::AgentStatus(robot));
     let counters = Counters::default();
     let mut agent = Agent::new(robot, cfg.clone());
     let mut exploration = ExplorationState::Running;
@@ -131,11 +134,15 @@ async fn main() -> Result<()> {
                 let key = sample.key_expr().as_str().to_string();
                 let bytes = sample.payload().to_bytes();
                 match bus::decode::<RobotStatus>(&bytes).and_then(|s| agent.on_status(&s).map_err(to_rejected)) {
-                    Ok(resend) => {
+                    Ok(out) => {
                         counters.accepted(bytes.len());
-                        if let Some(plan) = resend {
+                        if let Some(plan) = out.resend {
                             tracing::debug!(plan = plan.plan_id, "re-sending the unacknowledged path");
                             bus::put(&session, &path_key, &plan, &counters).await?;
+                        }
+                        if let Some(report) = out.stalled {
+                            tracing::warn!(plan = ?report.plan_id, "robot stalled on its path: asking for a new plan");
+                            bus::put(&session, &status_key, &report, &counters).await?;
                         }
                     }
                     Err(r) => counters.reject(&key, &r),

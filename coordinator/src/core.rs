@@ -159,6 +159,9 @@ pub struct RobotSlot {
     pub path: Vec<Point2>,
     /// Its latest plan id.
     pub plan_id: Option<u32>,
+    /// Its agent reported it stalled on its path (kept until the next plan handles it).
+    #[serde(default)]
+    pub stall_reported: bool,
 }
 
 /// The map and target memory of one strategy.
@@ -334,10 +337,22 @@ impl Coordinator {
             expected_gain_m2: 0.0,
             path: Vec::new(),
             plan_id: None,
+            stall_reported: false,
         });
         slot.pose = obs.pose;
         slot.waiting = obs.waiting;
         slot.stuck = obs.stuck;
+    }
+
+    /// Its agent reports that it made no progress on its path: handled like a stuck robot
+    /// (target blacklisted, back-off) at a plan that runs at once.
+    pub fn report_stalled(&mut self, robot: RobotId) {
+        if let Some(slot) = self.robots.get_mut(&robot.0)
+            && !slot.lost
+        {
+            slot.stall_reported = true;
+            self.replan = true;
+        }
     }
 
     /// Its agent is back (liveliness token seen again).
@@ -462,8 +477,12 @@ impl Coordinator {
         let nbv = self.cfg.nbv.clone();
         // Watchdog: a robot pressed against something has failed its target: blacklist it
         // and back off, then plan again from where the robot stands.
-        let stuck: Vec<u16> =
-            self.robots.iter().filter(|(_, s)| s.stuck && !s.lost).map(|(&id, _)| id).collect();
+        let stuck: Vec<u16> = self
+            .robots
+            .iter()
+            .filter(|(_, s)| (s.stuck || s.stall_reported) && !s.lost)
+            .map(|(&id, _)| id)
+            .collect();
         if !stuck.is_empty() {
             let pieces = shared_map::reachable::eroded(self.map(), nbv.clearance_m());
             for id in stuck {
@@ -476,6 +495,7 @@ impl Coordinator {
                 }
                 self.counters.stuck_targets += 1;
                 slot.stuck = false;
+                slot.stall_reported = false;
                 // Back off first: to the reachable region if the robot left it, else to
                 // where its last path started (the map is wrong here).
                 let position = slot.pose.position;

@@ -322,6 +322,16 @@ impl Shell {
                 decode::<NodeStats>(payload)?;
                 Ok(Some(Disposition::Received))
             }
+            Topic::AgentStatus(robot) => {
+                let status: RobotStatus = decode(payload)?;
+                own(robot, status.robot)?;
+                self.known(robot)?;
+                if status.failure.is_some() {
+                    tracing::warn!(%robot, failure = ?status.failure, "agent reports its robot stalled");
+                    self.core.report_stalled(robot);
+                }
+                Ok(Some(Disposition::Received))
+            }
             // Our own publications come back through the subscriber: checked (someone else
             // may publish garbage there), recorded when published.
             Topic::Target(robot) => {
@@ -618,6 +628,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         keys.all_robots(RobotTopic::RobotPath),
         keys.all_robots(RobotTopic::LocalMap),
         keys.all_robots(RobotTopic::AgentStats),
+        keys.all_robots(RobotTopic::AgentStatus),
         keys.all_marker_poses(),
         keys.key(Topic::Control),
     ];

@@ -15,6 +15,7 @@
 //! | `agent/<robot>/alive` | liveliness token (no payload) | agent | coordinator | liveliness |
 //! | `map/global` | [`GlobalMap`](crate::GlobalMap) | coordinator (also a queryable for late joiners) | agents, viewers | reliable |
 //! | `camera/<camera>/marker/<marker>` | [`MarkerPose`](crate::MarkerPose) | camera-tracker (or sim-fleet) | agent of the robot wearing the marker | best effort |
+//! | `agent/<robot>/status` | [`RobotStatus`](crate::RobotStatus) with `failure` set | agent (its robot stalled: no progress on its path) | coordinator | reliable |
 //! | `agent/<robot>/stats` | [`NodeStats`](crate::NodeStats) | agent | operators, tests | reliable, ~1 Hz |
 //! | `coordinator/stats` | [`NodeStats`](crate::NodeStats) | coordinator (also after every decision) | sim-fleet (clock lock-step), agents, operators | reliable |
 //! | `control` | [`Control`](crate::Control) | operator tools | coordinator, agents | reliable |
@@ -98,6 +99,8 @@ pub enum Topic {
     Target(RobotId),
     /// `agent/<robot>/alive`
     AgentAlive(RobotId),
+    /// `agent/<robot>/status`
+    AgentStatus(RobotId),
     /// `agent/<robot>/stats`
     AgentStats(RobotId),
     /// `coordinator/stats`
@@ -129,6 +132,8 @@ pub enum RobotTopic {
     Target,
     /// `agent/*/alive`
     AgentAlive,
+    /// `agent/*/status`
+    AgentStatus,
     /// `agent/*/stats`
     AgentStats,
 }
@@ -144,11 +149,12 @@ impl RobotTopic {
             Self::LocalMap => (AGENT, LOCAL_MAP),
             Self::Target => (AGENT, TARGET),
             Self::AgentAlive => (AGENT, ALIVE),
+            Self::AgentStatus => (AGENT, STATUS),
             Self::AgentStats => (AGENT, STATS),
         }
     }
 
-    const ALL: [RobotTopic; 9] = [
+    const ALL: [RobotTopic; 10] = [
         Self::Scan,
         Self::RobotPose,
         Self::RobotStatus,
@@ -157,6 +163,7 @@ impl RobotTopic {
         Self::LocalMap,
         Self::Target,
         Self::AgentAlive,
+        Self::AgentStatus,
         Self::AgentStats,
     ];
 
@@ -170,6 +177,7 @@ impl RobotTopic {
             Self::LocalMap => Topic::LocalMap(robot),
             Self::Target => Topic::Target(robot),
             Self::AgentAlive => Topic::AgentAlive(robot),
+            Self::AgentStatus => Topic::AgentStatus(robot),
             Self::AgentStats => Topic::AgentStats(robot),
         }
     }
@@ -213,6 +221,7 @@ impl KeySpace {
             Topic::LocalMap(r) => format!("{root}/{AGENT}/{r}/{LOCAL_MAP}"),
             Topic::Target(r) => format!("{root}/{AGENT}/{r}/{TARGET}"),
             Topic::AgentAlive(r) => format!("{root}/{AGENT}/{r}/{ALIVE}"),
+            Topic::AgentStatus(r) => format!("{root}/{AGENT}/{r}/{STATUS}"),
             Topic::AgentStats(r) => format!("{root}/{AGENT}/{r}/{STATS}"),
             Topic::CoordinatorStats => format!("{root}/{COORDINATOR}/{STATS}"),
             Topic::GlobalMap => format!("{root}/{MAP}/{GLOBAL}"),

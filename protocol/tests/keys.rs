@@ -17,6 +17,7 @@ fn every_topic() -> Vec<Topic> {
         Topic::LocalMap(r),
         Topic::Target(r),
         Topic::AgentAlive(r),
+        Topic::AgentStatus(r),
         Topic::AgentStats(r),
         Topic::CoordinatorStats,
         Topic::GlobalMap,

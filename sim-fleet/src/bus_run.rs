@@ -294,12 +294,28 @@ async fn run_async(
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    // Agents need a moment to be seen by the coordinator (liveliness).
-    tokio::time::sleep(Duration::from_millis(if opts.processes { 1500 } else { 500 })).await;
+    // Start the clock once every robot's agent is up (its counters arrive), or after 30 s
+    // with a warning (robots without an agent wait for paths that never come).
+    let mut agents_latest: BTreeMap<u16, NodeStats> = BTreeMap::new();
+    let boot = Instant::now();
+    while agents_latest.len() < sim.robots.len() && boot.elapsed() < Duration::from_secs(30) {
+        while let Ok(Some(s)) = agent_stats.try_recv() {
+            if let Ok(st) = bus::decode::<NodeStats>(&s.payload)
+                && let NodeRole::Agent(r) = st.node
+            {
+                agents_latest.insert(r.0, st);
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    if agents_latest.len() < sim.robots.len() {
+        tracing::warn!(up = agents_latest.len(), robots = sim.robots.len(), "not every robot has an agent after 30 s: starting anyway");
+    }
+    // The coordinator sees their liveliness tokens about as soon.
+    tokio::time::sleep(Duration::from_millis(300)).await;
 
     let mut drop_rng = StdRng::seed_from_u64(cfg.seed ^ 0x00d5_0b5e_55ed);
     let mut figures = BusFigures::default();
-    let mut agents_latest: BTreeMap<u16, NodeStats> = BTreeMap::new();
     let mut map = SafeRegion::empty();
     let mut map_version = 0u64;
     let mut arrived: BTreeSet<u32> = BTreeSet::new();

@@ -166,8 +166,12 @@ fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_repla
             Proc::spawn(&format!("agent-{i}"), &mut cmd, &dir)
         })
         .collect();
+    // The coordinator listens on a known port too: the duplicate agent below joins through
+    // it after the simulator has left.
+    let coordinator_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut coordinator_cmd = Command::new(bin("coordinator"));
-    coordinator_cmd.arg("run").args(bus).args(["--range-max-m", "2", "--run-name", "system-1"]);
+    coordinator_cmd.arg("run").args(bus).args(["--listen", &coordinator_endpoint]);
+    coordinator_cmd.args(["--range-max-m", "2", "--run-name", "system-1"]);
     coordinator_cmd.arg("--runs-dir").arg(dir.join("runs"));
     let mut coordinator = Proc::spawn("coordinator", &mut coordinator_cmd, &dir);
 
@@ -189,10 +193,20 @@ fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_repla
         assert!(a.running(), "{} exited", a.name);
     }
     // A second agent for robot 0 refuses to start.
-    let duplicate =
-        Command::new(bin("agent")).args(["--robot-id", "0"]).args(bus).output().unwrap();
-    let err = String::from_utf8_lossy(&duplicate.stderr);
-    assert!(!duplicate.status.success(), "a duplicate agent started:\n{err}");
+    let mut dup_cmd = Command::new(bin("agent"));
+    dup_cmd.args([
+        "--robot-id",
+        "0",
+        "--connect",
+        &coordinator_endpoint,
+        "--no-multicast",
+        "--root",
+        root,
+    ]);
+    let duplicate = Proc::spawn("agent-duplicate", &mut dup_cmd, &dir);
+    let (ok, _) = duplicate.finish(Duration::from_secs(30));
+    let err = std::fs::read_to_string(dir.join("agent-duplicate.log")).unwrap();
+    assert!(!ok, "a duplicate agent started:\n{err}");
     assert!(err.contains("already has an agent"), "{err}");
     drop(coordinator);
     drop(agents);
@@ -297,6 +311,7 @@ fn garbage() -> Vec<(String, Vec<u8>)> {
             Topic::RobotPath(r),
             Topic::LocalMap(r),
             Topic::Target(r),
+            Topic::AgentStatus(r),
             Topic::AgentStats(r),
         ]);
     }
