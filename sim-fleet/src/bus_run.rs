@@ -309,7 +309,11 @@ async fn run_async(
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     if agents_latest.len() < sim.robots.len() {
-        tracing::warn!(up = agents_latest.len(), robots = sim.robots.len(), "not every robot has an agent after 30 s: starting anyway");
+        tracing::warn!(
+            up = agents_latest.len(),
+            robots = sim.robots.len(),
+            "not every robot has an agent after 30 s: starting anyway"
+        );
     }
     // The coordinator sees their liveliness tokens about as soon.
     tokio::time::sleep(Duration::from_millis(300)).await;
