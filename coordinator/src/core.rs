@@ -533,6 +533,22 @@ impl Coordinator {
         if idle.is_empty() {
             return plan;
         }
+        if self.map().is_empty() {
+            // Nothing known (after a reset): that is not "complete". Waiting robots scan
+            // again where they stand (a path to their own position).
+            for r in &idle {
+                let id = u16::try_from(r.id).unwrap_or(u16::MAX);
+                let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
+                let here = Pose2 { position: r.position, heading_rad: heading };
+                let a = self.next_plan(id, here, &[r.position], 0.0);
+                if let Some(slot) = self.robots.get_mut(&id) {
+                    slot.waiting = false;
+                    slot.plan_id = Some(a.plan_id);
+                }
+                plan.assignments.push(a);
+            }
+            return plan;
+        }
         let busy: Vec<BusyRobot> = self
             .robots
             .values()

@@ -85,3 +85,21 @@ fn a_snapshot_resumes_map_plan_ids_and_robots() {
     assert_eq!(next.assignments.len(), 1);
     assert!(next.assignments[0].plan_id > first.assignments[0].plan_id, "plan ids never repeat");
 }
+
+#[test]
+fn after_a_reset_waiting_robots_scan_again_instead_of_calling_it_complete() {
+    let mut core = Coordinator::new(config());
+    let mut rng = StdRng::seed_from_u64(1);
+    core.observe(RobotId(0), waiting_at(1.0, 1.0));
+    core.integrate_region(RobotId(0), &corridor(), Point2::new(1.0, 1.0), 0.0);
+    let version = core.map_version();
+    core.reset();
+    assert!(core.map().is_empty());
+    assert!(core.map_version() > version);
+    core.observe(RobotId(0), waiting_at(1.0, 1.0));
+    let plan = core.plan(1.0, &mut rng);
+    assert!(plan.done.is_none(), "an empty map is not complete");
+    assert_eq!(plan.assignments.len(), 1);
+    assert_eq!(plan.assignments[0].path.len(), 1, "a rescan where it stands");
+    assert!((plan.assignments[0].path[0].x_m - 1.0).abs() < 1e-6);
+}

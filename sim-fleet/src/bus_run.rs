@@ -325,6 +325,7 @@ async fn run_async(
     let mut arrived: BTreeSet<u32> = BTreeSet::new();
     let mut last_state: Vec<Option<RobotState>> = vec![None; sim.robots.len()];
     let mut next_status_s = 0.0;
+    let mut next_wait_sync_s = 0.0;
     let mut done: Option<DoneReason> = None;
     let mut killed_agent = false;
     let mut restarted = false;
@@ -420,6 +421,10 @@ async fn run_async(
         if status_round {
             next_status_s = t + 1.0;
         }
+        let wait_round = t >= next_wait_sync_s;
+        if wait_round {
+            next_wait_sync_s = t + 5.0;
+        }
         for (i, last) in last_state.iter_mut().enumerate() {
             let tick = sim.step_robot(i, draw);
             let r = &sim.robots[i];
@@ -442,7 +447,9 @@ async fn run_async(
                 if changed && state == RobotState::WaitingForPath {
                     sync = true;
                 }
-                if status_round && (state == RobotState::WaitingForPath || stuck) {
+                // While a robot waits the coordinator re-plans every 30 s: wait for its word
+                // every 5 s (not every status round; a robot whose agent is gone waits for good).
+                if wait_round && state == RobotState::WaitingForPath {
                     sync = true;
                 }
                 if stuck {

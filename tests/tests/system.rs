@@ -421,3 +421,87 @@ fn garbage_on_every_key_is_counted_and_nobody_falls_over() {
         assert!(agents[reason].as_u64().unwrap_or(0) > 0, "agents counted no {reason}: {agents}");
     }
 }
+
+#[test]
+fn control_pauses_resumes_and_resets_a_running_fleet() {
+    use protocol::keys::{KeySpace, Topic};
+    use protocol::{Control, ExplorationState, NodeStats};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("control");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let root = "control/fleet";
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args([
+        "run",
+        "--world",
+        "two-rooms",
+        "--agents",
+        "3",
+        "--seed",
+        "1",
+        "--bus",
+        "zenoh",
+        "--processes",
+    ]);
+    cmd.args([
+        "--no-multicast",
+        "--listen",
+        &endpoint,
+        "--root",
+        root,
+        "--max-sim-time",
+        "40000",
+        "--rerun",
+        "off",
+    ]);
+    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
+    cmd.arg("--report").arg(dir.join("report.json"));
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let args = bus::BusArgs {
+        connect: vec![endpoint],
+        no_multicast: true,
+        root: root.into(),
+        ..bus::BusArgs::default()
+    };
+    let keys = KeySpace::new(root).unwrap();
+    let session = rt.block_on(args.open()).unwrap();
+    let stats = rt
+        .block_on(async { session.declare_subscriber(keys.key(Topic::CoordinatorStats)).await })
+        .unwrap();
+    let send = |c: Control| {
+        let bytes = protocol::codec::encode(&c).unwrap();
+        rt.block_on(async { session.put(keys.key(Topic::Control), bytes).await.unwrap() });
+    };
+    // Wait until the coordinator reports a few merges, then pause.
+    let latest = |min_version: u64, want: fn(&ExplorationState) -> bool| -> NodeStats {
+        let start = Instant::now();
+        loop {
+            assert!(start.elapsed() < Duration::from_secs(120), "coordinator state never matched");
+            if let Ok(Some(s)) = stats.try_recv()
+                && let Ok(st) = protocol::codec::decode::<NodeStats>(&s.payload().to_bytes())
+                && st.map_version >= min_version
+                && want(&st.exploration)
+            {
+                return st;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    let before = latest(5, |_| true);
+    send(Control::Pause);
+    let paused = latest(before.map_version, |e| matches!(e, ExplorationState::Paused));
+    send(Control::Reset);
+    send(Control::Resume);
+    let resumed = latest(paused.map_version + 1, |e| matches!(e, ExplorationState::Running));
+    assert!(resumed.map_version > paused.map_version, "reset bumps the map version");
+    let (ok, out) = sim.finish(Duration::from_secs(300));
+    assert!(ok, "{out}");
+    let r = report(&dir.join("report.json"));
+    assert_explored(&r);
+    let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
+    assert!(log.contains("reset: map cleared"), "{log}");
+}
