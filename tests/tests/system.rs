@@ -430,7 +430,7 @@ fn control_pauses_resumes_and_resets_a_running_fleet() {
     let dir = scratch("control");
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let root = "control/fleet";
+    let root = "ctl/fleet";
     let mut cmd = Command::new(bin("sim-fleet"));
     cmd.args([
         "run",
