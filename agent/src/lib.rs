@@ -212,25 +212,39 @@ impl Agent {
         Ok(LocalScan { wire, local })
     }
 
+    /// Whether a position sample `p` at `stamp` follows `last` (same clock) at a speed the
+    /// robot can drive; after a long silence anything goes (the robot may have been carried).
+    fn plausible_move(
+        &self,
+        last: Option<(Timestamp, Point2)>,
+        stamp: Timestamp,
+        p: Point2,
+        what: &str,
+    ) -> Result<(), Rejection> {
+        let Some((last_stamp, at)) = last else { return Ok(()) };
+        let dt = stamp.as_secs_f64() - last_stamp.as_secs_f64();
+        if dt < 0.0 {
+            return Err(Rejection::new(
+                RejectReason::Stale,
+                format!("{what} older than the last one"),
+            ));
+        }
+        let moved = at.distance(p);
+        if dt < 5.0 && moved > self.cfg.max_speed_m_s * dt + self.cfg.pose_jump_slack_m {
+            return Err(Rejection::new(
+                RejectReason::PoseJump,
+                format!("{what} moved {moved:.2} m in {dt:.2} s"),
+            ));
+        }
+        Ok(())
+    }
+
     /// A pose estimate of the robot.
     pub fn on_pose(&mut self, pose: &PoseEstimate) -> Result<(), Rejection> {
         self.own(pose.robot)?;
         Self::check(pose)?;
         let p = wire::point_from_wire(protocol::Point2 { x_m: pose.pose.x_m, y_m: pose.pose.y_m });
-        if let Some((stamp, at)) = self.last_pose {
-            let dt = pose.stamp.as_secs_f64() - stamp.as_secs_f64();
-            if dt < 0.0 {
-                return Err(Rejection::new(RejectReason::Stale, "pose older than the last one"));
-            }
-            let moved = at.distance(p);
-            // After a long silence anything goes (the robot may have been carried).
-            if dt < 5.0 && moved > self.cfg.max_speed_m_s * dt + self.cfg.pose_jump_slack_m {
-                return Err(Rejection::new(
-                    RejectReason::PoseJump,
-                    format!("pose moved {moved:.2} m in {dt:.2} s"),
-                ));
-            }
-        }
+        self.plausible_move(self.last_pose, pose.stamp, p, "pose")?;
         self.last_pose = Some((pose.stamp, p));
         Ok(())
     }
@@ -241,22 +255,7 @@ impl Agent {
         Self::check(marker)?;
         let p =
             wire::point_from_wire(protocol::Point2 { x_m: marker.pose.x_m, y_m: marker.pose.y_m });
-        if let Some((stamp, at)) = self.last_marker {
-            let dt = marker.stamp.as_secs_f64() - stamp.as_secs_f64();
-            if dt < 0.0 {
-                return Err(Rejection::new(
-                    RejectReason::Stale,
-                    "marker pose older than the last one",
-                ));
-            }
-            let moved = at.distance(p);
-            if dt < 5.0 && moved > self.cfg.max_speed_m_s * dt + self.cfg.pose_jump_slack_m {
-                return Err(Rejection::new(
-                    RejectReason::PoseJump,
-                    format!("marker moved {moved:.2} m in {dt:.2} s"),
-                ));
-            }
-        }
+        self.plausible_move(self.last_marker, marker.stamp, p, "marker pose")?;
         self.last_marker = Some((marker.stamp, p));
         Ok(())
     }

@@ -202,7 +202,7 @@ async fn main() -> Result<()> {
                     decision_ms_p50: 0.0,
                     decision_ms_p95: 0.0,
                 };
-                bus::put(&session, &stats_key, &stats, &counters).await?;
+                bus::put_latest(&session, &stats_key, &stats, &counters).await?;
             }
             _ = tokio::signal::ctrl_c() => {
                 tracing::info!("interrupted: leaving (liveliness token released)");

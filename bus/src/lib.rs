@@ -190,11 +190,33 @@ pub async fn put<M: WireMessage>(
     msg: &M,
     counters: &Counters,
 ) -> Result<usize, BusError> {
+    put_with(session, key, msg, counters, zenoh::qos::CongestionControl::Block).await
+}
+
+/// Publishes a message where only the latest matters (counters, the whole global map):
+/// a congested receiver misses it instead of stalling the publisher (a slow viewer must
+/// never hold up the coordinator).
+pub async fn put_latest<M: WireMessage>(
+    session: &zenoh::Session,
+    key: &str,
+    msg: &M,
+    counters: &Counters,
+) -> Result<usize, BusError> {
+    put_with(session, key, msg, counters, zenoh::qos::CongestionControl::Drop).await
+}
+
+async fn put_with<M: WireMessage>(
+    session: &zenoh::Session,
+    key: &str,
+    msg: &M,
+    counters: &Counters,
+    congestion: zenoh::qos::CongestionControl,
+) -> Result<usize, BusError> {
     let bytes = codec::encode(msg).map_err(|e| BusError::Zenoh(e.to_string()))?;
     let n = bytes.len();
     session
         .put(key, bytes)
-        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .congestion_control(congestion)
         .await
         .map_err(|e| BusError::Zenoh(e.to_string()))?;
     counters.published(n);

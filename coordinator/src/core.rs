@@ -595,24 +595,36 @@ impl Coordinator {
         };
         for (robot, target, waypoints, gain) in chosen {
             let id = u16::try_from(robot).unwrap_or(u16::MAX);
-            let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
-            let a = self.next_plan(
-                id,
-                Pose2 { position: target, heading_rad: heading },
-                &waypoints,
-                gain,
-            );
-            if let Some(slot) = self.robots.get_mut(&id) {
-                slot.target = Some(target);
-                slot.expected_gain_m2 = gain;
-                slot.path = waypoints;
-                slot.waiting = false;
-                slot.plan_id = Some(a.plan_id);
-            }
+            let a = self.send_to(id, target, waypoints, gain);
             plan.assignments.push(a);
         }
         self.done = plan.done;
         plan
+    }
+
+    /// A new plan sending robot `id` to `target` along `waypoints`, remembered in its slot.
+    fn send_to(
+        &mut self,
+        id: u16,
+        target: Point2,
+        waypoints: Vec<Point2>,
+        gain_m2: f64,
+    ) -> TargetAssignment {
+        let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
+        let a = self.next_plan(
+            id,
+            Pose2 { position: target, heading_rad: heading },
+            &waypoints,
+            gain_m2,
+        );
+        if let Some(slot) = self.robots.get_mut(&id) {
+            slot.target = Some(target);
+            slot.expected_gain_m2 = gain_m2;
+            slot.path = waypoints;
+            slot.waiting = false;
+            slot.plan_id = Some(a.plan_id);
+        }
+        a
     }
 
     /// Hands each orphaned target to the nearest live robot that has a path to it (idle
@@ -651,20 +663,7 @@ impl Coordinator {
                 // Nobody can get there now; the next NBV decision samples it again anyway.
                 continue;
             };
-            let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
-            let a = self.next_plan(
-                id,
-                Pose2 { position: target, heading_rad: heading },
-                &waypoints,
-                gain,
-            );
-            if let Some(slot) = self.robots.get_mut(&id) {
-                slot.target = Some(target);
-                slot.expected_gain_m2 = gain;
-                slot.path = waypoints;
-                slot.waiting = false;
-                slot.plan_id = Some(a.plan_id);
-            }
+            let a = self.send_to(id, target, waypoints, gain);
             plan.assignments.push(a);
         }
     }

@@ -482,7 +482,11 @@ impl Shell {
             {
                 *latest = bytes;
             }
-            self.publish(session, &key, &global).await?;
+            // Latest wins: a slow viewer misses a version rather than stalling us.
+            if let Ok(bytes) = codec::encode(&global) {
+                self.record(Disposition::Published, &key, &bytes);
+            }
+            bus::put_latest(session, &key, &global, &self.counters).await?;
         }
         // Snapshot before acknowledging: whatever a simulator saw acknowledged survives a
         // crash of this process.
@@ -490,7 +494,7 @@ impl Shell {
         if planned || ack {
             let key = self.keys.key(Topic::CoordinatorStats);
             let stats = self.stats();
-            bus::put(session, &key, &stats, &self.counters).await?;
+            bus::put_latest(session, &key, &stats, &self.counters).await?;
         }
         Ok(())
     }

@@ -391,26 +391,15 @@ async fn run_async(
             }
         }
         // Paths that arrived.
-        while let Ok(Some(sample)) = paths.try_recv() {
-            let Ok(a) = bus::decode::<TargetAssignment>(&sample.payload) else { continue };
-            arrived.insert(a.plan_id);
-            if opts.drop_fraction > 0.0 && drop_rng.random::<f64>() < opts.drop_fraction {
-                figures.dropped_paths += 1;
-                continue;
-            }
-            if let Some(r) = sim.robots.get_mut(usize::from(a.robot.0))
-                && r.core.on_path(&a)
-            {
-                r.stuck_s = 0.0;
-                if view.is_enabled() {
-                    let waypoints: Vec<shared_map::Point2> =
-                        a.path.iter().map(|&p| point_from_wire(p)).collect();
-                    if let Some(&last) = waypoints.last() {
-                        view.plan(a.robot.0, &waypoints, last);
-                    }
-                }
-            }
-        }
+        deliver_paths(
+            &paths,
+            &mut sim.robots,
+            &mut arrived,
+            opts.drop_fraction,
+            &mut drop_rng,
+            &mut figures.dropped_paths,
+            view,
+        );
         let draw = view.is_enabled() && t >= next_view_s;
         if draw {
             next_view_s = t + 1.0;
@@ -483,20 +472,15 @@ async fn run_async(
                         stats_latest = Some(st);
                     }
                 }
-                while let Ok(Some(s)) = paths.try_recv() {
-                    // Applied at the top of the next tick; remember arrival now.
-                    let Ok(a) = bus::decode::<TargetAssignment>(&s.payload) else { continue };
-                    arrived.insert(a.plan_id);
-                    if opts.drop_fraction > 0.0 && drop_rng.random::<f64>() < opts.drop_fraction {
-                        figures.dropped_paths += 1;
-                        continue;
-                    }
-                    if let Some(r) = sim.robots.get_mut(usize::from(a.robot.0))
-                        && r.core.on_path(&a)
-                    {
-                        r.stuck_s = 0.0;
-                    }
-                }
+                deliver_paths(
+                    &paths,
+                    &mut sim.robots,
+                    &mut arrived,
+                    opts.drop_fraction,
+                    &mut drop_rng,
+                    &mut figures.dropped_paths,
+                    view,
+                );
                 let handled = stats_latest.as_ref().is_some_and(|s| {
                     s.processed_until >= now
                         && s.last_plans.iter().all(|p| {
@@ -663,6 +647,39 @@ async fn mailbox(
     })
     .await?;
     Ok((Mailbox(rx), sub))
+}
+
+/// Hands the paths that arrived to their robots (unless the drop hook loses them) and
+/// remembers every plan id seen.
+fn deliver_paths(
+    paths: &Mailbox,
+    robots: &mut [crate::fleet::VirtualRobot],
+    arrived: &mut BTreeSet<u32>,
+    drop_fraction: f64,
+    drop_rng: &mut StdRng,
+    dropped: &mut u64,
+    view: &viz::Viewer,
+) {
+    while let Ok(Some(sample)) = paths.try_recv() {
+        let Ok(a) = bus::decode::<TargetAssignment>(&sample.payload) else { continue };
+        arrived.insert(a.plan_id);
+        if drop_fraction > 0.0 && drop_rng.random::<f64>() < drop_fraction {
+            *dropped += 1;
+            continue;
+        }
+        if let Some(r) = robots.get_mut(usize::from(a.robot.0))
+            && r.core.on_path(&a)
+        {
+            r.stuck_s = 0.0;
+            if view.is_enabled() {
+                let waypoints: Vec<shared_map::Point2> =
+                    a.path.iter().map(|&p| point_from_wire(p)).collect();
+                if let Some(&last) = waypoints.last() {
+                    view.plan(a.robot.0, &waypoints, last);
+                }
+            }
+        }
+    }
 }
 
 /// Whether a robot's agent is still running (plans for dead agents are not waited for).

@@ -96,33 +96,24 @@ fn assert_explored(r: &serde_json::Value) {
     assert_eq!(r["bus"]["children_exited"].as_array().map(Vec::len), Some(0), "{:#}", r["bus"]);
 }
 
+/// `sim-fleet run` of two-rooms with 3 robots over Zenoh, starting its own coordinator and
+/// agents, listening on `endpoint` under `root`, logs and report in `dir`.
+fn sim_command(endpoint: &str, root: &str, dir: &Path) -> Command {
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args(["run", "--world", "two-rooms", "--agents", "3", "--seed", "1"]);
+    cmd.args(["--bus", "zenoh", "--processes", "--no-multicast", "--listen", endpoint]);
+    cmd.args(["--root", root, "--max-sim-time", "40000", "--rerun", "off"]);
+    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
+    cmd.arg("--report").arg(dir.join("report.json"));
+    cmd
+}
+
 /// `sim-fleet run --bus zenoh --processes` with extra arguments; returns the report.
 fn sim_with_processes(name: &str, extra: &[&str]) -> (serde_json::Value, PathBuf) {
     let dir = scratch(name);
     let port = free_port();
-    let mut cmd = Command::new(bin("sim-fleet"));
-    cmd.args([
-        "run",
-        "--world",
-        "two-rooms",
-        "--agents",
-        "3",
-        "--seed",
-        "1",
-        "--bus",
-        "zenoh",
-        "--processes",
-    ]);
-    cmd.args([
-        "--no-multicast",
-        "--listen",
-        &format!("tcp/127.0.0.1:{port}"),
-        "--root",
-        &format!("{name}/fleet"),
-    ]);
-    cmd.args(["--max-sim-time", "40000", "--rerun", "off"]);
-    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
-    cmd.arg("--report").arg(dir.join("report.json"));
+    let root = format!("{name}/fleet");
+    let mut cmd = sim_command(&format!("tcp/127.0.0.1:{port}"), &root, &dir);
     cmd.args(extra);
     let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
     let (ok, out) = sim.finish(Duration::from_secs(300));
@@ -347,32 +338,7 @@ fn garbage_on_every_key_is_counted_and_nobody_falls_over() {
     let dir = scratch("garbage");
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut cmd = Command::new(bin("sim-fleet"));
-    cmd.args([
-        "run",
-        "--world",
-        "two-rooms",
-        "--agents",
-        "3",
-        "--seed",
-        "1",
-        "--bus",
-        "zenoh",
-        "--processes",
-    ]);
-    cmd.args([
-        "--no-multicast",
-        "--listen",
-        &endpoint,
-        "--root",
-        "garbage/fleet",
-        "--max-sim-time",
-        "40000",
-        "--rerun",
-        "off",
-    ]);
-    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
-    cmd.arg("--report").arg(dir.join("report.json"));
+    let mut cmd = sim_command(&endpoint, "garbage/fleet", &dir);
     let mut sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
 
     let rt =
@@ -431,32 +397,7 @@ fn control_pauses_resumes_and_resets_a_running_fleet() {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let root = "ctl/fleet";
-    let mut cmd = Command::new(bin("sim-fleet"));
-    cmd.args([
-        "run",
-        "--world",
-        "two-rooms",
-        "--agents",
-        "3",
-        "--seed",
-        "1",
-        "--bus",
-        "zenoh",
-        "--processes",
-    ]);
-    cmd.args([
-        "--no-multicast",
-        "--listen",
-        &endpoint,
-        "--root",
-        root,
-        "--max-sim-time",
-        "40000",
-        "--rerun",
-        "off",
-    ]);
-    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
-    cmd.arg("--report").arg(dir.join("report.json"));
+    let mut cmd = sim_command(&endpoint, root, &dir);
     let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
 
     let rt =
@@ -469,8 +410,19 @@ fn control_pauses_resumes_and_resets_a_running_fleet() {
     };
     let keys = KeySpace::new(root).unwrap();
     let session = rt.block_on(args.open()).unwrap();
-    let stats = rt
-        .block_on(async { session.declare_subscriber(keys.key(Topic::CoordinatorStats)).await })
+    // A callback keeps only the newest counters: a test that looks away never backs up
+    // the coordinator.
+    let newest: std::sync::Arc<Mutex<Option<NodeStats>>> = std::sync::Arc::default();
+    let sink = newest.clone();
+    let _stats = rt
+        .block_on(async {
+            bus::subscribe(&session, &keys.key(Topic::CoordinatorStats), move |m| {
+                if let Ok(st) = protocol::codec::decode::<NodeStats>(&m.payload) {
+                    *sink.lock().unwrap_or_else(|e| e.into_inner()) = Some(st);
+                }
+            })
+            .await
+        })
         .unwrap();
     let send = |c: Control| {
         let bytes = protocol::codec::encode(&c).unwrap();
@@ -481,8 +433,8 @@ fn control_pauses_resumes_and_resets_a_running_fleet() {
         let start = Instant::now();
         loop {
             assert!(start.elapsed() < Duration::from_secs(120), "coordinator state never matched");
-            if let Ok(Some(s)) = stats.try_recv()
-                && let Ok(st) = protocol::codec::decode::<NodeStats>(&s.payload().to_bytes())
+            let current = newest.lock().unwrap_or_else(|e| e.into_inner()).clone();
+            if let Some(st) = current
                 && st.map_version >= min_version
                 && want(&st.exploration)
             {
