@@ -563,6 +563,23 @@ async fn run_async(
         }
         sim.t += cfg.dt_s;
     }
+    // The final map from the coordinator's queryable: map publications are latest-wins and
+    // the last ones may have been dropped on the way here.
+    if let Ok(replies) =
+        session.get(keys.key(Topic::GlobalMap)).timeout(Duration::from_secs(3)).await
+    {
+        while let Ok(reply) = replies.recv_async().await {
+            let Ok(sample) = reply.result() else { continue };
+            let Ok(m) = bus::decode::<GlobalMap>(&sample.payload().to_bytes()) else { continue };
+            if m.version > map_version
+                && let Ok(region) = region_from_wire(&m.polygons)
+            {
+                map_version = m.version;
+                map = region;
+                sim.score(&map);
+            }
+        }
+    }
     // Final counters: give the nodes a moment to publish them.
     let settle = Instant::now();
     while settle.elapsed() < Duration::from_millis(1200) {
