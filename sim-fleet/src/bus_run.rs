@@ -299,13 +299,7 @@ async fn run_async(
     let mut agents_latest: BTreeMap<u16, NodeStats> = BTreeMap::new();
     let boot = Instant::now();
     while agents_latest.len() < sim.robots.len() && boot.elapsed() < Duration::from_secs(30) {
-        while let Ok(Some(s)) = agent_stats.try_recv() {
-            if let Ok(st) = bus::decode::<NodeStats>(&s.payload)
-                && let NodeRole::Agent(r) = st.node
-            {
-                agents_latest.insert(r.0, st);
-            }
-        }
+        drain_agent_stats(&agent_stats, &mut agents_latest);
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     if agents_latest.len() < sim.robots.len() {
@@ -467,11 +461,7 @@ async fn run_async(
             let since = Instant::now();
             loop {
                 // Counters, maps, paths.
-                while let Ok(Some(s)) = coord_stats.try_recv() {
-                    if let Ok(st) = bus::decode::<NodeStats>(&s.payload) {
-                        stats_latest = Some(st);
-                    }
-                }
+                drain_coordinator_stats(&coord_stats, &mut stats_latest);
                 deliver_paths(
                     &paths,
                     &mut sim.robots,
@@ -542,13 +532,7 @@ async fn run_async(
                 Err(e) => tracing::warn!("global map v{} does not validate: {e}", m.version),
             }
         }
-        while let Ok(Some(s)) = agent_stats.try_recv() {
-            if let Ok(st) = bus::decode::<NodeStats>(&s.payload)
-                && let NodeRole::Agent(r) = st.node
-            {
-                agents_latest.insert(r.0, st);
-            }
-        }
+        drain_agent_stats(&agent_stats, &mut agents_latest);
         if let Some(s) = &stats_latest {
             done = match s.exploration {
                 ExplorationState::Complete { free_edge_m } => Some(DoneReason::Complete {
@@ -583,18 +567,8 @@ async fn run_async(
     // Final counters: give the nodes a moment to publish them.
     let settle = Instant::now();
     while settle.elapsed() < Duration::from_millis(1200) {
-        while let Ok(Some(s)) = coord_stats.try_recv() {
-            if let Ok(st) = bus::decode::<NodeStats>(&s.payload) {
-                stats_latest = Some(st);
-            }
-        }
-        while let Ok(Some(s)) = agent_stats.try_recv() {
-            if let Ok(st) = bus::decode::<NodeStats>(&s.payload)
-                && let NodeRole::Agent(r) = st.node
-            {
-                agents_latest.insert(r.0, st);
-            }
-        }
+        drain_coordinator_stats(&coord_stats, &mut stats_latest);
+        drain_agent_stats(&agent_stats, &mut agents_latest);
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     let (_, _, sim_messages, sim_bytes) = counters.traffic();
@@ -664,6 +638,26 @@ async fn mailbox(
     })
     .await?;
     Ok((Mailbox(rx), sub))
+}
+
+/// Keeps the newest of the coordinator's counters that arrived.
+fn drain_coordinator_stats(mailbox: &Mailbox, latest: &mut Option<NodeStats>) {
+    while let Ok(Some(s)) = mailbox.try_recv() {
+        if let Ok(st) = bus::decode::<NodeStats>(&s.payload) {
+            *latest = Some(st);
+        }
+    }
+}
+
+/// Keeps the newest counters of every agent that arrived.
+fn drain_agent_stats(mailbox: &Mailbox, latest: &mut BTreeMap<u16, NodeStats>) {
+    while let Ok(Some(s)) = mailbox.try_recv() {
+        if let Ok(st) = bus::decode::<NodeStats>(&s.payload)
+            && let NodeRole::Agent(r) = st.node
+        {
+            latest.insert(r.0, st);
+        }
+    }
 }
 
 /// Hands the paths that arrived to their robots (unless the drop hook loses them) and

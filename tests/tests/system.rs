@@ -108,6 +108,31 @@ fn sim_command(endpoint: &str, root: &str, dir: &Path) -> Command {
     cmd
 }
 
+/// Waits for a simulator run to end successfully (its log in the failure message).
+fn finish_sim(sim: Proc, dir: &Path) {
+    let (ok, out) = sim.finish(Duration::from_secs(300));
+    assert!(
+        ok,
+        "sim-fleet failed: {out}\n{}",
+        std::fs::read_to_string(dir.join("sim-fleet.log")).unwrap_or_default()
+    );
+    println!("{out}");
+}
+
+/// A Zenoh session of the test itself, joining a run at `endpoint` under `root`.
+fn test_session(endpoint: &str, root: &str) -> (tokio::runtime::Runtime, zenoh::Session) {
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let args = bus::BusArgs {
+        connect: vec![endpoint.to_string()],
+        no_multicast: true,
+        root: root.into(),
+        ..bus::BusArgs::default()
+    };
+    let session = rt.block_on(args.open()).unwrap();
+    (rt, session)
+}
+
 /// `sim-fleet run --bus zenoh --processes` with extra arguments; returns the report.
 fn sim_with_processes(name: &str, extra: &[&str]) -> (serde_json::Value, PathBuf) {
     let dir = scratch(name);
@@ -116,13 +141,7 @@ fn sim_with_processes(name: &str, extra: &[&str]) -> (serde_json::Value, PathBuf
     let mut cmd = sim_command(&format!("tcp/127.0.0.1:{port}"), &root, &dir);
     cmd.args(extra);
     let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
-    let (ok, out) = sim.finish(Duration::from_secs(300));
-    assert!(
-        ok,
-        "sim-fleet failed: {out}\n{}",
-        std::fs::read_to_string(dir.join("sim-fleet.log")).unwrap_or_default()
-    );
-    println!("{out}");
+    finish_sim(sim, &dir);
     (report(&dir.join("report.json")), dir)
 }
 
@@ -166,13 +185,7 @@ fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_repla
     coordinator_cmd.arg("--runs-dir").arg(dir.join("runs"));
     let mut coordinator = Proc::spawn("coordinator", &mut coordinator_cmd, &dir);
 
-    let (ok, out) = sim.finish(Duration::from_secs(300));
-    assert!(
-        ok,
-        "sim-fleet failed: {out}\n{}",
-        std::fs::read_to_string(dir.join("sim-fleet.log")).unwrap_or_default()
-    );
-    println!("{out}");
+    finish_sim(sim, &dir);
     let r = report(&dir.join("report.json"));
     assert_eq!(r["done_reason"], "complete", "{r:#}");
     assert!(r["coverage"].as_f64().unwrap() >= 0.97, "coverage {}", r["coverage"]);
@@ -341,15 +354,7 @@ fn garbage_on_every_key_is_counted_and_nobody_falls_over() {
     let mut cmd = sim_command(&endpoint, "garbage/fleet", &dir);
     let mut sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
 
-    let rt =
-        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-    let args = bus::BusArgs {
-        connect: vec![endpoint.clone()],
-        no_multicast: true,
-        root: "garbage/fleet".into(),
-        ..bus::BusArgs::default()
-    };
-    let session = rt.block_on(args.open()).unwrap();
+    let (rt, session) = test_session(&endpoint, "garbage/fleet");
     let payloads = garbage();
     let start = Instant::now();
     let mut rounds = 0;
@@ -400,16 +405,8 @@ fn control_pauses_resumes_and_resets_a_running_fleet() {
     let mut cmd = sim_command(&endpoint, root, &dir);
     let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
 
-    let rt =
-        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
-    let args = bus::BusArgs {
-        connect: vec![endpoint],
-        no_multicast: true,
-        root: root.into(),
-        ..bus::BusArgs::default()
-    };
+    let (rt, session) = test_session(&endpoint, root);
     let keys = KeySpace::new(root).unwrap();
-    let session = rt.block_on(args.open()).unwrap();
     // A callback keeps only the newest counters: a test that looks away never backs up
     // the coordinator.
     let newest: std::sync::Arc<Mutex<Option<NodeStats>>> = std::sync::Arc::default();
@@ -450,8 +447,7 @@ fn control_pauses_resumes_and_resets_a_running_fleet() {
     send(Control::Resume);
     let resumed = latest(paused.map_version + 1, |e| matches!(e, ExplorationState::Running));
     assert!(resumed.map_version > paused.map_version, "reset bumps the map version");
-    let (ok, out) = sim.finish(Duration::from_secs(300));
-    assert!(ok, "{out}");
+    finish_sim(sim, &dir);
     let r = report(&dir.join("report.json"));
     assert_explored(&r);
     let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
