@@ -59,6 +59,10 @@ log "protocol and firmware-core without std, for $NO_STD_TARGET"
 cargo build -p protocol --no-default-features --target "$NO_STD_TARGET" --locked
 cargo build -p firmware-core --target "$NO_STD_TARGET" --locked
 
+log "fuzz targets compile (fuzzing itself needs nightly: see README)"
+cargo check --manifest-path protocol/fuzz/Cargo.toml --locked
+cargo check --manifest-path shared-map/fuzz/Cargo.toml --locked
+
 log "cargo test"
 cargo test --workspace --locked
 

@@ -16,6 +16,7 @@
 pub mod wire;
 
 use protocol::check::Check;
+use protocol::source::{Admit, OutOfOrder, SeqGuard, StampGuard};
 use protocol::{
     LocalMap, MarkerPose, PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan,
     TargetAssignment, Timestamp,
@@ -36,6 +37,12 @@ pub struct AgentConfig {
     pub max_speed_m_s: f64,
     /// Slack on top of `max_speed × Δt` for camera noise and latency, metres.
     pub pose_jump_slack_m: f64,
+    /// The robot's ranger reaches this far, metres: scans claiming a longer range are
+    /// refused (an all-out-of-range scan would otherwise become a free disc that size).
+    pub sensor_range_max_m: f64,
+    /// Largest step of a pose or marker stamp accepted without a second stamp confirming
+    /// it, seconds (a forged far-future stamp must not make every real pose stale).
+    pub max_stamp_jump_s: f64,
     /// Counter publication period, seconds.
     pub stats_period_s: f64,
     /// A robot following a path whose remaining length has not shrunk by
@@ -51,6 +58,8 @@ impl Default for AgentConfig {
             scan: ScanConfig::default(),
             max_speed_m_s: 0.5,
             pose_jump_slack_m: 0.3,
+            sensor_range_max_m: 2.0,
+            max_stamp_jump_s: 120.0,
             stats_period_s: 1.0,
             stall_s: 20.0,
             stall_progress_m: 0.05,
@@ -114,12 +123,14 @@ pub struct Agent {
     robot: RobotId,
     cfg: AgentConfig,
     last_pose: Option<(Timestamp, Point2)>,
-    last_scan_seq: Option<u32>,
+    pose_clock: StampGuard,
+    scan_order: SeqGuard,
     /// The latest plan from the coordinator, and whether the robot acknowledged it.
     plan: Option<TargetAssignment>,
     acked: bool,
     /// Last camera sighting of the robot's marker (camera clock: compared only with itself).
     last_marker: Option<(Timestamp, Point2)>,
+    marker_clock: StampGuard,
     /// Progress watch: (plan id, shortest remaining length seen, when it was seen).
     progress: Option<(u32, f32, Timestamp)>,
     /// Plan whose stall was already reported.
@@ -139,14 +150,17 @@ pub struct StatusOutcome {
 impl Agent {
     /// The agent of `robot`.
     pub fn new(robot: RobotId, cfg: AgentConfig) -> Self {
+        let jump = jump_us(&cfg);
         Self {
             robot,
             cfg,
             last_pose: None,
-            last_scan_seq: None,
+            pose_clock: StampGuard::new(jump),
+            scan_order: SeqGuard::default(),
             plan: None,
             acked: false,
             last_marker: None,
+            marker_clock: StampGuard::new(jump),
             progress: None,
             stall_reported: None,
         }
@@ -176,16 +190,18 @@ impl Agent {
     pub fn on_scan(&mut self, scan: &Scan) -> Result<LocalScan, Rejection> {
         self.own(scan.robot)?;
         Self::check(scan)?;
-        // A robot that reboots starts counting at 0 again; anything else must move on.
-        if let Some(last) = self.last_scan_seq
-            && scan.seq <= last
-            && scan.seq != 0
-        {
+        let limit = self.cfg.sensor_range_max_m;
+        if f64::from(scan.sensor.range_max_m) > limit + 1e-3 {
             return Err(Rejection::new(
-                RejectReason::Stale,
-                format!("scan {} after scan {last}", scan.seq),
+                RejectReason::SensorMismatch,
+                format!(
+                    "scan claims a {} m range, the robot's ranger reaches {limit} m",
+                    scan.sensor.range_max_m
+                ),
             ));
         }
+        // Sequence numbers only within one boot epoch; a jump waits for confirmation.
+        self.scan_order.admit(scan.boot, scan.seq).map_err(|e| order_rejection(e, "scan"))?;
         let input = scan_input(scan);
         if let Some((stamp, at)) = self.last_pose {
             let dt = scan.stamp.as_secs_f64() - stamp.as_secs_f64();
@@ -201,10 +217,10 @@ impl Agent {
         }
         let local = local_region(&input, &self.cfg.scan)
             .map_err(|e| Rejection::new(RejectReason::Invalid, e.to_string()))?;
-        self.last_scan_seq = Some(scan.seq);
         let wire = LocalMap {
             robot: self.robot,
             scan_seq: scan.seq,
+            scan_boot: scan.boot,
             stamp: scan.stamp,
             pose: scan.pose,
             polygons: wire::region_to_wire(&local.region),
@@ -212,41 +228,12 @@ impl Agent {
         Ok(LocalScan { wire, local })
     }
 
-    /// Whether a position sample `p` at `stamp` follows `last` (same clock) at a speed the
-    /// robot can drive; after a long silence anything goes (the robot may have been carried).
-    fn plausible_move(
-        &self,
-        last: Option<(Timestamp, Point2)>,
-        stamp: Timestamp,
-        p: Point2,
-        what: &str,
-    ) -> Result<(), Rejection> {
-        let Some((last_stamp, at)) = last else { return Ok(()) };
-        let dt = stamp.as_secs_f64() - last_stamp.as_secs_f64();
-        if dt < 0.0 {
-            return Err(Rejection::new(
-                RejectReason::Stale,
-                format!("{what} older than the last one"),
-            ));
-        }
-        let moved = at.distance(p);
-        if dt < 5.0 && moved > self.cfg.max_speed_m_s * dt + self.cfg.pose_jump_slack_m {
-            return Err(Rejection::new(
-                RejectReason::PoseJump,
-                format!("{what} moved {moved:.2} m in {dt:.2} s"),
-            ));
-        }
-        Ok(())
-    }
-
     /// A pose estimate of the robot.
     pub fn on_pose(&mut self, pose: &PoseEstimate) -> Result<(), Rejection> {
         self.own(pose.robot)?;
         Self::check(pose)?;
         let p = wire::point_from_wire(protocol::Point2 { x_m: pose.pose.x_m, y_m: pose.pose.y_m });
-        self.plausible_move(self.last_pose, pose.stamp, p, "pose")?;
-        self.last_pose = Some((pose.stamp, p));
-        Ok(())
+        admit_position(&self.cfg, &mut self.pose_clock, &mut self.last_pose, pose.stamp, p, "pose")
     }
 
     /// A camera sighting of the robot's marker: checked for plausibility and for jumps
@@ -255,9 +242,14 @@ impl Agent {
         Self::check(marker)?;
         let p =
             wire::point_from_wire(protocol::Point2 { x_m: marker.pose.x_m, y_m: marker.pose.y_m });
-        self.plausible_move(self.last_marker, marker.stamp, p, "marker pose")?;
-        self.last_marker = Some((marker.stamp, p));
-        Ok(())
+        admit_position(
+            &self.cfg,
+            &mut self.marker_clock,
+            &mut self.last_marker,
+            marker.stamp,
+            p,
+            "marker pose",
+        )
     }
 
     /// A target from the coordinator: returns the path to send to the robot (`None` when it
@@ -321,6 +313,44 @@ impl Agent {
     }
 }
 
+fn jump_us(cfg: &AgentConfig) -> u64 {
+    Timestamp::from_secs_f64(cfg.max_stamp_jump_s.max(0.0)).micros
+}
+
+fn order_rejection(e: OutOfOrder, what: &str) -> Rejection {
+    let reason = match e {
+        OutOfOrder::Stale { .. } => RejectReason::Stale,
+        OutOfOrder::Jump { .. } => RejectReason::Jump,
+    };
+    Rejection::new(reason, format!("{what}: {e}"))
+}
+
+/// A position sample `p` at `stamp` of one clock: in order (see [`StampGuard`]) and at a
+/// speed the robot can drive; after a long silence or a confirmed clock jump anything goes
+/// (the robot may have been carried).
+fn admit_position(
+    cfg: &AgentConfig,
+    clock: &mut StampGuard,
+    last: &mut Option<(Timestamp, Point2)>,
+    stamp: Timestamp,
+    p: Point2,
+    what: &str,
+) -> Result<(), Rejection> {
+    let admitted = clock.admit(stamp).map_err(|e| order_rejection(e, what))?;
+    if let (Admit::Accepted, Some((last_stamp, at))) = (admitted, *last) {
+        let dt = stamp.as_secs_f64() - last_stamp.as_secs_f64();
+        let moved = at.distance(p);
+        if dt < 5.0 && moved > cfg.max_speed_m_s * dt + cfg.pose_jump_slack_m {
+            return Err(Rejection::new(
+                RejectReason::PoseJump,
+                format!("{what} moved {moved:.2} m in {dt:.2} s"),
+            ));
+        }
+    }
+    *last = Some((stamp, p));
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -362,6 +392,50 @@ mod tests {
             agent.on_scan(&fixtures::scan(16, 1)).map(|_| ()).unwrap_err().reason,
             RejectReason::Stale
         );
+    }
+
+    #[test]
+    fn one_forged_message_never_silences_the_real_robot() {
+        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let scan = |seq: u32| Scan { seq, ..fixtures::scan(16, 1) };
+        assert!(agent.on_scan(&scan(1)).is_ok());
+        let forged = agent.on_scan(&scan(u32::MAX)).map(|_| ()).unwrap_err();
+        assert_eq!(forged.reason, RejectReason::Jump);
+        assert!(agent.on_scan(&scan(2)).is_ok(), "the real robot's next scan goes through");
+        // A far-future pose stamp is held; the real stream goes on.
+        let mut pose = fixtures::pose_estimate();
+        pose.robot = RobotId(3);
+        assert!(agent.on_pose(&pose).is_ok());
+        let mut future = pose;
+        future.stamp.micros += 3_600_000_000_000;
+        assert_eq!(agent.on_pose(&future).unwrap_err().reason, RejectReason::Jump);
+        pose.stamp.micros += 100_000;
+        assert!(agent.on_pose(&pose).is_ok(), "a real pose after the forged one");
+        // A reboot is a new epoch: its sequence restarts.
+        assert!(agent.on_scan(&Scan { boot: 99, ..scan(0) }).is_ok());
+    }
+
+    #[test]
+    fn a_scan_claiming_a_longer_range_is_refused() {
+        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut scan = fixtures::scan(16, 1);
+        scan.sensor.range_max_m = 100.0;
+        for b in &mut scan.bearings {
+            b.samples = vec![protocol::RangeSample::OutOfRange];
+        }
+        assert_eq!(
+            agent.on_scan(&scan).map(|_| ()).unwrap_err().reason,
+            RejectReason::SensorMismatch
+        );
+    }
+
+    #[test]
+    fn a_huge_heading_does_not_hang_the_scan() {
+        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut scan = fixtures::scan(90, 1);
+        scan.pose.heading_rad = 2f32.powi(56);
+        let local = agent.on_scan(&scan).unwrap_or_else(|e| panic!("{e}"));
+        assert!(local.region().area() > 0.5);
     }
 
     #[test]

@@ -8,7 +8,8 @@
 
 use agent::{Agent, AgentConfig, AgentFile, Rejection};
 use anyhow::{Context, Result, bail};
-use bus::{BusArgs, Counters, Rejected};
+use bus::inbox::{Inbox, InboxLimits};
+use bus::{BusArgs, Counters, Delivery, Inbound, Rejected};
 use clap::Parser;
 use protocol::keys::Topic;
 use protocol::{
@@ -16,6 +17,7 @@ use protocol::{
     TargetAssignment,
 };
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 #[derive(Debug, Parser)]
@@ -33,6 +35,10 @@ struct Args {
     /// Config file (`[agent]`, `[scan]`; documented in agent/config/default.toml).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The robot's ranger maximum range, metres (overrides `sensor_range_max_m`; scans
+    /// claiming more are refused).
+    #[arg(long)]
+    range_max_m: Option<f64>,
     #[command(flatten)]
     bus: BusArgs,
 }
@@ -53,6 +59,19 @@ async fn main() -> Result<()> {
         }
         None => AgentConfig::default(),
     };
+    let cfg = AgentConfig {
+        sensor_range_max_m: args.range_max_m.unwrap_or(cfg.sensor_range_max_m),
+        ..cfg
+    };
+    if !(cfg.sensor_range_max_m.is_finite()
+        && cfg.sensor_range_max_m > 0.0
+        && cfg.sensor_range_max_m <= 100.0)
+    {
+        bail!(
+            "--range-max-m / sensor_range_max_m must be in (0, 100] m, not {}",
+            cfg.sensor_range_max_m
+        );
+    }
     let robot = RobotId(args.robot_id);
     let keys = args.bus.keys()?;
     let session = args.bus.open().await.context("opening the Zenoh session")?;
@@ -75,28 +94,46 @@ async fn main() -> Result<()> {
     }
     let _token =
         session.liveliness().declare_token(&alive).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    let sub = |topic: Topic| {
-        let key = keys.key(topic);
-        let session = session.clone();
-        async move { session.declare_subscriber(key).await.map_err(|e| anyhow::anyhow!("{e}")) }
-    };
-    let scans = sub(Topic::Scan(robot)).await?;
-    let poses = sub(Topic::RobotPose(robot)).await?;
-    let statuses = sub(Topic::RobotStatus(robot)).await?;
-    let targets = sub(Topic::Target(robot)).await?;
-    let controls = sub(Topic::Control).await?;
-    let marker_key =
-        keys.marker_from_any_camera(protocol::MarkerId(args.marker_id.unwrap_or(robot.0)));
-    let markers =
-        session.declare_subscriber(marker_key).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    let stats_sub = sub(Topic::CoordinatorStats).await?;
     let (local_key, path_key, stats_key) = (
         keys.key(Topic::LocalMap(robot)),
         keys.key(Topic::RobotPath(robot)),
         keys.key(Topic::AgentStats(robot)),
     );
     let status_key = keys.key(Topic::AgentStatus(robot));
-    let counters = Counters::default();
+    let counters = Arc::new(Counters::default());
+    // Every input through one bounded queue, filed by key (see `bus::inbox`): a flood on
+    // one key drops that key's oldest inputs, counted, and the agent's memory stays capped.
+    let inbox: Arc<Inbox<Inbound>> =
+        Arc::new(Inbox::new(InboxLimits { per_source: 64, total_weight: 32 * 1024 * 1024 }));
+    let marker_key =
+        keys.marker_from_any_camera(protocol::MarkerId(args.marker_id.unwrap_or(robot.0)));
+    let mut subscriptions = Vec::new();
+    for key in [
+        keys.key(Topic::Scan(robot)),
+        keys.key(Topic::RobotPose(robot)),
+        keys.key(Topic::RobotStatus(robot)),
+        keys.key(Topic::Target(robot)),
+        keys.key(Topic::Control),
+        keys.key(Topic::CoordinatorStats),
+        marker_key,
+    ] {
+        let (inbox, counters) = (inbox.clone(), counters.clone());
+        subscriptions.push(
+            bus::subscribe(&session, &key, move |m| {
+                let (source, len) = (m.key.clone(), m.len());
+                for (key, _) in inbox.push(&source, m, len) {
+                    counters.reject(
+                        &key,
+                        &Rejected {
+                            reason: protocol::RejectReason::Overflow,
+                            detail: "input queue of this key full: its oldest input dropped".into(),
+                        },
+                    );
+                }
+            })
+            .await?,
+        );
+    }
     let mut agent = Agent::new(robot, cfg.clone());
     let mut exploration = ExplorationState::Running;
     let mut latest = protocol::Timestamp::default();
@@ -106,83 +143,85 @@ async fn main() -> Result<()> {
     tracing::info!(%robot, root = keys.root(), "agent up");
     loop {
         tokio::select! {
-            Ok(sample) = scans.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                let bytes = sample.payload().to_bytes();
-                let scan = match bus::decode::<Scan>(&bytes) {
-                    Ok(s) => s,
-                    Err(r) => { counters.reject(&key, &r); continue; }
-                };
-                match agent.on_scan(&scan) {
-                    Ok(local) => {
-                        counters.accepted(bytes.len());
-                        latest = latest.max(scan.stamp);
-                        bus::put(&session, &local_key, &local.wire, &counters).await?;
-                    }
-                    Err(r) => counters.reject(&key, &to_rejected(r)),
-                }
-            }
-            Ok(sample) = poses.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                let bytes = sample.payload().to_bytes();
-                match bus::decode::<PoseEstimate>(&bytes).and_then(|p| agent.on_pose(&p).map_err(to_rejected)) {
-                    Ok(()) => counters.accepted(bytes.len()),
-                    Err(r) => counters.reject(&key, &r),
-                }
-            }
-            Ok(sample) = statuses.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                let bytes = sample.payload().to_bytes();
-                match bus::decode::<RobotStatus>(&bytes).and_then(|s| agent.on_status(&s).map_err(to_rejected)) {
-                    Ok(out) => {
-                        counters.accepted(bytes.len());
-                        if let Some(plan) = out.resend {
-                            tracing::debug!(plan = plan.plan_id, "re-sending the unacknowledged path");
-                            bus::put(&session, &path_key, &plan, &counters).await?;
-                        }
-                        if let Some(report) = out.stalled {
-                            tracing::warn!(plan = ?report.plan_id, "robot stalled on its path: asking for a new plan");
-                            bus::put(&session, &status_key, &report, &counters).await?;
+            m = inbox.pop() => {
+                let Some(topic) = keys.parse(&m.key) else { continue };
+                let key = m.key.as_str();
+                match topic {
+                    Topic::Scan(_) => {
+                        let scan = match m.decode::<Scan>() {
+                            Ok(s) => s,
+                            Err(r) => { counters.reject(key, &r); continue; }
+                        };
+                        match agent.on_scan(&scan) {
+                            Ok(local) => {
+                                counters.accepted(m.len());
+                                latest = latest.max(scan.stamp);
+                                // Counted and retried a few times; the coordinator plans
+                                // without a map that never came (its scan wait), so a
+                                // lasting failure stalls nothing.
+                                for attempt in 1..=3 {
+                                    if bus::publish(&session, &local_key, &local.wire, &counters, Delivery::Reliable).await {
+                                        break;
+                                    }
+                                    tracing::warn!(attempt, seq = scan.seq, "local map not published; retrying");
+                                    tokio::time::sleep(Duration::from_millis(100)).await;
+                                }
+                            }
+                            Err(r) => counters.reject(key, &to_rejected(r)),
                         }
                     }
-                    Err(r) => counters.reject(&key, &r),
-                }
-            }
-            Ok(sample) = targets.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                let bytes = sample.payload().to_bytes();
-                match bus::decode::<TargetAssignment>(&bytes).and_then(|t| agent.on_target(t).map_err(to_rejected)) {
-                    Ok(forward) => {
-                        counters.accepted(bytes.len());
-                        if let Some(plan) = forward {
-                            bus::put(&session, &path_key, &plan, &counters).await?;
+                    Topic::RobotPose(_) => {
+                        match m.decode::<PoseEstimate>().and_then(|p| agent.on_pose(&p).map_err(to_rejected)) {
+                            Ok(()) => counters.accepted(m.len()),
+                            Err(r) => counters.reject(key, &r),
                         }
                     }
-                    Err(r) => counters.reject(&key, &r),
-                }
-            }
-            Ok(sample) = markers.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                let bytes = sample.payload().to_bytes();
-                match bus::decode::<protocol::MarkerPose>(&bytes).and_then(|m| agent.on_marker(&m).map_err(to_rejected)) {
-                    Ok(()) => counters.accepted(bytes.len()),
-                    Err(r) => counters.reject(&key, &r),
-                }
-            }
-            Ok(sample) = controls.recv_async() => {
-                let key = sample.key_expr().as_str().to_string();
-                let bytes = sample.payload().to_bytes();
-                match bus::decode::<Control>(&bytes) {
-                    Ok(c) => { counters.accepted(bytes.len()); tracing::info!(?c, "control"); }
-                    Err(r) => counters.reject(&key, &r),
-                }
-            }
-            Ok(sample) = stats_sub.recv_async() => {
-                let bytes = sample.payload().to_bytes();
-                // The coordinator's state, repeated in our stats; garbage here is counted too.
-                match bus::decode::<NodeStats>(&bytes) {
-                    Ok(s) => { exploration = s.exploration; map_version = s.map_version; }
-                    Err(r) => counters.reject(sample.key_expr().as_str(), &r),
+                    Topic::RobotStatus(_) => {
+                        match m.decode::<RobotStatus>().and_then(|s| agent.on_status(&s).map_err(to_rejected)) {
+                            Ok(out) => {
+                                counters.accepted(m.len());
+                                if let Some(plan) = out.resend {
+                                    tracing::debug!(plan = plan.plan_id, "re-sending the unacknowledged path");
+                                    bus::publish(&session, &path_key, &plan, &counters, Delivery::Droppable).await;
+                                }
+                                if let Some(report) = out.stalled {
+                                    tracing::warn!(plan = ?report.plan_id, "robot stalled on its path: asking for a new plan");
+                                    bus::publish(&session, &status_key, &report, &counters, Delivery::Reliable).await;
+                                }
+                            }
+                            Err(r) => counters.reject(key, &r),
+                        }
+                    }
+                    Topic::Target(_) => {
+                        match m.decode::<TargetAssignment>().and_then(|t| agent.on_target(t).map_err(to_rejected)) {
+                            Ok(forward) => {
+                                counters.accepted(m.len());
+                                if let Some(plan) = forward {
+                                    bus::publish(&session, &path_key, &plan, &counters, Delivery::Droppable).await;
+                                }
+                            }
+                            Err(r) => counters.reject(key, &r),
+                        }
+                    }
+                    Topic::MarkerPose(..) => {
+                        match m.decode::<protocol::MarkerPose>().and_then(|mk| agent.on_marker(&mk).map_err(to_rejected)) {
+                            Ok(()) => counters.accepted(m.len()),
+                            Err(r) => counters.reject(key, &r),
+                        }
+                    }
+                    Topic::Control => match m.decode::<Control>() {
+                        Ok(c) => { counters.accepted(m.len()); tracing::info!(?c, "control"); }
+                        Err(r) => counters.reject(key, &r),
+                    },
+                    Topic::CoordinatorStats => {
+                        // The coordinator's state, repeated in our stats; garbage here is
+                        // counted too.
+                        match m.decode::<NodeStats>() {
+                            Ok(s) => { exploration = s.exploration; map_version = s.map_version; }
+                            Err(r) => counters.reject(key, &r),
+                        }
+                    }
+                    _ => {}
                 }
             }
             _ = stats_timer.tick() => {
@@ -202,7 +241,7 @@ async fn main() -> Result<()> {
                     decision_ms_p50: 0.0,
                     decision_ms_p95: 0.0,
                 };
-                bus::put_latest(&session, &stats_key, &stats, &counters).await?;
+                bus::publish(&session, &stats_key, &stats, &counters, Delivery::Droppable).await;
             }
             _ = tokio::signal::ctrl_c() => {
                 tracing::info!("interrupted: leaving (liveliness token released)");

@@ -17,7 +17,13 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+pub mod inbox;
+
+pub use inbox::Inbox;
 pub use zenoh;
+
+/// Largest message Zenoh reassembles: the codec's limit plus room for Zenoh's own framing.
+pub const MAX_REASSEMBLED_BYTES: usize = codec::MAX_MESSAGE_BYTES + 64 * 1024;
 
 /// Zenoh connection options (flattened into every binary's command line).
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -81,6 +87,13 @@ impl BusArgs {
         if self.no_multicast {
             config.insert_json5("scouting/multicast/enabled", "false").map_err(z)?;
         }
+        // Zenoh reassembles fragmented messages up to 1 GiB by default: a peer could make
+        // every process hold that much per message. Nothing larger than the codec's limit
+        // is ever a fleet message, so nothing larger is reassembled (whatever a config
+        // file says).
+        config
+            .insert_json5("transport/link/rx/max_message_size", &MAX_REASSEMBLED_BYTES.to_string())
+            .map_err(z)?;
         Ok(config)
     }
 
@@ -134,6 +147,7 @@ pub struct Counters {
     bytes_in: AtomicU64,
     published: AtomicU64,
     bytes_out: AtomicU64,
+    publish_failed: AtomicU64,
     rejected: Mutex<BTreeMap<RejectReason, u64>>,
 }
 
@@ -150,11 +164,32 @@ impl Counters {
         self.bytes_out.fetch_add(bytes as u64, Ordering::Relaxed);
     }
 
+    /// A publication that failed (counted and logged; the caller retries or moves on,
+    /// never ends the process).
+    pub fn publish_failed(&self, key: &str, error: &dyn std::fmt::Display) {
+        self.publish_failed.fetch_add(1, Ordering::Relaxed);
+        tracing::warn!(key, "publication failed: {error}");
+    }
+
+    /// Publications that failed since start.
+    pub fn publish_failures(&self) -> u64 {
+        self.publish_failed.load(Ordering::Relaxed)
+    }
+
     /// A rejection: counted and logged with the key.
     pub fn reject(&self, key: &str, rejected: &Rejected) {
-        tracing::warn!(key, reason = ?rejected.reason, "dropped input: {}", rejected.detail);
-        if let Ok(mut map) = self.rejected.lock() {
-            *map.entry(rejected.reason).or_insert(0) += 1;
+        let n = match self.rejected.lock() {
+            Ok(mut map) => {
+                let n = map.entry(rejected.reason).or_insert(0);
+                *n += 1;
+                *n
+            }
+            Err(_) => 0,
+        };
+        // Every rejection is counted; the log names the first ones of each reason and then
+        // every 1000th, so a flood cannot turn into a flood of log lines.
+        if n <= 20 || n % 1000 == 0 {
+            tracing::warn!(key, reason = ?rejected.reason, count = n, "dropped input: {}", rejected.detail);
         }
     }
 
@@ -203,6 +238,62 @@ pub async fn put_latest<M: WireMessage>(
     counters: &Counters,
 ) -> Result<usize, BusError> {
     put_with(session, key, msg, counters, zenoh::qos::CongestionControl::Drop).await
+}
+
+/// How a publication treats a congested receiver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Wait for room (Zenoh closes a link that stays full for 5 s): for messages a healthy
+    /// receiver must get exactly once, such as local maps.
+    Reliable,
+    /// Drop for that receiver if its queue stays full for a millisecond: for what is
+    /// re-sent until acknowledged (targets) or superseded (maps, counters). A subscriber
+    /// that never reads can then never stall the publisher.
+    Droppable,
+}
+
+/// Publishes already encoded `bytes` on `key`. A failure is counted and logged, never
+/// returned: no publication may end a long-running process. Returns whether it went out.
+pub async fn publish_bytes(
+    session: &zenoh::Session,
+    key: &str,
+    bytes: Vec<u8>,
+    counters: &Counters,
+    delivery: Delivery,
+) -> bool {
+    let n = bytes.len();
+    let congestion = match delivery {
+        Delivery::Reliable => zenoh::qos::CongestionControl::Block,
+        Delivery::Droppable => zenoh::qos::CongestionControl::Drop,
+    };
+    match session.put(key, bytes).congestion_control(congestion).await {
+        Ok(()) => {
+            counters.published(n);
+            true
+        }
+        Err(e) => {
+            counters.publish_failed(key, &e);
+            false
+        }
+    }
+}
+
+/// Encodes and publishes `msg` (see [`publish_bytes`]); an encoding failure (a message
+/// over the codec's size limit) is counted the same way.
+pub async fn publish<M: WireMessage>(
+    session: &zenoh::Session,
+    key: &str,
+    msg: &M,
+    counters: &Counters,
+    delivery: Delivery,
+) -> bool {
+    match codec::encode(msg) {
+        Ok(bytes) => publish_bytes(session, key, bytes, counters, delivery).await,
+        Err(e) => {
+            counters.publish_failed(key, &e);
+            false
+        }
+    }
 }
 
 async fn put_with<M: WireMessage>(
@@ -258,8 +349,37 @@ mod tests {
 pub struct Inbound {
     /// Concrete key.
     pub key: String,
-    /// Payload.
+    /// Payload (empty when `oversized`).
     pub payload: Vec<u8>,
+    /// Set to the payload's length when it exceeded the codec's limit: such a payload is
+    /// never copied out of Zenoh.
+    pub oversized: Option<usize>,
+}
+
+impl Inbound {
+    /// Decodes and checks the payload as `M` (an oversized one is rejected as such).
+    pub fn decode<M: WireMessage + Check>(&self) -> Result<M, Rejected> {
+        if let Some(len) = self.oversized {
+            return Err(Rejected {
+                reason: RejectReason::Oversized,
+                detail: format!(
+                    "payload of {len} bytes exceeds the {}-byte limit",
+                    codec::MAX_MESSAGE_BYTES
+                ),
+            });
+        }
+        decode(&self.payload)
+    }
+
+    /// Bytes the sample occupied on the wire.
+    pub fn len(&self) -> usize {
+        self.oversized.unwrap_or(self.payload.len())
+    }
+
+    /// Whether the payload is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
 }
 
 /// Subscribes to `key_expr` with a callback that hands each sample to `deliver`
@@ -277,9 +397,12 @@ where
     session
         .declare_subscriber(key_expr.to_string())
         .callback(move |sample| {
-            deliver(Inbound {
-                key: sample.key_expr().as_str().to_string(),
-                payload: sample.payload().to_bytes().to_vec(),
+            let len = sample.payload().len();
+            let key = sample.key_expr().as_str().to_string();
+            deliver(if len > codec::MAX_MESSAGE_BYTES {
+                Inbound { key, payload: Vec::new(), oversized: Some(len) }
+            } else {
+                Inbound { key, payload: sample.payload().to_bytes().to_vec(), oversized: None }
             });
         })
         .await

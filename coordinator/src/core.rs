@@ -125,7 +125,21 @@ impl CoordinatorConfig {
             resolution_m,
             ..FrontierConfig::default()
         };
-        Ok(Self { strategy, nbv, frontier, merge: MergeConfig::default(), replan_period_s: 30.0 })
+        let cfg =
+            Self { strategy, nbv, frontier, merge: MergeConfig::default(), replan_period_s: 30.0 };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks the NBV and merge tables (a bad value is an error at load, never a panic in
+    /// a merge or a decision).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.nbv.validate().map_err(|e| ConfigError(e.0))?;
+        self.merge.validate().map_err(|e| ConfigError(e.0))?;
+        if !(self.replan_period_s.is_finite() && self.replan_period_s > 0.0) {
+            return Err(ConfigError("replan_period_s must be > 0"));
+        }
+        Ok(())
     }
 }
 

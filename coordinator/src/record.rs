@@ -13,7 +13,7 @@
 //! | 8 | fleet clock of the coordinator when handled, µs |
 //! | 2 | key length |
 //! | k | key (UTF-8) |
-//! | rest | the payload bytes exactly as received |
+//! | rest | the payload bytes exactly as received; for a rejected input only a summary (size, FNV-1a hash, reason), so junk cannot fill the disk |
 //!
 //! Each record is written with a single `write` call on an unbuffered file, so a killed
 //! process leaves every record it finished; a reader stops at the first short or
@@ -69,6 +69,12 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     bytes
         .iter()
         .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// What a rejected input is recorded as: its size, hash and reason, never its body (a
+/// flood of 8 MiB junk must not fill the disk).
+pub fn rejected_summary(payload_len: usize, payload: &[u8], reason: &str) -> Vec<u8> {
+    format!("rejected {payload_len} bytes, fnv1a {:016x}: {reason}", fnv1a(payload)).into_bytes()
 }
 
 /// Appends records to a run's log.

@@ -2,13 +2,16 @@
 //! clock taken from input stamps, lock-step counters for simulators, snapshots and logs.
 
 use anyhow::{Context, Result, anyhow};
-use bus::{BusArgs, Counters, Rejected};
+use bus::inbox::{Inbox, InboxLimits};
+use bus::{BusArgs, Counters, Delivery, Rejected};
+use coordinator::clock::FleetClock;
 use coordinator::core::{RobotObservation, Snapshot};
 use coordinator::record::{Disposition, RunLog};
 use coordinator::{Coordinator, CoordinatorConfig, Strategy};
 use protocol::check::Check;
 use protocol::codec::{self, WireMessage};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
+use protocol::source::{OutOfOrder, SeqGuard};
 use protocol::{
     Control, ExplorationState, FailureReason, GlobalMap, LocalMap, NodeRole, NodeStats, PlanRef,
     PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, TargetAssignment,
@@ -57,7 +60,7 @@ pub struct RunArgs {
 
 /// An input the loop handles, in arrival order.
 enum Input {
-    Sample { key: String, payload: Vec<u8> },
+    Sample(bus::Inbound),
     Alive { key: String, alive: bool },
 }
 
@@ -66,15 +69,27 @@ struct Shell {
     core: Coordinator,
     rng: StdRng,
     counters: Arc<Counters>,
-    /// Fleet clock: the latest input stamp, seconds.
+    /// Fleet clock: the latest input stamp in fleet time, seconds.
     t: f64,
     /// The same, exact.
     clock: Timestamp,
+    /// Per-source stamps mapped onto one timeline (a skewed robot clock cannot own it).
+    fleet_clock: FleetClock,
+    /// How far a local map's vertices may lie from its scan pose, metres.
+    reach_m: f32,
     alive: BTreeSet<u16>,
     poses: BTreeMap<u16, Pose2>,
-    last_seq: BTreeMap<u16, u32>,
-    /// Scans seen whose local map has not arrived: (seq, stamp, when seen).
-    pending: BTreeMap<u16, (u32, Timestamp, Instant)>,
+    /// Order of merged local maps per robot (boot epoch, sequence).
+    last_seq: BTreeMap<u16, SeqGuard>,
+    /// Scans seen whose local map has not arrived: (boot, seq, stamp, when seen).
+    pending: BTreeMap<u16, (u32, u32, Timestamp, Instant)>,
+    /// The last scan per robot whose local map was waited for in vain.
+    gave_up: BTreeMap<u16, (u32, u32)>,
+    /// The last target published per robot and when (re-sent while the robot waits
+    /// without it: targets go out droppable, so a stalled subscriber cannot stall us).
+    sent: BTreeMap<u16, (TargetAssignment, Instant)>,
+    /// Robots whose target is due again.
+    resend: BTreeSet<u16>,
     scan_wait: Duration,
     paused: bool,
     log: Option<RunLog>,
@@ -111,6 +126,17 @@ fn own(key_robot: RobotId, msg_robot: RobotId) -> Result<(), Rejected> {
     }
 }
 
+fn order_rejection(e: OutOfOrder) -> Rejected {
+    let reason = match e {
+        OutOfOrder::Stale { .. } => RejectReason::Stale,
+        OutOfOrder::Jump { .. } => RejectReason::Jump,
+    };
+    Rejected { reason, detail: format!("local map: {e}") }
+}
+
+/// Wait this long for a target to arrive before sending it again, wall clock.
+const RESEND_AFTER: Duration = Duration::from_secs(2);
+
 impl Shell {
     fn record(&mut self, d: Disposition, key: &str, payload: &[u8]) {
         if let Some(log) = &mut self.log {
@@ -136,16 +162,17 @@ impl Shell {
         }
     }
 
-    async fn publish<M: WireMessage>(
-        &mut self,
-        session: &zenoh::Session,
-        key: &str,
-        msg: &M,
-    ) -> Result<()> {
-        let bytes = codec::encode(msg).map_err(|e| anyhow!("{e}"))?;
-        self.record(Disposition::Published, key, &bytes);
-        bus::put(session, key, msg, &self.counters).await?;
-        Ok(())
+    /// Records and publishes a target (droppable: re-sent while the robot waits for it).
+    async fn publish_target(&mut self, session: &zenoh::Session, a: &TargetAssignment) {
+        let key = self.keys.key(Topic::Target(a.robot));
+        match codec::encode(a) {
+            Ok(bytes) => {
+                self.record(Disposition::Published, &key, &bytes);
+                bus::publish_bytes(session, &key, bytes, &self.counters, Delivery::Droppable).await;
+            }
+            Err(e) => self.counters.publish_failed(&key, &e),
+        }
+        self.sent.insert(a.robot.0, (a.clone(), Instant::now()));
     }
 
     /// Handles one input; returns whether a simulator may be waiting on our counters.
@@ -168,18 +195,34 @@ impl Shell {
                 }
                 true
             }
-            Input::Sample { key, payload } => {
+            Input::Sample(inbound) => {
+                let len = inbound.len();
+                let bus::Inbound { key, payload, oversized } = inbound;
                 let Some(topic) = self.keys.parse(&key) else { return false };
-                let result = self.handle_sample(topic, &payload);
+                let result = match oversized {
+                    Some(n) => Err(Rejected {
+                        reason: RejectReason::Oversized,
+                        detail: format!(
+                            "payload of {n} bytes exceeds the {}-byte limit",
+                            codec::MAX_MESSAGE_BYTES
+                        ),
+                    }),
+                    None => self.handle_sample(topic, &payload),
+                };
                 match result {
                     Ok(Some(d)) => {
-                        self.counters.accepted(payload.len());
+                        self.counters.accepted(len);
                         self.record(d, &key, &payload);
                     }
                     Ok(None) => {}
                     Err(r) => {
                         self.counters.reject(&key, &r);
-                        self.record(Disposition::Rejected, &key, &payload);
+                        let summary = coordinator::record::rejected_summary(
+                            len,
+                            &payload,
+                            &format!("{:?}", r.reason),
+                        );
+                        self.record(Disposition::Rejected, &key, &summary);
                     }
                 }
                 std::mem::take(&mut self.ack_due)
@@ -187,11 +230,14 @@ impl Shell {
         }
     }
 
-    fn advance(&mut self, s: Timestamp) {
+    /// Takes a stamp of `robot`'s clock; returns it in fleet time.
+    fn advance(&mut self, robot: RobotId, s: Timestamp) -> Timestamp {
         // The clock is kept in whole microseconds: a round trip through f64 seconds can
         // lose one, and a simulator waiting for `processed_until >= now` would wait forever.
-        self.clock = self.clock.max(s);
-        self.t = self.t.max(s.as_secs_f64());
+        let mapped = self.fleet_clock.observe(robot.0, s);
+        self.clock = self.clock.max(self.fleet_clock.now());
+        self.t = self.t.max(self.clock.as_secs_f64());
+        mapped
     }
 
     fn known(&self, robot: RobotId) -> Result<(), Rejected> {
@@ -214,16 +260,29 @@ impl Shell {
             Topic::Scan(robot) => {
                 let scan: Scan = decode(payload)?;
                 own(robot, scan.robot)?;
-                self.advance(scan.stamp);
+                // The agent refuses such a scan: no local map will come, so do not wait.
+                if f64::from(scan.sensor.range_max_m) > self.core.config().nbv.range_max_m + 1e-3 {
+                    return Err(Rejected {
+                        reason: RejectReason::SensorMismatch,
+                        detail: format!(
+                            "scan claims a {} m range, the fleet's sensor reaches {} m",
+                            scan.sensor.range_max_m,
+                            self.core.config().nbv.range_max_m
+                        ),
+                    });
+                }
+                let at = self.advance(robot, scan.stamp);
                 self.ack_due = true;
                 // Its local map travels through the agent and may overtake the scan: wait
-                // only for maps not merged yet.
-                let merged = self
-                    .last_seq
-                    .get(&robot.0)
-                    .is_some_and(|&last| last >= scan.seq && scan.seq != 0);
-                if self.alive.contains(&robot.0) && !merged {
-                    self.pending.insert(robot.0, (scan.seq, scan.stamp, Instant::now()));
+                // only for maps not merged yet, once per scan (a repeated or forged scan
+                // whose map never comes must not hold planning back again and again).
+                let merged =
+                    self.last_seq.get(&robot.0).is_some_and(|g| g.has_seen(scan.boot, scan.seq));
+                let id = (scan.boot, scan.seq);
+                let waited = self.pending.get(&robot.0).is_some_and(|p| (p.0, p.1) == id)
+                    || self.gave_up.get(&robot.0) == Some(&id);
+                if self.alive.contains(&robot.0) && !merged && !waited {
+                    self.pending.insert(robot.0, (scan.boot, scan.seq, at, Instant::now()));
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -231,13 +290,20 @@ impl Shell {
                 let local: LocalMap = decode(payload)?;
                 own(robot, local.robot)?;
                 self.known(robot)?;
-                if let Some(&last) = self.last_seq.get(&robot.0)
-                    && local.scan_seq <= last
-                    && local.scan_seq != 0
+                // Bounded before any geometry touches it: a few bytes must not buy
+                // kilometres of walls or millions of vertices.
+                local.within_reach(self.reach_m).map_err(|e| Rejected {
+                    reason: RejectReason::BeyondRange,
+                    detail: format!("local map: {e}"),
+                })?;
+                if self
+                    .last_seq
+                    .get(&robot.0)
+                    .is_some_and(|g| g.has_seen(local.scan_boot, local.scan_seq))
                 {
                     return Err(Rejected {
                         reason: RejectReason::Stale,
-                        detail: format!("local map of scan {} after scan {last}", local.scan_seq),
+                        detail: format!("local map of scan {} already merged", local.scan_seq),
                     });
                 }
                 let region =
@@ -245,15 +311,23 @@ impl Shell {
                         reason: RejectReason::Invalid,
                         detail: format!("local map region: {e}"),
                     })?;
-                self.advance(local.stamp);
+                self.last_seq
+                    .entry(robot.0)
+                    .or_default()
+                    .admit(local.scan_boot, local.scan_seq)
+                    .map_err(order_rejection)?;
+                let stamp = self.advance(robot, local.stamp);
                 self.ack_due = true;
-                self.last_seq.insert(robot.0, local.scan_seq);
-                if self.pending.get(&robot.0).is_some_and(|p| p.0 <= local.scan_seq) {
+                if self
+                    .pending
+                    .get(&robot.0)
+                    .is_some_and(|p| p.0 != local.scan_boot || p.1 <= local.scan_seq)
+                {
                     self.pending.remove(&robot.0);
                 }
                 let at = agent::wire::pose_from_wire(local.pose);
                 self.poses.entry(robot.0).or_insert(at);
-                self.core.integrate_region(robot, &region, at.position, local.stamp.as_secs_f64());
+                self.core.integrate_region(robot, &region, at.position, stamp.as_secs_f64());
                 if self.view.is_enabled() {
                     self.view.set_sim_time(self.t);
                     self.view.global_map(self.core.map());
@@ -263,16 +337,25 @@ impl Shell {
             Topic::RobotPose(robot) => {
                 let pose: PoseEstimate = decode(payload)?;
                 own(robot, pose.robot)?;
-                self.advance(pose.stamp);
+                self.advance(robot, pose.stamp);
                 self.poses.insert(robot.0, agent::wire::pose_from_wire(pose.pose));
                 Ok(Some(Disposition::Received))
             }
             Topic::RobotStatus(robot) => {
                 let status: RobotStatus = decode(payload)?;
                 own(robot, status.robot)?;
-                self.advance(status.stamp);
+                self.advance(robot, status.stamp);
                 let known =
                     self.alive.contains(&robot.0) || self.core.robots().contains_key(&robot.0);
+                // A robot waiting without the plan we sent it: the target was lost (or
+                // dropped for a congested link); send it again.
+                if status.state == RobotState::WaitingForPath
+                    && let Some((sent, at)) = self.sent.get(&robot.0)
+                    && status.plan_id != Some(sent.plan_id)
+                    && at.elapsed() >= RESEND_AFTER
+                {
+                    self.resend.insert(robot.0);
+                }
                 // A simulator waits for our word on waiting or failed robots only.
                 self.ack_due |=
                     status.state == RobotState::WaitingForPath || status.failure.is_some();
@@ -295,6 +378,7 @@ impl Shell {
                         tracing::warn!("reset: map cleared");
                         self.core.reset();
                         self.last_seq.clear();
+                        self.sent.clear();
                         return Ok(Some(Disposition::Applied));
                     }
                     Control::Pause => self.paused = true,
@@ -346,7 +430,7 @@ impl Shell {
     }
 
     fn processed_until(&self) -> Timestamp {
-        match self.pending.values().map(|p| p.1).min() {
+        match self.pending.values().map(|p| p.2).min() {
             Some(oldest) => Timestamp { micros: oldest.micros.saturating_sub(1) },
             None => self.clock,
         }
@@ -405,10 +489,12 @@ impl Shell {
     fn expire_pending(&mut self) {
         let wait = self.scan_wait;
         let before = self.pending.len();
-        self.pending.retain(|robot, (seq, _, seen)| {
+        let gave_up = &mut self.gave_up;
+        self.pending.retain(|robot, (boot, seq, _, seen)| {
             let keep = seen.elapsed() < wait;
             if !keep {
                 tracing::warn!(robot, seq, "no local map for this scan: planning without it");
+                gave_up.insert(*robot, (*boot, *seq));
             }
             keep
         });
@@ -419,8 +505,18 @@ impl Shell {
 
     /// Plans if due, publishes what changed; `ack` publishes the counters even when
     /// nothing was planned (a simulator waits for them).
-    async fn settle(&mut self, session: &zenoh::Session, ack: bool) -> Result<()> {
+    async fn settle(&mut self, session: &zenoh::Session, ack: bool) {
         self.expire_pending();
+        for robot in std::mem::take(&mut self.resend) {
+            if let Some((a, _)) = self.sent.get(&robot).cloned() {
+                tracing::info!(
+                    robot,
+                    plan = a.plan_id,
+                    "robot waits without its target: sending it again"
+                );
+                self.publish_target(session, &a).await;
+            }
+        }
         let mut planned = false;
         if !self.paused && self.pending.is_empty() && self.core.wants_plan(self.t) {
             let started = Instant::now();
@@ -432,8 +528,7 @@ impl Shell {
             self.last_plans.clear();
             for a in plan.back_offs.iter().chain(&plan.assignments) {
                 self.last_plans.push(PlanRef { robot: a.robot, plan_id: a.plan_id });
-                let key = self.keys.key(Topic::Target(a.robot));
-                self.publish(session, &key, a).await?;
+                self.publish_target(session, a).await;
             }
             for a in &plan.assignments {
                 let target = Point2::new(f64::from(a.target.x_m), f64::from(a.target.y_m));
@@ -466,7 +561,6 @@ impl Shell {
             planned = true;
         }
         if self.core.map_version() != self.published_version {
-            self.published_version = self.core.map_version();
             let map = self.core.map();
             #[allow(clippy::cast_possible_truncation)]
             let global = GlobalMap {
@@ -477,16 +571,25 @@ impl Shell {
                 free_edge_m: map.free_edge_length() as f32,
             };
             let key = self.keys.key(Topic::GlobalMap);
-            if let Ok(bytes) = codec::encode(&global)
-                && let Ok(mut latest) = self.latest_map.lock()
-            {
-                *latest = bytes;
+            // Encoded once per version: the queryable, the log and the publication share
+            // the bytes. A map over the codec's limit is counted and not sent (the
+            // coordinator goes on exploring).
+            match codec::encode(&global) {
+                Ok(bytes) => {
+                    self.published_version = self.core.map_version();
+                    if let Ok(mut latest) = self.latest_map.lock() {
+                        latest.clone_from(&bytes);
+                    }
+                    self.record(Disposition::Published, &key, &bytes);
+                    // Latest wins: a slow viewer misses a version rather than stalling us.
+                    bus::publish_bytes(session, &key, bytes, &self.counters, Delivery::Droppable)
+                        .await;
+                }
+                Err(e) => {
+                    self.published_version = self.core.map_version();
+                    self.counters.publish_failed(&key, &e);
+                }
             }
-            // Latest wins: a slow viewer misses a version rather than stalling us.
-            if let Ok(bytes) = codec::encode(&global) {
-                self.record(Disposition::Published, &key, &bytes);
-            }
-            bus::put_latest(session, &key, &global, &self.counters).await?;
         }
         // Snapshot before acknowledging: whatever a simulator saw acknowledged survives a
         // crash of this process.
@@ -494,9 +597,8 @@ impl Shell {
         if planned || ack {
             let key = self.keys.key(Topic::CoordinatorStats);
             let stats = self.stats();
-            bus::put_latest(session, &key, &stats, &self.counters).await?;
+            bus::publish(session, &key, &stats, &self.counters, Delivery::Droppable).await;
         }
-        Ok(())
     }
 
     fn snapshot(&mut self) {
@@ -556,6 +658,10 @@ fn core_from(cfg: CoordinatorConfig, state_dir: Option<&Path>) -> Result<(Coordi
 pub async fn run(args: RunArgs) -> Result<()> {
     let cfg = args.params.config()?;
     debug_assert_eq!(cfg.strategy, Strategy::Nbv);
+    // Local-map vertices lie within the ranger's reach of the scan pose (walls at most at
+    // the range, free curves inside it); a margin covers float rounding and placement.
+    #[allow(clippy::cast_possible_truncation)]
+    let reach_m = (cfg.nbv.range_max_m * 1.1 + 0.3) as f32;
     let keys = args.bus.keys()?;
     let (core, t0) = core_from(cfg, args.state_dir.as_deref())?;
     let view = match args.rerun {
@@ -574,10 +680,19 @@ pub async fn run(args: RunArgs) -> Result<()> {
         counters: Arc::new(Counters::default()),
         t: t0,
         clock: stamp(t0),
+        fleet_clock: if t0 > 0.0 {
+            FleetClock::starting_at(stamp(t0))
+        } else {
+            FleetClock::default()
+        },
+        reach_m,
         alive: BTreeSet::new(),
         poses: BTreeMap::new(),
         last_seq: BTreeMap::new(),
         pending: BTreeMap::new(),
+        gave_up: BTreeMap::new(),
+        sent: BTreeMap::new(),
+        resend: BTreeSet::new(),
         scan_wait: Duration::from_millis(args.scan_wait_ms),
         paused: false,
         log: None,
@@ -622,7 +737,9 @@ pub async fn run(args: RunArgs) -> Result<()> {
     // One ordered input stream: every subscription's callback feeds the same channel (never
     // blocking Zenoh). Our own publications (targets, global map, counters) are not
     // subscribed: a process must not wait on itself.
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Input>();
+    // Bounded per source (key): a flood on one key evicts its own oldest inputs, never
+    // another robot's, and the queue's memory is capped (see `bus::inbox`).
+    let inbox: Arc<Inbox<Input>> = Arc::new(Inbox::new(InboxLimits::default()));
     let mut subscriptions = Vec::new();
     let inputs = [
         keys.all_robots(RobotTopic::Scan),
@@ -637,22 +754,35 @@ pub async fn run(args: RunArgs) -> Result<()> {
         keys.key(Topic::Control),
     ];
     for key in inputs {
-        let tx = tx.clone();
+        let inbox = inbox.clone();
+        let counters = shell.counters.clone();
         subscriptions.push(
             bus::subscribe(&session, &key, move |m| {
-                let _ = tx.send(Input::Sample { key: m.key, payload: m.payload });
+                let source = m.key.clone();
+                let len = m.len();
+                for (key, _) in inbox.push(&source, Input::Sample(m), len) {
+                    counters.reject(
+                        &key,
+                        &Rejected {
+                            reason: RejectReason::Overflow,
+                            detail: "input queue of this key full: its oldest input dropped".into(),
+                        },
+                    );
+                }
             })
             .await?,
         );
     }
-    let alive_tx = tx.clone();
+    let alive_inbox = inbox.clone();
     let _alive = session
         .liveliness()
         .declare_subscriber(keys.all_robots(RobotTopic::AgentAlive))
         .history(true)
         .callback(move |sample| {
             let key = sample.key_expr().as_str().to_string();
-            let _ = alive_tx.send(Input::Alive { key, alive: sample.kind() == SampleKind::Put });
+            let source = format!("liveliness {key}");
+            let input = Input::Alive { key, alive: sample.kind() == SampleKind::Put };
+            let _ = alive_inbox.push(&source, input, 0);
         })
         .await
         .map_err(|e| anyhow!("{e}"))?;
@@ -660,7 +790,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
     tracing::info!(root = keys.root(), "coordinator up");
     loop {
         let (input, ack) = tokio::select! {
-            Some(input) = rx.recv() => (Some(input), false),
+            input = inbox.pop() => (Some(input), false),
             _ = tick.tick() => {
                 shell.snapshot();
                 (None, true)
@@ -675,7 +805,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
             Some(input) => shell.handle(input) || ack,
             None => ack,
         };
-        shell.settle(&session, ack).await?;
+        shell.settle(&session, ack).await;
     }
     Ok(())
 }

@@ -103,3 +103,46 @@ fn after_a_reset_waiting_robots_scan_again_instead_of_calling_it_complete() {
     assert_eq!(plan.assignments[0].path.len(), 1, "a rescan where it stands");
     assert!((plan.assignments[0].path[0].x_m - 1.0).abs() < 1e-6);
 }
+
+/// Robots whose clocks differ by two hours: a view blacklisted on the fast robot's stamp is
+/// free again once the blacklist period has passed on the slow robot's clock alone (the
+/// fast one went quiet). The old fleet clock, the largest stamp heard, stands still for
+/// those two hours, and the view with it.
+#[test]
+fn robots_two_hours_apart_still_blacklist_and_release_a_view() {
+    use coordinator::clock::FleetClock;
+    use protocol::Timestamp;
+    use shared_map::nbv::{Blacklist, NbvConfig};
+    let s = |secs: u64| Timestamp { micros: secs * 1_000_000 };
+    let cfg = NbvConfig::default();
+    let view = Point2::new(5.0, 1.0);
+    let (fast, slow) = (RobotId(0), RobotId(1));
+    let mut clock = FleetClock::default();
+    // The old rule, for comparison: the largest stamp heard from anyone.
+    let mut largest = 0.0f64;
+    let mut hear = |robot: RobotId, stamp: Timestamp| {
+        largest = largest.max(stamp.as_secs_f64());
+        (clock.observe(robot.0, stamp).as_secs_f64(), largest)
+    };
+    hear(slow, s(1_000));
+    hear(fast, s(1_000 + 7_200));
+    // The fast robot stalls on the view: blacklisted at its stamp, in fleet time.
+    let (t_fail, old_fail) = hear(fast, s(1_000 + 7_210));
+    let (mut blacklist, mut old) = (Blacklist::default(), Blacklist::default());
+    blacklist.insert(view, t_fail, &cfg);
+    old.insert(view, old_fail, &cfg);
+    assert!(blacklist.blocks(view, t_fail + 1.0, &cfg), "just blacklisted");
+    // From now on only the slow robot talks.
+    let (mut t, mut t_old) = (t_fail, old_fail);
+    for k in 11..=70 {
+        (t, t_old) = hear(slow, s(1_000 + k));
+    }
+    assert!(blacklist.blocks(view, t, &cfg), "one minute later it is still blacklisted");
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    let end = 10 + cfg.blacklist_duration_s as u64 + 5;
+    for k in 71..=end {
+        (t, t_old) = hear(slow, s(1_000 + k));
+    }
+    assert!(!blacklist.blocks(view, t, &cfg), "released after the blacklist period");
+    assert!(old.blocks(view, t_old, &cfg), "the largest-stamp clock would still block it");
+}

@@ -20,6 +20,70 @@ pub const MAX_BEARINGS: usize = 4096;
 /// Most vertices one map ring may have.
 pub const MAX_RING_VERTICES: usize = 200_000;
 
+/// Most vertices one local map may have: every bearing of the largest scan as a wall
+/// point plus its shadow edges, and free curves sampled at the finest step a scan config
+/// allows (a real 180-bearing scan makes a few hundred).
+pub const MAX_LOCAL_MAP_VERTICES: usize = 4 * MAX_BEARINGS + 8192;
+
+/// Robot-frame bearings of one turn; beyond two turns either way is not a scan.
+pub const MAX_BEARING_RAD: f32 = 4.0 * core::f32::consts::PI;
+
+/// Geometry no scan can produce (checked where the sensor's reach is known).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum Beyond {
+    /// A vertex beyond the sensor's reach from the pose the region was built at.
+    #[error(
+        "vertex at ({x_m}, {y_m}) lies beyond the sensor reach of {reach_m} m from the scan pose"
+    )]
+    TooFar {
+        /// The vertex, map frame.
+        x_m: f32,
+        /// See `x_m`.
+        y_m: f32,
+        /// The reach it was checked against.
+        reach_m: f32,
+    },
+    /// More vertices than one scan makes.
+    #[error("{vertices} vertices, one scan makes at most {max}")]
+    TooMany {
+        /// Vertices in the message.
+        vertices: usize,
+        /// [`MAX_LOCAL_MAP_VERTICES`].
+        max: usize,
+    },
+}
+
+impl LocalMap {
+    /// Checks that the region is one a scan from `self.pose` could have produced: at most
+    /// [`MAX_LOCAL_MAP_VERTICES`] vertices, none farther than `reach_m` from the pose.
+    /// Cost is linear in the message: run it before any geometry touches the region.
+    ///
+    /// ```
+    /// use protocol::fixtures;
+    /// let map = fixtures::local_map();
+    /// assert!(map.within_reach(2.0).is_ok());
+    /// assert!(map.within_reach(0.5).is_err());
+    /// ```
+    pub fn within_reach(&self, reach_m: f32) -> Result<(), Beyond> {
+        let rings =
+            || self.polygons.iter().flat_map(|p| core::iter::once(&p.outer).chain(&p.holes));
+        let vertices: usize = rings().map(|r| r.vertices.len()).sum();
+        if vertices > MAX_LOCAL_MAP_VERTICES {
+            return Err(Beyond::TooMany { vertices, max: MAX_LOCAL_MAP_VERTICES });
+        }
+        let (cx, cy) = (self.pose.x_m, self.pose.y_m);
+        let reach2 = reach_m * reach_m;
+        for v in rings().flat_map(|r| &r.vertices) {
+            let (dx, dy) = (v.x_m - cx, v.y_m - cy);
+            let d2 = dx * dx + dy * dy;
+            if d2.is_nan() || d2 > reach2 {
+                return Err(Beyond::TooFar { x_m: v.x_m, y_m: v.y_m, reach_m });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What is wrong with a decoded message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Invalid {
@@ -97,7 +161,11 @@ impl Check for Scan {
         if self.bearings.len() > MAX_BEARINGS {
             return Err(Invalid::TooMany("bearings"));
         }
-        if self.bearings.iter().any(|b| !b.bearing_rad.is_finite()) {
+        if self
+            .bearings
+            .iter()
+            .any(|b| !(b.bearing_rad.is_finite() && b.bearing_rad.abs() <= MAX_BEARING_RAD))
+        {
             return Err(Invalid::NotFinite("bearing"));
         }
         Ok(())

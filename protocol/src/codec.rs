@@ -35,7 +35,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 /// Version of the wire format. Bump it with every change of a message's bytes.
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 
 /// First header byte of every fleet payload.
 pub const MAGIC: u8 = 0xF1;
@@ -296,4 +296,21 @@ pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
         MessageKind::NodeStats => AnyMessage::NodeStats(decode_body(kind, body)?),
         MessageKind::Control => AnyMessage::Control(decode_body(kind, body)?),
     })
+}
+
+/// Encodes whichever message `msg` holds (the inverse of [`decode_any`]; one exhaustive
+/// match here, so the fuzz targets and tests cannot fall behind a new kind).
+pub fn encode_any(msg: &AnyMessage) -> Result<Vec<u8>, EncodeError> {
+    match msg {
+        AnyMessage::Scan(m) => encode(m),
+        AnyMessage::PoseEstimate(m) => encode(m),
+        AnyMessage::LocalMap(m) => encode(m),
+        AnyMessage::GlobalMap(m) => encode(m),
+        AnyMessage::TargetAssignment(m) => encode(m),
+        AnyMessage::RobotStatus(m) => encode(m),
+        AnyMessage::Telemetry(m) => encode(m),
+        AnyMessage::MarkerPose(m) => encode(m),
+        AnyMessage::NodeStats(m) => encode(m),
+        AnyMessage::Control(m) => encode(m),
+    }
 }

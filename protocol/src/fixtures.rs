@@ -26,6 +26,7 @@ pub fn scan(bearings: u16, samples: u8) -> Scan {
     Scan {
         robot: RobotId(3),
         seq: 42,
+        boot: 0x5eed,
         stamp: Timestamp { micros: 12_345_678 },
         pose: Pose2 { x_m: 1.25, y_m: -0.5, heading_rad: 0.75 },
         sensor: SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
@@ -77,6 +78,7 @@ pub fn local_map() -> LocalMap {
     LocalMap {
         robot: RobotId(2),
         scan_seq: 7,
+        scan_boot: 0x5eed,
         stamp: Timestamp { micros: 2_000 },
         pose: Pose2 { x_m: 1.0, y_m: 0.75, heading_rad: 0.0 },
         polygons: vec![MapPolygon { outer: square_ring(), holes: vec![hole_ring()] }],

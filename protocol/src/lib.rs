@@ -6,7 +6,9 @@
 //! * [`msg`]: the message types (scans, poses, maps, targets, status, telemetry, control);
 //! * [`keys`]: **the only place key expressions are written**, with the key table;
 //! * [`codec`]: **the only place the wire encoding (postcard) is named**, with a versioned
-//!   header, a size limit and typed decode errors.
+//!   header, a size limit and typed decode errors;
+//! * [`check`]: plausibility checks after decoding; [`source`]: order of sequence numbers
+//!   and stamps within one source (what a forged message may not break).
 //!
 //! The crate is `#![no_std]` + `alloc` so the ESP32 firmware shares it; the `std` feature
 //! (default) only adds `std::error::Error` implementations.
@@ -24,6 +26,7 @@ pub mod fixtures;
 pub mod ids;
 pub mod keys;
 pub mod msg;
+pub mod source;
 
 pub use codec::{DecodeError, EncodeError, MessageKind, PROTOCOL_VERSION, WireMessage};
 pub use ids::{CameraId, IdError, MarkerId, RobotId, RunName};

@@ -102,8 +102,12 @@ pub struct SensorParams {
 pub struct Scan {
     /// Who scanned.
     pub robot: RobotId,
-    /// Per-robot scan counter, starting at 0.
+    /// Per-robot scan counter, starting at 0 at every boot.
     pub seq: u32,
+    /// Boot epoch: a number the robot draws at power-up (hardware RNG on the ESP32, seeded
+    /// in the simulator). A new epoch restarts `seq`; receivers compare sequence numbers
+    /// only within one epoch (see [`crate::source`]).
+    pub boot: u32,
     /// When the scan started.
     pub stamp: Timestamp,
     /// Robot pose at scan start; bearings are relative to it.
@@ -183,6 +187,8 @@ pub struct LocalMap {
     pub robot: RobotId,
     /// The scan's `seq`.
     pub scan_seq: u32,
+    /// The scan's `boot` epoch.
+    pub scan_boot: u32,
     /// The scan's stamp.
     pub stamp: Timestamp,
     /// The pose the region was registered at.
@@ -358,11 +364,21 @@ pub enum RejectReason {
     PoseJump,
     /// Older than what the node already holds (a reordered or replayed message).
     Stale,
+    /// Geometry farther from its pose than the sensor reaches, or more of it than one scan
+    /// can produce.
+    BeyondRange,
+    /// A sequence or stamp jump beyond what one source can make between two messages
+    /// (held until a second message confirms it).
+    Jump,
+    /// The input queue of this source was full: its oldest input was dropped.
+    Overflow,
+    /// A sensor setting other than the one the node is configured for.
+    SensorMismatch,
 }
 
 impl RejectReason {
     /// Every reason, in wire order.
-    pub const ALL: [RejectReason; 10] = [
+    pub const ALL: [RejectReason; 14] = [
         Self::Undecodable,
         Self::Oversized,
         Self::WrongVersion,
@@ -373,6 +389,10 @@ impl RejectReason {
         Self::DuplicateRobot,
         Self::PoseJump,
         Self::Stale,
+        Self::BeyondRange,
+        Self::Jump,
+        Self::Overflow,
+        Self::SensorMismatch,
     ];
 }
 

@@ -33,24 +33,26 @@ fn sample() -> impl Strategy<Value = RangeSample> {
 
 fn scan() -> impl Strategy<Value = Scan> {
     (
-        any::<u16>(),
-        any::<u32>(),
+        (any::<u16>(), any::<u32>(), any::<u32>()),
         any::<u64>(),
         pose(),
         f(),
         f(),
         vec((f(), vec(sample(), 0..6)), 0..40),
     )
-        .prop_map(|(robot, seq, micros, pose, range_min_m, range_max_m, bearings)| Scan {
-            robot: RobotId(robot),
-            seq,
-            stamp: Timestamp { micros },
-            pose,
-            sensor: SensorParams { range_min_m, range_max_m },
-            bearings: bearings
-                .into_iter()
-                .map(|(bearing_rad, samples)| BearingSamples { bearing_rad, samples })
-                .collect(),
+        .prop_map(|((robot, seq, boot), micros, pose, range_min_m, range_max_m, bearings)| {
+            Scan {
+                robot: RobotId(robot),
+                seq,
+                boot,
+                stamp: Timestamp { micros },
+                pose,
+                sensor: SensorParams { range_min_m, range_max_m },
+                bearings: bearings
+                    .into_iter()
+                    .map(|(bearing_rad, samples)| BearingSamples { bearing_rad, samples })
+                    .collect(),
+            }
         })
 }
 
@@ -126,10 +128,11 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
                 ][usize::from(src)],
             })
         ),
-        (any::<u16>(), any::<u32>(), any::<u64>(), pose(), polygons()).prop_map(
-            |(r, seq, t, pose, polygons)| AnyMessage::LocalMap(LocalMap {
+        (any::<u16>(), (any::<u32>(), any::<u32>()), any::<u64>(), pose(), polygons()).prop_map(
+            |(r, (seq, boot), t, pose, polygons)| AnyMessage::LocalMap(LocalMap {
                 robot: RobotId(r),
                 scan_seq: seq,
+                scan_boot: boot,
                 stamp: Timestamp { micros: t },
                 pose,
                 polygons,
@@ -237,19 +240,7 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
 }
 
 fn encode_any(msg: &AnyMessage) -> Vec<u8> {
-    match msg {
-        AnyMessage::Scan(m) => codec::encode(m),
-        AnyMessage::PoseEstimate(m) => codec::encode(m),
-        AnyMessage::LocalMap(m) => codec::encode(m),
-        AnyMessage::GlobalMap(m) => codec::encode(m),
-        AnyMessage::TargetAssignment(m) => codec::encode(m),
-        AnyMessage::RobotStatus(m) => codec::encode(m),
-        AnyMessage::Telemetry(m) => codec::encode(m),
-        AnyMessage::MarkerPose(m) => codec::encode(m),
-        AnyMessage::Control(m) => codec::encode(m),
-        AnyMessage::NodeStats(m) => codec::encode(m),
-    }
-    .unwrap()
+    codec::encode_any(msg).unwrap()
 }
 
 /// Proptest with a fixed seed, so every run (and CI) tests the same cases; set

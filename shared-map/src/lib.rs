@@ -6,6 +6,7 @@
 //! | module | concept |
 //! |---|---|
 //! | [`geom`] | points, poses, segment predicates (metres, map frame) |
+//! | [`cells`] | grid cells along a segment: spatial hashing whose cost follows length |
 //! | [`label`] | solid / free edge labels |
 //! | [`region`] | [`SafeRegion`]: labelled polygons with holes, and their invariants |
 //! | [`sensor`] | range noise model (VL53L0X table) |
@@ -50,6 +51,7 @@
 //! assert!((global.area() - std::f64::consts::PI * r * r).abs() < 0.05);
 //! ```
 
+pub mod cells;
 pub mod frontier;
 pub mod geom;
 pub mod label;

@@ -52,6 +52,7 @@
 //! `G` that `L` did not see into, and is valid by construction (it is the output of a
 //! boolean).
 
+use crate::cells::cells_along;
 use crate::geom::{Point2, point_segment_distance};
 use crate::label::EdgeLabel;
 use crate::overlay::{
@@ -117,7 +118,58 @@ impl Default for MergeConfig {
     }
 }
 
+/// A merge parameter out of its range (found when the config is loaded, never as a panic
+/// deep inside a merge).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("[merge] {0}")]
+pub struct MergeConfigError(pub &'static str);
+
 impl MergeConfig {
+    /// Checks every parameter: finite, non-negative, and `min ≤ max` pairs in order.
+    ///
+    /// ```
+    /// use shared_map::MergeConfig;
+    /// assert!(MergeConfig::default().validate().is_ok());
+    /// let bad = MergeConfig { fuse_min_m: 0.2, fuse_max_m: 0.1, ..MergeConfig::default() };
+    /// assert!(bad.validate().is_err());
+    /// ```
+    pub fn validate(&self) -> Result<(), MergeConfigError> {
+        let all = [
+            self.fuse_sigmas,
+            self.fuse_min_m,
+            self.fuse_max_m,
+            self.fuse_max_angle_rad,
+            self.refine_ratio,
+            self.match_max_m,
+            self.min_new_area_m2,
+            self.min_polygon_area_m2,
+            self.min_new_width_m,
+            self.simplify_tolerance_m,
+            self.crack_width_m,
+            self.solid_simplify_max_m,
+            self.wall_gap_m,
+        ];
+        if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(MergeConfigError("every parameter must be finite and ≥ 0"));
+        }
+        if self.fuse_min_m > self.fuse_max_m {
+            return Err(MergeConfigError("fuse_min_m must not exceed fuse_max_m"));
+        }
+        if self.solid_simplify_max_m > 0.0 && self.simplify_tolerance_m > self.solid_simplify_max_m
+        {
+            return Err(MergeConfigError(
+                "simplify_tolerance_m must not exceed solid_simplify_max_m",
+            ));
+        }
+        if self.fuse_max_angle_rad >= std::f64::consts::FRAC_PI_2 {
+            return Err(MergeConfigError("fuse_max_angle_rad must be below 90°"));
+        }
+        if self.fuse_max_m > 1.0 || self.match_max_m > 5.0 {
+            return Err(MergeConfigError("fuse_max_m ≤ 1 m and match_max_m ≤ 5 m"));
+        }
+        Ok(())
+    }
+
     fn fuse_depth(&self, sigma_m: f64) -> f64 {
         (self.fuse_sigmas * sigma_m).clamp(self.fuse_min_m, self.fuse_max_m)
     }
@@ -202,22 +254,14 @@ impl WallIndex {
     fn new(region: &SafeRegion, cell: f64) -> Self {
         let walls: Vec<(Point2, Point2, f64)> =
             region.edges().filter_map(|e| e.label.sigma_m().map(|s| (e.a, e.b, s))).collect();
-        let mut index = Self { cell, walls, buckets: HashMap::new() };
-        for (i, &(a, b, _)) in index.walls.iter().enumerate() {
-            let bb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!());
-            let keys: Vec<(i64, i64)> = index.keys(bb).collect();
-            for key in keys {
-                index.buckets.entry(key).or_default().push(u32::try_from(i).unwrap_or(u32::MAX));
+        let mut buckets: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
+        // Filed under the cells each wall passes (not its bounding box: see `cells`).
+        for (i, &(a, b, _)) in walls.iter().enumerate() {
+            for key in cells_along(a, b, 0.0, cell) {
+                buckets.entry(key).or_default().push(u32::try_from(i).unwrap_or(u32::MAX));
             }
         }
-        index
-    }
-
-    fn keys(&self, bb: Bbox) -> impl Iterator<Item = (i64, i64)> {
-        #[allow(clippy::cast_possible_truncation)]
-        let k = |v: f64| (v / self.cell).floor() as i64;
-        let (x0, x1, y0, y1) = (k(bb.min.x), k(bb.max.x), k(bb.min.y), k(bb.max.y));
-        (x0..=x1).flat_map(move |x| (y0..=y1).map(move |y| (x, y)))
+        Self { cell, walls, buckets }
     }
 
     /// The label for free edge `a → b` if a local wall of the same orientation runs just
@@ -264,10 +308,10 @@ impl WallIndex {
     /// Local walls running along `(a, b)` within `dist` and `cos_max` of its direction:
     /// `(index, same orientation?)`.
     fn alongside(&self, a: Point2, b: Point2, dist: f64, cos_max: f64) -> Vec<(usize, bool)> {
-        let bb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!()).grown(dist);
         let dir = (b - a).normalized();
         let mut found: Vec<(usize, bool)> = Vec::new();
-        for key in self.keys(bb) {
+        // A wall whose midpoint lies within `dist` of (a, b) passes a cell within `dist`.
+        for key in cells_along(a, b, dist, self.cell) {
             for &i in self.buckets.get(&key).map(Vec::as_slice).unwrap_or(&[]) {
                 let i = i as usize;
                 if found.iter().any(|&(j, _)| j == i) {

@@ -106,7 +106,55 @@ impl Default for NbvConfig {
     }
 }
 
+/// An NBV parameter out of its range.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("[nbv] {0}")]
+pub struct NbvConfigError(pub &'static str);
+
 impl NbvConfig {
+    /// Checks every parameter at load time: finite, positive where it must be, and sizes
+    /// bounded so one decision's cost stays bounded.
+    ///
+    /// ```
+    /// use shared_map::nbv::NbvConfig;
+    /// assert!(NbvConfig::default().validate().is_ok());
+    /// assert!(NbvConfig { candidates: 0, ..NbvConfig::default() }.validate().is_err());
+    /// ```
+    pub fn validate(&self) -> Result<(), NbvConfigError> {
+        let non_negative = [
+            self.wall_margin_m,
+            self.robot_margin_m,
+            self.lambda_per_m,
+            self.registration_min_solid_m,
+            self.min_gain_m2,
+            self.free_edge_limit_m,
+            self.min_free_edge_m,
+            self.blacklist_radius_m,
+            self.blacklist_duration_s,
+        ];
+        if non_negative.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(NbvConfigError("lengths, areas, λ and durations must be finite and ≥ 0"));
+        }
+        if !(self.range_max_m.is_finite() && self.range_max_m > 0.0 && self.range_max_m < 1e3) {
+            return Err(NbvConfigError("range_max_m must be in (0, 1000) m"));
+        }
+        if !(self.robot_radius_m.is_finite() && self.robot_radius_m > 0.0) {
+            return Err(NbvConfigError("robot_radius_m must be > 0"));
+        }
+        if !(self.incidence_limit_rad > 0.0 && self.incidence_limit_rad < 89f64.to_radians()) {
+            return Err(NbvConfigError("incidence_limit_rad must be in (0°, 89°)"));
+        }
+        if !(1..=10_000).contains(&self.candidates)
+            || !(1..=1_000).contains(&self.attempts_per_candidate)
+            || !(4..=100_000).contains(&self.gain_rays)
+        {
+            return Err(NbvConfigError(
+                "candidates in 1..=10000, attempts_per_candidate in 1..=1000, gain_rays in 4..=100000",
+            ));
+        }
+        Ok(())
+    }
+
     /// Clearance of the robot centre to walls.
     pub fn clearance_m(&self) -> f64 {
         self.robot_radius_m + self.wall_margin_m

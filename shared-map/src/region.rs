@@ -281,15 +281,12 @@ fn check_crossings(edges: &[Edge]) -> Result<(), RegionError> {
     }
     let total: f64 = edges.iter().map(Edge::length).sum();
     let cell = (total / edges.len() as f64).max(1e-3) * 2.0;
-    let key = |p: Point2| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
+    // Cells along each edge, not its bounding box: with the cell twice the mean edge
+    // length the key count is linear in the number of edges whatever their shape.
     let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (i, e) in edges.iter().enumerate() {
-        let (x0, y0) = key(Point2::new(e.a.x.min(e.b.x), e.a.y.min(e.b.y)));
-        let (x1, y1) = key(Point2::new(e.a.x.max(e.b.x), e.a.y.max(e.b.y)));
-        for x in x0..=x1 {
-            for y in y0..=y1 {
-                buckets.entry((x, y)).or_default().push(i);
-            }
+        for key in crate::cells::cells_along(e.a, e.b, 0.0, cell) {
+            buckets.entry(key).or_default().push(i);
         }
     }
     let eps = 1e-9;

@@ -258,9 +258,17 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     let mut stats = ScanStats::default();
     let mut points = Vec::with_capacity(order.len());
     let mut bearings: Vec<Bearing> = Vec::with_capacity(order.len() + 4);
+    // Headings far outside one turn are wrapped first (adding a turn to 2^56 rad changes
+    // nothing, and the free-curve step below would never end); ordinary ones are used as
+    // given so results do not move in the last bit.
+    let heading = if scan.pose.heading_rad.abs() > 2.0 * TAU {
+        scan.pose.heading_rad.rem_euclid(TAU)
+    } else {
+        scan.pose.heading_rad
+    };
     for &i in &order {
         let b = &scan.bearings[i];
-        let angle = scan.pose.heading_rad + b.bearing_rad;
+        let angle = heading + b.bearing_rad;
         let (mut valid_sum, mut valid, mut out) = (0.0, 0usize, 0usize);
         for s in &b.samples {
             match *s {
@@ -499,7 +507,8 @@ fn validate(scan: &ScanInput, cfg: &ScanConfig) -> Result<(), ScanError> {
         return Err(ScanError::BadLimits { min_m, max_m });
     }
     for (i, b) in scan.bearings.iter().enumerate() {
-        if !b.bearing_rad.is_finite() {
+        // Bearings are robot-frame angles of one turn; beyond two turns is not a scan.
+        if !(b.bearing_rad.is_finite() && b.bearing_rad.abs() <= 2.0 * TAU) {
             return Err(ScanError::BadBearing(i));
         }
         if b.samples.iter().any(|s| matches!(s, RangeReading::Range(r) if !r.is_finite())) {

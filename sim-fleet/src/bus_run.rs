@@ -270,6 +270,7 @@ async fn run_async(
             let id = r.id().0;
             let mut cmd = Command::new(&agent_bin);
             cmd.args(["--robot-id", &id.to_string()]);
+            cmd.args(["--range-max-m", &sim.range_max_m.to_string()]);
             child_bus_args(&mut cmd, &endpoint, keys.root());
             cmd.stdout(Stdio::null()).stderr(log_file(&log_dir, &format!("agent-{id}"))?);
             children.agents.insert(id, cmd.spawn().context("starting an agent")?);

@@ -630,8 +630,9 @@ pub fn run_with_view(
 ) -> Result<Outcome, RunError> {
     let (mut sim, coord_cfg) = Sim::new(spec, cfg)?;
     let mut coord = Coordinator::new(coord_cfg);
+    let agent_cfg = AgentConfig { sensor_range_max_m: sim.range_max_m, ..AgentConfig::default() };
     let mut agents: Vec<Agent> =
-        sim.robots.iter().map(|r| Agent::new(r.id(), AgentConfig::default())).collect();
+        sim.robots.iter().map(|r| Agent::new(r.id(), agent_cfg.clone())).collect();
     let radius = sim.radius_m;
     let mut planning = Vec::new();
     let mut done: Option<DoneReason> = None;

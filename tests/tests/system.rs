@@ -453,3 +453,251 @@ fn control_pauses_resumes_and_resets_a_running_fleet() {
     let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
     assert!(log.contains("reset: map cleared"), "{log}");
 }
+
+/// Pids of running processes whose command line has every one of `parts`.
+fn pids_with(parts: &[&str]) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else { continue };
+        let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+        if parts.iter().all(|p| cmdline.contains(p)) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+/// Peak resident memory of a process so far, MiB (`VmHWM`), if it still runs.
+fn peak_rss_mib(pid: u32) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Hostile geometry during a run: a 70-byte local map with corners at ±10 km (its wall
+/// index once walked 6·10⁹ cells), a 200 000-vertex ring, and an all-out-of-range scan
+/// claiming a 100 m sensor (once a 100 m free disc). Each is rejected with a reason that
+/// names it, the coordinator's memory stays small, and the run completes clean.
+#[test]
+fn hostile_geometry_is_rejected_by_reason_and_the_run_completes() {
+    use protocol::codec::encode;
+    use protocol::keys::{KeySpace, Topic};
+    use protocol::{EdgeLabel, MapPolygon, MapRing, Point2, RangeSample, RobotId, fixtures};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let root = "hostile/fleet";
+    let dir = scratch("hostile");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut cmd = sim_command(&endpoint, root, &dir);
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    let (rt, session) = test_session(&endpoint, root);
+    let keys = KeySpace::new(root).unwrap();
+
+    let ring = |vertices: Vec<Point2>| MapRing {
+        labels: vec![EdgeLabel::Solid { observations: 1, sigma_mm: 5 }; vertices.len()],
+        vertices,
+    };
+    let p = |x_m: f32, y_m: f32| Point2 { x_m, y_m };
+    let mut triangle = fixtures::local_map();
+    triangle.robot = RobotId(0);
+    triangle.polygons = vec![MapPolygon {
+        outer: ring(vec![p(-10_000.0, -10_000.0), p(10_000.0, -10_000.0), p(0.0, 10_000.0)]),
+        holes: vec![],
+    }];
+    let mut huge_ring = fixtures::local_map();
+    huge_ring.robot = RobotId(1);
+    huge_ring.scan_seq = 1_000;
+    let n = 200_000u32;
+    #[allow(clippy::cast_precision_loss)]
+    let circle = (0..n)
+        .map(|i| {
+            let a = std::f32::consts::TAU * i as f32 / n as f32;
+            p(1.0 + 0.5 * a.cos(), 0.75 + 0.5 * a.sin())
+        })
+        .collect();
+    // Free edges (one byte each on the wire), so 200 000 vertices fit the 2 MiB limit.
+    huge_ring.polygons = vec![MapPolygon {
+        outer: MapRing { vertices: circle, labels: vec![EdgeLabel::Free; n as usize] },
+        holes: vec![],
+    }];
+    let mut far_scan = fixtures::scan(90, 1);
+    far_scan.robot = RobotId(2);
+    far_scan.sensor.range_max_m = 100.0;
+    for b in &mut far_scan.bearings {
+        b.samples = vec![RangeSample::OutOfRange];
+    }
+    let payloads = [
+        (keys.key(Topic::LocalMap(RobotId(0))), encode(&triangle).unwrap()),
+        (keys.key(Topic::LocalMap(RobotId(1))), encode(&huge_ring).unwrap()),
+        (keys.key(Topic::Scan(RobotId(2))), encode(&far_scan).unwrap()),
+    ];
+    assert!(payloads[0].1.len() < 100, "{} bytes", payloads[0].1.len());
+
+    let (r, peak_mib) = run_under_attack(sim, &dir, root, |_| {
+        for (key, bytes) in &payloads {
+            rt.block_on(async { session.put(key.as_str(), bytes.clone()).await.unwrap() });
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    });
+    assert!(peak_mib > 1.0, "the coordinator's memory was never read");
+    assert!(peak_mib < 200.0, "coordinator peak RSS {peak_mib:.1} MiB");
+    let coordinator = &r["bus"]["coordinator_rejected"];
+    assert!(
+        coordinator["BeyondRange"].as_u64().unwrap_or(0) >= 2,
+        "the ±10 km triangle and the 200 000-vertex ring: {coordinator}"
+    );
+    let agents = &r["bus"]["agent_rejected"];
+    for (node, counted) in [("agents", agents), ("coordinator", coordinator)] {
+        assert!(
+            counted["SensorMismatch"].as_u64().unwrap_or(0) > 0,
+            "the 100 m scan at the {node}: {counted}"
+        );
+    }
+    let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
+    assert!(log.contains("beyond the sensor reach") && log.contains("vertices"), "{log}");
+}
+
+/// Calls `attack(round)` until the simulator run ends, sampling the coordinator's peak
+/// memory; returns the report (checked: explored, nobody exited) and the peak, MiB.
+fn run_under_attack(
+    mut sim: Proc,
+    dir: &Path,
+    root: &str,
+    mut attack: impl FnMut(usize),
+) -> (serde_json::Value, f64) {
+    let start = Instant::now();
+    let mut rounds = 0;
+    let mut peak_mib: f64 = 0.0;
+    while sim.running() {
+        assert!(start.elapsed() < Duration::from_secs(600), "run did not end");
+        attack(rounds);
+        rounds += 1;
+        for pid in pids_with(&["coordinator", "run", root]) {
+            peak_mib = peak_mib.max(peak_rss_mib(pid).unwrap_or(0.0));
+        }
+    }
+    assert!(rounds > 3, "the run ended before the attack got going");
+    let (ok, out) = sim.finish(Duration::from_secs(10));
+    assert!(ok, "{out}");
+    println!("{out}\ncoordinator peak RSS {peak_mib:.1} MiB over {rounds} rounds");
+    let r = report(&dir.join("report.json"));
+    assert_explored(&r);
+    (r, peak_mib)
+}
+
+/// A flood: 8 MiB payloads on every key of the table (robots 0–2) and a subscriber to
+/// every target that never reads. The coordinator's memory stays bounded and its decision
+/// p95 within twice that of the same run without the flood. `FLEET_FLOOD_PUTS` sets the
+/// number of 8 MiB puts (default 1 000 in all; `FLEET_FLOOD_PUTS=33000` is 1 000 per key).
+#[test]
+fn a_flood_of_huge_payloads_and_a_stalled_subscriber_do_not_starve_the_coordinator() {
+    use protocol::keys::{KeySpace, Topic};
+    use protocol::{CameraId, MarkerId, RobotId};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (calm, _) = sim_with_processes("calm", &[]);
+    assert_explored(&calm);
+
+    let root = "flood/fleet";
+    let dir = scratch("flood");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut cmd = sim_command(&endpoint, root, &dir);
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    // The attacker is a plain Zenoh peer (no fleet limits of its own).
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let mut config = zenoh::Config::default();
+    config.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let session = rt.block_on(async { zenoh::open(config).await }).unwrap();
+    let keys = KeySpace::new(root).unwrap();
+    // Subscribed, never read: its queue fills and its link backs up. Its own process (a
+    // blocked subscriber stalls the Zenoh session it lives in, the flooder's included).
+    let mut helper = Command::new(std::env::current_exe().unwrap());
+    helper.args(["--ignored", "--exact", "stalled_target_subscriber", "--nocapture"]);
+    helper.env("FLEET_STALL_ENDPOINT", &endpoint).env("FLEET_STALL_ROOT", root);
+    let _stalled = Proc::spawn("stalled-subscriber", &mut helper, &dir);
+    let mut targets = Vec::new();
+    for r in 0..3u16 {
+        let r = RobotId(r);
+        targets.extend([
+            Topic::Scan(r),
+            Topic::RobotPose(r),
+            Topic::RobotStatus(r),
+            Topic::Telemetry(r),
+            Topic::RobotPath(r),
+            Topic::LocalMap(r),
+            Topic::Target(r),
+            Topic::AgentStatus(r),
+            Topic::AgentStats(r),
+        ]);
+    }
+    targets.extend([
+        Topic::GlobalMap,
+        Topic::CoordinatorStats,
+        Topic::Control,
+        Topic::MarkerPose(CameraId(0), MarkerId(1)),
+    ]);
+    let keys: Vec<String> = targets.into_iter().map(|t| keys.key(t)).collect();
+    let total: usize =
+        std::env::var("FLEET_FLOOD_PUTS").ok().and_then(|v| v.parse().ok()).unwrap_or(1_000);
+    let junk = zenoh::bytes::ZBytes::from(vec![0xF1u8; 8 << 20]);
+    let mut sent = 0usize;
+    let (flood, peak_mib) = run_under_attack(sim, &dir, root, |_| {
+        // A burst over every key, then a breath, until the budget is spent.
+        if sent < total {
+            for key in &keys {
+                if sent >= total {
+                    break;
+                }
+                let _ = rt.block_on(async {
+                    session
+                        .put(key.as_str(), junk.clone())
+                        .congestion_control(zenoh::qos::CongestionControl::Drop)
+                        .await
+                });
+                sent += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    });
+    let p95 = |r: &serde_json::Value| r["planning_ms"]["p95"].as_f64().unwrap();
+    let ratio = p95(&flood) / p95(&calm).max(1e-3);
+    println!(
+        "flood: {sent} puts of 8 MiB; decision p95 {:.1} ms vs {:.1} ms without (ratio {ratio:.2}); coordinator peak RSS {peak_mib:.1} MiB",
+        p95(&flood),
+        p95(&calm)
+    );
+    assert!(sent >= total.min(100), "only {sent} puts went out");
+    assert!(peak_mib > 1.0 && peak_mib < 200.0, "coordinator peak RSS {peak_mib:.1} MiB");
+    // Twice the calm figure, with 2 ms for the timer noise of a loaded 2-core machine.
+    assert!(p95(&flood) <= 2.0 * p95(&calm) + 2.0, "decision p95 ratio {ratio:.2}");
+}
+
+/// Helper process of the flood test (not a test of its own): a Zenoh peer that subscribes
+/// to every target and never reads, until the test kills it.
+#[test]
+#[ignore = "helper process of the flood test"]
+fn stalled_target_subscriber() {
+    let (Ok(endpoint), Ok(root)) =
+        (std::env::var("FLEET_STALL_ENDPOINT"), std::env::var("FLEET_STALL_ROOT"))
+    else {
+        return;
+    };
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let mut config = zenoh::Config::default();
+    config.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let session = rt.block_on(async { zenoh::open(config).await }).unwrap();
+    let keys = protocol::keys::KeySpace::new(&root).unwrap();
+    let _sub = rt
+        .block_on(async {
+            session
+                .declare_subscriber(keys.all_robots(protocol::keys::RobotTopic::Target))
+                .with(zenoh::handlers::FifoChannel::new(1))
+                .await
+        })
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(900));
+}

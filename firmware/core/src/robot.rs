@@ -102,6 +102,7 @@ pub struct Robot {
     phase: Phase,
     paused: bool,
     scan_seq: u32,
+    boot: u32,
     scan_start: (Timestamp, Pose2),
     bearings: Vec<BearingSamples>,
     plan_id: Option<u32>,
@@ -116,10 +117,19 @@ impl Robot {
             phase: Phase::Init,
             paused: false,
             scan_seq: 0,
+            boot: 0,
             scan_start: (Timestamp::default(), Pose2::default()),
             bearings: Vec::new(),
             plan_id: None,
         }
+    }
+
+    /// The same robot with boot epoch `boot` (drawn from the hardware RNG at power-up on
+    /// the ESP32): scans carry it, and receivers compare sequence numbers only within one
+    /// epoch, so a reboot's `seq = 0` is a restart, not a stale scan.
+    pub fn with_boot(mut self, boot: u32) -> Self {
+        self.boot = boot;
+        self
     }
 
     /// Which robot this is.
@@ -260,6 +270,7 @@ impl Robot {
                 let scan = Scan {
                     robot: self.id,
                     seq: self.scan_seq,
+                    boot: self.boot,
                     stamp: self.scan_start.0,
                     pose: self.scan_start.1,
                     sensor: cfg.sensor,

@@ -4,26 +4,29 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use protocol::check::Check;
 use protocol::codec::{self, AnyMessage};
 
-fn encode_any(msg: &AnyMessage) -> Vec<u8> {
-    match msg {
-        AnyMessage::Scan(m) => codec::encode(m),
-        AnyMessage::PoseEstimate(m) => codec::encode(m),
-        AnyMessage::LocalMap(m) => codec::encode(m),
-        AnyMessage::GlobalMap(m) => codec::encode(m),
-        AnyMessage::TargetAssignment(m) => codec::encode(m),
-        AnyMessage::RobotStatus(m) => codec::encode(m),
-        AnyMessage::Telemetry(m) => codec::encode(m),
-        AnyMessage::MarkerPose(m) => codec::encode(m),
-        AnyMessage::Control(m) => codec::encode(m),
-    }
-    .expect("a decoded message re-encodes")
+fn check_any(msg: &AnyMessage) {
+    // The plausibility checks must return on anything that decodes, too.
+    let _checked = match msg {
+        AnyMessage::Scan(m) => m.check(),
+        AnyMessage::PoseEstimate(m) => m.check(),
+        AnyMessage::LocalMap(m) => m.check(),
+        AnyMessage::GlobalMap(m) => m.check(),
+        AnyMessage::TargetAssignment(m) => m.check(),
+        AnyMessage::RobotStatus(m) => m.check(),
+        AnyMessage::Telemetry(m) => m.check(),
+        AnyMessage::MarkerPose(m) => m.check(),
+        AnyMessage::NodeStats(m) => m.check(),
+        AnyMessage::Control(m) => m.check(),
+    };
 }
 
 fuzz_target!(|data: &[u8]| {
     let Ok(msg) = codec::decode_any(data) else { return };
-    let canonical = encode_any(&msg);
+    check_any(&msg);
+    let canonical = codec::encode_any(&msg).expect("a decoded message re-encodes");
     let again = codec::decode_any(&canonical).expect("canonical bytes decode");
-    assert_eq!(encode_any(&again), canonical, "canonical encoding is not stable");
+    assert_eq!(codec::encode_any(&again).ok(), Some(canonical), "canonical encoding is not stable");
 });
