@@ -59,7 +59,7 @@ impl Default for AgentConfig {
             max_speed_m_s: 0.5,
             pose_jump_slack_m: 0.3,
             sensor_range_max_m: 2.0,
-            max_stamp_jump_s: 120.0,
+            max_stamp_jump_s: 5.0,
             stats_period_s: 1.0,
             stall_s: 20.0,
             stall_progress_m: 0.05,
@@ -128,9 +128,9 @@ pub struct Agent {
     /// The latest plan from the coordinator, and whether the robot acknowledged it.
     plan: Option<TargetAssignment>,
     acked: bool,
-    /// Last camera sighting of the robot's marker (camera clock: compared only with itself).
-    last_marker: Option<(Timestamp, Point2)>,
-    marker_clock: StampGuard,
+    /// Per camera (each has its own clock, compared only with itself): its stamp guard and
+    /// last sighting of the robot's marker. At most [`MAX_CAMERAS`], least recent dropped.
+    markers: Vec<(protocol::CameraId, StampGuard, Option<Sighting>)>,
     /// Progress watch: (plan id, shortest remaining length seen, when it was seen).
     progress: Option<(u32, f32, Timestamp)>,
     /// Plan whose stall was already reported.
@@ -159,8 +159,7 @@ impl Agent {
             scan_order: SeqGuard::default(),
             plan: None,
             acked: false,
-            last_marker: None,
-            marker_clock: StampGuard::new(jump),
+            markers: Vec::new(),
             progress: None,
             stall_reported: None,
         }
@@ -200,8 +199,13 @@ impl Agent {
                 ),
             ));
         }
-        // Sequence numbers only within one boot epoch; a jump waits for confirmation.
-        self.scan_order.admit(scan.boot, scan.seq).map_err(|e| order_rejection(e, "scan"))?;
+        // Sequence numbers only within one boot epoch; a jump waits for confirmation. The
+        // order is committed only once the scan passed every check (a scan rejected for
+        // another reason must not move it), a jump is remembered to be confirmed.
+        if let Err(e) = self.scan_order.check(scan.boot, scan.seq) {
+            let _ = self.scan_order.admit(scan.boot, scan.seq);
+            return Err(order_rejection(e, "scan"));
+        }
         let input = scan_input(scan);
         if let Some((stamp, at)) = self.last_pose {
             let dt = scan.stamp.as_secs_f64() - stamp.as_secs_f64();
@@ -217,6 +221,7 @@ impl Agent {
         }
         let local = local_region(&input, &self.cfg.scan)
             .map_err(|e| Rejection::new(RejectReason::Invalid, e.to_string()))?;
+        self.scan_order.admit(scan.boot, scan.seq).map_err(|e| order_rejection(e, "scan"))?;
         let wire = LocalMap {
             robot: self.robot,
             scan_seq: scan.seq,
@@ -242,14 +247,18 @@ impl Agent {
         Self::check(marker)?;
         let p =
             wire::point_from_wire(protocol::Point2 { x_m: marker.pose.x_m, y_m: marker.pose.y_m });
-        admit_position(
-            &self.cfg,
-            &mut self.marker_clock,
-            &mut self.last_marker,
-            marker.stamp,
-            p,
-            "marker pose",
-        )
+        let i = match self.markers.iter().position(|(c, ..)| *c == marker.camera) {
+            Some(i) => i,
+            None => {
+                if self.markers.len() >= MAX_CAMERAS {
+                    self.markers.remove(0);
+                }
+                self.markers.push((marker.camera, StampGuard::new(jump_us(&self.cfg)), None));
+                self.markers.len() - 1
+            }
+        };
+        let (_, clock, last) = &mut self.markers[i];
+        admit_position(&self.cfg, clock, last, marker.stamp, p, "marker pose")
     }
 
     /// A target from the coordinator: returns the path to send to the robot (`None` when it
@@ -313,6 +322,12 @@ impl Agent {
     }
 }
 
+/// A position at a time (one clock).
+type Sighting = (Timestamp, Point2);
+
+/// Cameras an agent tracks marker sightings from.
+const MAX_CAMERAS: usize = 16;
+
 fn jump_us(cfg: &AgentConfig) -> u64 {
     Timestamp::from_secs_f64(cfg.max_stamp_jump_s.max(0.0)).micros
 }
@@ -338,9 +353,10 @@ fn admit_position(
 ) -> Result<(), Rejection> {
     let admitted = clock.admit(stamp).map_err(|e| order_rejection(e, what))?;
     if let (Admit::Accepted, Some((last_stamp, at))) = (admitted, *last) {
+        // An accepted step is at most `max_stamp_jump_s` long: always speed-checked.
         let dt = stamp.as_secs_f64() - last_stamp.as_secs_f64();
         let moved = at.distance(p);
-        if dt < 5.0 && moved > cfg.max_speed_m_s * dt + cfg.pose_jump_slack_m {
+        if moved > cfg.max_speed_m_s * dt + cfg.pose_jump_slack_m {
             return Err(Rejection::new(
                 RejectReason::PoseJump,
                 format!("{what} moved {moved:.2} m in {dt:.2} s"),

@@ -160,7 +160,7 @@ async fn main() -> Result<()> {
                                 // without a map that never came (its scan wait), so a
                                 // lasting failure stalls nothing.
                                 for attempt in 1..=3 {
-                                    if bus::publish(&session, &local_key, &local.wire, &counters, Delivery::Reliable).await {
+                                    if bus::publish(&session, &local_key, &local.wire, &counters, Delivery::Droppable).await {
                                         break;
                                     }
                                     tracing::warn!(attempt, seq = scan.seq, "local map not published; retrying");
@@ -186,7 +186,7 @@ async fn main() -> Result<()> {
                                 }
                                 if let Some(report) = out.stalled {
                                     tracing::warn!(plan = ?report.plan_id, "robot stalled on its path: asking for a new plan");
-                                    bus::publish(&session, &status_key, &report, &counters, Delivery::Reliable).await;
+                                    bus::publish(&session, &status_key, &report, &counters, Delivery::Droppable).await;
                                 }
                             }
                             Err(r) => counters.reject(key, &r),

@@ -5,11 +5,13 @@
 //! key must neither grow the node's memory nor push other sources' inputs out.
 //!
 //! So every input is filed under its *source* (the key it arrived on) and charged its
-//! size plus a fixed overhead. Two limits hold after every push:
+//! size, its key and a fixed overhead. Two limits hold after every push:
 //! * a source holds at most `per_source` inputs: beyond that its own oldest is dropped
 //!   (a robot's stale status, never another robot's scan);
 //! * all sources together hold at most `total_weight` bytes: beyond that the oldest input
-//!   of the *heaviest* source is dropped, so a flood evicts itself first.
+//!   of the source holding the *most* inputs (the heaviest among equals) is dropped, so a
+//!   flood on one key evicts itself first. (A flood spread over many keys, one input each,
+//!   competes with real inputs on equal terms: only authentication stops that.)
 //!
 //! Dropped inputs are handed back to the caller, to be counted and logged.
 //!
@@ -60,27 +62,27 @@ struct State<T> {
     items: BTreeMap<u64, Entry<T>>,
     /// Source → its inputs' arrival numbers, oldest first, and their weight.
     sources: HashMap<String, (VecDeque<u64>, usize)>,
-    /// (weight, source), to find the heaviest source.
-    by_weight: BTreeSet<(usize, String)>,
+    /// (inputs, weight, source), to find the source to evict from.
+    by_load: BTreeSet<(usize, usize, String)>,
     weight: usize,
 }
 
 impl<T> State<T> {
-    fn reweigh(&mut self, source: &str, old: usize, new: usize) {
-        self.by_weight.remove(&(old, source.to_string()));
-        if new > 0 {
-            self.by_weight.insert((new, source.to_string()));
+    fn reweigh(&mut self, source: &str, old: (usize, usize), new: (usize, usize)) {
+        self.by_load.remove(&(old.0, old.1, source.to_string()));
+        if new.0 > 0 {
+            self.by_load.insert((new.0, new.1, source.to_string()));
         }
     }
 
     /// Removes the oldest input of `source`.
     fn drop_oldest(&mut self, source: &str) -> Option<(String, T)> {
         let (queue, w) = self.sources.get_mut(source)?;
+        let old = (queue.len(), *w);
         let id = queue.pop_front()?;
         let entry = self.items.remove(&id)?;
-        let old = *w;
         *w -= entry.weight;
-        let new = *w;
+        let new = (queue.len(), *w);
         if queue.is_empty() {
             self.sources.remove(source);
         }
@@ -107,7 +109,7 @@ impl<T> Inbox<T> {
                 next: 0,
                 items: BTreeMap::new(),
                 sources: HashMap::new(),
-                by_weight: BTreeSet::new(),
+                by_load: BTreeSet::new(),
                 weight: 0,
             }),
             notify: tokio::sync::Notify::new(),
@@ -124,16 +126,17 @@ impl<T> Inbox<T> {
         let mut dropped = Vec::new();
         {
             let mut st = self.lock();
-            let weight = bytes.saturating_add(OVERHEAD);
+            // The key is stored with the input (and indexed): charged too.
+            let weight = bytes.saturating_add(OVERHEAD).saturating_add(4 * source.len());
             let id = st.next;
             st.next += 1;
             st.items.insert(id, Entry { source: source.to_string(), weight, item });
             let (old, new, len) = {
                 let (queue, w) = st.sources.entry(source.to_string()).or_default();
-                let old = *w;
+                let old = (queue.len(), *w);
                 queue.push_back(id);
                 *w += weight;
-                (old, *w, queue.len())
+                ((old), (queue.len(), *w), queue.len())
             };
             st.reweigh(source, old, new);
             st.weight += weight;
@@ -143,7 +146,7 @@ impl<T> Inbox<T> {
                 dropped.push(d);
             }
             while st.weight > self.limits.total_weight {
-                let Some((_, heaviest)) = st.by_weight.last().cloned() else { break };
+                let Some((_, _, heaviest)) = st.by_load.last().cloned() else { break };
                 match st.drop_oldest(&heaviest) {
                     Some(d) => dropped.push(d),
                     None => break,

@@ -178,6 +178,11 @@ impl Counters {
 
     /// A rejection: counted and logged with the key.
     pub fn reject(&self, key: &str, rejected: &Rejected) {
+        self.reject_counted(key, rejected);
+    }
+
+    /// [`reject`](Self::reject), returning how many of its reason there were so far.
+    pub fn reject_counted(&self, key: &str, rejected: &Rejected) -> u64 {
         let n = match self.rejected.lock() {
             Ok(mut map) => {
                 let n = map.entry(rejected.reason).or_insert(0);
@@ -188,9 +193,10 @@ impl Counters {
         };
         // Every rejection is counted; the log names the first ones of each reason and then
         // every 1000th, so a flood cannot turn into a flood of log lines.
-        if n <= 20 || n % 1000 == 0 {
+        if n <= 20 || n.is_multiple_of(1000) {
             tracing::warn!(key, reason = ?rejected.reason, count = n, "dropped input: {}", rejected.detail);
         }
+        n
     }
 
     /// (accepted, bytes in, published, bytes out).
@@ -243,12 +249,15 @@ pub async fn put_latest<M: WireMessage>(
 /// How a publication treats a congested receiver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Delivery {
-    /// Wait for room (Zenoh closes a link that stays full for 5 s): for messages a healthy
-    /// receiver must get exactly once, such as local maps.
+    /// Wait for room (Zenoh closes a link that stays full for 5 s). A subscriber that never
+    /// reads stalls the publisher that long: only for test harnesses such as the
+    /// simulator's robots.
     Reliable,
-    /// Drop for that receiver if its queue stays full for a millisecond: for what is
-    /// re-sent until acknowledged (targets) or superseded (maps, counters). A subscriber
-    /// that never reads can then never stall the publisher.
+    /// Drop for that receiver if its link stays full for a millisecond (congestion is per
+    /// link: a healthy receiver still gets it). What the fleet's processes publish: a
+    /// subscriber that never reads can never stall them; targets and paths are re-sent
+    /// until acknowledged, maps and counters superseded, and a local map that never came
+    /// is planned around after the coordinator's scan wait.
     Droppable,
 }
 

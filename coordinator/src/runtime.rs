@@ -216,7 +216,12 @@ impl Shell {
                     }
                     Ok(None) => {}
                     Err(r) => {
-                        self.counters.reject(&key, &r);
+                        let n = self.counters.reject_counted(&key, &r);
+                        // The first thousand rejections of a reason are recorded, then
+                        // every thousandth: junk must not fill the disk either.
+                        if n > 1000 && !n.is_multiple_of(1000) {
+                            return std::mem::take(&mut self.ack_due);
+                        }
                         let summary = coordinator::record::rejected_summary(
                             len,
                             &payload,
@@ -260,6 +265,7 @@ impl Shell {
             Topic::Scan(robot) => {
                 let scan: Scan = decode(payload)?;
                 own(robot, scan.robot)?;
+                self.known(robot)?;
                 // The agent refuses such a scan: no local map will come, so do not wait.
                 if f64::from(scan.sensor.range_max_m) > self.core.config().nbv.range_max_m + 1e-3 {
                     return Err(Rejected {
@@ -337,14 +343,20 @@ impl Shell {
             Topic::RobotPose(robot) => {
                 let pose: PoseEstimate = decode(payload)?;
                 own(robot, pose.robot)?;
-                self.advance(robot, pose.stamp);
+                // Only robots with a live agent move the fleet clock (anyone can publish
+                // on an invented robot's key).
+                if self.alive.contains(&robot.0) {
+                    self.advance(robot, pose.stamp);
+                }
                 self.poses.insert(robot.0, agent::wire::pose_from_wire(pose.pose));
                 Ok(Some(Disposition::Received))
             }
             Topic::RobotStatus(robot) => {
                 let status: RobotStatus = decode(payload)?;
                 own(robot, status.robot)?;
-                self.advance(robot, status.stamp);
+                if self.alive.contains(&robot.0) {
+                    self.advance(robot, status.stamp);
+                }
                 let known =
                     self.alive.contains(&robot.0) || self.core.robots().contains_key(&robot.0);
                 // A robot waiting without the plan we sent it: the target was lost (or
@@ -756,8 +768,13 @@ pub async fn run(args: RunArgs) -> Result<()> {
     for key in inputs {
         let inbox = inbox.clone();
         let counters = shell.counters.clone();
+        let keys = keys.clone();
         subscriptions.push(
             bus::subscribe(&session, &key, move |m| {
+                // Keys outside the table (a `*` matched an invented chunk) are not queued.
+                if keys.parse(&m.key).is_none() {
+                    return;
+                }
                 let source = m.key.clone();
                 let len = m.len();
                 for (key, _) in inbox.push(&source, Input::Sample(m), len) {

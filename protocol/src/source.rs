@@ -6,11 +6,11 @@
 //!
 //! * [`SeqGuard`] for per-robot scan sequence numbers. A sequence belongs to a *boot
 //!   epoch* (`Scan::boot`, a number the robot draws at power-up): a new epoch restarts the
-//!   sequence. Within an epoch a sequence must increase, by at most
-//!   [`MAX_SEQ_STEP`] at a time (a few lost scans); a larger step is held as a *candidate*
-//!   and accepted only when the next message continues from it. So `seq = u32::MAX` from a
-//!   forger is rejected and the real robot's next scan, which continues from what was
-//!   accepted, goes through.
+//!   sequence, and each epoch keeps its own last sequence. Within an epoch a sequence must
+//!   increase, by at most [`MAX_SEQ_STEP`] at a time (a few lost scans); a larger step is
+//!   held as a *candidate* and accepted only when the next message continues from it. So
+//!   `seq = u32::MAX` from a forger is rejected, a forged "new epoch" is one injected
+//!   scan, and the real robot's next scan, in order within its own epoch, goes through.
 //! * [`StampGuard`] for stamps of one clock (a robot's pose estimates, a camera's
 //!   sightings): a small step back is a reordered message (stale); a jump of more than the
 //!   guard's limit in either direction (a far-future forgery, or a reboot that restarted
@@ -64,57 +64,72 @@ pub enum OutOfOrder {
     },
 }
 
+/// Boot epochs remembered per robot (the real one survives a few forged ones).
+const EPOCHS: usize = 4;
+
 /// Scan sequence numbers of one robot (see the module docs).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+///
+/// Each boot epoch keeps its own last sequence, so a forged "reboot" cannot make the real
+/// epoch's next scan look stale: it stays in order with what that epoch sent. A sequence
+/// back at 0 or 1 within one epoch (a robot that restarted without drawing a new epoch) is
+/// held like a jump and followed once the next scan confirms it.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct SeqGuard {
-    /// Last accepted (boot epoch, sequence).
-    last: Option<(u32, u32)>,
-    /// A jump seen once, waiting for confirmation.
-    candidate: Option<u32>,
+    /// (boot epoch, last accepted sequence), most recently used last.
+    epochs: alloc::vec::Vec<(u32, u32)>,
+    /// A jump seen once, waiting for confirmation: (boot epoch, sequence).
+    candidate: Option<(u32, u32)>,
 }
 
 impl SeqGuard {
-    /// Checks `(boot, seq)` and, when it is accepted, remembers it.
-    pub fn admit(&mut self, boot: u32, seq: u32) -> Result<Admit, OutOfOrder> {
-        let Some((last_boot, last)) = self.last else {
-            self.last = Some((boot, seq));
+    /// What [`admit`](Self::admit) would say, without changing anything: check a message
+    /// with this first, run the rest of its checks, then admit it.
+    pub fn check(&self, boot: u32, seq: u32) -> Result<Admit, OutOfOrder> {
+        let Some(&(_, last)) = self.epochs.iter().find(|(b, _)| *b == boot) else {
             return Ok(Admit::Restarted);
         };
-        if boot != last_boot {
-            // A reboot. A forger can claim one too, but only for its own message: the real
-            // robot's next scan, in its own epoch, is a "reboot" again and goes through.
-            self.last = Some((boot, seq));
-            self.candidate = None;
-            return Ok(Admit::Restarted);
-        }
-        if seq <= last {
-            return Err(OutOfOrder::Stale { last: u64::from(last), got: u64::from(seq) });
-        }
-        if seq - last <= MAX_SEQ_STEP {
-            self.last = Some((boot, seq));
-            self.candidate = None;
+        if seq > last && seq - last <= MAX_SEQ_STEP {
             return Ok(Admit::Accepted);
         }
-        if let Some(c) = self.candidate
+        if seq <= last && seq > 1 {
+            return Err(OutOfOrder::Stale { last: u64::from(last), got: u64::from(seq) });
+        }
+        if let Some((b, c)) = self.candidate
+            && b == boot
             && seq > c
             && seq - c <= MAX_SEQ_STEP
         {
-            self.last = Some((boot, seq));
-            self.candidate = None;
             return Ok(Admit::Resynced);
         }
-        self.candidate = Some(seq);
         Err(OutOfOrder::Jump { last: u64::from(last), got: u64::from(seq) })
+    }
+
+    /// Checks `(boot, seq)`; remembers it when accepted, or as the jump to confirm.
+    pub fn admit(&mut self, boot: u32, seq: u32) -> Result<Admit, OutOfOrder> {
+        let verdict = self.check(boot, seq);
+        match verdict {
+            Ok(_) => {
+                self.epochs.retain(|(b, _)| *b != boot);
+                self.epochs.push((boot, seq));
+                if self.epochs.len() > EPOCHS {
+                    self.epochs.remove(0);
+                }
+                self.candidate = None;
+            }
+            Err(OutOfOrder::Jump { .. }) => self.candidate = Some((boot, seq)),
+            Err(OutOfOrder::Stale { .. }) => {}
+        }
+        verdict
     }
 
     /// The last accepted (boot epoch, sequence).
     pub fn last(&self) -> Option<(u32, u32)> {
-        self.last
+        self.epochs.last().copied()
     }
 
-    /// Whether `(boot, seq)` is at or before what was accepted in the same epoch.
+    /// Whether `(boot, seq)` is at or before what was accepted in that epoch.
     pub fn has_seen(&self, boot: u32, seq: u32) -> bool {
-        self.last.is_some_and(|(b, s)| b == boot && seq <= s)
+        self.epochs.iter().any(|&(b, s)| b == boot && seq <= s)
     }
 
     /// Forgets everything (a map reset).
@@ -195,6 +210,43 @@ mod tests {
         assert!(g.admit(t(1)).is_err());
         assert_eq!(g.admit(t(2)), Ok(Admit::Resynced));
         assert_eq!(g.admit(t(3)), Ok(Admit::Accepted));
+    }
+
+    #[test]
+    fn forged_epochs_and_jumps_cannot_poison_the_real_epoch() {
+        let mut g = SeqGuard::default();
+        assert!(g.admit(0, 5).is_ok());
+        // A forged reboot, then a forged jump in the real epoch.
+        assert_eq!(g.admit(1, 0), Ok(Admit::Restarted));
+        assert!(g.admit(0, u32::MAX).is_err());
+        assert!(g.admit(0, u32::MAX - 1).is_err());
+        assert_eq!(g.admit(0, 6), Ok(Admit::Accepted), "the real robot goes on");
+        // Four forged epochs push the real one out of memory: it comes back as a restart.
+        for b in 10..14 {
+            assert!(g.admit(b, 0).is_ok());
+        }
+        assert!(g.admit(0, 7).is_ok());
+    }
+
+    #[test]
+    fn a_restart_without_a_new_epoch_is_followed_after_one_scan() {
+        let mut g = SeqGuard::default();
+        for seq in 0..=40 {
+            assert!(g.admit(3, seq).is_ok());
+        }
+        assert!(g.admit(3, 0).is_err(), "held: it could be a replay");
+        assert_eq!(g.admit(3, 1), Ok(Admit::Resynced));
+        assert_eq!(g.admit(3, 2), Ok(Admit::Accepted));
+        assert!(matches!(g.admit(3, 2), Err(OutOfOrder::Stale { .. })));
+    }
+
+    #[test]
+    fn check_changes_nothing() {
+        let mut g = SeqGuard::default();
+        assert!(g.admit(1, 10).is_ok());
+        assert_eq!(g.check(1, 11), Ok(Admit::Accepted));
+        assert_eq!(g.check(1, 11), Ok(Admit::Accepted));
+        assert_eq!(g.last(), Some((1, 10)));
     }
 
     #[test]

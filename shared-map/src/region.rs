@@ -280,7 +280,9 @@ fn check_crossings(edges: &[Edge]) -> Result<(), RegionError> {
         return Ok(());
     }
     let total: f64 = edges.iter().map(Edge::length).sum();
-    let cell = (total / edges.len() as f64).max(1e-3) * 2.0;
+    // (The floor only guards against zero: a millimetre floor put every edge of a map
+    // folded into a millimetre in one bucket, a quadratic check.)
+    let cell = (total / edges.len() as f64).max(1e-7) * 2.0;
     // Cells along each edge, not its bounding box: with the cell twice the mean edge
     // length the key count is linear in the number of edges whatever their shape.
     let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();

@@ -248,3 +248,26 @@ fn a_scan_away_from_the_map_is_kept_whole() {
     assert!((merged.area() - sum).abs() < 0.01 * sum, "{} vs {sum}", merged.area());
     assert_eq!(merged.polygons().len(), 2);
 }
+
+/// A triangle with corners 10 km out (what a 70-byte message can claim): its walls are
+/// filed under the cells they pass, not their bounding box (6·10⁹ cells of 0.25 m), so
+/// validating and merging it is cheap. The old bounding-box index ran out of memory here.
+#[test]
+fn a_kilometre_wide_region_is_validated_and_merged_without_walking_its_bounding_box() {
+    use shared_map::{EdgeLabel, Polygon, Ring};
+    let ring = Ring::uniform(
+        vec![
+            Point2::new(-10_000.0, -10_000.0),
+            Point2::new(10_000.0, -10_000.0),
+            Point2::new(0.0, 10_000.0),
+        ],
+        EdgeLabel::solid(0.01),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let huge = SafeRegion::new(vec![Polygon { outer: ring, holes: vec![] }])
+        .unwrap_or_else(|e| panic!("{e}"));
+    let merged = merge(&SafeRegion::empty(), &huge, &MergeConfig::default()).region;
+    merged.validate().unwrap_or_else(|e| panic!("{e}"));
+    let again = merge(&merged, &huge, &MergeConfig::default()).region;
+    assert!((again.area() - huge.area()).abs() / huge.area() < 1e-6);
+}

@@ -555,7 +555,9 @@ fn hostile_geometry_is_rejected_by_reason_and_the_run_completes() {
         );
     }
     let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
-    assert!(log.contains("beyond the sensor reach") && log.contains("vertices"), "{log}");
+    // Both kinds named: the far triangle and the ring with too many vertices.
+    assert!(log.contains("beyond the sensor reach"), "no far-vertex rejection:\n{log}");
+    assert!(log.contains("one scan makes at most"), "no vertex-count rejection:\n{log}");
 }
 
 /// Calls `attack(round)` until the simulator run ends, sampling the coordinator's peak
@@ -641,22 +643,38 @@ fn a_flood_of_huge_payloads_and_a_stalled_subscriber_do_not_starve_the_coordinat
     let keys: Vec<String> = targets.into_iter().map(|t| keys.key(t)).collect();
     let total: usize =
         std::env::var("FLEET_FLOOD_PUTS").ok().and_then(|v| v.parse().ok()).unwrap_or(1_000);
+    // 8 MiB (Zenoh drops it while reassembling), just over the codec limit (counted as
+    // Oversized without being copied) and 1.5 MiB of junk under it (decoded, Undecodable:
+    // through the input queue).
     let junk = zenoh::bytes::ZBytes::from(vec![0xF1u8; 8 << 20]);
+    let over = zenoh::bytes::ZBytes::from(vec![0xF1u8; protocol::codec::MAX_MESSAGE_BYTES + 1]);
+    let under = zenoh::bytes::ZBytes::from(vec![0x00u8; 3 << 19]);
+    let put = |key: &str, bytes: &zenoh::bytes::ZBytes| {
+        let _ = rt.block_on(async {
+            session
+                .put(key, bytes.clone())
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .await
+        });
+    };
     let mut sent = 0usize;
-    let (flood, peak_mib) = run_under_attack(sim, &dir, root, |_| {
+    let (flood, peak_mib) = run_under_attack(sim, &dir, root, |round| {
         // A burst over every key, then a breath, until the budget is spent.
         if sent < total {
             for key in &keys {
                 if sent >= total {
                     break;
                 }
-                let _ = rt.block_on(async {
-                    session
-                        .put(key.as_str(), junk.clone())
-                        .congestion_control(zenoh::qos::CongestionControl::Drop)
-                        .await
-                });
+                put(key, &junk);
                 sent += 1;
+            }
+        }
+        if round % 5 == 0 {
+            for key in &keys {
+                put(key, &over);
+            }
+            for key in keys.iter().filter(|k| k.contains("/0/")) {
+                put(key, &under);
             }
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -668,7 +686,14 @@ fn a_flood_of_huge_payloads_and_a_stalled_subscriber_do_not_starve_the_coordinat
         p95(&flood),
         p95(&calm)
     );
-    assert!(sent >= total.min(100), "only {sent} puts went out");
+    let rejected = &flood["bus"]["coordinator_rejected"];
+    println!("coordinator rejections {rejected}, sync timeouts {}", flood["bus"]["sync_timeouts"]);
+    for reason in ["Oversized", "Undecodable"] {
+        assert!(
+            rejected[reason].as_u64().unwrap_or(0) > 0,
+            "the flood never reached it: {rejected}"
+        );
+    }
     assert!(peak_mib > 1.0 && peak_mib < 200.0, "coordinator peak RSS {peak_mib:.1} MiB");
     // Twice the calm figure, with 2 ms for the timer noise of a loaded 2-core machine.
     assert!(p95(&flood) <= 2.0 * p95(&calm) + 2.0, "decision p95 ratio {ratio:.2}");
