@@ -103,8 +103,10 @@ async fn main() -> Result<()> {
     let counters = Arc::new(Counters::default());
     // Every input through one bounded queue, filed by key (see `bus::inbox`): a flood on
     // one key drops that key's oldest inputs, counted, and the agent's memory stays capped.
-    let inbox: Arc<Inbox<Inbound>> =
-        Arc::new(Inbox::new(InboxLimits { per_source: 64, total_weight: 32 * 1024 * 1024 }));
+    let inbox: Arc<Inbox<Inbound>> = Arc::new(Inbox::new(InboxLimits {
+        total_weight: 32 * 1024 * 1024,
+        ..InboxLimits::default()
+    }));
     let marker_key =
         keys.marker_from_any_camera(protocol::MarkerId(args.marker_id.unwrap_or(robot.0)));
     let mut subscriptions = Vec::new();

@@ -42,9 +42,10 @@ pub struct InboxLimits {
 }
 
 impl Default for InboxLimits {
-    /// 64 inputs per source, 64 MiB in all.
+    /// 1024 inputs per source (a simulator hundreds of times faster than real time sends
+    /// bursts of statuses while a decision runs), 64 MiB in all.
     fn default() -> Self {
-        Self { per_source: 64, total_weight: 64 * 1024 * 1024 }
+        Self { per_source: 1024, total_weight: 64 * 1024 * 1024 }
     }
 }
 
