@@ -316,6 +316,13 @@ fn check_crossings(edges: &[Edge]) -> Result<(), RegionError> {
                     && u < 1.0 - eps
                 {
                     let p = e.a + r * t;
+                    // Maps travel as f32: a vertex that touches another edge (booleans
+                    // leave such pinches) can land a fraction of a micrometre on its far
+                    // side. A crossing that close to an end point is that touch.
+                    let tol = 1e-6 + 2.5e-7 * p.x.abs().max(p.y.abs());
+                    if [e.a, e.b, f.a, f.b].iter().any(|q| q.distance(p) <= tol) {
+                        continue;
+                    }
                     return Err(RegionError::SelfIntersection { x: p.x, y: p.y });
                 }
             }
@@ -327,6 +334,29 @@ fn check_crossings(edges: &[Edge]) -> Result<(), RegionError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_touch_moved_by_f32_rounding_is_not_a_crossing_but_a_real_crossing_is() {
+        // A ring whose fourth vertex touches the first edge, then lands 0.2 µm past it
+        // (what an f32 round trip of coordinates near 4 m can do).
+        let ring = |dip_m: f64| {
+            Ring::uniform(
+                vec![
+                    Point2::new(4.0, 4.0),
+                    Point2::new(5.0, 4.0),
+                    Point2::new(5.0, 5.0),
+                    Point2::new(4.5, 4.0 - dip_m),
+                    Point2::new(4.0, 5.0),
+                ],
+                EdgeLabel::Free,
+            )
+        };
+        let edges = |r: Ring| r.edges().collect::<Vec<_>>();
+        let near = ring(2e-7).unwrap_or_else(|e| panic!("{e}"));
+        assert!(check_crossings(&edges(near)).is_ok());
+        let far = ring(0.1).unwrap_or_else(|e| panic!("{e}"));
+        assert!(check_crossings(&edges(far)).is_err(), "a crossing 0.1 m deep");
+    }
 
     fn square(x0: f64, y0: f64, s: f64) -> Vec<Point2> {
         vec![
