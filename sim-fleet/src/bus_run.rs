@@ -97,6 +97,11 @@ pub struct BusFigures {
     pub dropped_paths: u64,
     /// Global map versions received.
     pub maps_received: u64,
+    /// Global maps received that did not validate (not used for scoring).
+    pub invalid_maps: u64,
+    /// Set when the map the run was scored on is older than the coordinator's last one
+    /// (held version, coordinator's version): the figures describe a stale map.
+    pub stale_final_map: Option<(u64, u64)>,
     /// Area of the last global map before the coordinator was killed, and of the first one
     /// after its restart, m² (restart hook only).
     pub area_before_restart_m2: Option<f64>,
@@ -530,7 +535,10 @@ async fn run_async(
                         );
                     }
                 }
-                Err(e) => tracing::warn!("global map v{} does not validate: {e}", m.version),
+                Err(e) => {
+                    figures.invalid_maps += 1;
+                    tracing::warn!("global map v{} does not validate: {e}", m.version);
+                }
             }
         }
         drain_agent_stats(&agent_stats, &mut agents_latest);
@@ -571,6 +579,16 @@ async fn run_async(
         drain_coordinator_stats(&coord_stats, &mut stats_latest);
         drain_agent_stats(&agent_stats, &mut agents_latest);
         tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    if let Some(s) = &stats_latest
+        && s.map_version > map_version
+    {
+        tracing::error!(
+            held = map_version,
+            coordinator = s.map_version,
+            "the final map is not the coordinator's: the figures describe an older one"
+        );
+        figures.stale_final_map = Some((map_version, s.map_version));
     }
     let (_, _, sim_messages, sim_bytes) = counters.traffic();
     figures.sim_messages = sim_messages;

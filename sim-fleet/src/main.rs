@@ -368,6 +368,13 @@ fn main() -> anyhow::Result<()> {
                     .with_context(|| format!("writing {}", path.display()))?;
                 println!("report: {}", path.display());
             }
+            // A run scored on a map older than the coordinator's is not a result.
+            if let Some((held, latest)) = bus_figures.as_ref().and_then(|f| f.stale_final_map) {
+                bail!(
+                    "the figures above describe global map v{held}, the coordinator ended at v{latest} ({} maps failed validation): not a valid result",
+                    bus_figures.as_ref().map_or(0, |f| f.invalid_maps)
+                );
+            }
         }
     }
     Ok(())
