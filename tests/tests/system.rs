@@ -292,7 +292,7 @@ fn exploration_completes_with_a_fifth_of_scans_and_paths_dropped() {
 fn garbage() -> Vec<(String, Vec<u8>)> {
     use protocol::codec::encode;
     use protocol::keys::{KeySpace, Topic};
-    use protocol::{CameraId, MarkerId, RobotId, fixtures};
+    use protocol::{RobotId, fixtures};
     let keys = KeySpace::new("garbage/fleet").unwrap();
     let mut nan_scan = fixtures::scan(16, 1);
     nan_scan.robot = RobotId(0);
@@ -304,29 +304,8 @@ fn garbage() -> Vec<(String, Vec<u8>)> {
     let mut wrong_version = encode(&fixtures::robot_status()).unwrap();
     wrong_version[1] = 200;
     let wrong_kind = encode(&fixtures::telemetry()).unwrap();
-    let mut topics = Vec::new();
-    for r in 0..3u16 {
-        let r = RobotId(r);
-        topics.extend([
-            Topic::Scan(r),
-            Topic::RobotPose(r),
-            Topic::RobotStatus(r),
-            Topic::Telemetry(r),
-            Topic::RobotPath(r),
-            Topic::LocalMap(r),
-            Topic::Target(r),
-            Topic::AgentStatus(r),
-            Topic::AgentStats(r),
-        ]);
-    }
-    topics.extend([
-        Topic::GlobalMap,
-        Topic::CoordinatorStats,
-        Topic::Control,
-        Topic::MarkerPose(CameraId(0), MarkerId(1)),
-    ]);
     let mut out = Vec::new();
-    for t in topics {
+    for t in table_topics() {
         let key = keys.key(t);
         out.push((key.clone(), b"\xde\xad\xbe\xef not a fleet payload".to_vec()));
         out.push((key.clone(), vec![0xF1, 1]));
@@ -603,9 +582,14 @@ fn run_under_attack(
 
 /// Every key of the table for robots 0–2 under `root`.
 fn table_keys(root: &str) -> Vec<String> {
-    use protocol::keys::{KeySpace, Topic};
+    let keys = protocol::keys::KeySpace::new(root).unwrap();
+    table_topics().into_iter().map(|t| keys.key(t)).collect()
+}
+
+/// Every topic of the key table, for robots 0–2 and camera 0's marker 1.
+fn table_topics() -> Vec<protocol::keys::Topic> {
+    use protocol::keys::Topic;
     use protocol::{CameraId, MarkerId, RobotId};
-    let keys = KeySpace::new(root).unwrap();
     let mut topics = Vec::new();
     for r in 0..3u16 {
         let r = RobotId(r);
@@ -627,7 +611,7 @@ fn table_keys(root: &str) -> Vec<String> {
         Topic::Control,
         Topic::MarkerPose(CameraId(0), MarkerId(1)),
     ]);
-    topics.into_iter().map(|t| keys.key(t)).collect()
+    topics
 }
 
 /// A plain Zenoh peer (no fleet limits of its own) for a helper process.
