@@ -333,11 +333,7 @@ fn jump_us(cfg: &AgentConfig) -> u64 {
 }
 
 fn order_rejection(e: OutOfOrder, what: &str) -> Rejection {
-    let reason = match e {
-        OutOfOrder::Stale { .. } => RejectReason::Stale,
-        OutOfOrder::Jump { .. } => RejectReason::Jump,
-    };
-    Rejection::new(reason, format!("{what}: {e}"))
+    Rejection::new(e.reason(), format!("{what}: {e}"))
 }
 
 /// A position sample `p` at `stamp` of one clock: in order (see [`StampGuard`]) and at a

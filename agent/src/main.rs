@@ -119,22 +119,7 @@ async fn main() -> Result<()> {
         keys.key(Topic::CoordinatorStats),
         marker_key,
     ] {
-        let (inbox, counters) = (inbox.clone(), counters.clone());
-        subscriptions.push(
-            bus::subscribe(&session, &key, move |m| {
-                let (source, len) = (m.key.clone(), m.len());
-                for (key, _) in inbox.push(&source, m, len) {
-                    counters.reject(
-                        &key,
-                        &Rejected {
-                            reason: protocol::RejectReason::Overflow,
-                            detail: "input queue of this key full: its oldest input dropped".into(),
-                        },
-                    );
-                }
-            })
-            .await?,
-        );
+        subscriptions.push(bus::subscribe_into(&session, &key, &inbox, &counters, Some).await?);
     }
     let mut agent = Agent::new(robot, cfg.clone());
     let mut exploration = ExplorationState::Running;

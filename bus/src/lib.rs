@@ -417,3 +417,35 @@ where
         .await
         .map_err(|e| BusError::Zenoh(e.to_string()))
 }
+
+/// Subscribes to `key_expr` into a bounded [`Inbox`], filed by key: `wrap` turns a sample
+/// into the queue's item (or `None` to drop it uncounted, e.g. a key outside the table),
+/// and every input the queue drops to make room is counted as
+/// [`RejectReason::Overflow`].
+pub async fn subscribe_into<T, F>(
+    session: &zenoh::Session,
+    key_expr: &str,
+    inbox: &std::sync::Arc<Inbox<T>>,
+    counters: &std::sync::Arc<Counters>,
+    wrap: F,
+) -> Result<zenoh::pubsub::Subscriber<()>, BusError>
+where
+    T: Send + 'static,
+    F: Fn(Inbound) -> Option<T> + Send + Sync + 'static,
+{
+    let (inbox, counters) = (inbox.clone(), counters.clone());
+    subscribe(session, key_expr, move |m| {
+        let (source, len) = (m.key.clone(), m.len());
+        let Some(item) = wrap(m) else { return };
+        for (key, _) in inbox.push(&source, item, len) {
+            counters.reject(
+                &key,
+                &Rejected {
+                    reason: RejectReason::Overflow,
+                    detail: "input queue of this key full: its oldest input dropped".into(),
+                },
+            );
+        }
+    })
+    .await
+}

@@ -127,11 +127,7 @@ fn own(key_robot: RobotId, msg_robot: RobotId) -> Result<(), Rejected> {
 }
 
 fn order_rejection(e: OutOfOrder) -> Rejected {
-    let reason = match e {
-        OutOfOrder::Stale { .. } => RejectReason::Stale,
-        OutOfOrder::Jump { .. } => RejectReason::Jump,
-    };
-    Rejected { reason, detail: format!("local map: {e}") }
+    Rejected { reason: e.reason(), detail: format!("local map: {e}") }
 }
 
 /// Wait this long for a target to arrive before sending it again, wall clock.
@@ -766,26 +762,11 @@ pub async fn run(args: RunArgs) -> Result<()> {
         keys.key(Topic::Control),
     ];
     for key in inputs {
-        let inbox = inbox.clone();
-        let counters = shell.counters.clone();
         let keys = keys.clone();
         subscriptions.push(
-            bus::subscribe(&session, &key, move |m| {
+            bus::subscribe_into(&session, &key, &inbox, &shell.counters, move |m| {
                 // Keys outside the table (a `*` matched an invented chunk) are not queued.
-                if keys.parse(&m.key).is_none() {
-                    return;
-                }
-                let source = m.key.clone();
-                let len = m.len();
-                for (key, _) in inbox.push(&source, Input::Sample(m), len) {
-                    counters.reject(
-                        &key,
-                        &Rejected {
-                            reason: RejectReason::Overflow,
-                            detail: "input queue of this key full: its oldest input dropped".into(),
-                        },
-                    );
-                }
+                keys.parse(&m.key).is_some().then_some(Input::Sample(m))
             })
             .await?,
         );

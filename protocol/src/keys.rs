@@ -113,6 +113,37 @@ pub enum Topic {
     Control,
 }
 
+impl Topic {
+    /// Every topic of the table for one robot, one camera and one marker (keep it whole:
+    /// a topic added to the enum goes here too; the key-table test walks this list).
+    pub fn all(robot: RobotId, camera: CameraId, marker: MarkerId) -> [Topic; 14] {
+        [
+            Topic::Scan(robot),
+            Topic::RobotPose(robot),
+            Topic::RobotStatus(robot),
+            Topic::Telemetry(robot),
+            Topic::RobotPath(robot),
+            Topic::LocalMap(robot),
+            Topic::Target(robot),
+            Topic::AgentAlive(robot),
+            Topic::AgentStatus(robot),
+            Topic::AgentStats(robot),
+            Topic::CoordinatorStats,
+            Topic::GlobalMap,
+            Topic::MarkerPose(camera, marker),
+            Topic::Control,
+        ]
+    }
+
+    /// Whether it is one topic for the whole fleet (not one of a per-robot family).
+    pub fn is_fleet_wide(&self) -> bool {
+        matches!(
+            self,
+            Topic::CoordinatorStats | Topic::GlobalMap | Topic::MarkerPose(..) | Topic::Control
+        )
+    }
+}
+
 /// A per-robot topic family, for wildcard subscriptions over all robots.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum RobotTopic {

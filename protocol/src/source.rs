@@ -64,6 +64,16 @@ pub enum OutOfOrder {
     },
 }
 
+impl OutOfOrder {
+    /// The reason a receiver counts it under.
+    pub fn reason(&self) -> crate::msg::RejectReason {
+        match self {
+            Self::Stale { .. } => crate::msg::RejectReason::Stale,
+            Self::Jump { .. } => crate::msg::RejectReason::Jump,
+        }
+    }
+}
+
 /// Boot epochs remembered per robot (the real one survives a few forged ones).
 const EPOCHS: usize = 4;
 

@@ -7,23 +7,7 @@ use protocol::{CameraId, MarkerId, RobotId};
 use std::path::{Path, PathBuf};
 
 fn every_topic() -> Vec<Topic> {
-    let r = RobotId(65535);
-    vec![
-        Topic::Scan(r),
-        Topic::RobotPose(r),
-        Topic::RobotStatus(r),
-        Topic::Telemetry(r),
-        Topic::RobotPath(r),
-        Topic::LocalMap(r),
-        Topic::Target(r),
-        Topic::AgentAlive(r),
-        Topic::AgentStatus(r),
-        Topic::AgentStats(r),
-        Topic::CoordinatorStats,
-        Topic::GlobalMap,
-        Topic::MarkerPose(CameraId(0), MarkerId(17)),
-        Topic::Control,
-    ]
+    Topic::all(RobotId(65535), CameraId(0), MarkerId(17)).to_vec()
 }
 
 #[test]

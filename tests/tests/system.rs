@@ -586,43 +586,37 @@ fn table_keys(root: &str) -> Vec<String> {
     table_topics().into_iter().map(|t| keys.key(t)).collect()
 }
 
-/// Every topic of the key table, for robots 0–2 and camera 0's marker 1.
+/// Every topic of the key table that carries data (not liveliness), for robots 0–2 and
+/// camera 0's marker 1.
 fn table_topics() -> Vec<protocol::keys::Topic> {
     use protocol::keys::Topic;
     use protocol::{CameraId, MarkerId, RobotId};
-    let mut topics = Vec::new();
-    for r in 0..3u16 {
-        let r = RobotId(r);
-        topics.extend([
-            Topic::Scan(r),
-            Topic::RobotPose(r),
-            Topic::RobotStatus(r),
-            Topic::Telemetry(r),
-            Topic::RobotPath(r),
-            Topic::LocalMap(r),
-            Topic::Target(r),
-            Topic::AgentStatus(r),
-            Topic::AgentStats(r),
-        ]);
-    }
-    topics.extend([
-        Topic::GlobalMap,
-        Topic::CoordinatorStats,
-        Topic::Control,
-        Topic::MarkerPose(CameraId(0), MarkerId(1)),
-    ]);
+    let all = |r: u16| Topic::all(RobotId(r), CameraId(0), MarkerId(1));
+    let mut topics: Vec<Topic> = (0..3u16)
+        .flat_map(|r| all(r).into_iter().filter(|t| !t.is_fleet_wide()))
+        .filter(|t| !matches!(t, Topic::AgentAlive(_)))
+        .collect();
+    topics.extend(all(0).into_iter().filter(Topic::is_fleet_wide));
     topics
 }
 
-/// A plain Zenoh peer (no fleet limits of its own) for a helper process.
-fn plain_session(endpoint: &str) -> (tokio::runtime::Runtime, zenoh::Session) {
+/// A plain Zenoh peer (no fleet limits of its own) for a helper process, connecting to
+/// `endpoint` (or listening on it, with `listen`).
+fn plain_session(endpoint: &str, listen: bool) -> (tokio::runtime::Runtime, zenoh::Session) {
     let rt =
         tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
     let mut config = zenoh::Config::default();
-    config.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).unwrap();
+    let side = if listen { "listen/endpoints" } else { "connect/endpoints" };
+    config.insert_json5(side, &format!("[\"{endpoint}\"]")).unwrap();
     config.insert_json5("scouting/multicast/enabled", "false").unwrap();
     let session = rt.block_on(async { zenoh::open(config).await }).unwrap();
     (rt, session)
+}
+
+/// The endpoint and root a helper process was started with (`None`: run as a plain test,
+/// where a helper does nothing).
+fn helper_env() -> Option<(String, String)> {
+    Some((std::env::var("FLEET_HELPER_ENDPOINT").ok()?, std::env::var("FLEET_HELPER_ROOT").ok()?))
 }
 
 /// This test binary as a helper process running the ignored test `name`.
@@ -637,6 +631,7 @@ fn helper(name: &str, endpoint: &str, root: &str, dir: &Path, niced: bool) -> Pr
     };
     cmd.args(["--ignored", "--exact", name, "--nocapture"]);
     cmd.env("FLEET_HELPER_ENDPOINT", endpoint).env("FLEET_HELPER_ROOT", root);
+    cmd.env("FLEET_HELPER_DIR", dir);
     Proc::spawn(name, &mut cmd, dir)
 }
 
@@ -665,12 +660,23 @@ fn a_flood_of_huge_payloads_and_a_stalled_subscriber_do_not_starve_the_coordinat
     let root = "flood/fleet";
     let dir = scratch("flood");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    // The attacker listens before the run starts and the simulator connects to it, so the
+    // flood is on from the first second (a niced attacker joining a 3 s run late once
+    // missed it altogether).
+    let attacker = format!("tcp/127.0.0.1:{}", free_port());
+    let _flood = helper("flood_attacker", &attacker, root, &dir, true);
+    let ready = dir.join("flood_attacker.ready");
+    let since = Instant::now();
+    while !ready.exists() {
+        assert!(since.elapsed() < Duration::from_secs(60), "the attacker never got ready");
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let mut cmd = sim_command(&endpoint, root, &dir);
+    cmd.args(["--connect", &attacker]);
     let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
     // Subscribed, never read: its queue fills and its link backs up. Its own process (a
     // blocked subscriber stalls the Zenoh session it lives in).
     let _stalled = helper("stalled_target_subscriber", &endpoint, root, &dir, false);
-    let _flood = helper("flood_attacker", &endpoint, root, &dir, true);
     let (flood, peak_mib) =
         run_under_attack(sim, &dir, root, |_| std::thread::sleep(Duration::from_millis(100)));
     let ratio = p95(&flood) / calm_p95.max(1e-3);
@@ -696,12 +702,7 @@ fn a_flood_of_huge_payloads_and_a_stalled_subscriber_do_not_starve_the_coordinat
 #[test]
 #[ignore = "helper process of the flood test"]
 fn flood_attacker() {
-    let (Ok(endpoint), Ok(root)) =
-        (std::env::var("FLEET_HELPER_ENDPOINT"), std::env::var("FLEET_HELPER_ROOT"))
-    else {
-        return;
-    };
-    let (rt, session) = plain_session(&endpoint);
+    let Some((endpoint, root)) = helper_env() else { return };
     let keys = table_keys(&root);
     let total: usize =
         std::env::var("FLEET_FLOOD_PUTS").ok().and_then(|v| v.parse().ok()).unwrap_or(1_000);
@@ -711,6 +712,11 @@ fn flood_attacker() {
     let junk = zenoh::bytes::ZBytes::from(vec![0xF1u8; 8 << 20]);
     let over = zenoh::bytes::ZBytes::from(vec![0xF1u8; protocol::codec::MAX_MESSAGE_BYTES + 1]);
     let under = zenoh::bytes::ZBytes::from(vec![0x00u8; 3 << 19]);
+    let (rt, session) = plain_session(&endpoint, true);
+    // Listening: the test starts the run, which connects here.
+    if let Ok(dir) = std::env::var("FLEET_HELPER_DIR") {
+        std::fs::write(Path::new(&dir).join("flood_attacker.ready"), b"").unwrap();
+    }
     let put = |key: &str, bytes: &zenoh::bytes::ZBytes| {
         let _ = rt.block_on(async {
             session
@@ -748,12 +754,8 @@ fn flood_attacker() {
 #[test]
 #[ignore = "helper process of the flood test"]
 fn stalled_target_subscriber() {
-    let (Ok(endpoint), Ok(root)) =
-        (std::env::var("FLEET_HELPER_ENDPOINT"), std::env::var("FLEET_HELPER_ROOT"))
-    else {
-        return;
-    };
-    let (rt, session) = plain_session(&endpoint);
+    let Some((endpoint, root)) = helper_env() else { return };
+    let (rt, session) = plain_session(&endpoint, false);
     let keys = protocol::keys::KeySpace::new(&root).unwrap();
     let _sub = rt
         .block_on(async {
