@@ -71,7 +71,13 @@ fn wildcards_match_the_concrete_keys() {
 }
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    // A folder that vanishes while we walk (a temporary one of another process) is
+    // skipped; any other failure would silently shrink the search, so it is an error.
+    let entries = match std::fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return,
+        Err(e) => panic!("cannot list {}: {e}", dir.display()),
+    };
     for entry in entries.flatten() {
         let path = entry.path();
         let name = entry.file_name();

@@ -96,6 +96,10 @@ pub struct MergeConfig {
     /// Free runs between two walls whose ends are closer than this are wall, metres: the
     /// scan's `max_gap_m` (0 = off).
     pub wall_gap_m: f64,
+    /// A local wall lying inside the global map's free space, further than this from its
+    /// boundary, is an obstacle the map missed (a pole between two earlier rays): a band
+    /// behind it is cut out of the map, metres (0 = off).
+    pub carve_clearance_m: f64,
 }
 
 impl Default for MergeConfig {
@@ -114,6 +118,7 @@ impl Default for MergeConfig {
             crack_width_m: 0.01,
             solid_simplify_max_m: 0.01,
             wall_gap_m: 0.15,
+            carve_clearance_m: 0.1,
         }
     }
 }
@@ -148,6 +153,7 @@ impl MergeConfig {
             self.crack_width_m,
             self.solid_simplify_max_m,
             self.wall_gap_m,
+            self.carve_clearance_m,
         ];
         if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
             return Err(MergeConfigError("every parameter must be finite and ≥ 0"));
@@ -189,6 +195,8 @@ pub struct MergeStats {
     pub refined_edges: usize,
     /// Local walls the global map was cut back to.
     pub retracted_edges: usize,
+    /// Local walls seen inside the global map's free space, cut into it as obstacles.
+    pub carved_edges: usize,
     /// Global free edges relabelled solid because a wall was seen just behind them.
     pub resolved_free_edges: usize,
     /// Thin free-free cracks and sliver holes closed.
@@ -372,6 +380,7 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
         for ring in std::iter::once(&mut poly.outer).chain(poly.holes.iter_mut()) {
             let n = ring.len();
             let verts = ring.vertices().to_vec();
+            let runs = solid_run_lengths(ring);
             for i in 0..n {
                 let (a, b) = (verts[i], verts[(i + 1) % n]);
                 let eb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!());
@@ -416,6 +425,10 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
                 }
                 if refine.is_empty() {
                     if !thin_wall {
+                        // A short piece of wall may be all there is of a thin object (a
+                        // pole's cap): how deep it goes is unknown, so the deepest band.
+                        let depth =
+                            if runs[i] < 2.0 * cfg.fuse_max_m { cfg.fuse_max_m } else { depth };
                         bands.push((band(a, b, depth, depth * 0.5), ring.labels()[i]));
                     }
                     continue;
@@ -463,6 +476,8 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
         stats.dropped_area_m2 += dropped.iter().map(tagged_area).sum::<f64>();
         overlay::into_region(kept)
     };
+
+    let base = carve_missed_obstacles(base, &index, &local_walls, &near_box, cfg, &mut stats);
 
     // 2. New area D = L − (G ∪ bands), with G's and the bands' edges tagged as cuts.
     let near = polygons_near(&base, &near_box);
@@ -526,6 +541,129 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     let region = close_wall_gaps(region, &near_box, cfg, &mut stats);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
+}
+
+/// For each edge of `ring`, the length of the run of consecutive solid edges it belongs to
+/// (0 for free edges).
+fn solid_run_lengths(ring: &crate::region::Ring) -> Vec<f64> {
+    let labels = ring.labels();
+    let n = labels.len();
+    let lengths: Vec<f64> = ring.edges().map(|e| e.length()).collect();
+    let mut out = vec![0.0; n];
+    if labels.iter().all(|l| l.is_solid()) {
+        let total = lengths.iter().sum();
+        out.fill(total);
+        return out;
+    }
+    // Start just after a free edge so no run is cut by the wrap.
+    let start = (0..n).find(|&i| labels[i].is_free()).map_or(0, |i| (i + 1) % n);
+    let mut run: Vec<usize> = Vec::new();
+    for k in 0..=n {
+        let i = (start + k) % n;
+        if k < n && labels[i].is_solid() {
+            run.push(i);
+            continue;
+        }
+        let total: f64 = run.iter().map(|&j| lengths[j]).sum();
+        for &j in &run {
+            out[j] = total;
+        }
+        run.clear();
+    }
+    out
+}
+
+/// Cuts obstacles the map missed back into it. A ray sensor can pass a pole narrower than
+/// its bearing spacing, so an earlier scan may have claimed the pole's place as free; when
+/// a later scan hits it, its wall lies deep inside known free space, where fusing never
+/// looks (nothing there to fuse with). Such a wall — every point of it further than
+/// `carve_clearance_m + fuse_sigmas·σ` from the map's boundary (a far, noisy sighting of a
+/// known wall lies up to k·σ in front of it), and inside the map — gets a band of the
+/// largest fuse depth cut out behind it. The band's front is that wall; its sides and back are
+/// unknown (free) until someone looks. Walls near the boundary are left to fusing and
+/// retraction, which weigh precision.
+fn carve_missed_obstacles(
+    base: SafeRegion,
+    index: &WallIndex,
+    local_walls: &[EdgeLabel],
+    near_box: &Bbox,
+    cfg: &MergeConfig,
+    stats: &mut MergeStats,
+) -> SafeRegion {
+    if cfg.carve_clearance_m <= 0.0 || index.walls.is_empty() || base.is_empty() {
+        return base;
+    }
+    let boundary = EdgeGrid::new(&base, near_box, cfg.carve_clearance_m.max(0.05));
+    let carve: Vec<usize> = (0..index.walls.len())
+        .filter(|&f| {
+            let (p, q, sigma) = index.walls[f];
+            // A far, noisy sighting of a known wall lies up to k·σ in front of it.
+            let clearance = cfg.carve_clearance_m + cfg.fuse_sigmas * sigma;
+            !boundary.any_within(p, q, clearance) && base.contains((p + q) * 0.5)
+        })
+        .collect();
+    if carve.is_empty() {
+        return base;
+    }
+    stats.carved_edges = carve.len();
+    let mut cut = Boolean::new(base.vertex_count() + carve.len() * 4);
+    cut.add_region(&base, ShapeType::Subject);
+    for &f in &carve {
+        let (p, q, _) = index.walls[f];
+        // How deep the obstacle goes is unknown: the deepest band (a pole thinner than
+        // that is cut out whole).
+        let rect = band(p, q, cfg.fuse_max_m, 0.0);
+        let label = local_walls[f];
+        cut.add_ring(&rect, |i| if i == 3 { Tag::Label(label) } else { Tag::Cut }, ShapeType::Clip);
+    }
+    overlay::into_region(cut.run(OverlayRule::Difference))
+}
+
+/// Every edge of a region near a box, bucketed for "is any boundary within d" queries.
+struct EdgeGrid {
+    cell: f64,
+    edges: Vec<(Point2, Point2)>,
+    buckets: HashMap<(i64, i64), Vec<u32>>,
+}
+
+impl EdgeGrid {
+    fn new(region: &SafeRegion, near: &Bbox, cell: f64) -> Self {
+        let edges: Vec<(Point2, Point2)> = region
+            .edges()
+            .filter(|e| Bbox::of([e.a, e.b].into_iter()).is_some_and(|b| b.overlaps(near)))
+            .map(|e| (e.a, e.b))
+            .collect();
+        let mut buckets: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
+        for (i, &(a, b)) in edges.iter().enumerate() {
+            for key in cells_along(a, b, 0.0, cell) {
+                buckets.entry(key).or_default().push(u32::try_from(i).unwrap_or(u32::MAX));
+            }
+        }
+        Self { cell, edges, buckets }
+    }
+
+    /// `true` when some edge comes within `dist` of the segment `a → b`.
+    fn any_within(&self, a: Point2, b: Point2, dist: f64) -> bool {
+        cells_along(a, b, dist, self.cell).into_iter().any(|key| {
+            self.buckets.get(&key).is_some_and(|ids| {
+                ids.iter().any(|&i| {
+                    let (p, q) = self.edges[i as usize];
+                    segment_distance(a, b, p, q) <= dist
+                })
+            })
+        })
+    }
+}
+
+/// Distance between the segments `a → b` and `p → q`.
+fn segment_distance(a: Point2, b: Point2, p: Point2, q: Point2) -> f64 {
+    if crate::geom::segment_intersection(a, b, p, q).is_some() {
+        return 0.0;
+    }
+    point_segment_distance(a, p, q)
+        .min(point_segment_distance(b, p, q))
+        .min(point_segment_distance(p, a, b))
+        .min(point_segment_distance(q, a, b))
 }
 
 /// Removes detached polygons smaller than `min_polygon_area_m2` (never the last one):
@@ -611,12 +749,12 @@ fn merged_labels(labels: &[EdgeLabel], keep: &[usize]) -> Vec<EdgeLabel> {
         .collect()
 }
 
-/// Fills holes that are only free edges and either thin (2·area / perimeter below
-/// `2·crack_width_m`) or tiny (below `min_polygon_area_m2`): unexplored slivers between
-/// scans, not obstacles (anything seen there would have left a solid edge). Every point of
-/// such a sliver lies within a centimetre of known free space, so filling it cannot put
-/// free space deeper than the tolerance into an obstacle; leaving it would make the
-/// reachable region grow it into a barrier as wide as the robot.
+/// Fills holes that are only free edges and thinner than the crack width *everywhere*:
+/// unexplored slivers between scans, not obstacles (anything seen there would have left a
+/// solid edge), and no disc wider than `crack_width_m` fits in them, so filling one cannot
+/// put free space further than half a crack width from known free space. Leaving them
+/// would make the reachable region grow each into a barrier as wide as the robot. A small
+/// but round unexplored hole (where a pole may stand between two rays) stays.
 fn fill_slivers(mut region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStats) -> SafeRegion {
     if cfg.crack_width_m <= 0.0 {
         return region;
@@ -627,11 +765,37 @@ fn fill_slivers(mut region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStat
             let area = -h.signed_area();
             let width = 2.0 * area / h.perimeter().max(1e-12);
             let all_free = h.labels().iter().all(|l| l.is_free());
-            !(all_free && (width < 2.0 * cfg.crack_width_m || area < cfg.min_polygon_area_m2))
+            // 2·area/perimeter is a mean width; only candidates get the exact test.
+            !(all_free && width < 2.0 * cfg.crack_width_m && thin_everywhere(h, cfg.crack_width_m))
         });
         stats.cracks_closed += before - poly.holes.len();
     }
     region
+}
+
+/// `true` when every point inside `ring` lies within `width / 2` of its boundary: the ring
+/// minus a rectangle around each of its edges is empty. (Rectangles reach `√2·h` from an
+/// edge at their corners, so `h` is chosen for the corners to stay within `width / 2`.)
+fn thin_everywhere(ring: &crate::region::Ring, width: f64) -> bool {
+    let h = 0.5 * width / std::f64::consts::SQRT_2;
+    let pts = ring.vertices();
+    let n = pts.len();
+    let mut b = Boolean::new(n * 5);
+    // Counter-clockwise for the positive fill rule (a hole ring runs clockwise).
+    let mut inside = pts.to_vec();
+    if crate::geom::signed_area(&inside) < 0.0 {
+        inside.reverse();
+    }
+    b.add_ring(&inside, |_| Tag::Cut, ShapeType::Subject);
+    for i in 0..n {
+        let (a, c) = (pts[i], pts[(i + 1) % n]);
+        let u = (c - a).normalized();
+        let v = u.right_normal();
+        let (a, c) = (a - u * h, c + u * h);
+        // a + v·h is on the right of a → c: this order runs counter-clockwise.
+        b.add_ring(&[a + v * h, c + v * h, c - v * h, a - v * h], |_| Tag::Cut, ShapeType::Clip);
+    }
+    b.run(OverlayRule::Difference).iter().map(tagged_area).sum::<f64>().abs() < 1e-8
 }
 
 /// Unzips thin free-free cracks in one ring (see [`remove_free_spikes`]); `None` when
@@ -663,10 +827,17 @@ fn unzip_cracks(
 
 /// Simplifies one ring: solid runs with a tolerance of their own placement σ (a wiggle
 /// smaller than the wall's uncertainty is noise, not shape), clamped to
-/// `simplify_tolerance_m..=solid_simplify_max_m`; free runs with `simplify_tolerance_m`.
+/// `simplify_tolerance_m..=solid_simplify_max_m` (towards free
+/// space they move by at most `simplify_tolerance_m` around a `thin_obstacle`); free runs
+/// with `simplify_tolerance_m`.
 /// This is what keeps the vertex count proportional to the explored boundary. `None` when
 /// nothing changed.
-fn compact_ring(pts: &[Point2], labels: &[EdgeLabel], cfg: &MergeConfig) -> Option<LabelledRing> {
+fn compact_ring(
+    pts: &[Point2],
+    labels: &[EdgeLabel],
+    thin_obstacle: bool,
+    cfg: &MergeConfig,
+) -> Option<LabelledRing> {
     if cfg.solid_simplify_max_m <= 0.0 {
         return None;
     }
@@ -681,9 +852,13 @@ fn compact_ring(pts: &[Point2], labels: &[EdgeLabel], cfg: &MergeConfig) -> Opti
         },
         |i| {
             if solid(i) {
-                sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m)
+                let tol = sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m);
+                // Around a thin obstacle, only the fine tolerance towards free space: a
+                // centimetre there can be half a table leg. (Everywhere else the wall may
+                // move either way, or compaction would shave σ/2 off every wall.)
+                (tol, if thin_obstacle { cfg.simplify_tolerance_m } else { tol })
             } else {
-                cfg.simplify_tolerance_m
+                (cfg.simplify_tolerance_m, cfg.simplify_tolerance_m)
             }
         },
     );
@@ -706,7 +881,12 @@ fn tidy_near(
             Some((p, l)) => (p.as_slice(), l.as_slice()),
             None => (ring.vertices(), ring.labels()),
         };
-        compact_ring(pts, labels, cfg).or(unzipped)
+        // A hole narrower than twice the deepest band, or smaller than 5 dm²: a pole, a
+        // partition, a table leg.
+        let area = -ring.signed_area();
+        let thin = area > 0.0
+            && (area < 0.05 || 2.0 * area / ring.perimeter().max(1e-12) < 2.0 * cfg.fuse_max_m);
+        compact_ring(pts, labels, thin, cfg).or(unzipped)
     });
     stats.cracks_closed += cracked;
     region

@@ -7,6 +7,10 @@
 //!   tolerance — the part of `region − dilate(free space, tolerance)`. Walls are placed
 //!   from noisy readings, so a few centimetres of overlap are expected and harmless; area
 //!   deeper inside a wall means the map calls an obstacle free, which must never happen.
+//! * **erased obstacles**: islands whose *core* (their deepest point, furthest from their
+//!   own boundary) lies in the safe region. The false-free area cannot see an obstacle
+//!   narrower than twice the tolerance (a 3 cm table leg has no point 5 cm deep); this
+//!   count does.
 
 use crate::geom::Point2;
 use crate::region::SafeRegion;
@@ -103,4 +107,63 @@ fn measure(free: &Shapes, region: &SafeRegion, tolerance_m: f64) -> Coverage {
         coverage: if free_area > 0.0 { covered / free_area } else { 0.0 },
         false_free_m2: false_free.max(0.0),
     }
+}
+
+/// Indices of `world`'s islands whose core — the deepest point found on a grid of up to
+/// 64 × 64 samples over the island — lies inside `region`: obstacles the map has erased.
+///
+/// ```
+/// use shared_map::metrics::erased_obstacles;
+/// use shared_map::{EdgeLabel, Point2, Polygon, Ring, SafeRegion, World};
+/// let p = Point2::new;
+/// let square = |a: f64, b: f64| vec![p(a, a), p(b, a), p(b, b), p(a, b)];
+/// let world = World::new(square(0.0, 4.0), vec![square(1.99, 2.01)]).unwrap();
+/// let all_free = SafeRegion::new(vec![Polygon {
+///     outer: Ring::uniform(square(0.1, 3.9), EdgeLabel::Free).unwrap(),
+///     holes: vec![],
+/// }])
+/// .unwrap();
+/// assert_eq!(erased_obstacles(&world, &all_free), vec![0]);
+/// assert!(erased_obstacles(&world, &SafeRegion::empty()).is_empty());
+/// ```
+pub fn erased_obstacles(world: &World, region: &SafeRegion) -> Vec<usize> {
+    world
+        .islands
+        .iter()
+        .enumerate()
+        .filter(|(_, island)| core_point(island).is_some_and(|c| region.contains(c)))
+        .map(|(i, _)| i)
+        .collect()
+}
+
+/// The sample inside `ring` furthest from its boundary.
+fn core_point(ring: &[Point2]) -> Option<Point2> {
+    let (mut lo, mut hi) = (
+        Point2::new(f64::INFINITY, f64::INFINITY),
+        Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
+    for p in ring {
+        lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+        hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+    }
+    let depth = |p: Point2| {
+        (0..ring.len())
+            .map(|k| crate::geom::point_segment_distance(p, ring[k], ring[(k + 1) % ring.len()]))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let steps = 64;
+    let mut best: Option<(f64, Point2)> = None;
+    for i in 0..=steps {
+        for j in 0..=steps {
+            let (fx, fy) = (f64::from(i) / f64::from(steps), f64::from(j) / f64::from(steps));
+            let p = Point2::new(lo.x + (hi.x - lo.x) * fx, lo.y + (hi.y - lo.y) * fy);
+            if crate::geom::point_in_ring(p, ring) {
+                let d = depth(p);
+                if best.is_none_or(|(b, _)| d > b) {
+                    best = Some((d, p));
+                }
+            }
+        }
+    }
+    best.map(|(_, p)| p)
 }

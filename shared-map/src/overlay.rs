@@ -129,9 +129,17 @@ impl Boolean {
         }
     }
 
-    /// Runs the boolean (non-zero fill) and returns tagged polygons.
+    /// Runs the boolean and returns tagged polygons.
+    ///
+    /// Fill rule *positive*: a point is inside a shape where its rings wind around it a
+    /// positive number of times. Valid regions (outer rings counter-clockwise, holes
+    /// clockwise) come out the same under every rule; the difference is in broken input.
+    /// Under non-zero or even-odd a clockwise hole nested inside another hole (winding −1)
+    /// would be filled: free space invented where two scans both said "obstacle". Under
+    /// this rule it stays outside, and so does any loop a ring makes backwards. Every
+    /// stand-alone ring added (bands, cut shapes, scan rings) is counter-clockwise.
     pub(crate) fn run(mut self, rule: OverlayRule) -> Vec<TaggedPolygon> {
-        let shapes = self.overlay.build_vector_shapes(rule, FillRule::NonZero);
+        let shapes = self.overlay.build_vector_shapes(rule, FillRule::Positive);
         shapes
             .into_iter()
             .filter_map(|shape| {
@@ -166,7 +174,8 @@ pub(crate) fn into_region(polygons: Vec<TaggedPolygon>) -> SafeRegion {
     )
 }
 
-/// A region rebuilt from possibly self-intersecting labelled rings (non-zero fill).
+/// A region rebuilt from possibly self-intersecting labelled rings (positive fill: see
+/// [`Boolean::run`]).
 pub(crate) fn normalize(rings: &[(Vec<Point2>, Vec<EdgeLabel>)]) -> SafeRegion {
     let mut b = Boolean::new(rings.iter().map(|r| r.0.len()).sum());
     for (points, labels) in rings {

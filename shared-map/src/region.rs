@@ -75,6 +75,13 @@ pub enum RegionError {
     /// A hole is not inside its outer ring.
     #[error("polygon {0}: a hole lies outside its outer ring")]
     HoleOutside(usize),
+    /// A hole lies inside another hole of the same polygon (an island needs a polygon of
+    /// its own: a hole in a hole would read as free under some fill rules).
+    #[error("polygon {0}: a hole lies inside another hole")]
+    NestedHoles(usize),
+    /// Two polygons overlap: one lies in the other's free area, not in one of its holes.
+    #[error("polygons {0} and {1} overlap")]
+    Overlap(usize, usize),
 }
 
 impl Ring {
@@ -269,8 +276,60 @@ impl SafeRegion {
                 }
             }
         }
-        check_crossings(self.edges().collect::<Vec<_>>().as_slice())
+        check_crossings(self.edges().collect::<Vec<_>>().as_slice())?;
+        self.check_nesting()
     }
+
+    /// With no two edges crossing, rings are either disjoint or nested, so one point just
+    /// inside each ring decides: a hole's inside must not lie in another hole of its
+    /// polygon, a polygon's inside must not lie in another polygon's free area.
+    fn check_nesting(&self) -> Result<(), RegionError> {
+        let bbox = |r: &Ring| {
+            r.vertices.iter().fold(
+                [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY],
+                |b, p| [b[0].min(p.x), b[1].min(p.y), b[2].max(p.x), b[3].max(p.y)],
+            )
+        };
+        let within =
+            |b: &[f64; 4], p: Point2| p.x >= b[0] && p.x <= b[2] && p.y >= b[1] && p.y <= b[3];
+        for (pi, poly) in self.polygons.iter().enumerate() {
+            let boxes: Vec<[f64; 4]> = poly.holes.iter().map(bbox).collect();
+            for (hi, hole) in poly.holes.iter().enumerate() {
+                let probe = inside_probe(hole);
+                let nested = poly.holes.iter().enumerate().any(|(hj, other)| {
+                    hj != hi && within(&boxes[hj], probe) && point_in_ring(probe, other.vertices())
+                });
+                if nested {
+                    return Err(RegionError::NestedHoles(pi));
+                }
+            }
+        }
+        let outer_boxes: Vec<[f64; 4]> = self.polygons.iter().map(|p| bbox(&p.outer)).collect();
+        for (pi, poly) in self.polygons.iter().enumerate() {
+            let probe = inside_probe(&poly.outer);
+            for (pj, other) in self.polygons.iter().enumerate() {
+                if pj != pi && within(&outer_boxes[pj], probe) && other.contains(probe) {
+                    return Err(RegionError::Overlap(pi.min(pj), pi.max(pj)));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A point just inside the area a ring encloses (for a hole: inside the hole), next to the
+/// middle of its longest edge.
+fn inside_probe(ring: &Ring) -> Point2 {
+    let e = ring
+        .edges()
+        .max_by(|a, b| a.length().total_cmp(&b.length()))
+        .unwrap_or_else(|| unreachable!("≥3 vertices"));
+    let mid = (e.a + e.b) * 0.5;
+    let inward = (e.b - e.a).normalized().right_normal();
+    // Outer rings run counter-clockwise (inside on the left), holes clockwise (the hole's
+    // inside on the right).
+    let side = if ring.signed_area() > 0.0 { -1.0 } else { 1.0 };
+    mid + inward * (side * (1e-6f64).min(e.length() * 1e-3))
 }
 
 /// Fails on any proper crossing or collinear overlap between two edges (touching at a

@@ -94,6 +94,9 @@ pub struct ScanConfig {
     /// Largest distance between consecutive points of one wall group, metres (≈ robot
     /// width).
     pub max_gap_m: f64,
+    /// Consecutive points whose edge meets the ray more steeply than this (angle between
+    /// ray and edge normal) are a step in depth, not one wall, radians.
+    pub max_wall_incidence_rad: f64,
     /// Trust readings only up to this range, metres (e.g. 0.8 on the real arena); `None`
     /// trusts the scan's own maximum.
     pub range_trust_m: Option<f64>,
@@ -118,6 +121,7 @@ impl Default for ScanConfig {
         Self {
             incidence_limit_rad: 60f64.to_radians(),
             max_gap_m: 0.15,
+            max_wall_incidence_rad: 80f64.to_radians(),
             range_trust_m: None,
             free_curve_step_rad: 4f64.to_radians(),
             max_bearing_gap_rad: 10f64.to_radians(),
@@ -217,6 +221,8 @@ struct Bearing {
     kind: BearingKind,
     /// Range of the boundary vertex (after the margin); `range_min` for faults.
     placed_range: f64,
+    /// The averaged reading of a hit (before the margin), metres.
+    range: f64,
     /// σ of the averaged reading, metres.
     sigma: f64,
 }
@@ -300,7 +306,7 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             point: origin + Point2::from_polar(range, angle),
             samples: valid,
         });
-        bearings.push(Bearing { angle, kind, placed_range: placed, sigma });
+        bearings.push(Bearing { angle, kind, placed_range: placed, range, sigma });
     }
 
     // Unobserved sectors: wide angular gaps get fault points at both ends.
@@ -313,6 +319,7 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             angle: cur.angle,
             kind: cur.kind,
             placed_range: cur.placed_range,
+            range: cur.range,
         });
         let next_angle = if k + 1 < n { bearings[k + 1].angle } else { bearings[0].angle + TAU };
         let gap = next_angle - cur.angle;
@@ -323,6 +330,7 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
                     angle: a,
                     kind: BearingKind::Fault,
                     placed_range: r_min,
+                    range: r_min,
                     sigma: 0.0,
                 });
             }
@@ -333,7 +341,6 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     let lambda = cfg.incidence_limit_rad.tan();
     let mut ring: Vec<Point2> = Vec::new();
     let mut labels: Vec<EdgeLabel> = Vec::new();
-    let at = |b: &Bearing| origin + Point2::from_polar(b.placed_range, b.angle);
 
     let is_in = |b: &Bearing| b.kind != BearingKind::OutOfRange;
     let n = bearings.len();
@@ -368,84 +375,69 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
         }
         stats.clusters = clusters.len();
         let closed = in_count == n;
-
-        for (ci, cluster) in clusters.iter().enumerate() {
-            // Groups inside the cluster; wall edges solid, splits free.
-            let pts: Vec<Point2> = cluster.iter().map(|&k| at(&bearings[k])).collect();
-            let hit = |k: usize| bearings[cluster[k]].kind == BearingKind::Hit;
-            let mut groups: Vec<(usize, usize)> = Vec::new();
-            let mut gs = 0;
-            for k in 0..pts.len() {
-                let ends_group = k + 1 == pts.len()
-                    || !(hit(k) && hit(k + 1) && pts[k].distance(pts[k + 1]) <= cfg.max_gap_m);
-                if ends_group {
-                    groups.push((gs, k));
-                    gs = k + 1;
+        let walls = WallRules::new(cfg);
+        let chains: Vec<Vec<PolarVertex>> = clusters
+            .iter()
+            .map(|cluster| cluster_chain(&bearings, cluster, origin, &walls, cfg, &mut stats))
+            .collect();
+        let push = |ring: &mut Vec<Point2>, labels: &mut Vec<EdgeLabel>, v: &PolarVertex| {
+            ring.push(origin + Point2::from_polar(v.range, v.angle));
+            labels.push(v.out);
+        };
+        if closed {
+            // One cluster all around. The closing edge is a wall when the last and first
+            // point form one group across the wrap; otherwise a step like any other.
+            let chain = &chains[0];
+            let (first, last) =
+                (&bearings[clusters[0][0]], &bearings[clusters[0][clusters[0].len() - 1]]);
+            let (fp, lp) = (
+                origin + Point2::from_polar(first.placed_range, first.angle),
+                origin + Point2::from_polar(last.placed_range, last.angle),
+            );
+            let joined = last.kind == BearingKind::Hit
+                && first.kind == BearingKind::Hit
+                && lp.distance(fp) <= cfg.max_gap_m
+                && !walls.steep(origin, lp, fp);
+            for v in chain {
+                push(&mut ring, &mut labels, v);
+            }
+            if joined {
+                if let Some(l) = labels.last_mut() {
+                    *l = EdgeLabel::solid(first.sigma.max(last.sigma));
+                }
+            } else if let (Some(a), Some(b)) = (chain.last(), chain.first()) {
+                let mut b = *b;
+                b.angle += TAU;
+                if let Some(step) = depth_step(a, &b) {
+                    push(&mut ring, &mut labels, &step);
                 }
             }
-            stats.groups += groups.iter().filter(|&&(s, e)| e > s).count();
-            let sigma = |k: usize| bearings[cluster[k]].sigma;
-            for &(s, e) in &groups {
-                match &cfg.polyline {
-                    Some(p) if e > s + 1 => {
-                        // A fitted line is as uncertain as the group's worst reading.
-                        let worst = (s..=e).map(sigma).fold(0.0, f64::max);
-                        let reduced = polyline::reduce(&pts[s..=e], origin, p);
-                        let m = reduced.len();
-                        for (j, p) in reduced.into_iter().enumerate() {
-                            ring.push(p);
-                            labels.push(if j + 1 < m {
-                                EdgeLabel::solid(worst)
-                            } else {
-                                EdgeLabel::Free
-                            });
-                        }
-                    }
-                    _ => {
-                        for (k, &p) in pts.iter().enumerate().take(e + 1).skip(s) {
-                            ring.push(p);
-                            labels.push(if k < e {
-                                EdgeLabel::solid(sigma(k).max(sigma(k + 1)))
-                            } else {
-                                EdgeLabel::Free
-                            });
-                        }
-                    }
+        } else {
+            for (ci, chain) in chains.iter().enumerate() {
+                for v in chain {
+                    push(&mut ring, &mut labels, v);
                 }
-            }
-            // The closing edge of a closed scan is a wall when the last and first point
-            // form one group across the wrap.
-            if closed {
-                let (first, last) = (0, pts.len() - 1);
-                if hit(last)
-                    && hit(first)
-                    && pts[last].distance(pts[first]) <= cfg.max_gap_m
-                    && let Some(l) = labels.last_mut()
-                {
-                    *l = EdgeLabel::solid(sigma(last).max(sigma(first)));
+                // 5. Free curve to the next cluster.
+                let next = &chains[(ci + 1) % chains.len()];
+                let (Some(a), Some(b)) = (chain.last(), next.first()) else { continue };
+                let theta_a = a.angle;
+                let mut theta_b = b.angle;
+                while theta_b <= theta_a {
+                    theta_b += TAU;
                 }
-                continue;
-            }
-            // 5. Free curve to the next cluster.
-            let next = &clusters[(ci + 1) % clusters.len()];
-            let (a, b) = (&bearings[*cluster.last().unwrap_or(&0)], &bearings[next[0]]);
-            let theta_a = a.angle;
-            let mut theta_b = b.angle;
-            while theta_b <= theta_a {
-                theta_b += TAU;
-            }
-            for p in free_curve(
-                origin,
-                a.placed_range,
-                theta_a,
-                b.placed_range,
-                theta_b,
-                r_free,
-                lambda,
-                cfg.free_curve_step_rad,
-            ) {
-                ring.push(p);
-                labels.push(EdgeLabel::Free);
+                for p in free_curve(
+                    origin,
+                    a.range,
+                    theta_a,
+                    b.range,
+                    theta_b,
+                    r_free,
+                    lambda,
+                    cfg.free_curve_step_rad,
+                ) {
+                    ring.push(p);
+                    labels.push(EdgeLabel::Free);
+                }
             }
         }
     }
@@ -456,6 +448,229 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     let labels_s: Vec<EdgeLabel> = keep.iter().map(|&i| labels[i]).collect();
     let region = overlay::normalize(&[(ring_s, labels_s)]);
     Ok(LocalRegion { region, points, stats })
+}
+
+/// A ring vertex around the sensor, with the label of the edge that leaves it.
+#[derive(Debug, Clone, Copy)]
+struct PolarVertex {
+    angle: f64,
+    range: f64,
+    out: EdgeLabel,
+}
+
+/// When two consecutive readings are one wall.
+struct WallRules {
+    /// cos of `max_wall_incidence_rad`: steeper is never a wall.
+    cos_max_incidence: f64,
+    /// cos of the incidence limit τ: steeper is a wall only along a longer run.
+    cos_incidence_limit: f64,
+    /// Runs narrower than this may be a thin object, metres.
+    narrow_m: f64,
+}
+
+impl WallRules {
+    fn new(cfg: &ScanConfig) -> Self {
+        Self {
+            cos_max_incidence: cfg.max_wall_incidence_rad.cos(),
+            cos_incidence_limit: cfg.incidence_limit_rad.cos(),
+            narrow_m: 2.0 * cfg.false_free_tolerance_m,
+        }
+    }
+
+    /// cos of the angle between the ray through the middle of `p → q` and the edge's
+    /// normal (1 = facing the sensor, 0 = along the ray).
+    fn cos_incidence(origin: Point2, p: Point2, q: Point2) -> f64 {
+        let d = q - p;
+        let ray = (p + q) * 0.5 - origin;
+        let (dl, rl) = (d.norm(), ray.norm());
+        if dl < 1e-9 || rl < 1e-9 {
+            return 1.0;
+        }
+        (d.right_normal().dot(ray) / (dl * rl)).abs()
+    }
+
+    /// `true` when the edge `p → q` meets the ray through its middle more steeply than a
+    /// ranger sees a wall: a depth step (a pole in front of a wall), not a wall.
+    fn steep(&self, origin: Point2, p: Point2, q: Point2) -> bool {
+        Self::cos_incidence(origin, p, q) < self.cos_max_incidence
+    }
+
+    /// Splits the wall group `pts[s..=e]` around *protrusions*: a run narrower than
+    /// `narrow_m` whose edges to both neighbours run steeper than τ away from the sensor,
+    /// by more than the readings' noise
+    /// (a pole 10 cm in front of a wall: close enough to join the wall's group, but the
+    /// edge from pole to wall crosses the pole's own side). An oblique wall rises on one
+    /// side only and a corner facing the sensor is not steep, so both stay whole.
+    fn split_protrusions(
+        &self,
+        origin: Point2,
+        pts: &[Point2],
+        sigma: impl Fn(usize) -> f64,
+        s: usize,
+        e: usize,
+    ) -> Vec<(usize, usize)> {
+        let range = |k: usize| pts[k].distance(origin);
+        // Steep, and a step in depth beyond 3σ of the two readings (noise on a wall seen
+        // from afar makes steep edges too).
+        let soft = |k: usize| {
+            Self::cos_incidence(origin, pts[k], pts[k + 1]) < self.cos_incidence_limit
+                && (range(k + 1) - range(k)).abs() > 3.0 * sigma(k).hypot(sigma(k + 1))
+        };
+        // Pieces between soft-steep edges.
+        let mut pieces: Vec<(usize, usize)> = Vec::new();
+        let mut ps = s;
+        for k in s..e {
+            if soft(k) {
+                pieces.push((ps, k));
+                ps = k + 1;
+            }
+        }
+        pieces.push((ps, e));
+        if pieces.len() == 1 {
+            return pieces;
+        }
+        // Edge k (between pieces) is cut when the piece on its near side is a protrusion.
+        let protrudes = |&(a, b): &(usize, usize)| {
+            let rises_left = a == s || range(a - 1) > range(a);
+            let rises_right = b == e || range(b + 1) > range(b);
+            rises_left && rises_right && pts[a].distance(pts[b]) < self.narrow_m
+        };
+        let mut out: Vec<(usize, usize)> = vec![pieces[0]];
+        for w in pieces.windows(2) {
+            let (left, right) = (w[0], w[1]);
+            let near = if range(left.1) < range(right.0) { left } else { right };
+            if protrudes(&near) {
+                out.push(right);
+            } else if let Some(last) = out.last_mut() {
+                last.1 = right.1;
+            }
+        }
+        out
+    }
+}
+
+/// The vertex that turns a jump between two readings into a step: the wedge between their
+/// rays is claimed only out to the nearer one. An object hit by the nearer ray may reach
+/// almost to the other ray (a pole narrower than the bearing spacing), so the straight
+/// chord between the two points could cut through it. `None` when the ranges are equal.
+fn depth_step(a: &PolarVertex, b: &PolarVertex) -> Option<PolarVertex> {
+    if a.range < b.range {
+        Some(PolarVertex { angle: b.angle, range: a.range, out: EdgeLabel::Free })
+    } else if b.range < a.range {
+        Some(PolarVertex { angle: a.angle, range: b.range, out: EdgeLabel::Free })
+    } else {
+        None
+    }
+}
+
+/// The ring vertices of one cluster (runs of in-range bearings), in angle order: its wall
+/// groups joined by depth steps. The last vertex's edge is free (it leads to the next
+/// cluster's free curve).
+///
+/// * Groups split where consecutive points are further apart than `max_gap_m`, where one
+///   of them is not a hit, or where the edge between them is steeper than
+///   `max_wall_incidence_rad` (no ranger sees a wall that way: it is a step in depth).
+/// * A group of one hit keeps a wall: a short solid cap across its ray, half-way to the
+///   neighbouring bearings, so no merge can turn a thin pole into an all-free hole.
+fn cluster_chain(
+    bearings: &[Bearing],
+    cluster: &[usize],
+    origin: Point2,
+    walls: &WallRules,
+    cfg: &ScanConfig,
+    stats: &mut ScanStats,
+) -> Vec<PolarVertex> {
+    let n = bearings.len();
+    let at = |b: &Bearing| origin + Point2::from_polar(b.placed_range, b.angle);
+    let pts: Vec<Point2> = cluster.iter().map(|&k| at(&bearings[k])).collect();
+    let hit = |k: usize| bearings[cluster[k]].kind == BearingKind::Hit;
+    let mut groups: Vec<(usize, usize)> = Vec::new();
+    let mut gs = 0;
+    for k in 0..pts.len() {
+        let ends_group = k + 1 == pts.len()
+            || !(hit(k)
+                && hit(k + 1)
+                && pts[k].distance(pts[k + 1]) <= cfg.max_gap_m
+                && !walls.steep(origin, pts[k], pts[k + 1]));
+        if ends_group {
+            groups.extend(walls.split_protrusions(
+                origin,
+                &pts,
+                |k| bearings[cluster[k]].sigma,
+                gs,
+                k,
+            ));
+            gs = k + 1;
+        }
+    }
+    stats.groups += groups.iter().filter(|&&(s, e)| e > s).count();
+    let sigma = |k: usize| bearings[cluster[k]].sigma;
+    let mut chain: Vec<PolarVertex> = Vec::new();
+    for &(s, e) in &groups {
+        let range = |k: usize| bearings[cluster[k]].placed_range;
+        let mut group: Vec<PolarVertex> = Vec::new();
+        match &cfg.polyline {
+            Some(p) if e > s + 1 => {
+                // A fitted line is as uncertain as the group's worst reading.
+                let worst = (s..=e).map(sigma).fold(0.0, f64::max);
+                for q in polyline::reduce(&pts[s..=e], origin, p) {
+                    let d = q - origin;
+                    group.push(PolarVertex {
+                        angle: unwrap_near(d.angle(), bearings[cluster[s]].angle),
+                        range: d.norm(),
+                        out: EdgeLabel::solid(worst),
+                    });
+                }
+            }
+            _ if s == e && hit(s) => {
+                // One hit: a cap half-way to the neighbouring bearings.
+                let k = cluster[s];
+                let b = &bearings[k];
+                let prev = bearings[(k + n - 1) % n].angle;
+                let next = bearings[(k + 1) % n].angle;
+                let gap = |a: f64, c: f64| wrap_tau(c - a);
+                let half = 0.5 * gap(prev, b.angle).min(gap(b.angle, next)).min(2f64.to_radians());
+                let r = range(s);
+                let wall = EdgeLabel::solid(b.sigma);
+                for angle in [b.angle - half, b.angle, b.angle + half] {
+                    group.push(PolarVertex { angle, range: r, out: wall });
+                }
+            }
+            _ => {
+                for k in s..=e {
+                    let out = if k < e {
+                        EdgeLabel::solid(sigma(k).max(sigma(k + 1)))
+                    } else {
+                        EdgeLabel::Free
+                    };
+                    group.push(PolarVertex {
+                        angle: bearings[cluster[k]].angle,
+                        range: range(k),
+                        out,
+                    });
+                }
+            }
+        }
+        if let Some(last) = group.last_mut() {
+            last.out = EdgeLabel::Free;
+        }
+        if let (Some(a), Some(b)) = (chain.last(), group.first()) {
+            let mut b = *b;
+            while b.angle < a.angle {
+                b.angle += TAU;
+            }
+            if let Some(step) = depth_step(a, &b) {
+                chain.push(step);
+            }
+        }
+        chain.extend(group);
+    }
+    chain
+}
+
+/// `angle` shifted by whole turns to lie within half a turn of `near`.
+fn unwrap_near(angle: f64, near: f64) -> f64 {
+    near + (angle - near + std::f64::consts::PI).rem_euclid(TAU) - std::f64::consts::PI
 }
 
 /// Inner vertices of the free curve between two cluster ends (exclusive of both ends).
@@ -521,6 +736,9 @@ fn validate(scan: &ScanInput, cfg: &ScanConfig) -> Result<(), ScanError> {
     }
     if !(cfg.free_curve_step_rad > 1e-3 && cfg.free_curve_step_rad <= 0.5) {
         return Err(ScanError::BadConfig("free_curve_step_rad must be in (0.001, 0.5]"));
+    }
+    if !(cfg.max_wall_incidence_rad > 0.0 && cfg.max_wall_incidence_rad <= 90f64.to_radians()) {
+        return Err(ScanError::BadConfig("max_wall_incidence_rad must be in (0°, 90°]"));
     }
     if !(cfg.max_gap_m > 0.0 && cfg.max_bearing_gap_rad > 0.0) {
         return Err(ScanError::BadConfig("max_gap_m and max_bearing_gap_rad must be > 0"));

@@ -8,8 +8,12 @@
 
 use crate::geom::{Point2, point_segment_distance};
 
-/// Which vertices of the open polyline `pts` to keep (ends always kept).
-fn douglas_peucker(pts: &[Point2], tolerance: f64, keep: &mut [bool]) {
+/// Which vertices of the open polyline `pts` to keep (ends always kept). A dropped vertex
+/// may lie up to `tolerance` from its chord on the chord's right and up to `left` on its
+/// left. A region's free side is on the left of its rings (outer rings run
+/// counter-clockwise, holes clockwise), so a small `left` keeps simplification from moving
+/// a wall into what lies behind it: dropping a vertex on the right only gives up free area.
+fn douglas_peucker(pts: &[Point2], tolerance: f64, left: f64, keep: &mut [bool]) {
     if tolerance <= 0.0 {
         keep.fill(true);
         return;
@@ -18,16 +22,20 @@ fn douglas_peucker(pts: &[Point2], tolerance: f64, keep: &mut [bool]) {
     if n < 3 {
         return;
     }
+    let left = left.clamp(1e-12, tolerance);
     let mut stack = vec![(0usize, n - 1)];
     while let Some((s, e)) = stack.pop() {
         let (mut worst, mut worst_d) = (0, -1.0);
         for i in s + 1..e {
             let d = point_segment_distance(pts[i], pts[s], pts[e]);
+            let on_left = (pts[e] - pts[s]).cross(pts[i] - pts[s]) > 0.0;
+            // Measured in units of what that side allows.
+            let d = if on_left { d / left } else { d / tolerance };
             if d > worst_d {
                 (worst, worst_d) = (i, d);
             }
         }
-        if worst_d > tolerance {
+        if worst_d > 1.0 {
             keep[worst] = true;
             stack.push((s, worst));
             stack.push((worst, e));
@@ -43,14 +51,15 @@ pub(crate) fn simplify_ring(
     tolerance: f64,
     same: impl Fn(usize, usize) -> bool,
 ) -> Vec<usize> {
-    simplify_ring_with(points, same, |_| tolerance)
+    simplify_ring_with(points, same, |_| (tolerance, tolerance))
 }
 
-/// [`simplify_ring`] with a tolerance per run, `tolerance(first edge of the run)`.
+/// [`simplify_ring`] with tolerances per run, `tolerance(first edge of the run)` =
+/// (towards the right of the ring, towards its left).
 pub(crate) fn simplify_ring_with(
     points: &[Point2],
     same: impl Fn(usize, usize) -> bool,
-    tolerance: impl Fn(usize) -> f64,
+    tolerance: impl Fn(usize) -> (f64, f64),
 ) -> Vec<usize> {
     let n = points.len();
     if n <= 3 {
@@ -80,7 +89,8 @@ pub(crate) fn simplify_ring_with(
         let idx: Vec<usize> = (0..=len).map(|j| (start + j) % n).collect();
         let pts: Vec<Point2> = idx.iter().map(|&i| points[i]).collect();
         let mut local_keep = vec![false; pts.len()];
-        douglas_peucker(&pts, tolerance(start), &mut local_keep);
+        let (right, left) = tolerance(start);
+        douglas_peucker(&pts, right, left, &mut local_keep);
         for (j, &k) in local_keep.iter().enumerate() {
             if k {
                 keep[idx[j]] = true;

@@ -238,7 +238,7 @@ pub fn summary_csv(reports: &[Report]) -> String {
          scans_median,scans_min,scans_max,\
          path_m_median,path_m_min,path_m_max,\
          planning_p95_ms_median,planning_p95_ms_min,planning_p95_ms_max,\
-         false_free_m2_max,collisions_wall,collisions_robot\n",
+         false_free_m2_max,obstacles_erased_max,collisions_wall,collisions_robot\n",
     );
     for ((world, agents, strategy), runs) in groups(reports) {
         let col = |f: &dyn Fn(&Report) -> Option<f64>| {
@@ -248,12 +248,13 @@ pub fn summary_csv(reports: &[Report]) -> String {
         let complete = runs.iter().filter(|r| r.done_reason == "complete").count();
         let reached = runs.iter().filter(|r| r.t99_s.is_some()).count();
         let ff = runs.iter().map(|r| r.false_free_m2).fold(0.0, f64::max);
+        let erased = runs.iter().map(|r| r.obstacles_erased).max().unwrap_or(0);
         let wall: usize = runs.iter().map(|r| r.collisions.wall).sum();
         let robot: usize = runs.iter().map(|r| r.collisions.robot).sum();
         #[allow(clippy::cast_precision_loss)]
         let _ = writeln!(
             csv,
-            "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{ff:.4},{wall},{robot}",
+            "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{ff:.4},{erased},{wall},{robot}",
             runs.len(),
             col(&|r| Some(r.coverage)),
             col(&|r| r.t99_s),

@@ -155,6 +155,9 @@ pub struct Report {
     pub coverage: f64,
     /// Map area more than 5 cm inside obstacles, m².
     pub false_free_m2: f64,
+    /// Free-standing obstacles whose core lies in the final map (what the false-free area
+    /// cannot see: an obstacle thinner than 10 cm has no point 5 cm deep).
+    pub obstacles_erased: usize,
     /// Ground-truth free area (the piece holding the starts), m².
     pub free_area_m2: f64,
     /// First simulated time with coverage ≥ 90 %, seconds.
@@ -563,6 +566,7 @@ impl<'a> Sim<'a> {
             sim_time_s: self.t,
             coverage: cov.coverage,
             false_free_m2: cov.false_free_m2,
+            obstacles_erased: shared_map::metrics::erased_obstacles(&self.spec.world, map).len(),
             free_area_m2: cov.free_area_m2,
             t90_s: self.t90,
             t99_s: self.t99,

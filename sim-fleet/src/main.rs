@@ -307,10 +307,11 @@ fn main() -> anyhow::Result<()> {
                 r.sim_time_s / wall.max(1e-9)
             );
             println!(
-                "coverage {:.2} % of {:.2} m², false-free {:.4} m², t90 {}, t99 {}",
+                "coverage {:.2} % of {:.2} m², false-free {:.4} m², obstacles erased {}, t90 {}, t99 {}",
                 r.coverage * 100.0,
                 r.free_area_m2,
                 r.false_free_m2,
+                r.obstacles_erased,
                 fmt_t(r.t90_s),
                 fmt_t(r.t99_s)
             );

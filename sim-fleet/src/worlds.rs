@@ -21,6 +21,16 @@ fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Vec<Point2> {
     vec![Point2::new(x0, y0), Point2::new(x1, y0), Point2::new(x1, y1), Point2::new(x0, y1)]
 }
 
+/// A round pole of diameter `d_m` around (`x`, `y`), as a 12-gon (clockwise: an island).
+fn pole(x: f64, y: f64, d_m: f64) -> Vec<Point2> {
+    (0..12)
+        .map(|k| {
+            let a = -f64::from(k) * std::f64::consts::TAU / 12.0;
+            Point2::new(x + 0.5 * d_m * a.cos(), y + 0.5 * d_m * a.sin())
+        })
+        .collect()
+}
+
 fn spec(
     name: &'static str,
     description: &'static str,
@@ -108,6 +118,26 @@ pub fn builtin() -> Vec<WorldSpec> {
             ],
             vec![rect(5.8, 3.8, 6.5, 4.4)],
             &[(1.0, 1.0), (1.0, 1.6), (1.6, 1.0), (1.6, 1.6)],
+            2.0,
+        ),
+        spec(
+            "furnished",
+            "6 × 4 m room: a table on four 3 cm legs, 3 and 8 cm poles, 2, 3 and 5 cm partitions",
+            rect(0.0, 0.0, 6.0, 4.0),
+            vec![
+                // Table legs (1.2 × 0.7 m table).
+                pole(1.0, 2.6, 0.03),
+                pole(2.2, 2.6, 0.03),
+                pole(1.0, 3.3, 0.03),
+                pole(2.2, 3.3, 0.03),
+                pole(3.4, 1.9, 0.03),
+                pole(4.9, 3.0, 0.08),
+                // Partitions: a 2 cm screen, a 3 cm board, a 5 cm panel.
+                rect(1.0, 1.2, 2.2, 1.22),
+                rect(4.4, 0.6, 4.43, 1.9),
+                rect(3.0, 3.0, 3.9, 3.05),
+            ],
+            &[(0.5, 0.5), (5.5, 0.5), (0.5, 2.0), (5.5, 2.0)],
             2.0,
         ),
     ]

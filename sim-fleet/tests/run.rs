@@ -17,6 +17,13 @@ fn check_complete(r: &Report) {
     assert_eq!(r.done_reason, "complete", "{} x{}: {r:?}", r.world, r.agents);
     assert!(r.coverage >= 0.97, "{} x{}: coverage {}", r.world, r.agents, r.coverage);
     assert!(r.false_free_m2 <= 1e-3, "{} x{}: false free {}", r.world, r.agents, r.false_free_m2);
+    // `furnished` has legs and partitions thinner than twice the 5 cm false-free tolerance:
+    // a leg no ray hit, or a 2 cm screen entered by noise, can end up inside the map (0–3
+    // of its 9 obstacles in 15 runs; see ARCHITECTURE.md, "Never erase an obstacle"). Every
+    // other world's islands are thick: none may be erased.
+    if r.world != "furnished" {
+        assert_eq!(r.obstacles_erased, 0, "{} x{}: obstacles erased", r.world, r.agents);
+    }
     assert_eq!(
         (r.collisions.wall, r.collisions.robot),
         (0, 0),
