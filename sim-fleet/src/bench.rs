@@ -238,6 +238,7 @@ pub fn summary_csv(reports: &[Report]) -> String {
          scans_median,scans_min,scans_max,\
          path_m_median,path_m_min,path_m_max,\
          planning_p95_ms_median,planning_p95_ms_min,planning_p95_ms_max,\
+         overlap_median,overlap_min,overlap_max,\
          false_free_m2_max,obstacles_erased_max,collisions_wall,collisions_robot\n",
     );
     for ((world, agents, strategy), runs) in groups(reports) {
@@ -254,13 +255,14 @@ pub fn summary_csv(reports: &[Report]) -> String {
         #[allow(clippy::cast_precision_loss)]
         let _ = writeln!(
             csv,
-            "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{ff:.4},{erased},{wall},{robot}",
+            "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{},{ff:.4},{erased},{wall},{robot}",
             runs.len(),
             col(&|r| Some(r.coverage)),
             col(&|r| r.t99_s),
             col(&|r| Some(r.scans as f64)),
             col(&|r| Some(r.path_length_m)),
             col(&|r| Some(r.planning_ms.p95)),
+            col(&|r| Some(r.overlap_ratio)),
         );
     }
     csv
@@ -268,7 +270,7 @@ pub fn summary_csv(reports: &[Report]) -> String {
 
 /// Coverage of a run at time `t` (step function of its curve).
 fn coverage_at(r: &Report, t: f64) -> f64 {
-    r.coverage_curve.iter().take_while(|(ct, _)| *ct <= t).last().map_or(0.0, |c| c.1)
+    r.coverage_curve.iter().take_while(|c| c.t_s <= t).last().map_or(0.0, |c| c.coverage)
 }
 
 /// Writes `results.json`, `summary.csv` and the plots into `dir`. Plot failures (no font)

@@ -28,7 +28,7 @@ use shared_map::geom::point_segment_distance;
 use shared_map::metrics::{DEFAULT_FALSE_FREE_TOLERANCE_M, coverage_from};
 use shared_map::nbv::DoneReason;
 use shared_map::raycast::SegmentIndex;
-use shared_map::scan::{RangeReading, ScanInput};
+use shared_map::scan::{RangeReading, ScanConfig, ScanInput};
 use shared_map::world::gaussian;
 use shared_map::{Point2, Pose2, RangeNoise, SafeRegion};
 use std::time::Instant;
@@ -176,8 +176,11 @@ pub struct Report {
     pub collisions: Collisions,
     /// Decision time.
     pub planning_ms: PlanningMs,
-    /// (simulated time s, coverage) after every merge.
-    pub coverage_curve: Vec<(f64, f64)>,
+    /// Coverage, scans and path length after every merge.
+    pub coverage_curve: Vec<CurvePoint>,
+    /// Explore-Bench's overlap ratio: the areas each robot saw, summed, over the area all
+    /// of them saw together, minus 1 (0 = no cell seen by two robots; always 0 for one).
+    pub overlap_ratio: f64,
     /// Final map vertex count.
     pub map_vertices: usize,
     /// Targets whose scan revealed less than a quarter of what they promised (then
@@ -185,6 +188,19 @@ pub struct Report {
     pub unproductive_views: usize,
     /// Targets given up because the robot was stuck against something for 10 s.
     pub stuck_targets: usize,
+}
+
+/// One point of the coverage curve.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct CurvePoint {
+    /// Simulated time, seconds.
+    pub t_s: f64,
+    /// Coverage then.
+    pub coverage: f64,
+    /// Scans taken by all robots until then.
+    pub scans: usize,
+    /// Distance driven by all robots until then, metres.
+    pub path_m: f64,
 }
 
 /// One virtual robot's body and firmware.
@@ -350,7 +366,8 @@ pub(crate) struct Sim<'a> {
     pub(crate) t: f64,
     pub(crate) trails: Vec<Vec<Point2>>,
     reference: Point2,
-    curve: Vec<(f64, f64)>,
+    curve: Vec<CurvePoint>,
+    seen: crate::overlap::SeenRaster,
     t90: Option<f64>,
     t99: Option<f64>,
 }
@@ -433,6 +450,7 @@ impl<'a> Sim<'a> {
             trails,
             reference: starts[0].position,
             curve: Vec::new(),
+            seen: crate::overlap::SeenRaster::new(&spec.world, cfg.agents),
             t90: None,
             t99: None,
         };
@@ -513,8 +531,12 @@ impl<'a> Sim<'a> {
             r.path_m += moved;
             r.pose = next;
         }
-        if out.scan.is_some() {
+        if let Some(scan) = &out.scan {
             r.scans += 1;
+            // What this robot saw, for the overlap ratio: the scan's own local region.
+            if let Ok(local) = shared_map::local_region(&scan_input(scan), &ScanConfig::default()) {
+                self.seen.mark(i, &local.region);
+            }
         }
         Tick { seen, scan: out.scan }
     }
@@ -525,7 +547,12 @@ impl<'a> Sim<'a> {
         let cov =
             coverage_from(&self.spec.world, self.reference, map, DEFAULT_FALSE_FREE_TOLERANCE_M)
                 .coverage;
-        self.curve.push((self.t, cov));
+        self.curve.push(CurvePoint {
+            t_s: self.t,
+            coverage: cov,
+            scans: self.robots.iter().map(|r| r.scans).sum(),
+            path_m: self.robots.iter().map(|r| r.path_m).sum(),
+        });
         if cov >= 0.9 && self.t90.is_none() {
             self.t90 = Some(self.t);
         }
@@ -585,6 +612,7 @@ impl<'a> Sim<'a> {
                 max: planning.last().copied().unwrap_or(0.0),
             },
             coverage_curve: self.curve.clone(),
+            overlap_ratio: self.seen.ratio(),
             map_vertices: map.vertex_count(),
             unproductive_views: counters.unproductive_views as usize,
             stuck_targets: counters.stuck_targets as usize,

@@ -8,6 +8,7 @@ pub mod bench;
 pub mod bus_run;
 pub mod fleet;
 pub mod geojson;
+mod overlap;
 pub mod ros_map;
 pub mod world_file;
 pub mod worlds;

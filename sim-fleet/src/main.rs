@@ -316,9 +316,10 @@ fn main() -> anyhow::Result<()> {
                 fmt_t(r.t99_s)
             );
             println!(
-                "scans {}, path {:.1} m, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
+                "scans {}, path {:.1} m, overlap {:.2}, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
                 r.scans,
                 r.path_length_m,
+                r.overlap_ratio,
                 r.collisions.wall,
                 r.collisions.robot,
                 r.planning_ms.p50,

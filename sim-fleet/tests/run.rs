@@ -33,7 +33,22 @@ fn check_complete(r: &Report) {
     );
     assert_eq!(r.per_robot.len(), r.agents);
     assert_eq!(r.per_robot.iter().map(|p| p.scans).sum::<usize>(), r.scans);
-    assert!(r.coverage_curve.windows(2).all(|w| w[1].0 >= w[0].0), "curve ordered in time");
+    assert!(
+        r.coverage_curve.windows(2).all(|w| w[1].t_s >= w[0].t_s
+            && w[1].scans >= w[0].scans
+            && w[1].path_m >= w[0].path_m),
+        "curve ordered in time, scans and path"
+    );
+    assert!(
+        r.coverage_curve
+            .last()
+            .is_some_and(|c| c.scans <= r.scans && c.path_m <= r.path_length_m + 1e-9)
+    );
+    assert!(
+        r.overlap_ratio >= 0.0 && (r.agents > 1 || r.overlap_ratio.abs() < 1e-12),
+        "{}",
+        r.overlap_ratio
+    );
 }
 
 #[test]
@@ -210,6 +225,7 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
         "collisions",
         "planning_ms",
         "coverage_curve",
+        "overlap_ratio",
     ] {
         assert!(json.get(key).is_some(), "report lacks {key}");
     }
