@@ -97,7 +97,7 @@ pub struct MergeConfig {
     /// scan's `max_gap_m` (0 = off).
     pub wall_gap_m: f64,
     /// A local wall lying inside the global map's free space, further than this from its
-    /// boundary, is an obstacle the map missed (a pole between two earlier rays): a band
+    /// walls, is an obstacle the map missed (a pole between two earlier rays): a band
     /// behind it is cut out of the map, metres (0 = off).
     pub carve_clearance_m: f64,
 }
@@ -577,8 +577,9 @@ fn solid_run_lengths(ring: &crate::region::Ring) -> Vec<f64> {
 /// its bearing spacing, so an earlier scan may have claimed the pole's place as free; when
 /// a later scan hits it, its wall lies deep inside known free space, where fusing never
 /// looks (nothing there to fuse with). Such a wall — every point of it further than
-/// `carve_clearance_m + fuse_sigmas·σ` from the map's boundary (a far, noisy sighting of a
-/// known wall lies up to k·σ in front of it), and inside the map — gets a band of the
+/// `carve_clearance_m + fuse_sigmas·σ` from the map's walls (a far, noisy sighting of a
+/// known wall lies up to k·σ in front of it; a free edge nearby is no reason to wait), and
+/// inside the map — gets a band of the
 /// largest fuse depth cut out behind it. The band's front is that wall; its sides and back are
 /// unknown (free) until someone looks. Walls near the boundary are left to fusing and
 /// retraction, which weigh precision.
@@ -619,7 +620,7 @@ fn carve_missed_obstacles(
     overlay::into_region(cut.run(OverlayRule::Difference))
 }
 
-/// Every edge of a region near a box, bucketed for "is any boundary within d" queries.
+/// The walls of a region near a box, bucketed for "is any wall within d" queries.
 struct EdgeGrid {
     cell: f64,
     edges: Vec<(Point2, Point2)>,
@@ -630,6 +631,7 @@ impl EdgeGrid {
     fn new(region: &SafeRegion, near: &Bbox, cell: f64) -> Self {
         let edges: Vec<(Point2, Point2)> = region
             .edges()
+            .filter(|e| e.label.is_solid())
             .filter(|e| Bbox::of([e.a, e.b].into_iter()).is_some_and(|b| b.overlaps(near)))
             .map(|e| (e.a, e.b))
             .collect();
@@ -642,7 +644,7 @@ impl EdgeGrid {
         Self { cell, edges, buckets }
     }
 
-    /// `true` when some edge comes within `dist` of the segment `a → b`.
+    /// `true` when some wall comes within `dist` of the segment `a → b`.
     fn any_within(&self, a: Point2, b: Point2, dist: f64) -> bool {
         cells_along(a, b, dist, self.cell).into_iter().any(|key| {
             self.buckets.get(&key).is_some_and(|ids| {

@@ -570,8 +570,8 @@ fn depth_step(a: &PolarVertex, b: &PolarVertex) -> Option<PolarVertex> {
 /// * Groups split where consecutive points are further apart than `max_gap_m`, where one
 ///   of them is not a hit, or where the edge between them is steeper than
 ///   `max_wall_incidence_rad` (no ranger sees a wall that way: it is a step in depth).
-/// * A group of one hit keeps a wall: a short solid cap across its ray, half-way to the
-///   neighbouring bearings, so no merge can turn a thin pole into an all-free hole.
+/// * A group of one precise hit keeps a wall: a short solid cap across its ray, half-way
+///   to the neighbouring bearings, so no merge can turn a thin pole into an all-free hole.
 fn cluster_chain(
     bearings: &[Bearing],
     cluster: &[usize],
@@ -622,8 +622,15 @@ fn cluster_chain(
                     });
                 }
             }
-            _ if s == e && hit(s) => {
-                // One hit: a cap half-way to the neighbouring bearings.
+            // One precise hit (used as measured: 3σ within the tolerance): a cap half-way
+            // to the neighbouring bearings. A noisy far hit is placed well in front of
+            // what it saw; as a wall there it would be an obstacle in free space (a
+            // pocket no view resolves), so it keeps free edges and its depth steps.
+            _ if s == e
+                && hit(s)
+                && cfg.confidence_sigmas * bearings[cluster[s]].sigma
+                    <= cfg.false_free_tolerance_m =>
+            {
                 let k = cluster[s];
                 let b = &bearings[k];
                 let prev = bearings[(k + n - 1) % n].angle;
