@@ -89,6 +89,12 @@ fn main() -> Result<()> {
                     ),
                     None => println!("recorded:     no global map in the log"),
                 }
+                if replay.skipped_records > 0 {
+                    println!(
+                        "skipped:      {} damaged stretches of the log (checksum failed)",
+                        replay.skipped_records
+                    );
+                }
                 if replay.torn_tail_bytes > 0 {
                     println!(
                         "torn tail:    {} bytes after the last complete record (crash)",

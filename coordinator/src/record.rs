@@ -3,10 +3,11 @@
 //! from it.
 //!
 //! ## Format
-//! A file header `FLEETLOG` + format byte, then records:
+//! A file header `FLEETLOG` + format byte (2), then records:
 //!
 //! | bytes | field |
 //! |---|---|
+//! | 4 | record marker `FREC` |
 //! | 4 | body length, little endian |
 //! | 8 | FNV-1a 64 checksum of the body |
 //! | 1 | disposition: 0 received, 1 applied to the map, 2 rejected, 3 published by the coordinator |
@@ -16,15 +17,25 @@
 //! | rest | the payload bytes exactly as received; for a rejected input only a summary (size, FNV-1a hash, reason), so junk cannot fill the disk |
 //!
 //! Each record is written with a single `write` call on an unbuffered file, so a killed
-//! process leaves every record it finished; a reader stops at the first short or
-//! checksum-failing record and says so (the tail is the record being written).
+//! process leaves every record it finished. A record that fails its checksum (a flipped
+//! bit, a length a crash or a bad disk made nonsense of) is **skipped**, not the end: the
+//! reader looks for the next marker whose record checks out and goes on, counting what it
+//! skipped. Only bytes after the last good record are a torn tail (the record being
+//! written when the process died); reopening the log cuts exactly those. The writer never
+//! writes a body the reader would refuse (over 4 MiB). Format 1 (no markers, from older
+//! builds) is still read, stopping at its first bad record; a log of another format is
+//! moved aside when reopened, never appended to.
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"FLEETLOG";
-const FORMAT: u8 = 1;
+const FORMAT: u8 = 2;
+/// Format 1: records without markers.
+const FORMAT_1: u8 = 1;
+/// Start of every record (format 2).
+const MARKER: &[u8; 4] = b"FREC";
 /// File name inside a run folder.
 pub const LOG_FILE: &str = "messages.log";
 /// Largest record body accepted by the reader (a bound on what a corrupt length can ask).
@@ -92,22 +103,32 @@ impl RunLog {
     pub fn open(dir: &Path) -> io::Result<Self> {
         std::fs::create_dir_all(dir)?;
         let path = dir.join(LOG_FILE);
+        if path.exists() && !matches!(read_log(&path), Ok(ref c) if c.format == FORMAT) {
+            // Another format (or not a log): keep it, start a new one.
+            let aside = dir.join(format!("{LOG_FILE}.old-{}", std::process::id()));
+            std::fs::rename(&path, &aside)?;
+            tracing::warn!(moved_to = %aside.display(), "run log of another format moved aside");
+        }
         let mut file = OpenOptions::new().create(true).append(true).read(true).open(&path)?;
         let len = file.metadata()?.len();
         if len > 0 {
-            // Continue after the last complete record: a tail torn by a crash would hide
-            // every record appended after it.
+            // Continue after the last good record: a tail torn by a crash would hide every
+            // record appended after it.
             let contents = read_log(&path).map_err(|e| io::Error::other(e.to_string()))?;
             if contents.torn_tail_bytes > 0 {
                 file.set_len(len - contents.torn_tail_bytes as u64)?;
             }
-        }
-        if len == 0 {
+        } else {
             let mut header = MAGIC.to_vec();
             header.push(FORMAT);
             file.write_all(&header)?;
         }
         Ok(Self { file, path, records: 0, bytes: 0 })
+    }
+
+    /// Flushes the log to the disk (`fsync`): records written so far survive a power cut.
+    pub fn sync(&self) -> io::Result<()> {
+        self.file.sync_data()
     }
 
     /// The log file.
@@ -128,19 +149,7 @@ impl RunLog {
         key: &str,
         payload: &[u8],
     ) -> io::Result<()> {
-        let key_len = u16::try_from(key.len())
-            .map_err(|_| io::Error::other("key longer than 65535 bytes"))?;
-        let mut body = Vec::with_capacity(11 + key.len() + payload.len());
-        body.push(disposition as u8);
-        body.extend_from_slice(&t_micros.to_le_bytes());
-        body.extend_from_slice(&key_len.to_le_bytes());
-        body.extend_from_slice(key.as_bytes());
-        body.extend_from_slice(payload);
-        let len = u32::try_from(body.len()).map_err(|_| io::Error::other("record too large"))?;
-        let mut record = Vec::with_capacity(12 + body.len());
-        record.extend_from_slice(&len.to_le_bytes());
-        record.extend_from_slice(&fnv1a(&body).to_le_bytes());
-        record.extend_from_slice(&body);
+        let record = encode_record(disposition, t_micros, key, payload)?;
         self.file.write_all(&record)?;
         self.records += 1;
         self.bytes += record.len() as u64;
@@ -148,12 +157,48 @@ impl RunLog {
     }
 }
 
+/// One record as written: marker, length, checksum, body.
+fn encode_record(
+    disposition: Disposition,
+    t_micros: u64,
+    key: &str,
+    payload: &[u8],
+) -> io::Result<Vec<u8>> {
+    let key_len =
+        u16::try_from(key.len()).map_err(|_| io::Error::other("key longer than 65535 bytes"))?;
+    let mut body = Vec::with_capacity(11 + key.len() + payload.len());
+    body.push(disposition as u8);
+    body.extend_from_slice(&t_micros.to_le_bytes());
+    body.extend_from_slice(&key_len.to_le_bytes());
+    body.extend_from_slice(key.as_bytes());
+    body.extend_from_slice(payload);
+    if body.len() > MAX_BODY {
+        return Err(io::Error::other(format!(
+            "record of {} bytes is over the {MAX_BODY}-byte limit",
+            body.len()
+        )));
+    }
+    let len = u32::try_from(body.len()).map_err(|_| io::Error::other("record too large"))?;
+    let mut record = Vec::with_capacity(16 + body.len());
+    record.extend_from_slice(MARKER);
+    record.extend_from_slice(&len.to_le_bytes());
+    record.extend_from_slice(&fnv1a(&body).to_le_bytes());
+    record.extend_from_slice(&body);
+    Ok(record)
+}
+
 /// A whole log read back.
 #[derive(Debug, Clone, Default)]
 pub struct LogContents {
-    /// Complete records, in order.
+    /// The file's format byte.
+    pub format: u8,
+    /// Good records, in order.
     pub records: Vec<Record>,
-    /// Bytes after the last complete record (a record cut by a crash, or corruption).
+    /// Bad stretches skipped between good records.
+    pub skipped_records: usize,
+    /// Bytes in them.
+    pub skipped_bytes: usize,
+    /// Bytes after the last good record (a record cut by a crash).
     pub torn_tail_bytes: usize,
 }
 
@@ -180,23 +225,52 @@ pub fn read_log(dir: &Path) -> Result<LogContents, LogError> {
     File::open(&path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
         .map_err(|source| LogError::Io { path: path.clone(), source })?;
-    if bytes.len() < 9 || &bytes[..8] != MAGIC || bytes[8] != FORMAT {
+    if bytes.len() < 9 || &bytes[..8] != MAGIC || !matches!(bytes[8], FORMAT | FORMAT_1) {
         return Err(LogError::NotALog(path));
     }
+    let format = bytes[8];
     let mut at = 9;
-    let mut out = LogContents::default();
+    let mut out = LogContents { format, ..LogContents::default() };
+    if format == FORMAT_1 {
+        while at < bytes.len() {
+            let Some(record) = parse_body(&bytes[at..]) else {
+                out.torn_tail_bytes = bytes.len() - at;
+                break;
+            };
+            at += record.1;
+            out.records.push(record.0);
+        }
+        return Ok(out);
+    }
     while at < bytes.len() {
-        let Some(record) = parse_record(&bytes[at..]) else {
-            out.torn_tail_bytes = bytes.len() - at;
-            break;
-        };
-        at += record.1;
-        out.records.push(record.0);
+        if let Some((record, used)) =
+            bytes[at..].strip_prefix(MARKER.as_slice()).and_then(parse_body)
+        {
+            out.records.push(record);
+            at += MARKER.len() + used;
+            continue;
+        }
+        // Bad here: the next marker whose record checks out, if any.
+        let next = (at + 1..bytes.len()).find(|&i| {
+            bytes[i..].starts_with(MARKER) && parse_body(&bytes[i + MARKER.len()..]).is_some()
+        });
+        match next {
+            Some(i) => {
+                out.skipped_records += 1;
+                out.skipped_bytes += i - at;
+                at = i;
+            }
+            None => {
+                out.torn_tail_bytes = bytes.len() - at;
+                break;
+            }
+        }
     }
     Ok(out)
 }
 
-fn parse_record(b: &[u8]) -> Option<(Record, usize)> {
+/// One record after its marker: length, checksum, body. `None` when it does not check out.
+fn parse_body(b: &[u8]) -> Option<(Record, usize)> {
     let len = u32::from_le_bytes(b.get(..4)?.try_into().ok()?) as usize;
     if !(11..=MAX_BODY).contains(&len) {
         return None;
@@ -218,10 +292,23 @@ fn parse_record(b: &[u8]) -> Option<(Record, usize)> {
 mod tests {
     use super::*;
 
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("fleet-log-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    fn raw_append(dir: &Path, bytes: &[u8]) {
+        let mut f = OpenOptions::new()
+            .append(true)
+            .open(dir.join(LOG_FILE))
+            .unwrap_or_else(|e| panic!("{e}"));
+        f.write_all(bytes).unwrap_or_else(|e| panic!("{e}"));
+    }
+
     #[test]
     fn records_round_trip_and_a_torn_tail_is_cut_off() {
-        let dir = std::env::temp_dir().join(format!("fleet-log-test-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir = temp_dir("torn");
         let keys = protocol::keys::KeySpace::default();
         use protocol::{RobotId, keys::Topic};
         let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
@@ -231,19 +318,86 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         drop(log);
         // A crash in the middle of a record.
-        let mut f = OpenOptions::new()
-            .append(true)
-            .open(dir.join(LOG_FILE))
-            .unwrap_or_else(|e| panic!("{e}"));
-        f.write_all(&[40, 0, 0, 0, 1, 2, 3]).unwrap_or_else(|e| panic!("{e}"));
+        raw_append(&dir, b"FREC\x28\x00\x00\x00\x01\x02\x03");
         let back = read_log(&dir).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(back.records.len(), 2);
         assert_eq!(back.records[0].payload, vec![1, 2, 3]);
         assert_eq!(back.records[1].disposition, Disposition::Rejected);
-        assert_eq!(back.torn_tail_bytes, 7);
-        // Reopening continues the log.
+        assert_eq!((back.torn_tail_bytes, back.skipped_records), (11, 0));
+        // Reopening cuts the torn tail and continues the log.
         let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
         log.append(Disposition::Received, 7, "k", &[]).unwrap_or_else(|e| panic!("{e}"));
+        let back = read_log(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((back.records.len(), back.torn_tail_bytes), (3, 0));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_bad_record_is_skipped_and_later_records_are_kept() {
+        let dir = temp_dir("skip");
+        drop(RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}")));
+        let rec = |t: u64, key: &str| {
+            encode_record(Disposition::Applied, t, key, &[7; 100]).unwrap_or_else(|e| panic!("{e}"))
+        };
+        // A good record; 5 MiB of junk that starts like a record (marker, a length over
+        // the limit); a record with one flipped bit; good records again.
+        let mut junk = b"FREC".to_vec();
+        junk.extend_from_slice(&(5u32 << 20).to_le_bytes());
+        junk.resize(5 << 20, 0xAB);
+        let mut damaged = rec(3, "c");
+        damaged[60] ^= 0x10;
+        for part in [rec(1, "a"), junk, rec(2, "b"), damaged, rec(4, "d")] {
+            raw_append(&dir, &part);
+        }
+        let back = read_log(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let keys: Vec<&str> = back.records.iter().map(|r| r.key.as_str()).collect();
+        assert_eq!(keys, ["a", "b", "d"], "junk and damage are skipped, not the end of the log");
+        assert_eq!((back.skipped_records, back.torn_tail_bytes), (2, 0));
+        assert_eq!(back.skipped_bytes, (5 << 20) + 128);
+        // Reopening cuts nothing good; appending goes on.
+        let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+        log.append(Disposition::Applied, 5, "e", &[]).unwrap_or_else(|e| panic!("{e}"));
+        let back = read_log(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(back.records.len(), 4);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_writer_refuses_what_the_reader_would_skip() {
+        let dir = temp_dir("big");
+        let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let err = log.append(Disposition::Received, 1, "k", &vec![0; MAX_BODY]).unwrap_err();
+        assert!(err.to_string().contains("limit"), "{err}");
+        log.append(Disposition::Received, 2, "k", &[1]).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(read_log(&dir).unwrap_or_else(|e| panic!("{e}")).records.len(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_format_1_log_is_read_and_moved_aside_when_reopened() {
+        let dir = temp_dir("v1");
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let mut bytes = MAGIC.to_vec();
+        bytes.push(FORMAT_1);
+        let body = [&[0u8][..], &9u64.to_le_bytes(), &1u16.to_le_bytes(), b"k", &[7]].concat();
+        bytes.extend_from_slice(&u32::try_from(body.len()).unwrap_or(0).to_le_bytes());
+        bytes.extend_from_slice(&fnv1a(&body).to_le_bytes());
+        bytes.extend_from_slice(&body);
+        std::fs::write(dir.join(LOG_FILE), &bytes).unwrap_or_else(|e| panic!("{e}"));
+        let back = read_log(&dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            (back.format, back.records.len(), back.records[0].payload.clone()),
+            (1, 1, vec![7])
+        );
+        let log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+        drop(log);
+        assert_eq!(read_log(&dir).unwrap_or_else(|e| panic!("{e}")).format, FORMAT);
+        let aside = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .filter_map(Result::ok)
+            .filter(|e| e.file_name().to_string_lossy().starts_with("messages.log.old-"))
+            .count();
+        assert_eq!(aside, 1);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
@@ -263,6 +417,8 @@ pub struct Replay {
     pub recorded_area_m2: Option<f64>,
     /// Bytes cut off the end (a crash mid-record).
     pub torn_tail_bytes: usize,
+    /// Bad records skipped on the way.
+    pub skipped_records: usize,
 }
 
 /// Rebuilds the global map from a run log without robots: every local map the coordinator
@@ -309,5 +465,6 @@ pub fn replay(
         map: core.map().clone(),
         recorded_area_m2: recorded,
         torn_tail_bytes: log.torn_tail_bytes,
+        skipped_records: log.skipped_records,
     })
 }

@@ -93,6 +93,10 @@ struct Shell {
     scan_wait: Duration,
     paused: bool,
     log: Option<RunLog>,
+    /// Run-log writes that failed (the log stays open: the next record is tried).
+    log_errors: u64,
+    /// Whether a write worked since the last failure (logged once).
+    log_recovered: bool,
     runs_dir: PathBuf,
     state_dir: Option<PathBuf>,
     planning_ms: Vec<f64>,
@@ -138,9 +142,25 @@ impl Shell {
         if let Some(log) = &mut self.log {
             #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
             let micros = (self.t * 1e6) as u64;
-            if let Err(e) = log.append(d, micros, key, payload) {
-                tracing::error!(path = %log.path().display(), "run log write failed: {e}; recording stopped");
-                self.log = None;
+            match log.append(d, micros, key, payload) {
+                Ok(()) if self.log_errors > 0 && !self.log_recovered => {
+                    self.log_recovered = true;
+                    tracing::info!(failed = self.log_errors, "run log writes work again");
+                }
+                Ok(()) => {}
+                // Kept open: a full disk or a passing I/O error loses those records, not
+                // the rest of the run (a record cut half-way is skipped by the reader).
+                Err(e) => {
+                    self.log_errors += 1;
+                    self.log_recovered = false;
+                    if self.log_errors == 1 || self.log_errors.is_multiple_of(100) {
+                        tracing::error!(
+                            path = %log.path().display(),
+                            failed = self.log_errors,
+                            "run log write failed: {e}; going on with the next record"
+                        );
+                    }
+                }
             }
         }
     }
@@ -536,6 +556,11 @@ impl Shell {
             self.last_plans.clear();
             for a in plan.back_offs.iter().chain(&plan.assignments) {
                 self.last_plans.push(PlanRef { robot: a.robot, plan_id: a.plan_id });
+            }
+            // The snapshot that knows these plan ids is on disk before any of them is sent:
+            // after a crash the resumed coordinator never issues an id a robot has seen.
+            self.snapshot();
+            for a in plan.back_offs.iter().chain(&plan.assignments) {
                 self.publish_target(session, a).await;
             }
             for a in &plan.assignments {
@@ -620,29 +645,79 @@ impl Shell {
             Ok(()) => self.snapshot_version = version,
             Err(e) => tracing::error!(dir = %dir.display(), "snapshot failed: {e:#}"),
         }
+        // The log up to the snapshot survives a power cut too.
+        if let Some(log) = &self.log
+            && let Err(e) = log.sync()
+        {
+            tracing::warn!(path = %log.path().display(), "run log fsync failed: {e}");
+        }
     }
 }
 
 const SNAPSHOT_FILE: &str = "snapshot.json";
+/// The snapshot before the newest, kept as the fallback.
+const PREVIOUS_SNAPSHOT_FILE: &str = "snapshot.prev.json";
+/// Plan ids skipped when resuming from the previous snapshot: plans of the lost newest one
+/// may have been sent, and a robot drops a plan id it has seen.
+const PLAN_ID_JUMP_ON_FALLBACK: u32 = 1 << 16;
 
-/// Writes atomically: a killed process leaves the previous snapshot or the new one.
+/// Writes crash-safely: the new snapshot is written to a temporary file and `fsync`ed, the
+/// current one becomes the previous one, the new one takes its name, and the folder is
+/// `fsync`ed, so a killed process or a power cut leaves the newest or the one before.
 fn write_snapshot(dir: &Path, snap: &Snapshot) -> Result<()> {
+    use std::io::Write;
     std::fs::create_dir_all(dir)?;
     let tmp = dir.join(format!("{SNAPSHOT_FILE}.tmp"));
-    std::fs::write(&tmp, serde_json::to_vec(snap)?)?;
-    std::fs::rename(&tmp, dir.join(SNAPSHOT_FILE))?;
+    let mut file = std::fs::File::create(&tmp)?;
+    file.write_all(&serde_json::to_vec(snap)?)?;
+    file.sync_all()?;
+    drop(file);
+    let current = dir.join(SNAPSHOT_FILE);
+    if current.exists() {
+        std::fs::rename(&current, dir.join(PREVIOUS_SNAPSHOT_FILE))?;
+    }
+    std::fs::rename(&tmp, &current)?;
+    std::fs::File::open(dir)?.sync_all()?;
     Ok(())
 }
 
+fn read_snapshot(path: &Path) -> Result<Snapshot> {
+    let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_slice(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// The newest readable snapshot in `dir`: the current one, or (with a warning) the one
+/// before it when the current one is missing or unreadable; then its plan ids jump ahead.
+/// `Ok(None)` when there is none; an error when snapshots exist but none can be read.
 fn load_snapshot(dir: &Path) -> Result<Option<Snapshot>> {
-    let path = dir.join(SNAPSHOT_FILE);
-    if !path.exists() {
+    let (current, previous) = (dir.join(SNAPSHOT_FILE), dir.join(PREVIOUS_SNAPSHOT_FILE));
+    if !current.exists() && !previous.exists() {
         return Ok(None);
     }
-    let text = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    let snap =
-        serde_json::from_slice(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok(Some(snap))
+    let newest = if current.exists() { Some(read_snapshot(&current)) } else { None };
+    match newest {
+        Some(Ok(snap)) => Ok(Some(snap)),
+        newest => {
+            let why = match &newest {
+                Some(Err(e)) => format!("{e:#}"),
+                _ => format!("{} is missing", current.display()),
+            };
+            if !previous.exists() {
+                anyhow::bail!(
+                    "cannot resume: {why}; no previous snapshot (remove the state folder to start afresh)"
+                );
+            }
+            let mut snap = read_snapshot(&previous).with_context(|| {
+                format!("cannot resume: {why}; the previous snapshot is unreadable too")
+            })?;
+            tracing::warn!(
+                "newest snapshot unusable ({why}); resuming from the previous one, plan ids \
+                 move {PLAN_ID_JUMP_ON_FALLBACK} ahead"
+            );
+            snap.plan_id = snap.plan_id.saturating_add(PLAN_ID_JUMP_ON_FALLBACK);
+            Ok(Some(snap))
+        }
+    }
 }
 
 fn core_from(cfg: CoordinatorConfig, state_dir: Option<&Path>) -> Result<(Coordinator, f64)> {
@@ -710,6 +785,8 @@ pub async fn run(args: RunArgs) -> Result<()> {
         last_plans: Vec::new(),
         published_version: u64::MAX,
         snapshot_version: (0, 0),
+        log_errors: 0,
+        log_recovered: true,
         latest_map: latest_map.clone(),
         view,
         released: BTreeMap::new(),
@@ -806,4 +883,62 @@ pub async fn run(args: RunArgs) -> Result<()> {
         shell.settle(&session, ack).await;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snap(plan_id: u32) -> Snapshot {
+        let cfg = CoordinatorConfig::for_sensor(Strategy::Nbv, 2.0, None)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut s =
+            Coordinator::new(cfg).snapshot(1.0).unwrap_or_else(|| unreachable!("NBV by default"));
+        s.plan_id = plan_id;
+        s
+    }
+
+    fn temp_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("fleet-snap-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    #[test]
+    fn the_newest_snapshot_is_used_and_the_previous_is_kept() {
+        let dir = temp_dir("newest");
+        assert!(load_snapshot(&dir).unwrap_or_else(|e| panic!("{e:#}")).is_none());
+        write_snapshot(&dir, &snap(3)).unwrap_or_else(|e| panic!("{e:#}"));
+        write_snapshot(&dir, &snap(7)).unwrap_or_else(|e| panic!("{e:#}"));
+        let loaded = load_snapshot(&dir).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(loaded.map(|s| s.plan_id), Some(7));
+        assert_eq!(
+            read_snapshot(&dir.join(PREVIOUS_SNAPSHOT_FILE)).map(|s| s.plan_id).ok(),
+            Some(3)
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_corrupt_or_missing_newest_snapshot_falls_back_with_plan_ids_ahead() {
+        let dir = temp_dir("fallback");
+        write_snapshot(&dir, &snap(3)).unwrap_or_else(|e| panic!("{e:#}"));
+        write_snapshot(&dir, &snap(7)).unwrap_or_else(|e| panic!("{e:#}"));
+        // A torn write of the newest (a disk that lied about fsync, a bad sector).
+        std::fs::write(dir.join(SNAPSHOT_FILE), b"{\"format\": 1, \"t_s\"")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let loaded = load_snapshot(&dir).unwrap_or_else(|e| panic!("{e:#}")).map(|s| s.plan_id);
+        // Plans up to 7 may have been sent from the lost snapshot: never issue them again.
+        assert_eq!(loaded, Some(3 + PLAN_ID_JUMP_ON_FALLBACK));
+        assert!(loaded.is_some_and(|id| id > 7));
+        // A crash between the two renames leaves only the previous one.
+        std::fs::remove_file(dir.join(SNAPSHOT_FILE)).unwrap_or_else(|e| panic!("{e}"));
+        let loaded = load_snapshot(&dir).unwrap_or_else(|e| panic!("{e:#}")).map(|s| s.plan_id);
+        assert_eq!(loaded, Some(3 + PLAN_ID_JUMP_ON_FALLBACK));
+        // Both unreadable: a clear error, not a fresh start over a broken state.
+        std::fs::write(dir.join(PREVIOUS_SNAPSHOT_FILE), b"junk").unwrap_or_else(|e| panic!("{e}"));
+        let err = load_snapshot(&dir).map(|_| ()).unwrap_err();
+        assert!(format!("{err:#}").contains("unreadable too"), "{err:#}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
