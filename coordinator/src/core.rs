@@ -243,6 +243,10 @@ pub struct Snapshot {
     pub map_version: u64,
     /// Counters.
     pub counters: CoreCounters,
+    /// The run log this state belongs to (set by the shell that records it), so a resumed
+    /// coordinator appends to the run it resumes.
+    #[serde(default)]
+    pub run: Option<String>,
 }
 
 /// Snapshot format this build writes and reads.
@@ -706,6 +710,7 @@ impl Coordinator {
             plan_id: self.plan_id,
             map_version: self.map_version,
             counters: self.counters,
+            run: None,
         })
     }
 

@@ -41,8 +41,9 @@ pub struct RunArgs {
     /// Folder of run logs (`<runs-dir>/<name>/messages.log`).
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
-    /// Name of the run to record (default: `run-<unix seconds>`); `Control::StartRun`
-    /// switches to a new one. `--no-record` records nothing.
+    /// Name of the run to record (default: the run of the snapshot resumed from, else
+    /// `run-<unix seconds>-<pid>`); `Control::StartRun` switches to a new one. `--no-record`
+    /// records nothing.
     #[arg(long)]
     run_name: Option<String>,
     /// Record nothing.
@@ -93,6 +94,8 @@ struct Shell {
     scan_wait: Duration,
     paused: bool,
     log: Option<RunLog>,
+    /// The run being recorded (kept in snapshots: a resumed coordinator goes on with it).
+    run_name: Option<String>,
     /// Run-log writes that failed (the log stays open: the next record is tried).
     log_errors: u64,
     /// Whether a write worked since the last failure (logged once).
@@ -171,6 +174,7 @@ impl Shell {
             Ok(log) => {
                 tracing::info!(path = %log.path().display(), "recording run");
                 self.log = Some(log);
+                self.run_name = Some(name.to_string());
             }
             Err(e) => {
                 tracing::error!(dir = %dir.display(), "cannot open the run log: {e}; not recording")
@@ -640,7 +644,8 @@ impl Shell {
         if version == self.snapshot_version {
             return;
         }
-        let Some(snap) = self.core.snapshot(self.t) else { return };
+        let Some(mut snap) = self.core.snapshot(self.t) else { return };
+        snap.run.clone_from(&self.run_name);
         match write_snapshot(dir, &snap) {
             Ok(()) => self.snapshot_version = version,
             Err(e) => tracing::error!(dir = %dir.display(), "snapshot failed: {e:#}"),
@@ -720,21 +725,28 @@ fn load_snapshot(dir: &Path) -> Result<Option<Snapshot>> {
     }
 }
 
-fn core_from(cfg: CoordinatorConfig, state_dir: Option<&Path>) -> Result<(Coordinator, f64)> {
+/// The coordinator to start with: resumed from the state folder's snapshot if there is
+/// one (with its clock and the run it was recording), else a fresh one.
+fn core_from(
+    cfg: CoordinatorConfig,
+    state_dir: Option<&Path>,
+) -> Result<(Coordinator, f64, Option<String>)> {
     if let Some(dir) = state_dir
         && let Some(snap) = load_snapshot(dir)?
     {
         let t = snap.t_s;
+        let run = snap.run.clone();
         tracing::info!(
             dir = %dir.display(),
             area_m2 = snap.global.area(),
             map_version = snap.map_version,
             t_s = t,
+            run = run.as_deref().unwrap_or("-"),
             "resuming from snapshot"
         );
-        return Ok((Coordinator::from_snapshot(cfg, snap)?, t));
+        return Ok((Coordinator::from_snapshot(cfg, snap)?, t, run));
     }
-    Ok((Coordinator::new(cfg), 0.0))
+    Ok((Coordinator::new(cfg), 0.0, None))
 }
 
 /// Runs until Ctrl-C.
@@ -746,7 +758,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
     #[allow(clippy::cast_possible_truncation)]
     let reach_m = (cfg.nbv.range_max_m * 1.1 + 0.3) as f32;
     let keys = args.bus.keys()?;
-    let (core, t0) = core_from(cfg, args.state_dir.as_deref())?;
+    let (core, t0, resumed_run) = core_from(cfg, args.state_dir.as_deref())?;
     let view = match args.rerun {
         viz::RerunSink::Off => viz::Viewer::off(),
         ref sink => viz::Viewer::open("fleet-coordinator", sink).unwrap_or_else(|e| {
@@ -787,17 +799,21 @@ pub async fn run(args: RunArgs) -> Result<()> {
         snapshot_version: (0, 0),
         log_errors: 0,
         log_recovered: true,
+        run_name: None,
         latest_map: latest_map.clone(),
         view,
         released: BTreeMap::new(),
         ack_due: false,
     };
     if !args.no_record {
-        let name = args.run_name.clone().unwrap_or_else(|| {
+        // A resumed coordinator appends to the run it resumes (one run, one log), unless
+        // told otherwise.
+        let name = args.run_name.clone().or(resumed_run).unwrap_or_else(|| {
             let secs = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());
-            format!("run-{secs}")
+            // The pid too: two coordinators started in one second never share a log.
+            format!("run-{secs}-{}", std::process::id())
         });
         if protocol::RunName::new(&name).is_err() {
             anyhow::bail!("--run-name `{name}`: use letters, digits, `-`, `_`, `.`");

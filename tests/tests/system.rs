@@ -266,9 +266,11 @@ fn a_restarted_coordinator_resumes_from_its_state_dir_without_losing_area() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let state = scratch("restart-state");
     let state_arg = state.to_string_lossy().to_string();
+    let runs = scratch("restart-runs");
+    let runs_arg = runs.to_string_lossy().to_string();
     let (r, dir) = sim_with_processes(
         "restart",
-        &["--restart-coordinator-at", "900", "--state-dir", &state_arg],
+        &["--restart-coordinator-at", "900", "--state-dir", &state_arg, "--runs-dir", &runs_arg],
     );
     assert_explored(&r);
     let before = r["bus"]["area_before_restart_m2"].as_f64().unwrap();
@@ -277,6 +279,28 @@ fn a_restarted_coordinator_resumes_from_its_state_dir_without_losing_area() {
     assert!(after >= before - 1e-6, "area lost across the restart: {before} → {after} m²");
     let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
     assert!(log.contains("resuming from snapshot"), "{log}");
+    // One run, one log: the resumed coordinator appended to the run it resumed, so the
+    // replay of that one log rebuilds the whole map, before and after the restart.
+    let folders: Vec<_> = std::fs::read_dir(&runs).unwrap().filter_map(Result::ok).collect();
+    assert_eq!(folders.len(), 1, "a restart began a second run: {folders:?}");
+    let replay = Command::new(bin("coordinator"))
+        .arg("replay")
+        .arg(folders[0].path())
+        .args(["--root", "restart/fleet", "--range-max-m", "2"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&replay.stdout).to_string();
+    assert!(replay.status.success(), "{text}{}", String::from_utf8_lossy(&replay.stderr));
+    let number = |label: &str| -> f64 {
+        let line = text.lines().find(|l| l.starts_with(label)).unwrap_or_else(|| panic!("{text}"));
+        line[label.len()..].split_whitespace().next().unwrap().parse().unwrap()
+    };
+    let (rebuilt, recorded) = (number("rebuilt area:"), number("recorded:"));
+    assert!(recorded > before, "the log ends before the restart: {text}");
+    assert!(
+        (rebuilt - recorded).abs() <= 5e-3 * recorded,
+        "replay {rebuilt} vs {recorded}: {text}"
+    );
 }
 
 #[test]
