@@ -93,6 +93,8 @@ pub fn rejected_summary(payload_len: usize, payload: &[u8], reason: &str) -> Vec
 pub struct RunLog {
     file: File,
     path: PathBuf,
+    /// File length after the last complete record.
+    len: u64,
     records: u64,
     bytes: u64,
 }
@@ -123,7 +125,8 @@ impl RunLog {
             header.push(FORMAT);
             file.write_all(&header)?;
         }
-        Ok(Self { file, path, records: 0, bytes: 0 })
+        let len = file.metadata()?.len();
+        Ok(Self { file, path, len, records: 0, bytes: 0 })
     }
 
     /// Flushes the log to the disk (`fsync`): records written so far survive a power cut.
@@ -150,7 +153,14 @@ impl RunLog {
         payload: &[u8],
     ) -> io::Result<()> {
         let record = encode_record(disposition, t_micros, key, payload)?;
-        self.file.write_all(&record)?;
+        if let Err(e) = self.file.write_all(&record) {
+            // Half a record (a full disk) is cut off again, so the next one follows the
+            // last complete record, and no payload bytes are left for the reader to
+            // resynchronise inside.
+            let _ = self.file.set_len(self.len);
+            return Err(e);
+        }
+        self.len += record.len() as u64;
         self.records += 1;
         self.bytes += record.len() as u64;
         Ok(())

@@ -662,13 +662,15 @@ impl Shell {
 const SNAPSHOT_FILE: &str = "snapshot.json";
 /// The snapshot before the newest, kept as the fallback.
 const PREVIOUS_SNAPSHOT_FILE: &str = "snapshot.prev.json";
-/// Plan ids skipped when resuming from the previous snapshot: plans of the lost newest one
-/// may have been sent, and a robot drops a plan id it has seen.
-const PLAN_ID_JUMP_ON_FALLBACK: u32 = 1 << 16;
+/// Plan ids skipped on every resume: a plan sent after the snapshot resumed from (one that
+/// failed to be written, on a full disk, or a newest one that is unreadable) must never be
+/// issued again, since a robot drops a plan id it has seen.
+const PLAN_ID_JUMP_ON_RESUME: u32 = 1 << 16;
 
-/// Writes crash-safely: the new snapshot is written to a temporary file and `fsync`ed, the
-/// current one becomes the previous one, the new one takes its name, and the folder is
-/// `fsync`ed, so a killed process or a power cut leaves the newest or the one before.
+/// Writes crash-safely: the new snapshot goes to a temporary file and is `fsync`ed; the
+/// current one is hard-linked as the previous one; the new one replaces the current one
+/// in one rename; the folder is `fsync`ed. At every instant a complete current snapshot
+/// exists, and after a power cut the newest or the one before it.
 fn write_snapshot(dir: &Path, snap: &Snapshot) -> Result<()> {
     use std::io::Write;
     std::fs::create_dir_all(dir)?;
@@ -679,7 +681,10 @@ fn write_snapshot(dir: &Path, snap: &Snapshot) -> Result<()> {
     drop(file);
     let current = dir.join(SNAPSHOT_FILE);
     if current.exists() {
-        std::fs::rename(&current, dir.join(PREVIOUS_SNAPSHOT_FILE))?;
+        let link = dir.join(format!("{PREVIOUS_SNAPSHOT_FILE}.tmp"));
+        let _ = std::fs::remove_file(&link);
+        std::fs::hard_link(&current, &link)?;
+        std::fs::rename(&link, dir.join(PREVIOUS_SNAPSHOT_FILE))?;
     }
     std::fs::rename(&tmp, &current)?;
     std::fs::File::open(dir)?.sync_all()?;
@@ -692,8 +697,8 @@ fn read_snapshot(path: &Path) -> Result<Snapshot> {
 }
 
 /// The newest readable snapshot in `dir`: the current one, or (with a warning) the one
-/// before it when the current one is missing or unreadable; then its plan ids jump ahead.
-/// `Ok(None)` when there is none; an error when snapshots exist but none can be read.
+/// before it when the current one is missing or unreadable. `Ok(None)` when there is
+/// none; an error when snapshots exist but none can be read.
 fn load_snapshot(dir: &Path) -> Result<Option<Snapshot>> {
     let (current, previous) = (dir.join(SNAPSHOT_FILE), dir.join(PREVIOUS_SNAPSHOT_FILE));
     if !current.exists() && !previous.exists() {
@@ -712,14 +717,10 @@ fn load_snapshot(dir: &Path) -> Result<Option<Snapshot>> {
                     "cannot resume: {why}; no previous snapshot (remove the state folder to start afresh)"
                 );
             }
-            let mut snap = read_snapshot(&previous).with_context(|| {
+            let snap = read_snapshot(&previous).with_context(|| {
                 format!("cannot resume: {why}; the previous snapshot is unreadable too")
             })?;
-            tracing::warn!(
-                "newest snapshot unusable ({why}); resuming from the previous one, plan ids \
-                 move {PLAN_ID_JUMP_ON_FALLBACK} ahead"
-            );
-            snap.plan_id = snap.plan_id.saturating_add(PLAN_ID_JUMP_ON_FALLBACK);
+            tracing::warn!("newest snapshot unusable ({why}); resuming from the previous one");
             Ok(Some(snap))
         }
     }
@@ -732,8 +733,9 @@ fn core_from(
     state_dir: Option<&Path>,
 ) -> Result<(Coordinator, f64, Option<String>)> {
     if let Some(dir) = state_dir
-        && let Some(snap) = load_snapshot(dir)?
+        && let Some(mut snap) = load_snapshot(dir)?
     {
+        snap.plan_id = snap.plan_id.saturating_add(PLAN_ID_JUMP_ON_RESUME);
         let t = snap.t_s;
         let run = snap.run.clone();
         tracing::info!(
@@ -936,7 +938,7 @@ mod tests {
     }
 
     #[test]
-    fn a_corrupt_or_missing_newest_snapshot_falls_back_with_plan_ids_ahead() {
+    fn a_corrupt_or_missing_newest_snapshot_falls_back_and_plan_ids_move_ahead() {
         let dir = temp_dir("fallback");
         write_snapshot(&dir, &snap(3)).unwrap_or_else(|e| panic!("{e:#}"));
         write_snapshot(&dir, &snap(7)).unwrap_or_else(|e| panic!("{e:#}"));
@@ -944,13 +946,18 @@ mod tests {
         std::fs::write(dir.join(SNAPSHOT_FILE), b"{\"format\": 1, \"t_s\"")
             .unwrap_or_else(|e| panic!("{e}"));
         let loaded = load_snapshot(&dir).unwrap_or_else(|e| panic!("{e:#}")).map(|s| s.plan_id);
-        // Plans up to 7 may have been sent from the lost snapshot: never issue them again.
-        assert_eq!(loaded, Some(3 + PLAN_ID_JUMP_ON_FALLBACK));
-        assert!(loaded.is_some_and(|id| id > 7));
-        // A crash between the two renames leaves only the previous one.
+        assert_eq!(loaded, Some(3));
+        // Plans up to 7 may have been sent from the lost snapshot: the resumed coordinator
+        // never issues them again.
+        let cfg = CoordinatorConfig::for_sensor(Strategy::Nbv, 2.0, None)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let (core, _, _) = core_from(cfg, Some(&dir)).unwrap_or_else(|e| panic!("{e:#}"));
+        let resumed = core.snapshot(0.0).map(|s| s.plan_id);
+        assert_eq!(resumed, Some(3 + PLAN_ID_JUMP_ON_RESUME));
+        // A missing newest one (deleted by hand) falls back the same way.
         std::fs::remove_file(dir.join(SNAPSHOT_FILE)).unwrap_or_else(|e| panic!("{e}"));
         let loaded = load_snapshot(&dir).unwrap_or_else(|e| panic!("{e:#}")).map(|s| s.plan_id);
-        assert_eq!(loaded, Some(3 + PLAN_ID_JUMP_ON_FALLBACK));
+        assert_eq!(loaded, Some(3));
         // Both unreadable: a clear error, not a fresh start over a broken state.
         std::fs::write(dir.join(PREVIOUS_SNAPSHOT_FILE), b"junk").unwrap_or_else(|e| panic!("{e}"));
         let err = load_snapshot(&dir).map(|_| ()).unwrap_err();

@@ -1,6 +1,7 @@
 //! Figures for the issue notes: local region from a 180 × 5 scan, merge into global maps of
 //! ~100 / 1 000 / 10 000 vertices, A(q) and visible solid length for one candidate, and one
-//! full NBV decision (candidates + scoring + paths) for 1 and 8 idle robots.
+//! full NBV decision (candidates + scoring + paths) for 1 and 8 idle robots; validation of
+//! a hostile comb with 4 000 islands.
 #![allow(clippy::print_stdout, clippy::unwrap_used, missing_docs)]
 
 #[path = "../tests/common/mod.rs"]
@@ -126,9 +127,16 @@ fn bench_decision(c: &mut Criterion) {
     }
 }
 
+fn bench_validate(c: &mut Criterion) {
+    // The nesting check on hostile input: one comb ring of 16 000 vertices with an island
+    // in each of its 4 000 notches (the size of the largest local map accepted).
+    let comb = comb_with_islands(4000);
+    c.bench_function("validate_comb_4000_islands", |b| b.iter(|| black_box(&comb).validate()));
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(20);
-    targets = bench, bench_decision
+    targets = bench, bench_decision, bench_validate
 }
 criterion_main!(benches);

@@ -594,7 +594,9 @@ fn carve_missed_obstacles(
     if cfg.carve_clearance_m <= 0.0 || index.walls.is_empty() || base.is_empty() {
         return base;
     }
-    let boundary = EdgeGrid::new(&base, near_box, cfg.carve_clearance_m.max(0.05));
+    let widest = index.walls.iter().map(|w| w.2).fold(0.0, f64::max);
+    let reach = near_box.grown(cfg.carve_clearance_m + cfg.fuse_sigmas * widest);
+    let boundary = EdgeGrid::new(&base, &reach, cfg.carve_clearance_m.max(0.05));
     let carve: Vec<usize> = (0..index.walls.len())
         .filter(|&f| {
             let (p, q, sigma) = index.walls[f];
@@ -776,13 +778,14 @@ fn fill_slivers(mut region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStat
 }
 
 /// `true` when every point inside `ring` lies within `width / 2` of its boundary: the ring
-/// minus a rectangle around each of its edges is empty. (Rectangles reach `√2·h` from an
-/// edge at their corners, so `h` is chosen for the corners to stay within `width / 2`.)
+/// minus, around each edge, the rectangle of half-width `width / 2` and, at each vertex, a
+/// regular octagon inscribed in the disc of radius `width / 2` is empty. (Both lie within
+/// `width / 2` of the boundary, so what they cover is at most what the rule allows.)
 fn thin_everywhere(ring: &crate::region::Ring, width: f64) -> bool {
-    let h = 0.5 * width / std::f64::consts::SQRT_2;
+    let h = 0.5 * width;
     let pts = ring.vertices();
     let n = pts.len();
-    let mut b = Boolean::new(n * 5);
+    let mut b = Boolean::new(n * 13);
     // Counter-clockwise for the positive fill rule (a hole ring runs clockwise).
     let mut inside = pts.to_vec();
     if crate::geom::signed_area(&inside) < 0.0 {
@@ -791,11 +794,13 @@ fn thin_everywhere(ring: &crate::region::Ring, width: f64) -> bool {
     b.add_ring(&inside, |_| Tag::Cut, ShapeType::Subject);
     for i in 0..n {
         let (a, c) = (pts[i], pts[(i + 1) % n]);
-        let u = (c - a).normalized();
-        let v = u.right_normal();
-        let (a, c) = (a - u * h, c + u * h);
+        let v = (c - a).normalized().right_normal();
         // a + v·h is on the right of a → c: this order runs counter-clockwise.
         b.add_ring(&[a + v * h, c + v * h, c - v * h, a - v * h], |_| Tag::Cut, ShapeType::Clip);
+        let octagon: Vec<Point2> = (0..8)
+            .map(|k| a + Point2::from_polar(h, f64::from(k) * std::f64::consts::FRAC_PI_4))
+            .collect();
+        b.add_ring(&octagon, |_| Tag::Cut, ShapeType::Clip);
     }
     b.run(OverlayRule::Difference).iter().map(tagged_area).sum::<f64>().abs() < 1e-8
 }
@@ -829,9 +834,8 @@ fn unzip_cracks(
 
 /// Simplifies one ring: solid runs with a tolerance of their own placement σ (a wiggle
 /// smaller than the wall's uncertainty is noise, not shape), clamped to
-/// `simplify_tolerance_m..=solid_simplify_max_m` (towards free
-/// space they move by at most `simplify_tolerance_m` around a `thin_obstacle`); free runs
-/// with `simplify_tolerance_m`.
+/// `simplify_tolerance_m..=solid_simplify_max_m` (around a `thin_obstacle`, into what lies
+/// behind them by at most `simplify_tolerance_m`); free runs with `simplify_tolerance_m`.
 /// This is what keeps the vertex count proportional to the explored boundary. `None` when
 /// nothing changed.
 fn compact_ring(
@@ -855,9 +859,10 @@ fn compact_ring(
         |i| {
             if solid(i) {
                 let tol = sigma(i).clamp(cfg.simplify_tolerance_m, cfg.solid_simplify_max_m);
-                // Around a thin obstacle, only the fine tolerance towards free space: a
-                // centimetre there can be half a table leg. (Everywhere else the wall may
-                // move either way, or compaction would shave σ/2 off every wall.)
+                // Around a thin obstacle, a wall moves into what lies behind it by at most
+                // the fine tolerance (dropping a vertex on the free side): a centimetre
+                // there can be half a table leg. (Everywhere else it may move either way,
+                // or compaction would shave σ/2 off every wall.)
                 (tol, if thin_obstacle { cfg.simplify_tolerance_m } else { tol })
             } else {
                 (cfg.simplify_tolerance_m, cfg.simplify_tolerance_m)

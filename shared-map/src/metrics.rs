@@ -109,8 +109,9 @@ fn measure(free: &Shapes, region: &SafeRegion, tolerance_m: f64) -> Coverage {
     }
 }
 
-/// Indices of `world`'s islands whose core — the deepest point found on a grid of up to
-/// 64 × 64 samples over the island — lies inside `region`: obstacles the map has erased.
+/// Indices of `world`'s islands whose core — the deepest point found on a grid of 65 × 65
+/// samples over the island (a point just inside its longest edge when no sample falls
+/// inside a thin diagonal one) — lies inside `region`: obstacles the map has erased.
 ///
 /// ```
 /// use shared_map::metrics::erased_obstacles;
@@ -165,5 +166,17 @@ fn core_point(ring: &[Point2]) -> Option<Point2> {
             }
         }
     }
-    best.map(|(_, p)| p)
+    best.map(|(_, p)| p).or_else(|| {
+        // No sample inside (a thin diagonal island): next to the middle of its longest
+        // edge, on the inside (islands run clockwise: inside on the right; either way the
+        // point is checked).
+        let n = ring.len();
+        let k = (0..n).max_by(|&i, &j| {
+            ring[i].distance(ring[(i + 1) % n]).total_cmp(&ring[j].distance(ring[(j + 1) % n]))
+        })?;
+        let (a, b) = (ring[k], ring[(k + 1) % n]);
+        let mid = (a + b) * 0.5;
+        let nudge = (b - a).normalized().right_normal() * (a.distance(b) * 1e-3).max(1e-5);
+        [mid + nudge, mid - nudge].into_iter().find(|&p| crate::geom::point_in_ring(p, ring))
+    })
 }

@@ -136,8 +136,9 @@ impl Boolean {
     /// clockwise) come out the same under every rule; the difference is in broken input.
     /// Under non-zero or even-odd a clockwise hole nested inside another hole (winding −1)
     /// would be filled: free space invented where two scans both said "obstacle". Under
-    /// this rule it stays outside, and so does any loop a ring makes backwards. Every
-    /// stand-alone ring added (bands, cut shapes, scan rings) is counter-clockwise.
+    /// this rule it stays outside, and so does a loop an outer ring makes backwards (a
+    /// backwards loop of a hole still winds positive and is filled). Every stand-alone ring
+    /// added (bands, cut shapes, scan rings) is counter-clockwise.
     pub(crate) fn run(mut self, rule: OverlayRule) -> Vec<TaggedPolygon> {
         let shapes = self.overlay.build_vector_shapes(rule, FillRule::Positive);
         shapes

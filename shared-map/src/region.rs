@@ -265,50 +265,64 @@ impl SafeRegion {
                     return Err(RegionError::Orientation { polygon: pi, ring: ri, area });
                 }
             }
-            for hole in &poly.holes {
-                // A hole vertex may touch the outer ring; test the hole's centroid-ish
-                // interior point instead: midpoint of its first edge nudged inside.
-                let e = hole.edges().next().unwrap_or_else(|| unreachable!("≥3 vertices"));
-                let mid = (e.a + e.b) * 0.5;
-                let probe = mid - (e.b - e.a).normalized().right_normal() * 1e-6;
-                if !point_in_ring(probe, poly.outer.vertices()) {
-                    return Err(RegionError::HoleOutside(pi));
-                }
-            }
         }
-        check_crossings(self.edges().collect::<Vec<_>>().as_slice())?;
-        self.check_nesting()
+        let edges: Vec<Edge> = self.edges().collect();
+        let grid = EdgeGrid::new(&edges);
+        grid.check_crossings()?;
+        self.check_nesting(&grid)
     }
 
     /// With no two edges crossing, rings are either disjoint or nested, so one point just
-    /// inside each ring decides: a hole's inside must not lie in another hole of its
-    /// polygon, a polygon's inside must not lie in another polygon's free area.
-    fn check_nesting(&self) -> Result<(), RegionError> {
-        let bbox = |r: &Ring| {
-            r.vertices.iter().fold(
-                [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY],
-                |b, p| [b[0].min(p.x), b[1].min(p.y), b[2].max(p.x), b[3].max(p.y)],
-            )
+    /// inside each ring decides: a hole's outside must lie in its polygon's outer ring, its
+    /// inside in no other hole of its polygon; a polygon's inside in no other polygon's
+    /// free area. Point-in-ring tests count crossings of a ray along the edge grid, so the
+    /// cost follows the edges near each ray, not rings × vertices (a comb with thousands
+    /// of islands in its notches is network input too).
+    fn check_nesting(&self, grid: &EdgeGrid<'_>) -> Result<(), RegionError> {
+        // Ring numbers in `edges()` order: polygon by polygon, outer ring first.
+        let mut ring_of_edge: Vec<usize> = Vec::with_capacity(grid.edges.len());
+        let mut first_ring: Vec<usize> = Vec::with_capacity(self.polygons.len());
+        let mut rings = 0;
+        for poly in &self.polygons {
+            first_ring.push(rings);
+            for ring in poly.rings() {
+                ring_of_edge.extend(std::iter::repeat_n(rings, ring.len()));
+                rings += 1;
+            }
+        }
+        // For a probe: the rings around it (an odd number of crossings to its right).
+        let around = |p: Point2| -> Vec<usize> {
+            let mut count: HashMap<usize, usize> = HashMap::new();
+            for e in grid.crossings_right(p) {
+                *count.entry(ring_of_edge[e]).or_default() += 1;
+            }
+            let mut odd: Vec<usize> =
+                count.into_iter().filter(|&(_, c)| c % 2 == 1).map(|(r, _)| r).collect();
+            odd.sort_unstable();
+            odd
         };
-        let within =
-            |b: &[f64; 4], p: Point2| p.x >= b[0] && p.x <= b[2] && p.y >= b[1] && p.y <= b[3];
         for (pi, poly) in self.polygons.iter().enumerate() {
-            let boxes: Vec<[f64; 4]> = poly.holes.iter().map(bbox).collect();
+            let outer = first_ring[pi];
+            let holes = outer + 1..=outer + poly.holes.len();
             for (hi, hole) in poly.holes.iter().enumerate() {
-                let probe = inside_probe(hole);
-                let nested = poly.holes.iter().enumerate().any(|(hj, other)| {
-                    hj != hi && within(&boxes[hj], probe) && point_in_ring(probe, other.vertices())
-                });
-                if nested {
+                let this = outer + 1 + hi;
+                if !around(probe(hole, false)).contains(&outer) {
+                    return Err(RegionError::HoleOutside(pi));
+                }
+                if around(probe(hole, true)).iter().any(|&r| r != this && holes.contains(&r)) {
                     return Err(RegionError::NestedHoles(pi));
                 }
             }
         }
-        let outer_boxes: Vec<[f64; 4]> = self.polygons.iter().map(|p| bbox(&p.outer)).collect();
         for (pi, poly) in self.polygons.iter().enumerate() {
-            let probe = inside_probe(&poly.outer);
+            let inside = around(probe(&poly.outer, true));
             for (pj, other) in self.polygons.iter().enumerate() {
-                if pj != pi && within(&outer_boxes[pj], probe) && other.contains(probe) {
+                let outer = first_ring[pj];
+                if pj == pi || !inside.contains(&outer) {
+                    continue;
+                }
+                let holes = outer + 1..=outer + other.holes.len();
+                if !inside.iter().any(|r| holes.contains(r)) {
                     return Err(RegionError::Overlap(pi.min(pj), pi.max(pj)));
                 }
             }
@@ -317,39 +331,87 @@ impl SafeRegion {
     }
 }
 
-/// A point just inside the area a ring encloses (for a hole: inside the hole), next to the
-/// middle of its longest edge.
-fn inside_probe(ring: &Ring) -> Point2 {
+/// A point next to the middle of `ring`'s longest edge: inside the area the ring encloses
+/// (`inside`; for a hole, the hole) or just outside it. The offset is a thousandth of that
+/// edge, at least 10 µm: beyond the f32 pinch tolerance of the crossing check, so a pinch
+/// at the edge's middle cannot put the probe on the wrong side.
+fn probe(ring: &Ring, inside: bool) -> Point2 {
     let e = ring
         .edges()
         .max_by(|a, b| a.length().total_cmp(&b.length()))
         .unwrap_or_else(|| unreachable!("≥3 vertices"));
     let mid = (e.a + e.b) * 0.5;
-    let inward = (e.b - e.a).normalized().right_normal();
-    // Outer rings run counter-clockwise (inside on the left), holes clockwise (the hole's
-    // inside on the right).
-    let side = if ring.signed_area() > 0.0 { -1.0 } else { 1.0 };
-    mid + inward * (side * (1e-6f64).min(e.length() * 1e-3))
+    let right = (e.b - e.a).normalized().right_normal();
+    // A clockwise ring (a hole) encloses the area on its right, a counter-clockwise one
+    // (an outer ring) the area on its left.
+    let enclosed_side = if ring.signed_area() > 0.0 { -1.0 } else { 1.0 };
+    let side = if inside { enclosed_side } else { -enclosed_side };
+    mid + right * (side * (e.length() * 1e-3).max(1e-5).min(0.25 * e.length()))
+}
+
+/// Every edge of a region on a grid of cells twice the mean edge length, each edge filed
+/// under the cells it passes (never its bounding box).
+struct EdgeGrid<'a> {
+    edges: &'a [Edge],
+    cell: f64,
+    buckets: HashMap<(i64, i64), Vec<usize>>,
+    max_col: i64,
+}
+
+impl<'a> EdgeGrid<'a> {
+    fn new(edges: &'a [Edge]) -> Self {
+        let total: f64 = edges.iter().map(Edge::length).sum();
+        // (The floor only guards against zero: a millimetre floor put every edge of a map
+        // folded into a millimetre in one bucket, a quadratic check.)
+        #[allow(clippy::cast_precision_loss)]
+        let cell = (total / edges.len().max(1) as f64).max(1e-7) * 2.0;
+        let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+        let mut max_col = i64::MIN;
+        for (i, e) in edges.iter().enumerate() {
+            for key in crate::cells::cells_along(e.a, e.b, 0.0, cell) {
+                max_col = max_col.max(key.0);
+                buckets.entry(key).or_default().push(i);
+            }
+        }
+        Self { edges, cell, buckets, max_col }
+    }
+
+    /// Edges crossed by the ray from `p` towards +x (half-open in y, so a vertex on the
+    /// ray counts once), each once: a crossing is counted in the cell that holds it.
+    fn crossings_right(&self, p: Point2) -> Vec<usize> {
+        #[allow(clippy::cast_possible_truncation)]
+        let key = |v: f64| (v / self.cell).floor() as i64;
+        let (row, first) = (key(p.y), key(p.x));
+        let mut out = Vec::new();
+        for col in first..=self.max_col.max(first) {
+            let Some(ids) = self.buckets.get(&(col, row)) else { continue };
+            for &i in ids {
+                let e = self.edges[i];
+                if (e.a.y > p.y) == (e.b.y > p.y) {
+                    continue;
+                }
+                let x = e.a.x + (p.y - e.a.y) * (e.b.x - e.a.x) / (e.b.y - e.a.y);
+                if x > p.x && key(x) == col {
+                    out.push(i);
+                }
+            }
+        }
+        out
+    }
+
+    /// Fails on any proper crossing or collinear overlap between two edges.
+    fn check_crossings(&self) -> Result<(), RegionError> {
+        check_crossings_in(self.edges, &self.buckets)
+    }
 }
 
 /// Fails on any proper crossing or collinear overlap between two edges (touching at a
-/// vertex is allowed: boolean results may pinch at a point).
-fn check_crossings(edges: &[Edge]) -> Result<(), RegionError> {
-    if edges.is_empty() {
-        return Ok(());
-    }
-    let total: f64 = edges.iter().map(Edge::length).sum();
-    // (The floor only guards against zero: a millimetre floor put every edge of a map
-    // folded into a millimetre in one bucket, a quadratic check.)
-    let cell = (total / edges.len() as f64).max(1e-7) * 2.0;
-    // Cells along each edge, not its bounding box: with the cell twice the mean edge
-    // length the key count is linear in the number of edges whatever their shape.
-    let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
-    for (i, e) in edges.iter().enumerate() {
-        for key in crate::cells::cells_along(e.a, e.b, 0.0, cell) {
-            buckets.entry(key).or_default().push(i);
-        }
-    }
+/// vertex is allowed: boolean results may pinch at a point). Pairs are only tested within
+/// a grid cell.
+fn check_crossings_in(
+    edges: &[Edge],
+    buckets: &HashMap<(i64, i64), Vec<usize>>,
+) -> Result<(), RegionError> {
     let eps = 1e-9;
     for ids in buckets.values() {
         for (k, &i) in ids.iter().enumerate() {
@@ -410,11 +472,14 @@ mod tests {
                 EdgeLabel::Free,
             )
         };
-        let edges = |r: Ring| r.edges().collect::<Vec<_>>();
+        let crossings = |r: Ring| {
+            let edges = r.edges().collect::<Vec<_>>();
+            EdgeGrid::new(&edges).check_crossings()
+        };
         let near = ring(2e-7).unwrap_or_else(|e| panic!("{e}"));
-        assert!(check_crossings(&edges(near)).is_ok());
+        assert!(crossings(near).is_ok());
         let far = ring(0.1).unwrap_or_else(|e| panic!("{e}"));
-        assert!(check_crossings(&edges(far)).is_err(), "a crossing 0.1 m deep");
+        assert!(crossings(far).is_err(), "a crossing 0.1 m deep");
     }
 
     fn square(x0: f64, y0: f64, s: f64) -> Vec<Point2> {

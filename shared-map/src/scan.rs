@@ -221,8 +221,6 @@ struct Bearing {
     kind: BearingKind,
     /// Range of the boundary vertex (after the margin); `range_min` for faults.
     placed_range: f64,
-    /// The averaged reading of a hit (before the margin), metres.
-    range: f64,
     /// σ of the averaged reading, metres.
     sigma: f64,
 }
@@ -306,7 +304,7 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             point: origin + Point2::from_polar(range, angle),
             samples: valid,
         });
-        bearings.push(Bearing { angle, kind, placed_range: placed, range, sigma });
+        bearings.push(Bearing { angle, kind, placed_range: placed, sigma });
     }
 
     // Unobserved sectors: wide angular gaps get fault points at both ends.
@@ -319,7 +317,6 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             angle: cur.angle,
             kind: cur.kind,
             placed_range: cur.placed_range,
-            range: cur.range,
         });
         let next_angle = if k + 1 < n { bearings[k + 1].angle } else { bearings[0].angle + TAU };
         let gap = next_angle - cur.angle;
@@ -330,7 +327,6 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
                     angle: a,
                     kind: BearingKind::Fault,
                     placed_range: r_min,
-                    range: r_min,
                     sigma: 0.0,
                 });
             }

@@ -248,3 +248,19 @@ fn a_scan_with_one_close_reading_claims_no_more_than_its_ranges() {
     }
     assert!(local.region.contains(Point2::from_polar(1.3, f64::to_radians(80.0))));
 }
+
+#[test]
+fn a_comb_with_an_island_in_every_notch_is_valid_and_one_more_inside_it_is_not() {
+    // Network input: thousands of islands next to one long ring (cost follows the edges
+    // near each probe; `cargo bench -p shared-map -- validate` has the figure).
+    let comb = comb_with_islands(300);
+    assert_eq!(comb.polygons().len(), 301);
+    let mut polygons = comb.polygons().to_vec();
+    // An island inside a tooth (the comb's own free area) overlaps it.
+    polygons.push(Polygon {
+        outer: Ring::uniform(rect(0.2, 0.2, 0.4, 0.4), EdgeLabel::Free).unwrap(),
+        holes: vec![],
+    });
+    let err = SafeRegion::new(polygons).unwrap_err();
+    assert!(matches!(err, shared_map::RegionError::Overlap(0, 301)), "{err:?}");
+}

@@ -9,13 +9,16 @@
 
 use shared_map::{Point2, SafeRegion, World};
 
-/// Raster cell size, metres.
+/// Raster cell size, metres (coarser for worlds over [`MAX_CELLS`] cells).
 const CELL_M: f64 = 0.05;
+/// Cells per robot raster at most (2 MiB of bits).
+const MAX_CELLS: usize = 1 << 24;
 
 /// What each robot has seen, as bit rasters over the world's bounding box.
 #[derive(Debug, Clone)]
 pub(crate) struct SeenRaster {
     origin: Point2,
+    cell: f64,
     cols: usize,
     rows: usize,
     per_robot: Vec<Vec<u64>>,
@@ -28,15 +31,16 @@ impl SeenRaster {
             lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
             hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
         }
-        // Bounded by the world file's checks (coordinates within ±10 km, and a ROS map's
-        // size): at most a few million cells.
+        // At most MAX_CELLS per robot: a huge world gets coarser cells, never gigabytes.
+        let extent = (hi.x - lo.x).max(1e-3) * (hi.y - lo.y).max(1e-3);
+        let cell = CELL_M.max((extent / MAX_CELLS as f64).sqrt() * 1.01);
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let (cols, rows) = (
-            ((hi.x - lo.x) / CELL_M).ceil() as usize + 1,
-            ((hi.y - lo.y) / CELL_M).ceil() as usize + 1,
+            ((hi.x - lo.x) / cell).ceil() as usize + 1,
+            ((hi.y - lo.y) / cell).ceil() as usize + 1,
         );
         let words = (cols * rows).div_ceil(64);
-        Self { origin: lo, cols, rows, per_robot: vec![vec![0; words]; robots] }
+        Self { origin: lo, cell, cols, rows, per_robot: vec![vec![0; words]; robots] }
     }
 
     /// Paints `region` (seen by `robot`) onto that robot's raster.
@@ -53,14 +57,15 @@ impl SeenRaster {
         }
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let row_range = {
-            let first = ((y_lo - self.origin.y) / CELL_M - 0.5).ceil().max(0.0) as usize;
-            let last = (((y_hi - self.origin.y) / CELL_M - 0.5).floor().max(-1.0) + 1.0) as usize;
+            let first = ((y_lo - self.origin.y) / self.cell - 0.5).ceil().max(0.0) as usize;
+            let last =
+                (((y_hi - self.origin.y) / self.cell - 0.5).floor().max(-1.0) + 1.0) as usize;
             first..last.min(self.rows)
         };
         let mut xs: Vec<f64> = Vec::new();
         for row in row_range {
             #[allow(clippy::cast_precision_loss)]
-            let y = self.origin.y + (row as f64 + 0.5) * CELL_M;
+            let y = self.origin.y + (row as f64 + 0.5) * self.cell;
             xs.clear();
             for &(a, b) in &edges {
                 // Half-open in y, so a vertex on the scan line counts once.
@@ -72,8 +77,8 @@ impl SeenRaster {
             for span in xs.chunks_exact(2) {
                 #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
                 let (c0, c1) = (
-                    ((span[0] - self.origin.x) / CELL_M - 0.5).ceil().max(0.0) as usize,
-                    (((span[1] - self.origin.x) / CELL_M - 0.5).floor() + 1.0).max(0.0) as usize,
+                    ((span[0] - self.origin.x) / self.cell - 0.5).ceil().max(0.0) as usize,
+                    (((span[1] - self.origin.x) / self.cell - 0.5).floor() + 1.0).max(0.0) as usize,
                 );
                 for col in c0..c1.min(self.cols) {
                     let k = row * self.cols + col;

@@ -21,7 +21,15 @@ fn check_complete(r: &Report) {
     // a leg no ray hit, or a 2 cm screen entered by noise, can end up inside the map (0–3
     // of its 9 obstacles in 15 runs; see ARCHITECTURE.md, "Never erase an obstacle"). Every
     // other world's islands are thick: none may be erased.
-    if r.world != "furnished" {
+    if r.world == "furnished" {
+        // A guard, not a goal: 0–3 of 9 measured over 15 runs (1, 3, 4 robots × 5 seeds).
+        assert!(
+            r.obstacles_erased <= 3,
+            "furnished x{}: {} obstacles erased",
+            r.agents,
+            r.obstacles_erased
+        );
+    } else {
         assert_eq!(r.obstacles_erased, 0, "{} x{}: obstacles erased", r.world, r.agents);
     }
     assert_eq!(
@@ -45,8 +53,9 @@ fn check_complete(r: &Report) {
             .is_some_and(|c| c.scans <= r.scans && c.path_m <= r.path_length_m + 1e-9)
     );
     assert!(
-        r.overlap_ratio >= 0.0 && (r.agents > 1 || r.overlap_ratio.abs() < 1e-12),
-        "{}",
+        if r.agents > 1 { r.overlap_ratio > 0.0 } else { r.overlap_ratio.abs() < 1e-12 },
+        "{} robots, overlap {}",
+        r.agents,
         r.overlap_ratio
     );
 }

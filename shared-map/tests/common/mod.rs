@@ -122,3 +122,30 @@ pub fn merge_all(locals: &[SafeRegion]) -> SafeRegion {
     }
     global
 }
+
+/// The hostile shape for nesting checks: one polygon whose outer ring is a comb of `teeth`
+/// notches (4 vertices each), with a small square island inside each notch. Valid: every
+/// island lies outside the comb, in a notch.
+pub fn comb_with_islands(teeth: usize) -> SafeRegion {
+    use shared_map::{EdgeLabel, Polygon, Ring};
+    let free = |pts: Vec<Point2>| Ring::uniform(pts, EdgeLabel::Free).unwrap();
+    // Teeth point up from a base at y = 0..1; notch k spans x in [2k+1, 2k+2], y in [1, 3].
+    let mut outer = vec![Point2::new(0.0, 0.0), Point2::new(2.0 * teeth as f64 + 1.0, 0.0)];
+    for k in (0..teeth).rev() {
+        let x = 2.0 * k as f64;
+        outer.extend([
+            Point2::new(x + 3.0, 3.0),
+            Point2::new(x + 2.0, 3.0),
+            Point2::new(x + 2.0, 1.0),
+            Point2::new(x + 1.0, 1.0),
+        ]);
+    }
+    outer.push(Point2::new(1.0, 3.0));
+    outer.push(Point2::new(0.0, 3.0));
+    let mut polygons = vec![Polygon { outer: free(outer), holes: vec![] }];
+    for k in 0..teeth {
+        let x = 2.0 * k as f64 + 1.25;
+        polygons.push(Polygon { outer: free(rect(x, 1.5, x + 0.5, 2.0)), holes: vec![] });
+    }
+    SafeRegion::new(polygons).unwrap()
+}
