@@ -290,10 +290,10 @@ impl SafeRegion {
                 rings += 1;
             }
         }
-        // For a probe: the rings around it (an odd number of crossings to its right).
+        // For a probe: the rings around it (an odd number of crossings along a ray).
         let around = |p: Point2| -> Vec<usize> {
             let mut count: HashMap<usize, usize> = HashMap::new();
-            for e in grid.crossings_right(p) {
+            for e in grid.crossings(p) {
                 *count.entry(ring_of_edge[e]).or_default() += 1;
             }
             let mut odd: Vec<usize> =
@@ -355,7 +355,9 @@ struct EdgeGrid<'a> {
     edges: &'a [Edge],
     cell: f64,
     buckets: HashMap<(i64, i64), Vec<usize>>,
-    max_col: i64,
+    /// Smallest and largest occupied column and row.
+    cols: (i64, i64),
+    rows: (i64, i64),
 }
 
 impl<'a> EdgeGrid<'a> {
@@ -366,32 +368,58 @@ impl<'a> EdgeGrid<'a> {
         #[allow(clippy::cast_precision_loss)]
         let cell = (total / edges.len().max(1) as f64).max(1e-7) * 2.0;
         let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
-        let mut max_col = i64::MIN;
+        let (mut cols, mut rows) = ((i64::MAX, i64::MIN), (i64::MAX, i64::MIN));
         for (i, e) in edges.iter().enumerate() {
             for key in crate::cells::cells_along(e.a, e.b, 0.0, cell) {
-                max_col = max_col.max(key.0);
+                cols = (cols.0.min(key.0), cols.1.max(key.0));
+                rows = (rows.0.min(key.1), rows.1.max(key.1));
                 buckets.entry(key).or_default().push(i);
             }
         }
-        Self { edges, cell, buckets, max_col }
+        Self { edges, cell, buckets, cols, rows }
     }
 
-    /// Edges crossed by the ray from `p` towards +x (half-open in y, so a vertex on the
-    /// ray counts once), each once: a crossing is counted in the cell that holds it.
-    fn crossings_right(&self, p: Point2) -> Vec<usize> {
+    /// Edges crossed by a ray from `p` along the axis that leaves the grid soonest (each
+    /// counted once, in the cell holding the crossing; half-open, so a vertex on the ray
+    /// counts once). Any ray's crossing parity decides point-in-ring; the shortest keeps
+    /// a probe beside a long comb from walking all its teeth.
+    fn crossings(&self, p: Point2) -> Vec<usize> {
         #[allow(clippy::cast_possible_truncation)]
         let key = |v: f64| (v / self.cell).floor() as i64;
-        let (row, first) = (key(p.y), key(p.x));
+        let (col, row) = (key(p.x), key(p.y));
+        // (cells to walk, along x?, towards +?)
+        let options = [
+            (self.cols.1 - col, true, true),
+            (col - self.cols.0, true, false),
+            (self.rows.1 - row, false, true),
+            (row - self.rows.0, false, false),
+        ];
+        let (steps, along_x, forward) =
+            options.into_iter().min_by_key(|o| o.0.max(0)).unwrap_or((0, true, true));
         let mut out = Vec::new();
-        for col in first..=self.max_col.max(first) {
-            let Some(ids) = self.buckets.get(&(col, row)) else { continue };
+        for k in 0..=steps.max(0) {
+            let (c, r) = match (along_x, forward) {
+                (true, true) => (col + k, row),
+                (true, false) => (col - k, row),
+                (false, true) => (col, row + k),
+                (false, false) => (col, row - k),
+            };
+            let Some(ids) = self.buckets.get(&(c, r)) else { continue };
             for &i in ids {
                 let e = self.edges[i];
-                if (e.a.y > p.y) == (e.b.y > p.y) {
+                // Swap axes for a vertical ray: the same test in (y, x).
+                let (a, b, q) = if along_x {
+                    (e.a, e.b, p)
+                } else {
+                    (Point2::new(e.a.y, e.a.x), Point2::new(e.b.y, e.b.x), Point2::new(p.y, p.x))
+                };
+                if (a.y > q.y) == (b.y > q.y) {
                     continue;
                 }
-                let x = e.a.x + (p.y - e.a.y) * (e.b.x - e.a.x) / (e.b.y - e.a.y);
-                if x > p.x && key(x) == col {
+                let t = a.x + (q.y - a.y) * (b.x - a.x) / (b.y - a.y);
+                let ahead = if forward { t > q.x } else { t < q.x };
+                let here = key(t) == if along_x { c } else { r };
+                if ahead && here {
                     out.push(i);
                 }
             }
