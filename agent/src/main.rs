@@ -23,7 +23,9 @@ use std::time::Duration;
 #[derive(Debug, Parser)]
 #[command(
     version,
-    about = "fleet agent: one robot's scans to local maps, the coordinator's paths to the robot"
+    about = "fleet agent: one robot's scans to local maps, the coordinator's paths to the robot",
+    // `--robot-id -1` is a bad value, not an unknown option.
+    allow_negative_numbers = true
 )]
 struct Args {
     /// The robot this agent serves.

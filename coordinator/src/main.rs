@@ -45,6 +45,7 @@ impl FleetParams {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Coordinate a fleet over Zenoh until interrupted.
+    #[command(allow_negative_numbers = true)]
     Run(runtime::RunArgs),
     /// Rebuild the global map of a recorded run and compare it with the recorded one.
     Replay {

@@ -75,6 +75,8 @@ enum Command {
         name: String,
     },
     /// Explore one world until done (or the time limit) and print the summary.
+    // Negative numbers are values (`--start -1,2,0` on a ROS map with a negative origin).
+    #[command(allow_negative_numbers = true)]
     Run {
         /// Built-in world (see `sim-fleet worlds`).
         #[arg(long, default_value = "two-rooms", conflicts_with = "world_file")]
@@ -99,7 +101,7 @@ enum Command {
         #[arg(long)]
         progress: bool,
         /// Start pose `x,y,theta` (metres, radians); repeat once per robot.
-        #[arg(long = "start", value_parser = parse_pose)]
+        #[arg(long = "start", value_parser = parse_pose, allow_hyphen_values = true)]
         starts: Vec<shared_map::Pose2>,
         /// Robot radius override, metres.
         #[arg(long)]

@@ -189,6 +189,23 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("unknown world") && err.contains("two-rooms"), "{err}");
+    // Negative numbers are values, not unknown options: a start west of the origin (ROS
+    // maps with negative origins need them) and a negative radius get checked, not
+    // "unexpected argument '-1'".
+    let out = Command::new(exe)
+        .args(["run", "--world", "two-rooms", "--agents", "1", "--start", "-1,2,0"])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success() && err.contains("start 0 at (-1.00, 2.00)"), "{err}");
+    let out = Command::new(exe)
+        .args(["run", "--agents", "1", "--robot-radius-m", "-0.1"])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success() && err.contains("robot_radius_m must be in"), "{err}");
     let out = Command::new(exe).args(["run", "--agents", "0"]).output().unwrap();
     assert!(!out.status.success());
     let out = Command::new(exe).args(["run", "--strategy", "random"]).output().unwrap();
