@@ -204,6 +204,25 @@ fn main() -> anyhow::Result<()> {
                         .with_context(|| format!("loading ROS map {}", path.display()))?;
                     (spec, None)
                 }
+                Some(path)
+                    if path.extension().is_some_and(|e| {
+                        ["pgm", "png", "jpg", "jpeg", "bmp"]
+                            .iter()
+                            .any(|x| e.eq_ignore_ascii_case(x))
+                    }) =>
+                {
+                    // The image alone has no resolution or origin.
+                    let yaml = path.with_extension("yaml");
+                    bail!(
+                        "{} is a map image: give the ROS map_server `.yaml` that names it{}",
+                        path.display(),
+                        if yaml.exists() {
+                            format!(" (`--world-file {}`)", yaml.display())
+                        } else {
+                            String::new()
+                        }
+                    );
+                }
                 Some(path) => {
                     let text = std::fs::read_to_string(path)
                         .with_context(|| format!("reading {}", path.display()))?;

@@ -206,6 +206,24 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
         .unwrap();
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(!out.status.success() && err.contains("robot_radius_m must be in"), "{err}");
+    // A ROS map's image given where its `.yaml` belongs: a hint, not "invalid UTF-8".
+    let dir = std::env::temp_dir().join(format!("fleet-cli-pgm-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("lab.pgm"), b"P5\n2 2\n255\n\xfe\xfe\xfe\xfe").unwrap();
+    std::fs::write(dir.join("lab.yaml"), "image: lab.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
+        .unwrap();
+    let out = Command::new(exe)
+        .args(["run", "--world-file"])
+        .arg(dir.join("lab.pgm"))
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        !out.status.success() && err.contains("lab.yaml") && err.contains("map image"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
     let out = Command::new(exe).args(["run", "--agents", "0"]).output().unwrap();
     assert!(!out.status.success());
     let out = Command::new(exe).args(["run", "--strategy", "random"]).output().unwrap();
