@@ -457,7 +457,7 @@ impl Shell {
             }
             Topic::GlobalMap => decode::<GlobalMap>(payload).map(|_| None),
             Topic::CoordinatorStats => decode::<NodeStats>(payload).map(|_| None),
-            Topic::AgentAlive(_) => Ok(None),
+            Topic::AgentAlive(_) | Topic::CoordinatorAlive => Ok(None),
         }
     }
 
@@ -751,6 +751,44 @@ fn core_from(
     Ok((Coordinator::new(cfg), 0.0, None))
 }
 
+/// One coordinator per root: two would hand out conflicting targets and fight over the
+/// map. Refuses when another coordinator's liveliness token is held, else declares it.
+/// A killed coordinator's token goes when its session does (a few hundred ms on loopback);
+/// the query is repeated for up to 3 s so a restart right after a crash is not refused.
+async fn claim_the_root(
+    session: &zenoh::Session,
+    keys: &KeySpace,
+) -> Result<zenoh::liveliness::LivelinessToken> {
+    let alive = keys.key(Topic::CoordinatorAlive);
+    // Peers found through gossip need a moment to link up before a query can reach them.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let since = Instant::now();
+    loop {
+        let replies = session
+            .liveliness()
+            .get(&alive)
+            .timeout(Duration::from_millis(1000))
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        let mut held = false;
+        while let Ok(reply) = replies.recv_async().await {
+            held |= reply.result().is_ok();
+        }
+        if !held {
+            break;
+        }
+        if since.elapsed() > Duration::from_secs(3) {
+            anyhow::bail!(
+                "root `{}` already has a coordinator (liveliness token {alive} is held): \
+                 refusing to start a second one; stop it, or use another --root",
+                keys.root()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    session.liveliness().declare_token(&alive).await.map_err(|e| anyhow!("{e}"))
+}
+
 /// Runs until Ctrl-C.
 pub async fn run(args: RunArgs) -> Result<()> {
     let cfg = args.params.config()?;
@@ -769,6 +807,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         }),
     };
     let session = args.bus.open().await.context("opening the Zenoh session")?;
+    let _token = claim_the_root(&session, &keys).await?;
     let latest_map = Arc::new(Mutex::new(Vec::new()));
     let mut shell = Shell {
         keys: keys.clone(),

@@ -18,6 +18,7 @@
 //! | `agent/<robot>/status` | [`RobotStatus`](crate::RobotStatus) with `failure` set | agent (its robot stalled: no progress on its path) | coordinator | reliable |
 //! | `agent/<robot>/stats` | [`NodeStats`](crate::NodeStats) | agent | operators, tests | reliable, ~1 Hz |
 //! | `coordinator/stats` | [`NodeStats`](crate::NodeStats) | coordinator (also after every decision) | sim-fleet (clock lock-step), agents, operators | reliable |
+//! | `coordinator/alive` | liveliness token (no payload) | coordinator | a starting coordinator (refuses to be the second) | liveliness |
 //! | `control` | [`Control`](crate::Control) | operator tools | coordinator, agents | reliable |
 //!
 //! `robot/…` keys are the MQTT-facing ones: the Zenoh-MQTT bridge runs with scope = root,
@@ -105,6 +106,8 @@ pub enum Topic {
     AgentStats(RobotId),
     /// `coordinator/stats`
     CoordinatorStats,
+    /// `coordinator/alive`
+    CoordinatorAlive,
     /// `map/global`
     GlobalMap,
     /// `camera/<camera>/marker/<marker>`
@@ -116,7 +119,7 @@ pub enum Topic {
 impl Topic {
     /// Every topic of the table for one robot, one camera and one marker (keep it whole:
     /// a topic added to the enum goes here too; the key-table test walks this list).
-    pub fn all(robot: RobotId, camera: CameraId, marker: MarkerId) -> [Topic; 14] {
+    pub fn all(robot: RobotId, camera: CameraId, marker: MarkerId) -> [Topic; 15] {
         [
             Topic::Scan(robot),
             Topic::RobotPose(robot),
@@ -129,6 +132,7 @@ impl Topic {
             Topic::AgentStatus(robot),
             Topic::AgentStats(robot),
             Topic::CoordinatorStats,
+            Topic::CoordinatorAlive,
             Topic::GlobalMap,
             Topic::MarkerPose(camera, marker),
             Topic::Control,
@@ -139,7 +143,11 @@ impl Topic {
     pub fn is_fleet_wide(&self) -> bool {
         matches!(
             self,
-            Topic::CoordinatorStats | Topic::GlobalMap | Topic::MarkerPose(..) | Topic::Control
+            Topic::CoordinatorStats
+                | Topic::CoordinatorAlive
+                | Topic::GlobalMap
+                | Topic::MarkerPose(..)
+                | Topic::Control
         )
     }
 }
@@ -255,6 +263,7 @@ impl KeySpace {
             Topic::AgentStatus(r) => format!("{root}/{AGENT}/{r}/{STATUS}"),
             Topic::AgentStats(r) => format!("{root}/{AGENT}/{r}/{STATS}"),
             Topic::CoordinatorStats => format!("{root}/{COORDINATOR}/{STATS}"),
+            Topic::CoordinatorAlive => format!("{root}/{COORDINATOR}/{ALIVE}"),
             Topic::GlobalMap => format!("{root}/{MAP}/{GLOBAL}"),
             Topic::MarkerPose(c, m) => format!("{root}/{CAMERA}/{c}/{MARKER}/{m}"),
             Topic::Control => format!("{root}/{CONTROL}"),
@@ -307,6 +316,7 @@ impl KeySpace {
             [CONTROL] => Some(Topic::Control),
             [MAP, GLOBAL] => Some(Topic::GlobalMap),
             [COORDINATOR, STATS] => Some(Topic::CoordinatorStats),
+            [COORDINATOR, ALIVE] => Some(Topic::CoordinatorAlive),
             [CAMERA, c, MARKER, m] => {
                 Some(Topic::MarkerPose(CameraId(parse_number(c)?), MarkerId(parse_number(m)?)))
             }

@@ -212,6 +212,15 @@ fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_repla
     let err = std::fs::read_to_string(dir.join("agent-duplicate.log")).unwrap();
     assert!(!ok, "a duplicate agent started:\n{err}");
     assert!(err.contains("already has an agent"), "{err}");
+    // So does a second coordinator on the same root (it would hand out conflicting targets).
+    let mut second_cmd = Command::new(bin("coordinator"));
+    second_cmd.args(["run", "--connect", &coordinator_endpoint, "--no-multicast", "--root", root]);
+    second_cmd.args(["--range-max-m", "2", "--no-record"]);
+    let second = Proc::spawn("coordinator-second", &mut second_cmd, &dir);
+    let (ok, _) = second.finish(Duration::from_secs(30));
+    let err = std::fs::read_to_string(dir.join("coordinator-second.log")).unwrap();
+    assert!(!ok, "a second coordinator started:\n{err}");
+    assert!(err.contains("already has a coordinator"), "{err}");
     drop(coordinator);
     drop(agents);
 
@@ -620,7 +629,9 @@ fn table_topics() -> Vec<protocol::keys::Topic> {
         .flat_map(|r| all(r).into_iter().filter(|t| !t.is_fleet_wide()))
         .filter(|t| !matches!(t, Topic::AgentAlive(_)))
         .collect();
-    topics.extend(all(0).into_iter().filter(Topic::is_fleet_wide));
+    topics.extend(
+        all(0).into_iter().filter(|t| t.is_fleet_wide() && !matches!(t, Topic::CoordinatorAlive)),
+    );
     topics
 }
 
