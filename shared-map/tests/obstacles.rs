@@ -264,3 +264,36 @@ fn a_comb_with_an_island_in_every_notch_is_valid_and_one_more_inside_it_is_not()
     let err = SafeRegion::new(polygons).unwrap_err();
     assert!(matches!(err, shared_map::RegionError::Overlap(0, 301)), "{err:?}");
 }
+
+#[test]
+fn a_step_steeper_than_any_wall_reading_is_not_joined_into_one_wall() {
+    // A block whose top face lies just below the robot's 0° ray, with the room's wall 12 cm
+    // behind its front face: the last hit on the block's front and the first on the far
+    // wall are closer than the group gap, and the edge between them runs 85° off the ray.
+    // Joined as one wall, that edge would cut the block's corner.
+    let world = World::new(rect(0.0, 0.0, 1.42, 4.0), vec![rect(1.3, 1.0, 1.4, 1.998)]).unwrap();
+    let corner = [Point2::new(1.33, 1.995), Point2::new(1.36, 1.996)];
+    let region = |cfg: &ScanConfig| {
+        let sensor = SimSensor {
+            noise: shared_map::RangeNoise { table: vec![(0.0, 0.0)] },
+            ..SimSensor::default()
+        };
+        let scan = world.simulate_scan(
+            &world.wall_index(),
+            Pose2::new(1.0, 2.0, 0.0),
+            &sensor,
+            &mut StdRng::seed_from_u64(1),
+        );
+        local_region(&scan, cfg).unwrap().region
+    };
+    let with_rule = region(&ScanConfig::default());
+    for p in corner {
+        assert!(!with_rule.contains(p), "the block's corner {p:?} is claimed");
+    }
+    // The rule is what keeps it: with it off the corner is claimed.
+    let without = region(&ScanConfig {
+        max_wall_incidence_rad: 89.9f64.to_radians(),
+        ..ScanConfig::default()
+    });
+    assert!(corner.iter().any(|&p| without.contains(p)), "the test does not exercise the rule");
+}
