@@ -105,25 +105,30 @@ impl RunLog {
     pub fn open(dir: &Path) -> io::Result<Self> {
         std::fs::create_dir_all(dir)?;
         let path = dir.join(LOG_FILE);
-        if path.exists() && !matches!(read_log(&path), Ok(ref c) if c.format == FORMAT) {
+        // Read once: to check the format, and to find where the last good record ends.
+        let mut existing = if path.exists() { Some(read_log(&path)) } else { None };
+        if existing.as_ref().is_some_and(|c| !matches!(c, Ok(c) if c.format == FORMAT)) {
             // Another format (or not a log): keep it, start a new one.
             let aside = dir.join(format!("{LOG_FILE}.old-{}", std::process::id()));
             std::fs::rename(&path, &aside)?;
             tracing::warn!(moved_to = %aside.display(), "run log of another format moved aside");
+            existing = None;
         }
         let mut file = OpenOptions::new().create(true).append(true).read(true).open(&path)?;
         let len = file.metadata()?.len();
-        if len > 0 {
+        match existing {
             // Continue after the last good record: a tail torn by a crash would hide every
             // record appended after it.
-            let contents = read_log(&path).map_err(|e| io::Error::other(e.to_string()))?;
-            if contents.torn_tail_bytes > 0 {
-                file.set_len(len - contents.torn_tail_bytes as u64)?;
+            Some(Ok(contents)) if len > 0 => {
+                if contents.torn_tail_bytes > 0 {
+                    file.set_len(len - contents.torn_tail_bytes as u64)?;
+                }
             }
-        } else {
-            let mut header = MAGIC.to_vec();
-            header.push(FORMAT);
-            file.write_all(&header)?;
+            _ => {
+                let mut header = MAGIC.to_vec();
+                header.push(FORMAT);
+                file.write_all(&header)?;
+            }
         }
         let len = file.metadata()?.len();
         Ok(Self { file, path, len, records: 0, bytes: 0 })

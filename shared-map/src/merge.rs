@@ -251,7 +251,8 @@ impl Bbox {
     }
 }
 
-/// Solid edges of the local region bucketed on a grid for "which walls are near" queries.
+/// Solid edges of a region (the local one, or the global one near a scan) bucketed on a
+/// grid for "which walls are near" queries.
 struct WallIndex {
     cell: f64,
     walls: Vec<(Point2, Point2, f64)>,
@@ -260,8 +261,18 @@ struct WallIndex {
 
 impl WallIndex {
     fn new(region: &SafeRegion, cell: f64) -> Self {
-        let walls: Vec<(Point2, Point2, f64)> =
-            region.edges().filter_map(|e| e.label.sigma_m().map(|s| (e.a, e.b, s))).collect();
+        Self::near(region, None, cell)
+    }
+
+    /// The walls of `region` whose bounding box meets `near` (all of them for `None`).
+    fn near(region: &SafeRegion, near: Option<&Bbox>, cell: f64) -> Self {
+        let walls: Vec<(Point2, Point2, f64)> = region
+            .edges()
+            .filter(|e| {
+                near.is_none_or(|n| Bbox::of([e.a, e.b].into_iter()).is_some_and(|b| b.overlaps(n)))
+            })
+            .filter_map(|e| e.label.sigma_m().map(|s| (e.a, e.b, s)))
+            .collect();
         let mut buckets: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
         // Filed under the cells each wall passes (not its bounding box: see `cells`).
         for (i, &(a, b, _)) in walls.iter().enumerate() {
@@ -310,6 +321,18 @@ impl WallIndex {
                 *sigma_mm = sigma_mm.saturating_add(1);
             }
             label
+        })
+    }
+
+    /// `true` when some wall comes within `dist` of the segment `a → b`.
+    fn any_within(&self, a: Point2, b: Point2, dist: f64) -> bool {
+        cells_along(a, b, dist, self.cell).into_iter().any(|key| {
+            self.buckets.get(&key).is_some_and(|ids| {
+                ids.iter().any(|&i| {
+                    let (p, q, _) = self.walls[i as usize];
+                    segment_distance(a, b, p, q) <= dist
+                })
+            })
         })
     }
 
@@ -596,7 +619,7 @@ fn carve_missed_obstacles(
     }
     let widest = index.walls.iter().map(|w| w.2).fold(0.0, f64::max);
     let reach = near_box.grown(cfg.carve_clearance_m + cfg.fuse_sigmas * widest);
-    let boundary = EdgeGrid::new(&base, &reach, cfg.carve_clearance_m.max(0.05));
+    let boundary = WallIndex::near(&base, Some(&reach), cfg.carve_clearance_m.max(0.05));
     let carve: Vec<usize> = (0..index.walls.len())
         .filter(|&f| {
             let (p, q, sigma) = index.walls[f];
@@ -620,43 +643,6 @@ fn carve_missed_obstacles(
         cut.add_ring(&rect, |i| if i == 3 { Tag::Label(label) } else { Tag::Cut }, ShapeType::Clip);
     }
     overlay::into_region(cut.run(OverlayRule::Difference))
-}
-
-/// The walls of a region near a box, bucketed for "is any wall within d" queries.
-struct EdgeGrid {
-    cell: f64,
-    edges: Vec<(Point2, Point2)>,
-    buckets: HashMap<(i64, i64), Vec<u32>>,
-}
-
-impl EdgeGrid {
-    fn new(region: &SafeRegion, near: &Bbox, cell: f64) -> Self {
-        let edges: Vec<(Point2, Point2)> = region
-            .edges()
-            .filter(|e| e.label.is_solid())
-            .filter(|e| Bbox::of([e.a, e.b].into_iter()).is_some_and(|b| b.overlaps(near)))
-            .map(|e| (e.a, e.b))
-            .collect();
-        let mut buckets: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
-        for (i, &(a, b)) in edges.iter().enumerate() {
-            for key in cells_along(a, b, 0.0, cell) {
-                buckets.entry(key).or_default().push(u32::try_from(i).unwrap_or(u32::MAX));
-            }
-        }
-        Self { cell, edges, buckets }
-    }
-
-    /// `true` when some wall comes within `dist` of the segment `a → b`.
-    fn any_within(&self, a: Point2, b: Point2, dist: f64) -> bool {
-        cells_along(a, b, dist, self.cell).into_iter().any(|key| {
-            self.buckets.get(&key).is_some_and(|ids| {
-                ids.iter().any(|&i| {
-                    let (p, q) = self.edges[i as usize];
-                    segment_distance(a, b, p, q) <= dist
-                })
-            })
-        })
-    }
 }
 
 /// Distance between the segments `a → b` and `p → q`.

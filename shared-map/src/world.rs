@@ -90,6 +90,24 @@ impl World {
         Ok(Self { outer, islands })
     }
 
+    /// A round island (a pole, a table leg): the regular `sides`-gon inscribed in the circle
+    /// of `diameter_m` around `centre`, clockwise as islands run, first vertex due east.
+    ///
+    /// ```
+    /// use shared_map::{Point2, World};
+    /// let leg = World::round_island(Point2::new(1.0, 1.0), 0.03, 12);
+    /// assert_eq!(leg.len(), 12);
+    /// assert!((leg[0].x - 1.015).abs() < 1e-12 && shared_map::geom::signed_area(&leg) < 0.0);
+    /// ```
+    pub fn round_island(centre: Point2, diameter_m: f64, sides: usize) -> Vec<Point2> {
+        (0..sides)
+            .map(|k| {
+                let a = -(k as f64) * std::f64::consts::TAU / sides as f64;
+                centre + Point2::from_polar(0.5 * diameter_m, a)
+            })
+            .collect()
+    }
+
     /// An axis-aligned rectangular room.
     pub fn rectangle(min: Point2, max: Point2) -> Self {
         Self {

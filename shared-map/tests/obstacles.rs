@@ -15,12 +15,7 @@ use shared_map::{
 
 /// A 12-gon of diameter `d_m` around (`x`, `y`).
 fn pole(x: f64, y: f64, d_m: f64) -> Vec<Point2> {
-    (0..12)
-        .map(|k| {
-            let a = f64::from(k) * std::f64::consts::TAU / 12.0;
-            Point2::new(x + 0.5 * d_m * a.cos(), y + 0.5 * d_m * a.sin())
-        })
-        .collect()
+    World::round_island(Point2::new(x, y), d_m, 12)
 }
 
 /// A 6 × 4 m room with poles of 3, 3, 5, 8 and 3 cm and partitions of 3 and 5 cm.
@@ -178,24 +173,27 @@ fn free_ring(points: Vec<Point2>) -> Ring {
     Ring::new(points, vec![EdgeLabel::Free; n]).unwrap()
 }
 
+/// A polygon of free edges; `holes` are given counter-clockwise and turned here.
+fn free_polygon(outer: Vec<Point2>, holes: Vec<Vec<Point2>>) -> Polygon {
+    let holes = holes
+        .into_iter()
+        .map(|mut h| {
+            h.reverse();
+            free_ring(h)
+        })
+        .collect();
+    Polygon { outer: free_ring(outer), holes }
+}
+
 #[test]
 fn a_round_unexplored_hole_stays_and_a_crack_is_closed() {
     // A map with two all-free holes: a 6 cm square (a pole could stand there) and a
     // 4 mm × 40 cm crack. Merging any scan nearby closes the crack only.
-    let mut square = rect(1.0, 1.0, 1.06, 1.06);
-    square.reverse();
-    let mut crack = rect(2.0, 1.0, 2.4, 1.004);
-    crack.reverse();
-    let global = SafeRegion::new(vec![Polygon {
-        outer: free_ring(rect(0.0, 0.0, 3.0, 2.0)),
-        holes: vec![free_ring(square), free_ring(crack)],
-    }])
-    .unwrap();
-    let local = SafeRegion::new(vec![Polygon {
-        outer: free_ring(rect(0.2, 0.2, 0.6, 0.6)),
-        holes: vec![],
-    }])
-    .unwrap();
+    let square = rect(1.0, 1.0, 1.06, 1.06);
+    let crack = rect(2.0, 1.0, 2.4, 1.004);
+    let global =
+        SafeRegion::new(vec![free_polygon(rect(0.0, 0.0, 3.0, 2.0), vec![square, crack])]).unwrap();
+    let local = SafeRegion::new(vec![free_polygon(rect(0.2, 0.2, 0.6, 0.6), vec![])]).unwrap();
     let merged = merge(&global, &local, &MergeConfig::default()).region;
     assert!(!merged.contains(Point2::new(1.03, 1.03)), "the small round hole was filled");
     assert!(merged.contains(Point2::new(2.2, 1.002)), "the crack was not closed");
@@ -203,25 +201,18 @@ fn a_round_unexplored_hole_stays_and_a_crack_is_closed() {
 
 #[test]
 fn nested_holes_and_overlapping_polygons_are_invalid() {
-    let mut hole = rect(1.0, 1.0, 3.0, 3.0);
-    hole.reverse();
-    let mut inner = rect(1.5, 1.5, 2.5, 2.5);
-    inner.reverse();
-    let nested = SafeRegion::new(vec![Polygon {
-        outer: free_ring(rect(0.0, 0.0, 4.0, 4.0)),
-        holes: vec![free_ring(hole.clone()), free_ring(inner)],
-    }]);
+    let (hole, inner) = (rect(1.0, 1.0, 3.0, 3.0), rect(1.5, 1.5, 2.5, 2.5));
+    let room = || rect(0.0, 0.0, 4.0, 4.0);
+    let nested = SafeRegion::new(vec![free_polygon(room(), vec![hole.clone(), inner.clone()])]);
     assert!(matches!(nested, Err(shared_map::RegionError::NestedHoles(0))), "{nested:?}");
     let overlap = SafeRegion::new(vec![
-        Polygon { outer: free_ring(rect(0.0, 0.0, 4.0, 4.0)), holes: vec![] },
-        Polygon { outer: free_ring(rect(1.0, 1.0, 2.0, 2.0)), holes: vec![] },
+        free_polygon(room(), vec![]),
+        free_polygon(rect(1.0, 1.0, 2.0, 2.0), vec![]),
     ]);
     assert!(matches!(overlap, Err(shared_map::RegionError::Overlap(0, 1))), "{overlap:?}");
     // An island inside a hole is a polygon of its own: valid.
-    let island = SafeRegion::new(vec![
-        Polygon { outer: free_ring(rect(0.0, 0.0, 4.0, 4.0)), holes: vec![free_ring(hole)] },
-        Polygon { outer: free_ring(rect(1.5, 1.5, 2.5, 2.5)), holes: vec![] },
-    ]);
+    let island =
+        SafeRegion::new(vec![free_polygon(room(), vec![hole]), free_polygon(inner, vec![])]);
     assert!(island.is_ok(), "{island:?}");
 }
 

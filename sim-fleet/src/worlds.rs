@@ -21,14 +21,9 @@ fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Vec<Point2> {
     vec![Point2::new(x0, y0), Point2::new(x1, y0), Point2::new(x1, y1), Point2::new(x0, y1)]
 }
 
-/// A round pole of diameter `d_m` around (`x`, `y`), as a 12-gon (clockwise: an island).
+/// A round pole of diameter `d_m` around (`x`, `y`), as a 12-gon.
 fn pole(x: f64, y: f64, d_m: f64) -> Vec<Point2> {
-    (0..12)
-        .map(|k| {
-            let a = -f64::from(k) * std::f64::consts::TAU / 12.0;
-            Point2::new(x + 0.5 * d_m * a.cos(), y + 0.5 * d_m * a.sin())
-        })
-        .collect()
+    World::round_island(Point2::new(x, y), d_m, 12)
 }
 
 fn spec(

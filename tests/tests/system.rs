@@ -364,26 +364,16 @@ fn garbage_on_every_key_is_counted_and_nobody_falls_over() {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut cmd = sim_command(&endpoint, "garbage/fleet", &dir);
-    let mut sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
 
     let (rt, session) = test_session(&endpoint, "garbage/fleet");
     let payloads = garbage();
-    let start = Instant::now();
-    let mut rounds = 0;
-    while sim.running() {
-        assert!(start.elapsed() < Duration::from_secs(300), "run did not end");
+    let (r, _) = run_under_attack(sim, &dir, "garbage/fleet", |_| {
         for (key, bytes) in &payloads {
             rt.block_on(async { session.put(key.as_str(), bytes.clone()).await.unwrap() });
         }
-        rounds += 1;
         std::thread::sleep(Duration::from_millis(200));
-    }
-    assert!(rounds > 3, "the run ended before the garbage got going");
-    let (ok, out) = sim.finish(Duration::from_secs(10));
-    assert!(ok, "{out}");
-    println!("{out}");
-    let r = report(&dir.join("report.json"));
-    assert_explored(&r);
+    });
     let coordinator = &r["bus"]["coordinator_rejected"];
     for reason in [
         "Undecodable",
