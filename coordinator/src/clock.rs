@@ -9,10 +9,13 @@
 //!
 //! Instead every source (a robot) keeps an **offset** into the fleet timeline:
 //!
-//! * the first source heard since start (or since a resume from a snapshot) is taken at
-//!   face value (offset 0; after a resume the clock moves on to its stamp if that is
-//!   later), so a simulator's clock and the coordinator's stay equal to the microsecond —
-//!   the lock-step depends on it, also after a restart;
+//! * the clock starts (after start, or a resume from a snapshot) at the first source whose
+//!   clock is seen *running*: two stamps of one source in a row, rising by at most
+//!   [`FleetClock::ALIGN_US`]. That source is taken at face value (offset 0; after a
+//!   resume the clock moves on to its stamp if that is later), so a simulator's clock and
+//!   the coordinator's stay equal to the microsecond — the lock-step depends on it, also
+//!   after a restart. A lone forged stamp, or the same forged message repeated, heard
+//!   before any robot (a coordinator that came up during a flood), never starts it;
 //! * a source whose stamp is within [`FleetClock::ALIGN_US`] of the fleet clock joins with
 //!   offset 0; otherwise (a robot whose clock differs by hours) its offset maps its stamp
 //!   onto the current fleet time;
@@ -29,7 +32,8 @@
 //! use protocol::Timestamp;
 //! let s = |secs: u64| Timestamp { micros: secs * 1_000_000 };
 //! let mut clock = FleetClock::default();
-//! clock.observe(0, s(100));
+//! clock.observe(0, s(99));
+//! clock.observe(0, s(100)); // robot 0's clock runs: the fleet clock starts on it
 //! clock.observe(1, s(100 + 7_200)); // two hours ahead: mapped onto t = 100 s
 //! assert_eq!(clock.now(), s(100));
 //! clock.observe(1, s(100 + 7_260));
@@ -52,8 +56,10 @@ struct Source {
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct FleetClock {
     now: Option<u64>,
-    /// No source heard yet since start or resume.
+    /// Not started yet since start or resume.
     fresh: bool,
+    /// Until started: each source's last stamp, µs.
+    candidates: BTreeMap<u16, u64>,
     sources: BTreeMap<u16, Source>,
     reanchors: u64,
 }
@@ -73,9 +79,15 @@ impl FleetClock {
         let now = match self.now {
             Some(now) if !self.fresh => now,
             resumed => {
-                self.fresh = false;
-                self.now = Some(resumed.unwrap_or(0).max(stamp.micros));
-                self.sources.insert(source, Source { offset_us: 0 });
+                let previous = self.candidates.insert(source, stamp.micros);
+                let running = previous
+                    .is_some_and(|p| stamp.micros > p && stamp.micros - p <= Self::ALIGN_US);
+                if running {
+                    self.fresh = false;
+                    self.candidates.clear();
+                    self.now = Some(resumed.unwrap_or(0).max(stamp.micros));
+                    self.sources.insert(source, Source { offset_us: 0 });
+                }
                 return stamp;
             }
         };
@@ -119,7 +131,10 @@ mod tests {
         for t in 0..100u64 {
             let stamp = Timestamp { micros: t * 1_234_567 + 1 };
             assert_eq!(c.observe(u16::try_from(t % 3).unwrap_or(0), stamp), stamp);
-            assert_eq!(c.now(), stamp);
+            // It starts once one source has shown two rising stamps (t = 3: source 0 again).
+            if t >= 3 {
+                assert_eq!(c.now(), stamp);
+            }
         }
         assert_eq!(c.reanchors(), 0);
     }
@@ -127,6 +142,7 @@ mod tests {
     #[test]
     fn a_robot_two_hours_ahead_keeps_the_clock_going_when_the_other_goes_quiet() {
         let mut c = FleetClock::default();
+        c.observe(0, s(999));
         c.observe(0, s(1_000));
         c.observe(1, s(1_000 + 7_200));
         for k in 1..=10 {
@@ -144,6 +160,7 @@ mod tests {
     #[test]
     fn a_resumed_clock_follows_the_first_robot_then_guards_the_rest() {
         let mut c = FleetClock::starting_at(s(500));
+        c.observe(0, s(739));
         assert_eq!(c.observe(0, s(740)), s(740), "time went on while the coordinator was down");
         assert_eq!(c.now(), s(740));
         assert_eq!(c.observe(1, s(741)), s(741));
@@ -153,6 +170,7 @@ mod tests {
     #[test]
     fn a_reboot_or_a_forgery_never_moves_the_clock_far() {
         let mut c = FleetClock::starting_at(s(500));
+        c.observe(0, s(499));
         c.observe(0, s(500));
         assert_eq!(c.observe(0, s(3)), s(500), "rebooted clock mapped onto fleet time");
         assert_eq!(c.observe(0, s(4)), s(501));
@@ -160,5 +178,23 @@ mod tests {
         assert_eq!(c.now(), s(501));
         assert_eq!(c.observe(0, s(5)), s(501), "back to the real stream");
         assert!(c.reanchors() >= 3);
+    }
+
+    #[test]
+    fn a_forged_stamp_heard_before_any_robot_does_not_start_the_clock() {
+        // A coordinator coming up during a flood: the same far-future forgery, again and
+        // again, before the first real robot speaks.
+        let mut c = FleetClock::default();
+        let forged = Timestamp { micros: u64::MAX / 2 };
+        for _ in 0..5 {
+            c.observe(0, forged);
+        }
+        assert_eq!(c.now(), s(0), "a repeated stamp is not a running clock");
+        c.observe(0, s(1));
+        c.observe(1, s(1));
+        c.observe(1, s(2));
+        assert_eq!(c.now(), s(2), "the real robots start it");
+        c.observe(0, forged);
+        assert_eq!(c.now(), s(2));
     }
 }

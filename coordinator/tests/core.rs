@@ -124,6 +124,7 @@ fn robots_two_hours_apart_still_blacklist_and_release_a_view() {
         largest = largest.max(stamp.as_secs_f64());
         (clock.observe(robot.0, stamp).as_secs_f64(), largest)
     };
+    hear(slow, s(999));
     hear(slow, s(1_000));
     hear(fast, s(1_000 + 7_200));
     // The fast robot stalls on the view: blacklisted at its stamp, in fleet time.
