@@ -11,10 +11,10 @@ use anyhow::{Context, Result, bail};
 use bus::inbox::{Inbox, InboxLimits};
 use bus::{BusArgs, Counters, Delivery, Inbound, Rejected};
 use clap::Parser;
-use protocol::keys::Topic;
+use protocol::keys::{KeySpace, Topic};
 use protocol::{
-    Control, ExplorationState, NodeRole, NodeStats, PoseEstimate, RobotId, RobotStatus, Scan,
-    TargetAssignment,
+    Control, ExplorationState, NodeInfo, NodeRole, NodeStats, PoseEstimate, RejectReason, RobotId,
+    RobotStatus, Scan, SensorParams, TargetAssignment,
 };
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -38,9 +38,14 @@ struct Args {
     #[arg(long)]
     config: Option<PathBuf>,
     /// The robot's ranger maximum range, metres (overrides `sensor_range_max_m`; scans
-    /// claiming more are refused).
+    /// claiming more are refused). Default: the config file's, and without `--config` what
+    /// the robot announces on `robot/<id>/info` (the agent waits for it).
     #[arg(long)]
     range_max_m: Option<f64>,
+    /// Leave when standard input closes: set by a parent that starts this process, so it
+    /// never outlives the parent.
+    #[arg(long, hide = true)]
+    exit_on_stdin_close: bool,
     #[command(flatten)]
     bus: BusArgs,
 }
@@ -49,10 +54,27 @@ fn to_rejected(r: Rejection) -> Rejected {
     Rejected { reason: r.reason, detail: r.detail }
 }
 
-#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     bus::init_logging();
     let args = Args::parse();
+    let rt =
+        match tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build() {
+            Ok(rt) => rt,
+            Err(e) => {
+                tracing::error!("starting the async runtime: {e}");
+                return std::process::ExitCode::FAILURE;
+            }
+        };
+    match rt.block_on(run(args)) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{}", bus::error_line(e.as_ref()));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(args: Args) -> Result<()> {
     let cfg = match &args.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -61,19 +83,12 @@ async fn main() -> Result<()> {
         }
         None => AgentConfig::default(),
     };
+    let range_given = args.range_max_m.is_some() || args.config.is_some();
     let cfg = AgentConfig {
         sensor_range_max_m: args.range_max_m.unwrap_or(cfg.sensor_range_max_m),
         ..cfg
     };
-    if !(cfg.sensor_range_max_m.is_finite()
-        && cfg.sensor_range_max_m > 0.0
-        && cfg.sensor_range_max_m <= 100.0)
-    {
-        bail!(
-            "--range-max-m / sensor_range_max_m must be in (0, 100] m, not {}",
-            cfg.sensor_range_max_m
-        );
-    }
+    check_range(cfg.sensor_range_max_m)?;
     let robot = RobotId(args.robot_id);
     let keys = args.bus.keys()?;
     let session = args.bus.open().await.context("opening the Zenoh session")?;
@@ -94,6 +109,26 @@ async fn main() -> Result<()> {
             );
         }
     }
+    let mut shutdown = std::pin::pin!(bus::shutdown_signal(args.exit_on_stdin_close));
+    // What the robot says of itself: its sensor (taken when no flag or file sets it), its
+    // size and world (announced again as ours, for the coordinator and simulator to check).
+    let mut robot_info: Option<NodeInfo> = None;
+    let cfg = if range_given {
+        cfg
+    } else {
+        let info = tokio::select! {
+            info = robot_announcement(&session, &keys, robot) => info?,
+            why = &mut shutdown => {
+                tracing::info!("{why}: leaving");
+                return Ok(());
+            }
+        };
+        let range = NodeInfo::metres(info.sensor.range_max_m);
+        check_range(range).context("the robot's announcement")?;
+        tracing::info!(%robot, range_max_m = range, world = %info.world, "sensor taken from the robot's announcement");
+        robot_info = Some(info);
+        AgentConfig { sensor_range_max_m: range, ..cfg }
+    };
     let _token =
         session.liveliness().declare_token(&alive).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let (local_key, path_key, stats_key) = (
@@ -102,6 +137,7 @@ async fn main() -> Result<()> {
         keys.key(Topic::AgentStats(robot)),
     );
     let status_key = keys.key(Topic::AgentStatus(robot));
+    let info_key = keys.key(Topic::AgentInfo(robot));
     let counters = Arc::new(Counters::default());
     // Every input through one bounded queue, filed by key (see `bus::inbox`): a flood on
     // one key drops that key's oldest inputs, counted, and the agent's memory stays capped.
@@ -119,11 +155,18 @@ async fn main() -> Result<()> {
         keys.key(Topic::Target(robot)),
         keys.key(Topic::Control),
         keys.key(Topic::CoordinatorStats),
+        keys.key(Topic::RobotInfo(robot)),
         marker_key,
     ] {
         subscriptions.push(bus::subscribe_into(&session, &key, &inbox, &counters, Some).await?);
     }
     let mut agent = Agent::new(robot, cfg.clone());
+    #[allow(clippy::cast_possible_truncation)]
+    let sensor_range_m = cfg.sensor_range_max_m as f32;
+    let run_id = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+        ^ u64::from(robot.0);
     let mut exploration = ExplorationState::Running;
     let mut latest = protocol::Timestamp::default();
     let mut map_version = 0;
@@ -202,6 +245,28 @@ async fn main() -> Result<()> {
                         Ok(c) => { counters.accepted(m.len()); tracing::info!(?c, "control"); }
                         Err(r) => counters.reject(key, &r),
                     },
+                    Topic::RobotInfo(_) => {
+                        match m.decode::<NodeInfo>() {
+                            Ok(info) if info.node != NodeRole::Robot(robot) => counters.reject(key, &Rejected {
+                                reason: RejectReason::IdMismatch,
+                                detail: format!("announcement of {:?} on robot {robot}'s key", info.node),
+                            }),
+                            Ok(info) => {
+                                let ours = own_info(robot, run_id, sensor_range_m, None);
+                                let wrong = ours.disagreements(&info);
+                                if wrong.is_empty() {
+                                    counters.accepted(m.len());
+                                    robot_info = Some(info);
+                                } else {
+                                    counters.reject(key, &Rejected {
+                                        reason: RejectReason::ConfigMismatch,
+                                        detail: format!("the robot announces other settings ({}; ours first): start the agent with the robot's --range-max-m, or without it to take the robot's", wrong.join(", ")),
+                                    });
+                                }
+                            }
+                            Err(r) => counters.reject(key, &r),
+                        }
+                    }
                     Topic::CoordinatorStats => {
                         // The coordinator's state, repeated in our stats; garbage here is
                         // counted too.
@@ -231,12 +296,78 @@ async fn main() -> Result<()> {
                     decision_ms_p95: 0.0,
                 };
                 bus::publish(&session, &stats_key, &stats, &counters, Delivery::Droppable).await;
+                let info = own_info(robot, run_id, sensor_range_m, robot_info.as_ref());
+                bus::publish(&session, &info_key, &info, &counters, Delivery::Droppable).await;
             }
-            _ = tokio::signal::ctrl_c() => {
-                tracing::info!("interrupted: leaving (liveliness token released)");
+            why = &mut shutdown => {
+                tracing::info!("{why}: leaving (liveliness token released)");
                 break;
             }
         }
     }
     Ok(())
+}
+
+fn check_range(range_max_m: f64) -> Result<()> {
+    if !(range_max_m.is_finite() && range_max_m > 0.0 && range_max_m <= 100.0) {
+        bail!("--range-max-m / sensor_range_max_m must be in (0, 100] m, not {range_max_m}");
+    }
+    Ok(())
+}
+
+/// This agent's announcement: its sensor, and the robot's size and world as the robot
+/// announced them (unknown until it has).
+fn own_info(
+    robot: RobotId,
+    run_id: u64,
+    range_max_m: f32,
+    robot_info: Option<&NodeInfo>,
+) -> NodeInfo {
+    NodeInfo {
+        node: NodeRole::Agent(robot),
+        run_id,
+        world: robot_info.map(|i| i.world.clone()).unwrap_or_default(),
+        sensor: SensorParams {
+            range_min_m: robot_info.map_or(0.0, |i| i.sensor.range_min_m.min(range_max_m * 0.5)),
+            range_max_m,
+        },
+        robot_radius_m: robot_info.map_or(0.0, |i| i.robot_radius_m),
+        map_version: 0,
+        map_area_m2: 0.0,
+        exploration: ExplorationState::Running,
+    }
+}
+
+/// Waits for the robot's first valid announcement on `robot/<id>/info`, saying every 10 s
+/// what it waits for.
+async fn robot_announcement(
+    session: &zenoh::Session,
+    keys: &KeySpace,
+    robot: RobotId,
+) -> Result<NodeInfo> {
+    let (tx, rx) = std::sync::mpsc::sync_channel(16);
+    let key = keys.key(Topic::RobotInfo(robot));
+    let _sub = bus::subscribe(session, &key, move |m| {
+        let _ = tx.try_send(m);
+    })
+    .await?;
+    tracing::info!(%key, "waiting for the robot to announce its sensor (or pass --range-max-m)");
+    let since = std::time::Instant::now();
+    let mut told = since;
+    loop {
+        while let Ok(m) = rx.try_recv() {
+            match m.decode::<NodeInfo>() {
+                Ok(info) if info.node == NodeRole::Robot(robot) => return Ok(info),
+                Ok(info) => {
+                    tracing::warn!(node = ?info.node, "announcement on robot {robot}'s key ignored")
+                }
+                Err(r) => tracing::warn!(%key, "bad announcement ignored: {r}"),
+            }
+        }
+        if told.elapsed() >= Duration::from_secs(10) {
+            told = std::time::Instant::now();
+            tracing::warn!(%key, waited_s = since.elapsed().as_secs(), "still no announcement from the robot: is it on this root? Give --range-max-m to start without it");
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }

@@ -54,6 +54,69 @@ pub enum BusError {
     /// Zenoh refused the configuration or could not open.
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// The `--zenoh-config` file is missing or not a Zenoh config.
+    #[error("--zenoh-config {path}: {reason}")]
+    ConfigFile {
+        /// The file given.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A `--connect` or `--listen` endpoint that cannot work.
+    #[error("{option} {endpoint}: {reason}")]
+    Endpoint {
+        /// `--connect` or `--listen`.
+        option: &'static str,
+        /// The endpoint given.
+        endpoint: String,
+        /// What is wrong with it, and the form that works.
+        reason: String,
+    },
+}
+
+/// Protocols whose address is `host:port`.
+const HOST_PORT_PROTOCOLS: &[&str] = &["tcp", "udp", "tls", "quic", "ws"];
+
+/// Checks one endpoint's form, `PROTOCOL/ADDRESS`, and for IP protocols `HOST:PORT` with a
+/// port (0 only to listen on: the OS picks one). Zenoh would accept some of these and
+/// then fail late (a connect endpoint without a port retries forever in silence).
+///
+/// ```
+/// use bus::check_endpoint;
+/// assert!(check_endpoint("--connect", "tcp/127.0.0.1:7447").is_ok());
+/// assert!(check_endpoint("--connect", "tcp/[::1]:7447").is_ok());
+/// assert!(check_endpoint("--listen", "tcp/127.0.0.1:0").is_ok());
+/// assert!(check_endpoint("--connect", "tcp/127.0.0.1").is_err());
+/// assert!(check_endpoint("--connect", "tcp/127.0.0.1:0").is_err());
+/// assert!(check_endpoint("--connect", "127.0.0.1:7447").is_err());
+/// ```
+pub fn check_endpoint(option: &'static str, endpoint: &str) -> Result<(), BusError> {
+    let bad =
+        |reason: String| BusError::Endpoint { option, endpoint: endpoint.to_string(), reason };
+    // Zenoh endpoints may carry `?metadata` or `#config` after the address.
+    let locator = endpoint.split(['?', '#']).next().unwrap_or_default();
+    let Some((proto, addr)) = locator.split_once('/') else {
+        return Err(bad("expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447".into()));
+    };
+    if proto.is_empty() || addr.is_empty() {
+        return Err(bad("expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447".into()));
+    }
+    if HOST_PORT_PROTOCOLS.contains(&proto) {
+        let Some((host, port)) = addr.rsplit_once(':') else {
+            return Err(bad(format!(
+                "no port: use {proto}/{addr}:7447 (or the port it listens on)"
+            )));
+        };
+        let port: u16 =
+            port.parse().map_err(|_| bad(format!("port `{port}` is not a number in 0..=65535")))?;
+        if host.is_empty() || host == "[]" {
+            return Err(bad(format!("no host: use {proto}/127.0.0.1:{port}")));
+        }
+        if port == 0 && option == "--connect" {
+            return Err(bad("port 0 can be listened on, not connected to".into()));
+        }
+    }
+    Ok(())
 }
 
 impl BusArgs {
@@ -62,11 +125,35 @@ impl BusArgs {
         Ok(KeySpace::new(&self.root)?)
     }
 
+    /// Checks everything that can be checked before a session opens: the root, every
+    /// endpoint's form, and that the config file exists and is a Zenoh config. Each
+    /// error names the option and the value.
+    pub fn validate(&self) -> Result<(), BusError> {
+        self.keys()?;
+        for e in &self.connect {
+            check_endpoint("--connect", e)?;
+        }
+        for e in &self.listen {
+            check_endpoint("--listen", e)?;
+        }
+        self.zenoh_config().map(|_| ())
+    }
+
     /// The Zenoh configuration these options describe.
     pub fn zenoh_config(&self) -> Result<zenoh::Config, BusError> {
         let z = |e: zenoh::Error| BusError::Zenoh(e.to_string());
         let mut config = match &self.zenoh_config {
-            Some(path) => zenoh::Config::from_file(path).map_err(z)?,
+            Some(path) => {
+                let file = |reason: String| BusError::ConfigFile { path: path.clone(), reason };
+                if !path.is_file() {
+                    return Err(file(if path.exists() {
+                        "not a file".into()
+                    } else {
+                        "no such file".into()
+                    }));
+                }
+                zenoh::Config::from_file(path).map_err(|e| file(e.to_string()))?
+            }
             None => zenoh::Config::default(),
         };
         let json = |v: &[String]| {
@@ -97,10 +184,33 @@ impl BusArgs {
         Ok(config)
     }
 
-    /// Opens the session.
+    /// Opens the session (after [`BusArgs::validate`]), logging what it listens on and
+    /// connects to.
     pub async fn open(&self) -> Result<zenoh::Session, BusError> {
+        self.validate()?;
         let config = self.zenoh_config()?;
-        zenoh::open(config).await.map_err(|e| BusError::Zenoh(e.to_string()))
+        tracing::debug!(connect = ?self.connect, listen = ?self.listen, "opening the Zenoh session");
+        zenoh::open(config).await.map_err(|e| {
+            let why = e.to_string();
+            if self.listen.is_empty() {
+                BusError::Zenoh(why)
+            } else {
+                // The usual cause: the port is taken (another process listens on it).
+                BusError::Zenoh(format!("{why} (listening on {})", self.listen.join(", ")))
+            }
+        })
+    }
+
+    /// A one-line description of where the session looks for peers, for messages about
+    /// peers that do not show up.
+    pub fn describe_peers(&self) -> String {
+        let scouting =
+            if self.no_multicast { "multicast scouting off" } else { "multicast scouting" };
+        if self.connect.is_empty() {
+            format!("no --connect endpoint, {scouting}")
+        } else {
+            format!("connecting to {}, {scouting}", self.connect.join(", "))
+        }
     }
 }
 
@@ -108,8 +218,13 @@ impl BusArgs {
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    let _ =
-        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    // Colour codes only on a terminal: redirected to a log file they are noise.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(ansi)
+        .try_init();
 }
 
 /// A rejected input.
@@ -448,4 +563,65 @@ where
         }
     })
     .await
+}
+
+/// Resolves when the process should leave: Ctrl-C (SIGINT), SIGTERM, or — with
+/// `watch_stdin` — standard input closing. A parent that starts a fleet process with a
+/// pipe as its standard input (as `sim-fleet --processes` does) thereby takes it along
+/// when it dies, however it dies (a `kill -9` included). Create it once and poll the same
+/// future in a loop (`std::pin::pin!`): each call starts a watcher. Returns what happened,
+/// for the log.
+pub async fn shutdown_signal(watch_stdin: bool) -> &'static str {
+    let stdin_closed = async {
+        if !watch_stdin {
+            return std::future::pending::<()>().await;
+        }
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        // A thread, not tokio's stdin: a blocking read that ends with the process.
+        let spawned = std::thread::Builder::new().name("stdin-watch".into()).spawn(move || {
+            let mut buf = [0u8; 256];
+            let mut stdin = std::io::stdin();
+            while matches!(std::io::Read::read(&mut stdin, &mut buf), Ok(n) if n > 0) {}
+            let _ = tx.send(());
+        });
+        if spawned.is_err() {
+            return std::future::pending::<()>().await;
+        }
+        let _ = rx.await;
+    };
+    let terminated = async {
+        #[cfg(unix)]
+        if let Ok(mut term) =
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        {
+            term.recv().await;
+            return;
+        }
+        std::future::pending::<()>().await;
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => "interrupted (SIGINT)",
+        () = terminated => "terminated (SIGTERM)",
+        () = stdin_closed => "standard input closed (the parent process is gone)",
+    }
+}
+
+/// An error and its causes on one line, each cause once (a context that already quotes
+/// its cause does not get it repeated): what the fleet's binaries print on failure.
+///
+/// ```
+/// let e = std::io::Error::other("disk full");
+/// assert_eq!(bus::error_line(&e), "disk full");
+/// ```
+pub fn error_line(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut next = Some(e);
+    while let Some(cause) = next {
+        let text = cause.to_string();
+        if !parts.iter().any(|p| p.contains(&text)) {
+            parts.push(text);
+        }
+        next = cause.source();
+    }
+    parts.join(": ")
 }

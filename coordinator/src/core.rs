@@ -247,6 +247,28 @@ pub struct Snapshot {
     /// coordinator appends to the run it resumes.
     #[serde(default)]
     pub run: Option<String>,
+    /// The world, sensor and robot size the map was made with (set by the shell), so a
+    /// resumed coordinator keeps them and refuses flags that contradict them.
+    #[serde(default)]
+    pub fleet: Option<FleetSettings>,
+    /// Set when exploration was over at the snapshot (why, in words): a finished map is
+    /// resumed only on request.
+    #[serde(default)]
+    pub finished: Option<String>,
+}
+
+/// What a fleet's map is made with: the world (or site) name, the sensor and the robot
+/// size. Announced on `coordinator/info`, kept in snapshots.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FleetSettings {
+    /// World or site name (empty: not known).
+    pub world: String,
+    /// Ranger minimum range, metres.
+    pub range_min_m: f64,
+    /// Ranger maximum range, metres.
+    pub range_max_m: f64,
+    /// Robot radius, metres.
+    pub robot_radius_m: f64,
 }
 
 /// Snapshot format this build writes and reads.
@@ -711,6 +733,8 @@ impl Coordinator {
             map_version: self.map_version,
             counters: self.counters,
             run: None,
+            fleet: None,
+            finished: None,
         })
     }
 

@@ -28,18 +28,14 @@ struct Cli {
 /// Robot and sensor parameters both subcommands need.
 #[derive(Debug, Clone, clap::Args)]
 struct FleetParams {
-    /// Ranger maximum range of the fleet's robots, metres (VL53L0X: 2).
-    #[arg(long, default_value_t = 2.0)]
-    range_max_m: f64,
-    /// Robot radius, metres (default: the NBV default, 0.08).
+    /// Ranger maximum range of the fleet's robots, metres (VL53L0X: 2). Default: the
+    /// snapshot's when resuming, else what the robots announce on `robot/<n>/info` (the
+    /// coordinator waits for the first announcement); replay: the recorded one, else 2.
+    #[arg(long)]
+    range_max_m: Option<f64>,
+    /// Robot radius, metres. Default as for `--range-max-m` (replay: 0.08).
     #[arg(long)]
     robot_radius_m: Option<f64>,
-}
-
-impl FleetParams {
-    fn config(&self) -> Result<CoordinatorConfig> {
-        Ok(CoordinatorConfig::for_sensor(Strategy::Nbv, self.range_max_m, self.robot_radius_m)?)
-    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -62,9 +58,18 @@ enum Command {
     },
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     bus::init_logging();
-    let cli = Cli::parse();
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{}", bus::error_line(e.as_ref()));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run(args) => {
             let rt = tokio::runtime::Builder::new_multi_thread()
@@ -76,7 +81,18 @@ fn main() -> Result<()> {
         }
         Command::Replay { dir, root, params, map_out } => {
             let keys = protocol::keys::KeySpace::new(&root).context("--root")?;
-            let replay = coordinator::record::replay(&dir, &keys, params.config()?)?;
+            // The settings the run was made with, unless overridden.
+            let recorded = coordinator::record::recorded_info(&dir, &keys);
+            let range = params
+                .range_max_m
+                .or(recorded.as_ref().map(|i| protocol::NodeInfo::metres(i.sensor.range_max_m)))
+                .unwrap_or(2.0);
+            let radius = params.robot_radius_m.or(recorded
+                .as_ref()
+                .map(|i| protocol::NodeInfo::metres(i.robot_radius_m))
+                .filter(|&r| r > 0.0));
+            let cfg = CoordinatorConfig::for_sensor(Strategy::Nbv, range, radius)?;
+            let replay = coordinator::record::replay(&dir, &keys, cfg)?;
             let area = replay.map.area();
             #[allow(clippy::print_stdout)]
             {

@@ -483,3 +483,14 @@ pub fn replay(
         skipped_records: log.skipped_records,
     })
 }
+
+/// The coordinator's own announcement recorded in a run log (the first one: the settings
+/// the run was made with), if the log has one and is readable.
+pub fn recorded_info(dir: &Path, keys: &protocol::keys::KeySpace) -> Option<protocol::NodeInfo> {
+    let log = read_log(dir).ok()?;
+    let key = keys.key(protocol::keys::Topic::CoordinatorInfo);
+    log.records
+        .iter()
+        .filter(|r| r.disposition == Disposition::Published && r.key == key)
+        .find_map(|r| protocol::codec::decode::<protocol::NodeInfo>(&r.payload).ok())
+}

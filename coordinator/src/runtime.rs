@@ -5,7 +5,7 @@ use anyhow::{Context, Result, anyhow};
 use bus::inbox::{Inbox, InboxLimits};
 use bus::{BusArgs, Counters, Delivery, Rejected};
 use coordinator::clock::FleetClock;
-use coordinator::core::{RobotObservation, Snapshot};
+use coordinator::core::{FleetSettings, RobotObservation, Snapshot};
 use coordinator::record::{Disposition, RunLog};
 use coordinator::{Coordinator, CoordinatorConfig, Strategy};
 use protocol::check::Check;
@@ -13,9 +13,9 @@ use protocol::codec::{self, WireMessage};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
 use protocol::source::{OutOfOrder, SeqGuard};
 use protocol::{
-    Control, ExplorationState, FailureReason, GlobalMap, LocalMap, NodeRole, NodeStats, PlanRef,
-    PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, TargetAssignment,
-    Timestamp,
+    Control, ExplorationState, FailureReason, GlobalMap, LocalMap, NodeInfo, NodeRole, NodeStats,
+    PlanRef, PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, SensorParams,
+    TargetAssignment, Timestamp,
 };
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -35,9 +35,22 @@ pub struct RunArgs {
     /// Seed of the candidate sampling.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Keep a snapshot of the map and assignments here and resume from it on start.
+    /// Keep a snapshot of the map and assignments here and resume from it on start (an
+    /// unfinished exploration is resumed; a finished one only with `--resume`).
     #[arg(long)]
     state_dir: Option<PathBuf>,
+    /// Start a new exploration even if `--state-dir` holds one: its snapshots are moved
+    /// to `<state-dir>/replaced-<unix seconds>/`.
+    #[arg(long, conflicts_with = "resume", requires = "state_dir")]
+    fresh: bool,
+    /// Resume the snapshot in `--state-dir`, also when its exploration is over; fails when
+    /// there is none.
+    #[arg(long, requires = "state_dir")]
+    resume: bool,
+    /// Leave (after a final snapshot) when standard input closes: set by a parent that
+    /// starts this process, so it never outlives the parent.
+    #[arg(long, hide = true)]
+    exit_on_stdin_close: bool,
     /// Folder of run logs (`<runs-dir>/<name>/messages.log`).
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
@@ -112,6 +125,15 @@ struct Shell {
     released: BTreeMap<u16, (f64, Point2)>,
     /// The input just handled is one a simulator may be waiting on.
     ack_due: bool,
+    /// World, sensor and robot size this coordinator runs with (announced on
+    /// `coordinator/info`).
+    settings: FleetSettings,
+    /// Drawn at start (announced: tells a restarted coordinator from the old one).
+    run_id: u64,
+    /// When `coordinator/info` was last published.
+    info_sent: Option<Instant>,
+    /// Whether the end of exploration has been logged (once per end, not per decision).
+    done_logged: bool,
 }
 
 fn stamp(t: f64) -> Timestamp {
@@ -175,6 +197,11 @@ impl Shell {
                 tracing::info!(path = %log.path().display(), "recording run");
                 self.log = Some(log);
                 self.run_name = Some(name.to_string());
+                // The settings the run is made with, for `coordinator replay`.
+                let key = self.keys.key(Topic::CoordinatorInfo);
+                if let Ok(bytes) = codec::encode(&self.info()) {
+                    self.record(Disposition::Published, &key, &bytes);
+                }
             }
             Err(e) => {
                 tracing::error!(dir = %dir.display(), "cannot open the run log: {e}; not recording")
@@ -455,10 +482,83 @@ impl Shell {
                 own(robot, p.robot)?;
                 Ok(None)
             }
+            Topic::RobotInfo(robot) | Topic::AgentInfo(robot) => {
+                let info: NodeInfo = decode(payload)?;
+                let role = if matches!(topic, Topic::RobotInfo(_)) {
+                    NodeRole::Robot(robot)
+                } else {
+                    NodeRole::Agent(robot)
+                };
+                if info.node != role {
+                    return Err(Rejected {
+                        reason: RejectReason::IdMismatch,
+                        detail: format!("announcement of {:?} on the key of {role:?}", info.node),
+                    });
+                }
+                self.compare(&info)?;
+                Ok(Some(Disposition::Received))
+            }
             Topic::GlobalMap => decode::<GlobalMap>(payload).map(|_| None),
             Topic::CoordinatorStats => decode::<NodeStats>(payload).map(|_| None),
+            Topic::CoordinatorInfo => decode::<NodeInfo>(payload).map(|_| None),
             Topic::AgentAlive(_) | Topic::CoordinatorAlive => Ok(None),
         }
+    }
+
+    /// Checks a member's announcement against this coordinator's settings. A fresh map
+    /// takes its world name from the first robot that names one.
+    fn compare(&mut self, info: &NodeInfo) -> Result<(), Rejected> {
+        if self.settings.world.is_empty()
+            && !info.world.is_empty()
+            && matches!(info.node, NodeRole::Robot(_))
+            && self.core.map().area() == 0.0
+        {
+            tracing::info!(world = %info.world, node = ?info.node, "world named by a robot");
+            self.settings.world.clone_from(&info.world);
+        }
+        let wrong = self.info().disagreements(info);
+        if wrong.is_empty() {
+            return Ok(());
+        }
+        Err(Rejected {
+            reason: RejectReason::ConfigMismatch,
+            detail: format!(
+                "{:?} announces other settings than this coordinator's ({}; ours first): \
+                 restart one of them with matching --range-max-m / --robot-radius-m, or \
+                 the coordinator with --fresh for another world",
+                info.node,
+                wrong.join(", ")
+            ),
+        })
+    }
+
+    /// This coordinator's announcement.
+    fn info(&self) -> NodeInfo {
+        #[allow(clippy::cast_possible_truncation)]
+        NodeInfo {
+            node: NodeRole::Coordinator,
+            run_id: self.run_id,
+            world: self.settings.world.clone(),
+            sensor: SensorParams {
+                range_min_m: self.settings.range_min_m as f32,
+                range_max_m: self.settings.range_max_m as f32,
+            },
+            robot_radius_m: self.settings.robot_radius_m as f32,
+            map_version: self.core.map_version(),
+            map_area_m2: self.core.map().area() as f32,
+            exploration: self.exploration(),
+        }
+    }
+
+    /// Publishes `coordinator/info` about once a second.
+    async fn announce(&mut self, session: &zenoh::Session) {
+        if self.info_sent.is_some_and(|at| at.elapsed() < Duration::from_millis(900)) {
+            return;
+        }
+        self.info_sent = Some(Instant::now());
+        let key = self.keys.key(Topic::CoordinatorInfo);
+        let info = self.info();
+        bus::publish(session, &key, &info, &self.counters, Delivery::Droppable).await;
     }
 
     fn processed_until(&self) -> Timestamp {
@@ -587,8 +687,14 @@ impl Shell {
                     }
                 }
             }
-            if let Some(done) = plan.done {
-                tracing::info!(?done, t_s = self.t, "exploration over");
+            match plan.done {
+                Some(done) if !self.done_logged => {
+                    self.done_logged = true;
+                    tracing::info!(?done, t_s = self.t, "exploration over");
+                }
+                Some(_) => {}
+                None if plan.decided => self.done_logged = false,
+                None => {}
             }
             if self.view.is_enabled() && plan.decided {
                 self.view.set_sim_time(self.t);
@@ -646,6 +752,8 @@ impl Shell {
         }
         let Some(mut snap) = self.core.snapshot(self.t) else { return };
         snap.run.clone_from(&self.run_name);
+        snap.fleet = Some(self.settings.clone());
+        snap.finished = self.core.done().map(|d| describe_done(&d));
         match write_snapshot(dir, &snap) {
             Ok(()) => self.snapshot_version = version,
             Err(e) => tracing::error!(dir = %dir.display(), "snapshot failed: {e:#}"),
@@ -726,29 +834,204 @@ fn load_snapshot(dir: &Path) -> Result<Option<Snapshot>> {
     }
 }
 
-/// The coordinator to start with: resumed from the state folder's snapshot if there is
-/// one (with its clock and the run it was recording), else a fresh one.
+/// The coordinator to start with: resumed from `snapshot` (with its clock and the run it
+/// was recording), else a fresh one.
 fn core_from(
     cfg: CoordinatorConfig,
-    state_dir: Option<&Path>,
+    snapshot: Option<Snapshot>,
 ) -> Result<(Coordinator, f64, Option<String>)> {
-    if let Some(dir) = state_dir
-        && let Some(mut snap) = load_snapshot(dir)?
-    {
+    if let Some(mut snap) = snapshot {
         snap.plan_id = snap.plan_id.saturating_add(PLAN_ID_JUMP_ON_RESUME);
         let t = snap.t_s;
         let run = snap.run.clone();
         tracing::info!(
-            dir = %dir.display(),
             area_m2 = snap.global.area(),
             map_version = snap.map_version,
             t_s = t,
             run = run.as_deref().unwrap_or("-"),
+            world = snap.fleet.as_ref().map_or("-", |f| f.world.as_str()),
             "resuming from snapshot"
         );
         return Ok((Coordinator::from_snapshot(cfg, snap)?, t, run));
     }
     Ok((Coordinator::new(cfg), 0.0, None))
+}
+
+/// Why exploration ended, in words (kept in snapshots).
+fn describe_done(d: &DoneReason) -> String {
+    match d {
+        DoneReason::Complete { free_edge_m, .. } => {
+            format!("complete, {free_edge_m:.2} m of free edge left")
+        }
+        DoneReason::NothingReachable { free_edge_m } => {
+            format!("nothing reachable, {free_edge_m:.2} m of free edge out of reach")
+        }
+    }
+}
+
+/// Fails unless `dir` exists (or can be created) and a file can be written in it: a
+/// state or runs folder that does not work is found before the run, not during it.
+pub(crate) fn check_writable_dir(dir: &Path, option: &str) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("{option} {}: cannot create the folder", dir.display()))?;
+    let probe = dir.join(format!(".write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("{option} {}: cannot write in the folder", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+fn unix_secs() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
+}
+
+/// The snapshot to start from. `--fresh` sets the folder's snapshots aside and starts
+/// empty; `--resume` insists on one; without either an unfinished exploration is resumed
+/// and a finished one refused (a second run with the same folder must not "complete"
+/// at once on the old map).
+fn starting_snapshot(dir: Option<&Path>, fresh: bool, resume: bool) -> Result<Option<Snapshot>> {
+    let Some(dir) = dir else { return Ok(None) };
+    if fresh {
+        set_aside(dir)?;
+        return Ok(None);
+    }
+    let snap = load_snapshot(dir)?;
+    match &snap {
+        None if resume => anyhow::bail!(
+            "--resume: {} holds no snapshot to resume (leave --resume out to start a new exploration)",
+            dir.display()
+        ),
+        Some(s) if !resume => {
+            if let Some(why) = &s.finished {
+                anyhow::bail!(
+                    "{} holds a finished exploration ({why}; map {:.2} m², world {}, run {}): \
+                     pass --fresh to start a new one (the old snapshots are moved to a \
+                     replaced-* folder), or --resume to reopen this one",
+                    dir.display(),
+                    s.global.area(),
+                    s.fleet.as_ref().map_or("unknown", |f| f.world.as_str()),
+                    s.run.as_deref().unwrap_or("unnamed"),
+                );
+            }
+        }
+        _ => {}
+    }
+    Ok(snap)
+}
+
+/// Moves the snapshots of `dir` into `dir/replaced-<unix seconds>/`.
+fn set_aside(dir: &Path) -> Result<()> {
+    let files: Vec<PathBuf> = [SNAPSHOT_FILE, PREVIOUS_SNAPSHOT_FILE]
+        .iter()
+        .map(|f| dir.join(f))
+        .filter(|p| p.exists())
+        .collect();
+    if files.is_empty() {
+        return Ok(());
+    }
+    let aside = dir.join(format!("replaced-{}-{}", unix_secs(), std::process::id()));
+    std::fs::create_dir_all(&aside).with_context(|| format!("creating {}", aside.display()))?;
+    for f in files {
+        let to = aside.join(f.file_name().unwrap_or_default());
+        std::fs::rename(&f, &to).with_context(|| format!("moving {} aside", f.display()))?;
+    }
+    std::fs::File::open(dir)?.sync_all()?;
+    tracing::info!(to = %aside.display(), "--fresh: the earlier snapshots are set aside");
+    Ok(())
+}
+
+/// Settings known without asking the robots: `--range-max-m` (with `--robot-radius-m`,
+/// else the snapshot's radius, else the NBV default), else the resumed snapshot's. Flags
+/// that contradict the snapshot's map are refused. `None`: learn them from the robots.
+fn settings_without_robots(
+    params: &super::FleetParams,
+    snap: Option<&Snapshot>,
+) -> Result<Option<FleetSettings>> {
+    let kept = snap.and_then(|s| s.fleet.clone());
+    if let Some(k) = &kept {
+        let clash = |flag: &str, given: Option<f64>, kept: f64| match given {
+            Some(v) if (v - kept).abs() > 1e-3 => Err(anyhow!(
+                "{flag} {v} contradicts the snapshot being resumed (its map was made with \
+                 {kept}): leave {flag} out, give {kept}, or pass --fresh for a new exploration"
+            )),
+            _ => Ok(()),
+        };
+        clash("--range-max-m", params.range_max_m, k.range_max_m)?;
+        clash("--robot-radius-m", params.robot_radius_m, k.robot_radius_m)?;
+        return Ok(kept);
+    }
+    let default_radius = shared_map::nbv::NbvConfig::default().robot_radius_m;
+    Ok(params.range_max_m.map(|range_max_m| FleetSettings {
+        world: String::new(),
+        range_min_m: 0.0,
+        range_max_m,
+        robot_radius_m: params.robot_radius_m.unwrap_or(default_radius),
+    }))
+}
+
+/// Waits for the first robot announcing itself on `robot/<n>/info` and takes its sensor
+/// (and size, unless `--robot-radius-m` is given) and world.
+async fn learn_settings(
+    session: &zenoh::Session,
+    keys: &KeySpace,
+    params: &super::FleetParams,
+) -> Result<FleetSettings> {
+    let (tx, rx) = std::sync::mpsc::sync_channel(64);
+    let key = keys.all_robots(RobotTopic::RobotInfo);
+    let _sub = bus::subscribe(session, &key, move |m| {
+        let _ = tx.try_send(m);
+    })
+    .await?;
+    let since = Instant::now();
+    let mut told = Duration::ZERO;
+    tracing::info!(
+        %key,
+        "waiting for a robot to announce its sensor (or start with --range-max-m and --robot-radius-m)"
+    );
+    loop {
+        while let Ok(m) = rx.try_recv() {
+            let Some(Topic::RobotInfo(robot)) = keys.parse(&m.key) else { continue };
+            match bus::decode::<NodeInfo>(&m.payload) {
+                Ok(info) if info.node == NodeRole::Robot(robot) => {
+                    let radius = params
+                        .robot_radius_m
+                        .or((info.robot_radius_m > 0.0)
+                            .then(|| NodeInfo::metres(info.robot_radius_m)))
+                        .unwrap_or(shared_map::nbv::NbvConfig::default().robot_radius_m);
+                    let settings = FleetSettings {
+                        world: info.world.clone(),
+                        range_min_m: NodeInfo::metres(info.sensor.range_min_m),
+                        range_max_m: NodeInfo::metres(info.sensor.range_max_m),
+                        robot_radius_m: radius,
+                    };
+                    tracing::info!(
+                        %robot,
+                        world = %settings.world,
+                        range_max_m = settings.range_max_m,
+                        robot_radius_m = settings.robot_radius_m,
+                        "sensor and robot size taken from the robot's announcement"
+                    );
+                    return Ok(settings);
+                }
+                Ok(info) => {
+                    tracing::warn!(key = %m.key, node = ?info.node, "announcement on another robot's key ignored")
+                }
+                Err(r) => tracing::warn!(key = %m.key, "bad announcement ignored: {r}"),
+            }
+        }
+        if since.elapsed() >= told + Duration::from_secs(10) {
+            told = since.elapsed();
+            if told > Duration::from_secs(1) {
+                tracing::warn!(
+                    %key,
+                    waited_s = told.as_secs(),
+                    "still no robot announcement: are robots (or sim-fleet) on this root? \
+                     Give --range-max-m to start without one"
+                );
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }
 
 /// One coordinator per root: two would hand out conflicting targets and fight over the
@@ -791,14 +1074,22 @@ async fn claim_the_root(
 
 /// Runs until Ctrl-C.
 pub async fn run(args: RunArgs) -> Result<()> {
-    let cfg = args.params.config()?;
-    debug_assert_eq!(cfg.strategy, Strategy::Nbv);
-    // Local-map vertices lie within the ranger's reach of the scan pose (walls at most at
-    // the range, free curves inside it); a margin covers float rounding and placement.
-    #[allow(clippy::cast_possible_truncation)]
-    let reach_m = (cfg.nbv.range_max_m * 1.1 + 0.3) as f32;
+    // Everything that can be checked without the network, before anything starts.
     let keys = args.bus.keys()?;
-    let (core, t0, resumed_run) = core_from(cfg, args.state_dir.as_deref())?;
+    args.bus.validate()?;
+    if let Some(dir) = &args.state_dir {
+        check_writable_dir(dir, "--state-dir")?;
+    }
+    if !args.no_record {
+        check_writable_dir(&args.runs_dir, "--runs-dir")?;
+    }
+    if let Some(name) = &args.run_name
+        && protocol::RunName::new(name).is_err()
+    {
+        anyhow::bail!("--run-name `{name}`: use letters, digits, `-`, `_`, `.`");
+    }
+    let snapshot = starting_snapshot(args.state_dir.as_deref(), args.fresh, args.resume)?;
+    let known = settings_without_robots(&args.params, snapshot.as_ref())?;
     let view = match args.rerun {
         viz::RerunSink::Off => viz::Viewer::off(),
         ref sink => viz::Viewer::open("fleet-coordinator", sink).unwrap_or_else(|e| {
@@ -808,6 +1099,27 @@ pub async fn run(args: RunArgs) -> Result<()> {
     };
     let session = args.bus.open().await.context("opening the Zenoh session")?;
     let _token = claim_the_root(&session, &keys).await?;
+    let mut shutdown = std::pin::pin!(bus::shutdown_signal(args.exit_on_stdin_close));
+    let settings = match known {
+        Some(s) => s,
+        None => tokio::select! {
+            s = learn_settings(&session, &keys, &args.params) => s?,
+            why = &mut shutdown => {
+                tracing::info!("{why}: leaving");
+                return Ok(());
+            }
+        },
+    };
+    let cfg = CoordinatorConfig::for_sensor(
+        Strategy::Nbv,
+        settings.range_max_m,
+        Some(settings.robot_radius_m),
+    )?;
+    // Local-map vertices lie within the ranger's reach of the scan pose (walls at most at
+    // the range, free curves inside it); a margin covers float rounding and placement.
+    #[allow(clippy::cast_possible_truncation)]
+    let reach_m = (cfg.nbv.range_max_m * 1.1 + 0.3) as f32;
+    let (core, t0, resumed_run) = core_from(cfg, snapshot)?;
     let latest_map = Arc::new(Mutex::new(Vec::new()));
     let mut shell = Shell {
         keys: keys.clone(),
@@ -845,20 +1157,23 @@ pub async fn run(args: RunArgs) -> Result<()> {
         view,
         released: BTreeMap::new(),
         ack_due: false,
+        settings,
+        run_id: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64)
+            ^ (u64::from(std::process::id()) << 40),
+        info_sent: None,
+        done_logged: false,
     };
     if !args.no_record {
         // A resumed coordinator appends to the run it resumes (one run, one log), unless
         // told otherwise.
-        let name = args.run_name.clone().or(resumed_run).unwrap_or_else(|| {
-            let secs = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs());
-            // The pid too: two coordinators started in one second never share a log.
-            format!("run-{secs}-{}", std::process::id())
-        });
-        if protocol::RunName::new(&name).is_err() {
-            anyhow::bail!("--run-name `{name}`: use letters, digits, `-`, `_`, `.`");
-        }
+        // The pid too: two coordinators started in one second never share a log.
+        let name = args
+            .run_name
+            .clone()
+            .or(resumed_run)
+            .unwrap_or_else(|| format!("run-{}-{}", unix_secs(), std::process::id()));
         shell.open_log(&name);
     }
     // Late joiners (viewers, restarted agents) get the latest map on request.
@@ -894,6 +1209,8 @@ pub async fn run(args: RunArgs) -> Result<()> {
         keys.all_robots(RobotTopic::AgentStatus),
         keys.all_marker_poses(),
         keys.key(Topic::Control),
+        keys.all_robots(RobotTopic::RobotInfo),
+        keys.all_robots(RobotTopic::AgentInfo),
     ];
     for key in inputs {
         let keys = keys.clone();
@@ -919,16 +1236,24 @@ pub async fn run(args: RunArgs) -> Result<()> {
         .await
         .map_err(|e| anyhow!("{e}"))?;
     let mut tick = tokio::time::interval(Duration::from_millis(500));
-    tracing::info!(root = keys.root(), "coordinator up");
+    tracing::info!(
+        root = keys.root(),
+        world = %shell.settings.world,
+        range_max_m = shell.settings.range_max_m,
+        robot_radius_m = shell.settings.robot_radius_m,
+        "coordinator up"
+    );
+    shell.announce(&session).await;
     loop {
         let (input, ack) = tokio::select! {
             input = inbox.pop() => (Some(input), false),
             _ = tick.tick() => {
                 shell.snapshot();
+                shell.announce(&session).await;
                 (None, true)
             }
-            _ = tokio::signal::ctrl_c() => {
-                tracing::info!("interrupted: final snapshot, leaving");
+            why = &mut shutdown => {
+                tracing::info!("{why}: final snapshot, leaving");
                 shell.snapshot();
                 break;
             }
@@ -990,7 +1315,8 @@ mod tests {
         // never issues them again.
         let cfg = CoordinatorConfig::for_sensor(Strategy::Nbv, 2.0, None)
             .unwrap_or_else(|e| panic!("{e}"));
-        let (core, _, _) = core_from(cfg, Some(&dir)).unwrap_or_else(|e| panic!("{e:#}"));
+        let start = starting_snapshot(Some(&dir), false, false).unwrap_or_else(|e| panic!("{e:#}"));
+        let (core, _, _) = core_from(cfg, start).unwrap_or_else(|e| panic!("{e:#}"));
         let resumed = core.snapshot(0.0).map(|s| s.plan_id);
         assert_eq!(resumed, Some(3 + PLAN_ID_JUMP_ON_RESUME));
         // A missing newest one (deleted by hand) falls back the same way.
@@ -1002,5 +1328,83 @@ mod tests {
         let err = load_snapshot(&dir).map(|_| ()).unwrap_err();
         assert!(format!("{err:#}").contains("unreadable too"), "{err:#}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn params(range: Option<f64>, radius: Option<f64>) -> super::super::FleetParams {
+        super::super::FleetParams { range_max_m: range, robot_radius_m: radius }
+    }
+
+    #[test]
+    fn a_finished_snapshot_is_refused_unless_fresh_or_resume() {
+        let dir = temp_dir("finished");
+        let mut s = snap(4);
+        s.finished = Some("complete, 0.10 m of free edge left".into());
+        s.fleet = Some(FleetSettings {
+            world: "two-rooms".into(),
+            range_min_m: 0.03,
+            range_max_m: 2.0,
+            robot_radius_m: 0.08,
+        });
+        write_snapshot(&dir, &s).unwrap_or_else(|e| panic!("{e:#}"));
+        let err = starting_snapshot(Some(&dir), false, false).map(|_| ()).unwrap_err();
+        let text = format!("{err:#}");
+        assert!(text.contains("finished exploration") && text.contains("--fresh"), "{text}");
+        assert!(text.contains("two-rooms"), "{text}");
+        // --resume reopens it.
+        let resumed =
+            starting_snapshot(Some(&dir), false, true).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(resumed.map(|s| s.plan_id), Some(4));
+        // --fresh starts empty and keeps the old snapshots aside.
+        let fresh = starting_snapshot(Some(&dir), true, false).unwrap_or_else(|e| panic!("{e:#}"));
+        assert!(fresh.is_none());
+        assert!(!dir.join(SNAPSHOT_FILE).exists());
+        let aside: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .filter_map(Result::ok)
+            .filter(|e| e.file_name().to_string_lossy().starts_with("replaced-"))
+            .collect();
+        assert_eq!(aside.len(), 1);
+        assert!(aside[0].path().join(SNAPSHOT_FILE).exists());
+        // Nothing left to resume: --resume says so.
+        let err = starting_snapshot(Some(&dir), false, true).map(|_| ()).unwrap_err();
+        assert!(format!("{err:#}").contains("no snapshot"), "{err:#}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn settings_come_from_flags_or_the_snapshot_and_contradictions_are_refused() {
+        // No flags, no snapshot: learn from the robots.
+        assert!(
+            settings_without_robots(&params(None, None), None)
+                .unwrap_or_else(|e| panic!("{e:#}"))
+                .is_none()
+        );
+        let s = settings_without_robots(&params(Some(0.8), None), None)
+            .unwrap_or_else(|e| panic!("{e:#}"))
+            .unwrap_or_else(|| panic!("flags give the sensor"));
+        assert!((s.range_max_m - 0.8).abs() < 1e-12);
+        let mut kept = snap(1);
+        kept.fleet = Some(FleetSettings {
+            world: "arena".into(),
+            range_min_m: 0.03,
+            range_max_m: 0.8,
+            robot_radius_m: 0.05,
+        });
+        let s = settings_without_robots(&params(None, None), Some(&kept))
+            .unwrap_or_else(|e| panic!("{e:#}"))
+            .unwrap_or_else(|| panic!("the snapshot gives the sensor"));
+        assert_eq!(s.world, "arena");
+        let err = settings_without_robots(&params(Some(2.0), None), Some(&kept)).unwrap_err();
+        assert!(format!("{err:#}").contains("contradicts the snapshot"), "{err:#}");
+    }
+
+    #[test]
+    fn an_unwritable_state_dir_is_found_before_the_run() {
+        let file = temp_dir("not-a-dir");
+        std::fs::write(&file, b"x").unwrap_or_else(|e| panic!("{e}"));
+        let err = check_writable_dir(&file, "--state-dir").unwrap_err();
+        let text = format!("{err:#}");
+        assert!(text.contains("--state-dir") && text.contains("cannot create"), "{text}");
+        let _ = std::fs::remove_file(&file);
     }
 }

@@ -228,6 +228,43 @@ impl Check for NodeStats {
     }
 }
 
+/// Largest robot radius a node accepts in an announcement, metres.
+pub const MAX_ROBOT_RADIUS_M: f32 = 5.0;
+/// Longest sensor range a node accepts in an announcement, metres.
+pub const MAX_SENSOR_RANGE_M: f32 = 100.0;
+
+impl Check for NodeInfo {
+    fn check(&self) -> Result<(), Invalid> {
+        let s = &self.sensor;
+        let sensor_ok = s.range_min_m.is_finite()
+            && s.range_max_m.is_finite()
+            && s.range_min_m >= 0.0
+            && s.range_max_m > s.range_min_m
+            && s.range_max_m <= MAX_SENSOR_RANGE_M;
+        let radius_ok = self.robot_radius_m.is_finite()
+            && self.robot_radius_m >= 0.0
+            && self.robot_radius_m <= MAX_ROBOT_RADIUS_M;
+        let world_ok = self.world.len() <= NodeInfo::MAX_WORLD_LEN
+            && self.world.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c));
+        let area_ok = self.map_area_m2.is_finite() && self.map_area_m2 >= 0.0;
+        if !sensor_ok {
+            return Err(Invalid::Sensor);
+        }
+        if !radius_ok {
+            return Err(Invalid::NotFinite("robot_radius_m"));
+        }
+        if !area_ok {
+            return Err(Invalid::NotFinite("map_area_m2"));
+        }
+        if !world_ok {
+            return Err(Invalid::TooMany(
+                "world name bytes, or characters outside A-Z a-z 0-9 _ . -",
+            ));
+        }
+        Ok(())
+    }
+}
+
 impl Check for Control {
     fn check(&self) -> Result<(), Invalid> {
         Ok(())

@@ -25,7 +25,7 @@
 //! ```
 
 use crate::msg::{
-    Control, GlobalMap, LocalMap, MarkerPose, NodeStats, PoseEstimate, RobotStatus, Scan,
+    Control, GlobalMap, LocalMap, MarkerPose, NodeInfo, NodeStats, PoseEstimate, RobotStatus, Scan,
     TargetAssignment, Telemetry,
 };
 use alloc::string::{String, ToString};
@@ -70,11 +70,13 @@ pub enum MessageKind {
     NodeStats = 9,
     /// [`Control`]
     Control = 10,
+    /// [`NodeInfo`]
+    NodeInfo = 11,
 }
 
 impl MessageKind {
     /// Every kind, in byte order.
-    pub const ALL: [MessageKind; 10] = [
+    pub const ALL: [MessageKind; 11] = [
         Self::Scan,
         Self::PoseEstimate,
         Self::LocalMap,
@@ -85,6 +87,7 @@ impl MessageKind {
         Self::MarkerPose,
         Self::NodeStats,
         Self::Control,
+        Self::NodeInfo,
     ];
 
     /// The kind for a header byte.
@@ -122,7 +125,8 @@ wire!(
     Telemetry,
     MarkerPose,
     NodeStats,
-    Control
+    Control,
+    NodeInfo
 );
 
 /// Why a payload could not be encoded.
@@ -279,6 +283,7 @@ pub enum AnyMessage {
     MarkerPose(MarkerPose),
     NodeStats(NodeStats),
     Control(Control),
+    NodeInfo(NodeInfo),
 }
 
 /// Decodes whichever message the header names.
@@ -295,6 +300,7 @@ pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
         MessageKind::MarkerPose => AnyMessage::MarkerPose(decode_body(kind, body)?),
         MessageKind::NodeStats => AnyMessage::NodeStats(decode_body(kind, body)?),
         MessageKind::Control => AnyMessage::Control(decode_body(kind, body)?),
+        MessageKind::NodeInfo => AnyMessage::NodeInfo(decode_body(kind, body)?),
     })
 }
 
@@ -312,5 +318,6 @@ pub fn encode_any(msg: &AnyMessage) -> Result<Vec<u8>, EncodeError> {
         AnyMessage::MarkerPose(m) => encode(m),
         AnyMessage::NodeStats(m) => encode(m),
         AnyMessage::Control(m) => encode(m),
+        AnyMessage::NodeInfo(m) => encode(m),
     }
 }

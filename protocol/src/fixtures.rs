@@ -173,3 +173,17 @@ pub fn node_stats() -> NodeStats {
         decision_ms_p95: 12.25,
     }
 }
+
+/// A simulated robot's announcement.
+pub fn node_info() -> NodeInfo {
+    NodeInfo {
+        node: NodeRole::Robot(RobotId(2)),
+        run_id: 0x0123_4567_89ab_cdef,
+        world: String::from("two-rooms"),
+        sensor: SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
+        robot_radius_m: 0.08,
+        map_version: 0,
+        map_area_m2: 0.0,
+        exploration: ExplorationState::Running,
+    }
+}

@@ -20,6 +20,9 @@
 //! | `coordinator/stats` | [`NodeStats`](crate::NodeStats) | coordinator (also after every decision) | sim-fleet (clock lock-step), agents, operators | reliable |
 //! | `coordinator/alive` | liveliness token (no payload) | coordinator | a starting coordinator (refuses to be the second) | liveliness |
 //! | `control` | [`Control`](crate::Control) | operator tools | coordinator, agents | reliable |
+//! | `robot/<robot>/info` | [`NodeInfo`](crate::NodeInfo) | robot (its world, sensor and radius) | agent, coordinator | reliable, ~1 Hz |
+//! | `agent/<robot>/info` | [`NodeInfo`](crate::NodeInfo) | agent (the settings it runs with) | coordinator, sim-fleet | reliable, ~1 Hz |
+//! | `coordinator/info` | [`NodeInfo`](crate::NodeInfo) | coordinator (its settings and the map it holds) | sim-fleet, agents | reliable, ~1 Hz |
 //!
 //! `robot/…` keys are the MQTT-facing ones: the Zenoh-MQTT bridge runs with scope = root,
 //! so MQTT topic `robot/3/scan` is Zenoh key `fleet/robot/3/scan`. No chunk ever contains
@@ -57,6 +60,7 @@ const TARGET: &str = "target";
 const ALIVE: &str = "alive";
 const STATS: &str = "stats";
 const COORDINATOR: &str = "coordinator";
+const INFO: &str = "info";
 const ANY_CHUNK: &str = "*";
 
 /// Every literal chunk used below the root; the workspace test that no key string appears
@@ -79,6 +83,7 @@ pub const CHUNKS: &[&str] = &[
     ALIVE,
     STATS,
     COORDINATOR,
+    INFO,
 ];
 
 /// One concrete key of the key table.
@@ -114,12 +119,18 @@ pub enum Topic {
     MarkerPose(CameraId, MarkerId),
     /// `control`
     Control,
+    /// `robot/<robot>/info`
+    RobotInfo(RobotId),
+    /// `agent/<robot>/info`
+    AgentInfo(RobotId),
+    /// `coordinator/info`
+    CoordinatorInfo,
 }
 
 impl Topic {
     /// Every topic of the table for one robot, one camera and one marker (keep it whole:
     /// a topic added to the enum goes here too; the key-table test walks this list).
-    pub fn all(robot: RobotId, camera: CameraId, marker: MarkerId) -> [Topic; 15] {
+    pub fn all(robot: RobotId, camera: CameraId, marker: MarkerId) -> [Topic; 18] {
         [
             Topic::Scan(robot),
             Topic::RobotPose(robot),
@@ -136,6 +147,9 @@ impl Topic {
             Topic::GlobalMap,
             Topic::MarkerPose(camera, marker),
             Topic::Control,
+            Topic::RobotInfo(robot),
+            Topic::AgentInfo(robot),
+            Topic::CoordinatorInfo,
         ]
     }
 
@@ -145,6 +159,7 @@ impl Topic {
             self,
             Topic::CoordinatorStats
                 | Topic::CoordinatorAlive
+                | Topic::CoordinatorInfo
                 | Topic::GlobalMap
                 | Topic::MarkerPose(..)
                 | Topic::Control
@@ -175,6 +190,10 @@ pub enum RobotTopic {
     AgentStatus,
     /// `agent/*/stats`
     AgentStats,
+    /// `robot/*/info`
+    RobotInfo,
+    /// `agent/*/info`
+    AgentInfo,
 }
 
 impl RobotTopic {
@@ -190,10 +209,12 @@ impl RobotTopic {
             Self::AgentAlive => (AGENT, ALIVE),
             Self::AgentStatus => (AGENT, STATUS),
             Self::AgentStats => (AGENT, STATS),
+            Self::RobotInfo => (ROBOT, INFO),
+            Self::AgentInfo => (AGENT, INFO),
         }
     }
 
-    const ALL: [RobotTopic; 10] = [
+    const ALL: [RobotTopic; 12] = [
         Self::Scan,
         Self::RobotPose,
         Self::RobotStatus,
@@ -204,6 +225,8 @@ impl RobotTopic {
         Self::AgentAlive,
         Self::AgentStatus,
         Self::AgentStats,
+        Self::RobotInfo,
+        Self::AgentInfo,
     ];
 
     fn with(self, robot: RobotId) -> Topic {
@@ -218,6 +241,8 @@ impl RobotTopic {
             Self::AgentAlive => Topic::AgentAlive(robot),
             Self::AgentStatus => Topic::AgentStatus(robot),
             Self::AgentStats => Topic::AgentStats(robot),
+            Self::RobotInfo => Topic::RobotInfo(robot),
+            Self::AgentInfo => Topic::AgentInfo(robot),
         }
     }
 }
@@ -267,6 +292,9 @@ impl KeySpace {
             Topic::GlobalMap => format!("{root}/{MAP}/{GLOBAL}"),
             Topic::MarkerPose(c, m) => format!("{root}/{CAMERA}/{c}/{MARKER}/{m}"),
             Topic::Control => format!("{root}/{CONTROL}"),
+            Topic::RobotInfo(r) => format!("{root}/{ROBOT}/{r}/{INFO}"),
+            Topic::AgentInfo(r) => format!("{root}/{AGENT}/{r}/{INFO}"),
+            Topic::CoordinatorInfo => format!("{root}/{COORDINATOR}/{INFO}"),
         }
     }
 
@@ -300,6 +328,7 @@ impl KeySpace {
             | Topic::RobotStatus(_)
             | Topic::Telemetry(_)
             | Topic::RobotPath(_)
+            | Topic::RobotInfo(_)
             | Topic::Control => {
                 let key = self.key(topic);
                 Some(String::from(&key[self.root.len() + 1..]))
@@ -317,6 +346,7 @@ impl KeySpace {
             [MAP, GLOBAL] => Some(Topic::GlobalMap),
             [COORDINATOR, STATS] => Some(Topic::CoordinatorStats),
             [COORDINATOR, ALIVE] => Some(Topic::CoordinatorAlive),
+            [COORDINATOR, INFO] => Some(Topic::CoordinatorInfo),
             [CAMERA, c, MARKER, m] => {
                 Some(Topic::MarkerPose(CameraId(parse_number(c)?), MarkerId(parse_number(m)?)))
             }

@@ -6,6 +6,7 @@
 //! the ESP32 has a single-precision FPU.
 
 use crate::ids::{CameraId, MarkerId, RobotId, RunName};
+use alloc::format;
 use alloc::string::String;
 use alloc::vec::Vec;
 use serde::{Deserialize, Serialize};
@@ -374,11 +375,14 @@ pub enum RejectReason {
     Overflow,
     /// A sensor setting other than the one the node is configured for.
     SensorMismatch,
+    /// A fleet member announced (on its `info` key) a world, sensor or robot size other
+    /// than this node runs with.
+    ConfigMismatch,
 }
 
 impl RejectReason {
     /// Every reason, in wire order.
-    pub const ALL: [RejectReason; 14] = [
+    pub const ALL: [RejectReason; 15] = [
         Self::Undecodable,
         Self::Oversized,
         Self::WrongVersion,
@@ -393,6 +397,7 @@ impl RejectReason {
         Self::Jump,
         Self::Overflow,
         Self::SensorMismatch,
+        Self::ConfigMismatch,
     ];
 }
 
@@ -412,6 +417,8 @@ pub enum NodeRole {
     Coordinator,
     /// The agent of a robot.
     Agent(RobotId),
+    /// A robot (an ESP32, or one of the simulator's virtual robots).
+    Robot(RobotId),
 }
 
 /// Where exploration stands, as the coordinator sees it.
@@ -472,4 +479,94 @@ pub struct NodeStats {
     pub decision_ms_p50: f32,
     /// See `decision_ms_p50`.
     pub decision_ms_p95: f32,
+}
+
+/// What a fleet member runs with, announced about once a second on its `info` key
+/// (`robot/<robot>/info`, `agent/<robot>/info`, `coordinator/info`). A fleet put together
+/// by hand is checked with it before it explores: a simulator refuses to start against a
+/// coordinator with another sensor or a map from an earlier run, the coordinator and the
+/// agents warn about (and count) members that disagree with them, and a node started
+/// without sensor settings takes them from its robots' announcements.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NodeInfo {
+    /// Who.
+    pub node: NodeRole,
+    /// Drawn when the node starts: a new value means the node restarted.
+    pub run_id: u64,
+    /// Name of the world (simulator) or of the map the coordinator holds; empty when
+    /// unknown (a real robot, a fresh coordinator). At most [`NodeInfo::MAX_WORLD_LEN`]
+    /// bytes of `A-Z a-z 0-9 _ . -`.
+    pub world: String,
+    /// Range sensor limits.
+    pub sensor: SensorParams,
+    /// Robot radius, metres (0: not known to this node).
+    pub robot_radius_m: f32,
+    /// Version of the global map the node holds (coordinator: non-zero after a resume or
+    /// once exploring; others: 0).
+    pub map_version: u64,
+    /// Area of that map, m².
+    pub map_area_m2: f32,
+    /// Where exploration stands (coordinator; others repeat `Running`).
+    pub exploration: ExplorationState,
+}
+
+impl NodeInfo {
+    /// Longest world name, bytes.
+    pub const MAX_WORLD_LEN: usize = 64;
+
+    /// How far two announced lengths may differ and still be the same setting, metres
+    /// (text round trips of a setting lose less).
+    pub const TOLERANCE_M: f32 = 1e-3;
+
+    /// What `self` and `other` disagree on — sensor range, robot radius, world name — each
+    /// as `what: ours vs theirs`; empty when they agree. An empty world name or a zero
+    /// radius is "not known" and agrees with anything.
+    ///
+    /// ```
+    /// use protocol::fixtures::node_info;
+    /// let a = node_info();
+    /// let mut b = node_info();
+    /// assert!(a.disagreements(&b).is_empty());
+    /// b.sensor.range_max_m = 0.8;
+    /// b.world.clear();
+    /// assert_eq!(a.disagreements(&b), ["sensor range 2 m vs 0.8 m"]);
+    /// ```
+    pub fn disagreements(&self, other: &NodeInfo) -> Vec<String> {
+        let mut out = Vec::new();
+        let (a, b) = (self.sensor.range_max_m, other.sensor.range_max_m);
+        if (a - b).abs() > Self::TOLERANCE_M {
+            out.push(format!("sensor range {a} m vs {b} m"));
+        }
+        let (a, b) = (self.robot_radius_m, other.robot_radius_m);
+        if a > 0.0 && b > 0.0 && (a - b).abs() > Self::TOLERANCE_M {
+            out.push(format!("robot radius {a} m vs {b} m"));
+        }
+        if !self.world.is_empty() && !other.world.is_empty() && self.world != other.world {
+            out.push(format!("world {} vs {}", self.world, other.world));
+        }
+        out
+    }
+
+    /// A length announced as `f32`, back in `f64` metres without the conversion's tail
+    /// (0.8 f32 is 0.800000011920929 as f64; this gives 0.8): rounded to micrometres.
+    ///
+    /// ```
+    /// assert_eq!(protocol::NodeInfo::metres(0.8), 0.8);
+    /// ```
+    pub fn metres(x: f32) -> f64 {
+        (f64::from(x) * 1e6).round() / 1e6
+    }
+
+    /// `name` cut to a world name the wire accepts: other characters become `_`, and it
+    /// is cut to [`NodeInfo::MAX_WORLD_LEN`] bytes.
+    ///
+    /// ```
+    /// assert_eq!(protocol::NodeInfo::world_name("my map (v2)"), "my_map__v2_");
+    /// ```
+    pub fn world_name(name: &str) -> String {
+        name.chars()
+            .map(|c| if c.is_ascii_alphanumeric() || "_.-".contains(c) { c } else { '_' })
+            .take(Self::MAX_WORLD_LEN)
+            .collect()
+    }
 }

@@ -236,6 +236,18 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
                 decision_ms_p50: ms,
                 decision_ms_p95: ms,
             })),
+        (any::<u64>(), any::<u16>(), "[a-z0-9._-]{0,64}", f(), f()).prop_map(
+            |(run_id, robot, world, range, radius)| AnyMessage::NodeInfo(NodeInfo {
+                node: NodeRole::Robot(RobotId(robot)),
+                run_id,
+                world,
+                sensor: SensorParams { range_min_m: 0.0, range_max_m: range },
+                robot_radius_m: radius,
+                map_version: run_id,
+                map_area_m2: range,
+                exploration: ExplorationState::Paused,
+            })
+        ),
     ]
 }
 

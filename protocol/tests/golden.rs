@@ -98,3 +98,11 @@ fn node_stats() {
         "f1020900d836e432097880f7021ea8460200020801000102050000904000004441",
     );
 }
+
+#[test]
+fn node_info() {
+    check(
+        &fixtures::node_info(),
+        "f1020b0202ef9bafcdf8acd191010974776f2d726f6f6d738fc2f53c000000400ad7a33d000000000000",
+    );
+}

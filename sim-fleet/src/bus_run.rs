@@ -20,8 +20,8 @@ use anyhow::{Context, Result, anyhow, bail};
 use bus::{BusArgs, Counters};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
 use protocol::{
-    ExplorationState, FailureReason, GlobalMap, NodeRole, NodeStats, PoseCovariance, PoseEstimate,
-    PoseSource, RobotState, RobotStatus, TargetAssignment,
+    ExplorationState, FailureReason, GlobalMap, NodeInfo, NodeRole, NodeStats, PoseCovariance,
+    PoseEstimate, PoseSource, RobotState, RobotStatus, TargetAssignment,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -60,6 +60,12 @@ pub struct BusOptions {
     pub restart_coordinator_at: Option<f64>,
     /// Longest wait for the coordinator per synchronisation, milliseconds.
     pub sync_timeout_ms: u64,
+    /// Longest wait for the coordinator and every robot's agent to come up, seconds
+    /// (0: 30 s).
+    pub startup_wait_s: u64,
+    /// Keep the children's logs when they went to a temporary folder (by default it is
+    /// removed after a run that went well, and kept, with a message naming it, otherwise).
+    pub keep_logs: bool,
 }
 
 /// Message and timing figures of a run over Zenoh.
@@ -109,6 +115,10 @@ pub struct BusFigures {
     pub area_after_restart_m2: Option<f64>,
     /// Child processes that exited on their own during the run (name and status).
     pub children_exited: Vec<String>,
+    /// Set when the run was cut short by a signal (which one).
+    pub interrupted: Option<String>,
+    /// Where the children's logs are (when they are kept).
+    pub log_dir: Option<PathBuf>,
     /// Wall time, seconds.
     pub wall_s: f64,
 }
@@ -122,11 +132,41 @@ pub struct BusOutcome {
     pub figures: BusFigures,
 }
 
-/// Child processes, killed when dropped.
+/// Child processes, killed when dropped. Each is started with a pipe as its standard
+/// input and `--exit-on-stdin-close`: if this process dies in a way no destructor runs
+/// (SIGKILL, abort), the pipes close and the children leave on their own.
 struct Children {
     coordinator: Option<Child>,
     agents: BTreeMap<u16, Child>,
     coordinator_cmd: Option<Command>,
+    log_dir: PathBuf,
+    /// Whether `log_dir` is ours to remove (a temporary folder, not `--log-dir`).
+    temporary: bool,
+    /// Remove the temporary folder when dropped (set once the run went well or was
+    /// interrupted; a failed run keeps its logs).
+    remove_logs: bool,
+}
+
+impl Children {
+    /// The last `lines` lines of a child's log, for error messages.
+    fn log_tail(&self, name: &str, lines: usize) -> String {
+        let text =
+            std::fs::read_to_string(self.log_dir.join(format!("{name}.log"))).unwrap_or_default();
+        let all: Vec<&str> = text.lines().collect();
+        all[all.len().saturating_sub(lines)..].join("\n")
+    }
+
+    /// An error for a coordinator that exited, with the end of its log.
+    fn coordinator_failed(&mut self) -> Option<anyhow::Error> {
+        let c = self.coordinator.as_mut()?;
+        let status = c.try_wait().ok()??;
+        self.coordinator = None;
+        Some(anyhow!(
+            "the coordinator exited ({status}); the end of its log ({}):\n{}",
+            self.log_dir.join("coordinator.log").display(),
+            self.log_tail("coordinator", 12)
+        ))
+    }
 }
 
 impl Children {
@@ -153,7 +193,38 @@ impl Drop for Children {
             let _ = c.kill();
             let _ = c.wait();
         }
+        if self.temporary && self.remove_logs {
+            let _ = std::fs::remove_dir_all(&self.log_dir);
+        }
     }
+}
+
+/// Set by the signal watcher: the signal that asks the run to stop (0: none).
+static STOP_SIGNAL: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
+
+/// The signal the run was asked to stop by, if any.
+fn stop_requested() -> Option<&'static str> {
+    match STOP_SIGNAL.load(std::sync::atomic::Ordering::Relaxed) {
+        0 => None,
+        2 => Some("SIGINT"),
+        _ => Some("SIGTERM"),
+    }
+}
+
+/// Exit status for a run stopped by `signal` (the shell convention, 128 + number).
+pub fn interrupted_exit_code(signal: &str) -> i32 {
+    if signal == "SIGINT" { 130 } else { 143 }
+}
+
+/// Watches SIGINT and SIGTERM for the run: instead of dying with its children left
+/// behind, the simulator stops its loop, prints what it has, and cleans up.
+fn watch_signals() {
+    tokio::spawn(async {
+        let why = bus::shutdown_signal(false).await;
+        let n = if why.contains("SIGINT") { 2 } else { 15 };
+        STOP_SIGNAL.store(n, std::sync::atomic::Ordering::Relaxed);
+        tracing::warn!("{why}: stopping the run");
+    });
 }
 
 fn free_loopback_port() -> Result<u16> {
@@ -179,8 +250,15 @@ fn log_file(dir: &Path, name: &str) -> Result<Stdio> {
     Ok(Stdio::from(f))
 }
 
-fn child_bus_args(cmd: &mut Command, endpoint: &str, root: &str) {
-    cmd.args(["--connect", endpoint, "--no-multicast", "--root", root]);
+/// A child's network options: the simulator's endpoint, and every endpoint the simulator
+/// was told to connect to (a router, other peers), so the children join the same network
+/// at once instead of waiting for gossip.
+fn child_bus_args(cmd: &mut Command, endpoint: &str, also: &[String], root: &str) {
+    cmd.args(["--connect", endpoint, "--no-multicast", "--root", root, "--exit-on-stdin-close"]);
+    for e in also {
+        cmd.args(["--connect", e]);
+    }
+    cmd.stdin(Stdio::piped());
 }
 
 fn reason_map(stats: &NodeStats, into: &mut BTreeMap<String, u64>) {
@@ -222,6 +300,7 @@ async fn run_async(
     }
     let endpoint = bus_args.listen[0].clone();
     let session = bus_args.open().await.context("opening the simulator's Zenoh session")?;
+    watch_signals();
     let counters = Counters::default();
     // Callbacks into channels: Zenoh's threads never wait on the simulation loop.
     let (paths, _paths_sub) = mailbox(&session, &keys.all_robots(RobotTopic::RobotPath)).await?;
@@ -229,92 +308,56 @@ async fn run_async(
     let (agent_stats, _agent_sub) =
         mailbox(&session, &keys.all_robots(RobotTopic::AgentStats)).await?;
     let (maps, _maps_sub) = mailbox(&session, &keys.key(Topic::GlobalMap)).await?;
+    let (coord_info, _coord_info_sub) =
+        mailbox(&session, &keys.key(Topic::CoordinatorInfo)).await?;
+    let (agent_info, _agent_info_sub) =
+        mailbox(&session, &keys.all_robots(RobotTopic::AgentInfo)).await?;
+    let announcer = Announcer::new(&sim, spec, &keys);
 
-    // Children.
-    let mut children =
-        Children { coordinator: None, agents: BTreeMap::new(), coordinator_cmd: None };
-    let log_dir = match &opts.log_dir {
-        Some(d) => d.clone(),
-        None => std::env::temp_dir().join(format!("fleet-sim-{}", std::process::id())),
+    let (log_dir, temporary) = match &opts.log_dir {
+        Some(d) => (d.clone(), false),
+        None => (std::env::temp_dir().join(format!("fleet-sim-{}", std::process::id())), true),
+    };
+    let mut children = Children {
+        coordinator: None,
+        agents: BTreeMap::new(),
+        coordinator_cmd: None,
+        log_dir: log_dir.clone(),
+        temporary,
+        remove_logs: false,
     };
     if opts.processes {
-        std::fs::create_dir_all(&log_dir)?;
-        let dir = match &opts.bin_dir {
-            Some(d) => d.clone(),
-            None => std::env::current_exe()?.parent().map(Path::to_path_buf).unwrap_or_default(),
-        };
-        let coordinator_bin = bin(&dir, "coordinator")?;
-        let agent_bin = bin(&dir, "agent")?;
-        let mut cmd = Command::new(&coordinator_bin);
-        cmd.arg("run");
-        child_bus_args(&mut cmd, &endpoint, keys.root());
-        cmd.args([
-            "--range-max-m",
-            &sim.range_max_m.to_string(),
-            "--robot-radius-m",
-            &sim.radius_m.to_string(),
-        ]);
-        cmd.args(["--seed", &cfg.seed.to_string()]);
-        if let Some(d) = &opts.state_dir {
-            cmd.arg("--state-dir").arg(d);
-        }
-        match &opts.runs_dir {
-            Some(d) => {
-                cmd.arg("--runs-dir").arg(d);
-                if let Some(n) = &opts.run_name {
-                    cmd.args(["--run-name", n]);
-                }
-            }
-            None => {
-                cmd.arg("--no-record");
-            }
-        }
-        children.coordinator_cmd = Some(cmd);
-        spawn_coordinator(&mut children, &log_dir)?;
-        for r in &sim.robots {
-            let id = r.id().0;
-            let mut cmd = Command::new(&agent_bin);
-            cmd.args(["--robot-id", &id.to_string()]);
-            cmd.args(["--range-max-m", &sim.range_max_m.to_string()]);
-            child_bus_args(&mut cmd, &endpoint, keys.root());
-            cmd.stdout(Stdio::null()).stderr(log_file(&log_dir, &format!("agent-{id}"))?);
-            children.agents.insert(id, cmd.spawn().context("starting an agent")?);
-        }
-        tracing::info!(logs = %log_dir.display(), "coordinator and {} agents started", children.agents.len());
+        spawn_children(&mut children, &sim, cfg, opts, &endpoint, &keys)?;
     }
-
-    // Wait until the coordinator speaks (and has seen every agent) before starting the clock.
-    let mut stats_latest: Option<NodeStats> = None;
-    let boot = Instant::now();
-    while stats_latest.is_none() {
-        if boot.elapsed() > Duration::from_secs(30) {
-            bail!(
-                "no coordinator counters on {} after 30 s: is a coordinator running on this network?",
-                keys.key(Topic::CoordinatorStats)
-            );
+    let startup =
+        Duration::from_secs(if opts.startup_wait_s == 0 { 30 } else { opts.startup_wait_s });
+    let coordinator_up = await_coordinator(
+        &mut children,
+        &announcer,
+        &session,
+        &counters,
+        (&coord_info, &coord_stats),
+        startup,
+        &bus_args,
+    )
+    .await;
+    let agents_up = match coordinator_up {
+        Ok(_) => await_agents(&mut children, &announcer, &session, &counters, &agent_info, startup)
+            .await
+            .map(|()| coordinator_up.ok()),
+        Err(e) => Err(e),
+    };
+    let mut stats_latest = match agents_up {
+        Ok(stats) => stats,
+        Err(e) => {
+            // Interrupted while starting: nothing went wrong that the logs would explain.
+            if e.is::<Interrupted>() {
+                children.remove_logs = !opts.keep_logs;
+            }
+            return Err(e);
         }
-        if let Ok(Some(s)) = coord_stats.try_recv()
-            && let Ok(st) = bus::decode::<NodeStats>(&s.payload)
-        {
-            stats_latest = Some(st);
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    // Start the clock once every robot's agent is up (its counters arrive), or after 30 s
-    // with a warning (robots without an agent wait for paths that never come).
+    };
     let mut agents_latest: BTreeMap<u16, NodeStats> = BTreeMap::new();
-    let boot = Instant::now();
-    while agents_latest.len() < sim.robots.len() && boot.elapsed() < Duration::from_secs(30) {
-        drain_agent_stats(&agent_stats, &mut agents_latest);
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    if agents_latest.len() < sim.robots.len() {
-        tracing::warn!(
-            up = agents_latest.len(),
-            robots = sim.robots.len(),
-            "not every robot has an agent after 30 s: starting anyway"
-        );
-    }
     // The coordinator sees their liveliness tokens about as soon.
     tokio::time::sleep(Duration::from_millis(300)).await;
 
@@ -335,8 +378,16 @@ async fn run_async(
     view.ground_truth(&spec.world);
     let mut next_view_s = 0.0;
 
+    let mut heartbeat = crate::fleet::Heartbeat::new(cfg.heartbeat_s);
+    let mut coverage_now = 0.0;
     while sim.t < cfg.max_sim_time_s && done.is_none() {
         let t = sim.t;
+        heartbeat.beat(t, coverage_now, sim.robots.iter().map(|r| r.scans).sum());
+        if let Some(sig) = stop_requested() {
+            figures.interrupted = Some(sig.to_string());
+            break;
+        }
+        announcer.announce(&session, &counters).await;
         // Fault hooks, in simulated time.
         // The agent is killed while its robot drives to a target (so there is one to hand over).
         if let Some((robot, at)) = opts.kill_agent
@@ -365,7 +416,7 @@ async fn run_async(
                 let _ = c.wait();
             }
             tracing::warn!(t_s = t, "coordinator killed (test hook): restarting it");
-            spawn_coordinator(&mut children, &log_dir)?;
+            spawn_coordinator(&mut children)?;
             // Hold the clock until the new one speaks and has seen the agents again.
             let since = Instant::now();
             loop {
@@ -384,10 +435,17 @@ async fn run_async(
             tokio::time::sleep(Duration::from_millis(1000)).await;
         }
 
-        if opts.processes && figures.children_exited.is_empty() && t >= next_status_s {
-            figures.children_exited = children.exited();
-            for c in &figures.children_exited {
-                tracing::error!("{c}");
+        if opts.processes && t >= next_status_s {
+            // Without its coordinator the run cannot go on (the restart hook replaces it
+            // above, before this check).
+            if let Some(e) = children.coordinator_failed() {
+                return Err(e);
+            }
+            if figures.children_exited.is_empty() {
+                figures.children_exited = children.exited();
+                for c in &figures.children_exited {
+                    tracing::error!("{c}");
+                }
             }
         }
         // Paths that arrived.
@@ -486,6 +544,9 @@ async fn run_async(
                 if handled {
                     break;
                 }
+                if stop_requested().is_some() {
+                    break;
+                }
                 if since.elapsed() > timeout {
                     figures.sync_timeouts += 1;
                     tracing::warn!(
@@ -518,6 +579,7 @@ async fn run_async(
                     }
                     map = region;
                     let cov = sim.score(&map);
+                    coverage_now = cov;
                     if view.is_enabled() {
                         view.set_sim_time(t);
                         view.global_map(&map);
@@ -580,8 +642,10 @@ async fn run_async(
         drain_agent_stats(&agent_stats, &mut agents_latest);
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
+    // (An interrupted run stops mid-decision: its last map may well be on the way.)
     if let Some(s) = &stats_latest
         && s.map_version > map_version
+        && figures.interrupted.is_none()
     {
         tracing::error!(
             held = map_version,
@@ -626,6 +690,14 @@ async fn run_async(
     let mut report = report;
     report.planning_ms.p50 = figures.decision_ms_p50;
     report.planning_ms.p95 = figures.decision_ms_p95;
+    if figures.interrupted.is_some() {
+        report.done_reason = "interrupted".to_string();
+    }
+    // A temporary log folder goes unless asked for or needed to find out what went wrong.
+    children.remove_logs = !opts.keep_logs && figures.children_exited.is_empty();
+    if opts.processes && !(children.temporary && children.remove_logs) {
+        figures.log_dir = Some(children.log_dir.clone());
+    }
     drop(children);
     let _ = session.close().await;
     let _ = coord_cfg;
@@ -717,9 +789,330 @@ fn live(children: &Children, opts: &BusOptions, robot: u16) -> bool {
     !opts.processes || children.agents.contains_key(&robot)
 }
 
-fn spawn_coordinator(children: &mut Children, log_dir: &Path) -> Result<()> {
+fn spawn_coordinator(children: &mut Children) -> Result<()> {
     let Some(cmd) = children.coordinator_cmd.as_mut() else { return Ok(()) };
-    cmd.stdout(Stdio::null()).stderr(log_file(log_dir, "coordinator")?);
+    cmd.stdout(Stdio::null()).stderr(log_file(&children.log_dir, "coordinator")?);
     children.coordinator = Some(cmd.spawn().context("starting the coordinator")?);
     Ok(())
+}
+
+/// Starts the coordinator and one agent per robot, all connected to `endpoint`.
+fn spawn_children(
+    children: &mut Children,
+    sim: &Sim<'_>,
+    cfg: &RunConfig,
+    opts: &BusOptions,
+    endpoint: &str,
+    keys: &KeySpace,
+) -> Result<()> {
+    std::fs::create_dir_all(&children.log_dir)
+        .with_context(|| format!("creating the log folder {}", children.log_dir.display()))?;
+    let dir = match &opts.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?.parent().map(Path::to_path_buf).unwrap_or_default(),
+    };
+    let coordinator_bin = bin(&dir, "coordinator")?;
+    let agent_bin = bin(&dir, "agent")?;
+    let mut cmd = Command::new(&coordinator_bin);
+    cmd.arg("run");
+    child_bus_args(&mut cmd, endpoint, &opts.bus.connect, keys.root());
+    cmd.args([
+        "--range-max-m",
+        &sim.range_max_m.to_string(),
+        "--robot-radius-m",
+        &sim.radius_m.to_string(),
+    ]);
+    cmd.args(["--seed", &cfg.seed.to_string()]);
+    if let Some(d) = &opts.state_dir {
+        cmd.arg("--state-dir").arg(d);
+    }
+    match &opts.runs_dir {
+        Some(d) => {
+            cmd.arg("--runs-dir").arg(d);
+            if let Some(n) = &opts.run_name {
+                cmd.args(["--run-name", n]);
+            }
+        }
+        None => {
+            cmd.arg("--no-record");
+        }
+    }
+    children.coordinator_cmd = Some(cmd);
+    spawn_coordinator(children)?;
+    for r in &sim.robots {
+        let id = r.id().0;
+        let mut cmd = Command::new(&agent_bin);
+        cmd.args(["--robot-id", &id.to_string()]);
+        cmd.args(["--range-max-m", &sim.range_max_m.to_string()]);
+        child_bus_args(&mut cmd, endpoint, &opts.bus.connect, keys.root());
+        cmd.stdout(Stdio::null()).stderr(log_file(&children.log_dir, &format!("agent-{id}"))?);
+        children.agents.insert(id, cmd.spawn().context("starting an agent")?);
+    }
+    tracing::info!(
+        logs = %children.log_dir.display(),
+        "coordinator and {} agents started",
+        children.agents.len()
+    );
+    Ok(())
+}
+
+/// The run was stopped by a signal before it could finish.
+#[derive(Debug)]
+pub struct Interrupted(pub &'static str);
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "interrupted by {} before the run started", self.0)
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// The robots' announcements on `robot/<n>/info` (world, sensor, size), re-sent about
+/// once a second so nodes that join late hear them.
+struct Announcer {
+    infos: Vec<(String, NodeInfo)>,
+    last: std::cell::Cell<Option<Instant>>,
+    root: String,
+    coordinator_key: String,
+    agent_keys: String,
+}
+
+impl Announcer {
+    fn new(sim: &Sim<'_>, spec: &WorldSpec, keys: &KeySpace) -> Self {
+        let run_id = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        #[allow(clippy::cast_possible_truncation)]
+        let infos = sim
+            .robots
+            .iter()
+            .map(|r| {
+                let info = NodeInfo {
+                    node: NodeRole::Robot(r.id()),
+                    run_id,
+                    world: NodeInfo::world_name(&spec.name),
+                    sensor: sim.sensor(),
+                    robot_radius_m: sim.radius_m as f32,
+                    map_version: 0,
+                    map_area_m2: 0.0,
+                    exploration: ExplorationState::Running,
+                };
+                (keys.key(Topic::RobotInfo(r.id())), info)
+            })
+            .collect();
+        Self {
+            infos,
+            last: std::cell::Cell::new(None),
+            root: keys.root().to_string(),
+            coordinator_key: keys.key(Topic::CoordinatorInfo),
+            agent_keys: keys.all_robots(RobotTopic::AgentInfo),
+        }
+    }
+
+    /// What every robot of this simulation announces (they share world, sensor and size).
+    fn reference(&self) -> Option<&NodeInfo> {
+        self.infos.first().map(|(_, i)| i)
+    }
+
+    /// The flags that make a coordinator or agent match these robots.
+    fn matching_flags(&self) -> String {
+        self.reference().map_or_else(String::new, |i| {
+            format!("--range-max-m {} --robot-radius-m {}", i.sensor.range_max_m, i.robot_radius_m)
+        })
+    }
+
+    async fn announce(&self, session: &zenoh::Session, counters: &Counters) {
+        if self.last.get().is_some_and(|at| at.elapsed() < Duration::from_secs(1)) {
+            return;
+        }
+        self.last.set(Some(Instant::now()));
+        for (key, info) in &self.infos {
+            bus::publish(session, key, info, counters, bus::Delivery::Droppable).await;
+        }
+    }
+}
+
+/// Waits until the coordinator announces itself and publishes counters, and checks it
+/// runs with this simulation's sensor and robot size on an empty map. Fails, naming the
+/// fix, on a mismatch, a map left from an earlier run, a coordinator child that exited,
+/// or no coordinator within `limit`.
+async fn await_coordinator(
+    children: &mut Children,
+    announcer: &Announcer,
+    session: &zenoh::Session,
+    counters: &Counters,
+    (info_box, stats_box): (&Mailbox, &Mailbox),
+    limit: Duration,
+    bus_args: &BusArgs,
+) -> Result<NodeStats> {
+    let since = Instant::now();
+    let mut told = since;
+    let (mut info, mut stats): (Option<NodeInfo>, Option<NodeStats>) = (None, None);
+    loop {
+        announcer.announce(session, counters).await;
+        if let Some(sig) = stop_requested() {
+            return Err(Interrupted(sig).into());
+        }
+        if let Some(e) = children.coordinator_failed() {
+            return Err(e);
+        }
+        while let Ok(Some(m)) = info_box.try_recv() {
+            match bus::decode::<NodeInfo>(&m.payload) {
+                Ok(i) if i.node == NodeRole::Coordinator => info = Some(i),
+                _ => tracing::warn!(key = %m.key, "bad coordinator announcement ignored"),
+            }
+        }
+        drain_coordinator_stats(stats_box, &mut stats);
+        if let (Some(i), Some(st)) = (&info, &stats) {
+            check_coordinator(announcer, i)?;
+            return Ok(st.clone());
+        }
+        if since.elapsed() > limit {
+            bail!(
+                "no coordinator on root `{}` after {} s (nothing on {}; {}): start \
+                 `coordinator run --root {}` with the same network options, or use --processes",
+                announcer.root,
+                limit.as_secs(),
+                announcer.coordinator_key,
+                bus_args.describe_peers(),
+                announcer.root,
+            );
+        }
+        if told.elapsed() >= Duration::from_secs(5) {
+            told = Instant::now();
+            tracing::info!(
+                root = %announcer.root,
+                waited_s = since.elapsed().as_secs(),
+                "waiting for a coordinator ({})",
+                bus_args.describe_peers()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+fn check_coordinator(announcer: &Announcer, info: &NodeInfo) -> Result<()> {
+    let Some(ours) = announcer.reference() else { return Ok(()) };
+    if !info.world.is_empty() && info.world != ours.world {
+        bail!(
+            "the coordinator on root `{}` holds a map of world {} ({:.2} m²), this simulation \
+             is of world {}: restart it with --fresh (or another --state-dir) for a new exploration",
+            announcer.root,
+            info.world,
+            info.map_area_m2,
+            ours.world
+        );
+    }
+    let wrong = ours.disagreements(info);
+    if !wrong.is_empty() {
+        bail!(
+            "the coordinator on root `{}` runs with other settings than this simulation ({}; \
+             the simulation's first): start it with `{}`, or with neither flag (it then takes \
+             them from the robots' announcements)",
+            announcer.root,
+            wrong.join(", "),
+            announcer.matching_flags()
+        );
+    }
+    if info.map_area_m2 > 0.0 {
+        bail!(
+            "the coordinator on root `{}` already holds a map ({:.2} m², version {}, world {}): \
+             it resumed an earlier exploration from its --state-dir, and this simulation starts \
+             from scratch: restart it with --fresh (or another --state-dir)",
+            announcer.root,
+            info.map_area_m2,
+            info.map_version,
+            if info.world.is_empty() { "unknown" } else { &info.world },
+        );
+    }
+    Ok(())
+}
+
+/// Waits until every robot's agent announces itself with this simulation's sensor. Fails
+/// naming the robots without an agent after `limit`, an agent with other settings, or an
+/// agent child that exited.
+async fn await_agents(
+    children: &mut Children,
+    announcer: &Announcer,
+    session: &zenoh::Session,
+    counters: &Counters,
+    info_box: &Mailbox,
+    limit: Duration,
+) -> Result<()> {
+    let robots: Vec<u16> = announcer
+        .infos
+        .iter()
+        .filter_map(|(_, i)| match i.node {
+            NodeRole::Robot(r) => Some(r.0),
+            _ => None,
+        })
+        .collect();
+    let since = Instant::now();
+    let mut told = since;
+    let mut up: BTreeSet<u16> = BTreeSet::new();
+    loop {
+        announcer.announce(session, counters).await;
+        if let Some(sig) = stop_requested() {
+            return Err(Interrupted(sig).into());
+        }
+        if let Some(e) = children.coordinator_failed() {
+            return Err(e);
+        }
+        let log_dir = children.log_dir.clone();
+        let mut gone = None;
+        for (id, c) in &mut children.agents {
+            if let Ok(Some(status)) = c.try_wait() {
+                gone = Some((*id, status));
+            }
+        }
+        if let Some((id, status)) = gone {
+            bail!(
+                "the agent of robot {id} exited ({status}); the end of its log ({}):\n{}",
+                log_dir.join(format!("agent-{id}.log")).display(),
+                children.log_tail(&format!("agent-{id}"), 12)
+            );
+        }
+        while let Ok(Some(m)) = info_box.try_recv() {
+            let Ok(info) = bus::decode::<NodeInfo>(&m.payload) else { continue };
+            let NodeRole::Agent(r) = info.node else { continue };
+            if !robots.contains(&r.0) {
+                continue;
+            }
+            if let Some(ours) = announcer.reference() {
+                let wrong = ours.disagreements(&info);
+                if !wrong.is_empty() {
+                    bail!(
+                        "the agent of robot {r} runs with other settings than its robot ({}; \
+                         the robot's first): restart it with `--range-max-m {}`, or without it \
+                         (it then takes the robot's)",
+                        wrong.join(", "),
+                        ours.sensor.range_max_m
+                    );
+                }
+            }
+            up.insert(r.0);
+        }
+        let missing: Vec<u16> = robots.iter().copied().filter(|r| !up.contains(r)).collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let list = missing.iter().map(u16::to_string).collect::<Vec<_>>().join(", ");
+        if since.elapsed() > limit {
+            bail!(
+                "no agent for robot{} {list} after {} s (nothing on {}): start \
+                 `agent --robot-id <id> --root {}` for each, with the same network options \
+                 (or use --processes)",
+                if missing.len() == 1 { "" } else { "s" },
+                limit.as_secs(),
+                announcer.agent_keys,
+                announcer.root
+            );
+        }
+        if told.elapsed() >= Duration::from_secs(5) {
+            told = Instant::now();
+            tracing::info!(robots = %list, waited_s = since.elapsed().as_secs(), "waiting for the agents of these robots");
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }

@@ -62,6 +62,9 @@ pub struct RunConfig {
     pub incidence_dropout_rad: f64,
     /// Print a progress line per scan.
     pub progress: bool,
+    /// Print a heartbeat line to stderr every this many wall-clock seconds (0: never). It
+    /// only prints: results do not depend on it.
+    pub heartbeat_s: f64,
     /// Start poses, one per robot (default: the world's).
     pub starts: Option<Vec<Pose2>>,
     /// Robot radius override, metres.
@@ -92,6 +95,7 @@ impl Default for RunConfig {
             camera_heading_sigma_rad: 0.003,
             incidence_dropout_rad: 75f64.to_radians(),
             progress: false,
+            heartbeat_s: 0.0,
             starts: None,
             robot_radius_m: None,
             range_max_m: None,
@@ -306,6 +310,24 @@ pub enum RunError {
         /// Its y.
         y: f64,
     },
+    /// The world has no room for a start it picks itself (no `--start` given).
+    #[error(
+        "the world has no free spot for robot {index} at least one robot radius ({radius_m} m) from every wall \
+         (start picked at ({x:.2}, {y:.2})): give --start x,y,theta, a smaller --robot-radius-m, \
+         or, for a ROS map, check its `negate` and thresholds (the free space found is {free_m2:.2} m²)"
+    )]
+    NoRoomForStart {
+        /// Which robot.
+        index: usize,
+        /// The spot picked.
+        x: f64,
+        /// See `x`.
+        y: f64,
+        /// Robot radius.
+        radius_m: f64,
+        /// Free area of the world.
+        free_m2: f64,
+    },
     /// Two starts overlap.
     #[error("starts {0} and {1} are closer than two robot radii")]
     StartsOverlap(usize, usize),
@@ -404,6 +426,15 @@ impl<'a> Sim<'a> {
                 .walls()
                 .all(|(a, b, _)| point_segment_distance(s.position, a, b) >= radius);
             if !(s.position.is_finite() && spec.world.is_free(s.position) && clear) {
+                if cfg.starts.is_none() {
+                    return Err(RunError::NoRoomForStart {
+                        index: i,
+                        x: s.position.x,
+                        y: s.position.y,
+                        radius_m: radius,
+                        free_m2: spec.world.free_area(),
+                    });
+                }
                 return Err(RunError::StartBlocked { index: i, x: s.position.x, y: s.position.y });
             }
             if let Some(j) =
@@ -458,6 +489,11 @@ impl<'a> Sim<'a> {
     }
 
     /// The clock as a wire stamp.
+    /// The simulated ranger's limits.
+    pub(crate) fn sensor(&self) -> SensorParams {
+        self.robot_cfg.sensor
+    }
+
     pub(crate) fn now(&self) -> Timestamp {
         Timestamp::from_secs_f64(self.t)
     }
@@ -680,8 +716,11 @@ pub fn run_with_view(
         cfg.seed,
         cfg.strategy.name()
     ));
+    let mut heartbeat = Heartbeat::new(cfg.heartbeat_s);
+    let mut coverage_now = 0.0;
     while sim.t < cfg.max_sim_time_s && done.is_none() {
         let t = sim.t;
+        heartbeat.beat(t, coverage_now, scans_total);
         let draw_robots = view.is_enabled() && t >= next_view_s;
         if draw_robots {
             next_view_s = t + 1.0;
@@ -722,6 +761,7 @@ pub fn run_with_view(
             }
             scans_total += 1;
             let cov = sim.score(coord.map());
+            coverage_now = cov;
             if view.is_enabled() {
                 view.set_sim_time(t);
                 #[allow(clippy::cast_possible_truncation)]
@@ -774,4 +814,39 @@ pub fn run_with_view(
     ));
     view.flush();
     Ok(Outcome { report, map })
+}
+
+/// A line on stderr every few wall-clock seconds of a long run, so a user sees it is alive.
+pub(crate) struct Heartbeat {
+    every_s: f64,
+    started: Instant,
+    next_s: f64,
+    /// Ticks between two looks at the wall clock.
+    countdown: u32,
+}
+
+impl Heartbeat {
+    pub(crate) fn new(every_s: f64) -> Self {
+        Self { every_s, started: Instant::now(), next_s: every_s, countdown: 0 }
+    }
+
+    /// Prints if one is due.
+    pub(crate) fn beat(&mut self, t_s: f64, coverage: f64, scans: usize) {
+        if self.every_s <= 0.0 {
+            return;
+        }
+        if self.countdown > 0 {
+            self.countdown -= 1;
+            return;
+        }
+        self.countdown = 256;
+        let wall = self.started.elapsed().as_secs_f64();
+        if wall >= self.next_s {
+            self.next_s = wall + self.every_s;
+            eprintln!(
+                "… {wall:.0} s: {t_s:.0} s simulated, {:.1} % covered, {scans} scans",
+                coverage * 100.0
+            );
+        }
+    }
 }

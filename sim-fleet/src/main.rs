@@ -56,7 +56,96 @@ struct ZenohRun {
     /// Longest wait for the coordinator per synchronisation, ms.
     #[arg(long, default_value_t = 3000)]
     sync_timeout_ms: u64,
+    /// Longest wait for the coordinator and every robot's agent to come up, seconds.
+    #[arg(long, default_value_t = 30)]
+    startup_wait_s: u64,
+    /// Keep the children's logs (by default the temporary log folder is removed after a
+    /// run that went well; `--log-dir` folders are always kept).
+    #[arg(long)]
+    keep_logs: bool,
 }
+
+/// `sim-fleet run` options.
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// Built-in world (see `sim-fleet worlds`).
+    #[arg(long, default_value = "two-rooms", conflicts_with = "world_file")]
+    world: String,
+    /// A world file instead: TOML (documented in `sim-fleet/worlds/example.toml`) or a ROS
+    /// map_server map (`.yaml` next to its PGM image).
+    #[arg(long)]
+    world_file: Option<std::path::PathBuf>,
+    /// Number of robots.
+    #[arg(long, default_value_t = 2)]
+    agents: usize,
+    /// Seed of every random choice: same seed, same run.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Simulated-time limit, seconds.
+    #[arg(long, default_value_t = 86_400.0)]
+    max_sim_time: f64,
+    /// Write the full report as JSON to this file.
+    #[arg(long)]
+    report: Option<std::path::PathBuf>,
+    /// Print a progress line per scan.
+    #[arg(long)]
+    progress: bool,
+    /// Print a heartbeat line to stderr every this many seconds of wall time (0: never).
+    #[arg(long, default_value_t = 10.0)]
+    heartbeat_s: f64,
+    /// Start pose `x,y,theta` (metres, radians); repeat once per robot.
+    #[arg(long = "start", value_parser = parse_pose, allow_hyphen_values = true)]
+    starts: Vec<shared_map::Pose2>,
+    /// Robot radius override, metres.
+    #[arg(long)]
+    robot_radius_m: Option<f64>,
+    /// Ranger maximum range override, metres.
+    #[arg(long)]
+    range_max_m: Option<f64>,
+    /// Write the final map as GeoJSON (map metres) to this file.
+    #[arg(long)]
+    map_out: Option<std::path::PathBuf>,
+    /// Exploration strategy: `nbv` (next-best-view on the safe region) or `frontier`
+    /// (nearest frontier on an occupancy grid, the explore_lite-style baseline).
+    #[arg(long, default_value = "nbv")]
+    strategy: Strategy,
+    /// Wheel-speed noise of the simulated motors (σ as a fraction of the command).
+    #[arg(long, default_value_t = 0.03)]
+    wheel_noise: f64,
+    /// Rerun view: `spawn` (start a viewer), `connect[=URL]` (a running one),
+    /// `save=FILE.rrd`, or `off`.
+    #[arg(long, default_value = "off")]
+    rerun: viz::RerunSink,
+    /// How robots reach the exploration logic: `inproc` (agent and coordinator logic in
+    /// this process) or `zenoh` (robots publish on the fleet's Zenoh keys; agents and a
+    /// coordinator must be running, or use `--processes`).
+    #[arg(long, default_value = "inproc")]
+    bus: BusMode,
+    /// With `--bus zenoh`: start the coordinator and one agent per robot as child
+    /// processes on this machine.
+    #[arg(long)]
+    processes: bool,
+    #[command(flatten)]
+    zenoh: ZenohRun,
+}
+
+/// What the summary's terms mean (shown under `sim-fleet run --help`).
+const SUMMARY_TERMS: &str = "\
+Summary terms:
+  done           why the run ended: complete (no view adds area; the free edge left, if any,
+                 was looked at and cannot be resolved), nothing_reachable (free edge is left
+                 that no robot can reach a view of), time_limit (--max-sim-time), interrupted
+  free edge      map boundary that is not a seen wall: unexplored frontier, metres
+  coverage       share of the world's free area (reachable from the starts) inside the map
+  false-free     map area more than 5 cm inside obstacles (the map calls a wall free), m²
+  obstacles erased  free-standing obstacles whose deepest point is inside the map
+  t90, t99       simulated time until 90 % / 99 % coverage
+  overlap        the areas each robot saw, summed, over what they saw together, minus 1
+  planning       coordinator decision time, median (p50) and 95th percentile (p95), ms
+Exit status: 0 when the run ended (complete, nothing reachable or time limit) and its
+figures are valid; 1 on an error (including a broken run: a coordinator or agent that
+exited, a stale final map); 130 / 143 when interrupted by SIGINT / SIGTERM (a partial
+summary is printed first).";
 
 fn parse_kill(s: &str) -> Result<(u16, f64), String> {
     let (r, t) = s.split_once('@').ok_or("expected ROBOT@SECONDS, e.g. 1@300")?;
@@ -76,65 +165,8 @@ enum Command {
     },
     /// Explore one world until done (or the time limit) and print the summary.
     // Negative numbers are values (`--start -1,2,0` on a ROS map with a negative origin).
-    #[command(allow_negative_numbers = true)]
-    Run {
-        /// Built-in world (see `sim-fleet worlds`).
-        #[arg(long, default_value = "two-rooms", conflicts_with = "world_file")]
-        world: String,
-        /// A world file instead: TOML (documented in `sim-fleet/worlds/example.toml`) or a ROS
-        /// map_server map (`.yaml` next to its PGM image).
-        #[arg(long)]
-        world_file: Option<std::path::PathBuf>,
-        /// Number of robots.
-        #[arg(long, default_value_t = 2)]
-        agents: usize,
-        /// Seed of every random choice: same seed, same run.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Simulated-time limit, seconds.
-        #[arg(long, default_value_t = 86_400.0)]
-        max_sim_time: f64,
-        /// Write the full report as JSON to this file.
-        #[arg(long)]
-        report: Option<std::path::PathBuf>,
-        /// Print a progress line per scan.
-        #[arg(long)]
-        progress: bool,
-        /// Start pose `x,y,theta` (metres, radians); repeat once per robot.
-        #[arg(long = "start", value_parser = parse_pose, allow_hyphen_values = true)]
-        starts: Vec<shared_map::Pose2>,
-        /// Robot radius override, metres.
-        #[arg(long)]
-        robot_radius_m: Option<f64>,
-        /// Ranger maximum range override, metres.
-        #[arg(long)]
-        range_max_m: Option<f64>,
-        /// Write the final map as GeoJSON (map metres) to this file.
-        #[arg(long)]
-        map_out: Option<std::path::PathBuf>,
-        /// Exploration strategy: `nbv` (next-best-view on the safe region) or `frontier`
-        /// (nearest frontier on an occupancy grid, the explore_lite-style baseline).
-        #[arg(long, default_value = "nbv")]
-        strategy: Strategy,
-        /// Wheel-speed noise of the simulated motors (σ as a fraction of the command).
-        #[arg(long, default_value_t = 0.03)]
-        wheel_noise: f64,
-        /// Rerun view: `spawn` (start a viewer), `connect[=URL]` (a running one),
-        /// `save=FILE.rrd`, or `off`. Default: saved next to `--report` (FILE.rrd), else off.
-        #[arg(long)]
-        rerun: Option<viz::RerunSink>,
-        /// How robots reach the exploration logic: `inproc` (agent and coordinator logic in
-        /// this process) or `zenoh` (robots publish on the fleet's Zenoh keys; agents and a
-        /// coordinator must be running, or use `--processes`).
-        #[arg(long, default_value = "inproc")]
-        bus: BusMode,
-        /// With `--bus zenoh`: start the coordinator and one agent per robot as child
-        /// processes on this machine.
-        #[arg(long)]
-        processes: bool,
-        #[command(flatten)]
-        zenoh: Box<ZenohRun>,
-    },
+    #[command(allow_negative_numbers = true, after_help = SUMMARY_TERMS)]
+    Run(Box<RunArgs>),
     /// Run the grid worlds × agents × strategies × seeds on every core; write
     /// results.json, summary.csv and PNG plots to --out.
     Bench {
@@ -165,7 +197,25 @@ enum Command {
     },
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
+    match run_cli() {
+        Ok(code) => code,
+        Err(e) => {
+            if let Some(i) = e.downcast_ref::<sim_fleet::bus_run::Interrupted>() {
+                eprintln!("{i}");
+                return exit_code(sim_fleet::bus_run::interrupted_exit_code(i.0));
+            }
+            eprintln!("error: {}", bus::error_line(e.as_ref()));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn exit_code(code: i32) -> std::process::ExitCode {
+    std::process::ExitCode::from(u8::try_from(code).unwrap_or(1))
+}
+
+fn run_cli() -> anyhow::Result<std::process::ExitCode> {
     match Cli::parse().command {
         Command::Worlds => {
             for w in worlds::builtin() {
@@ -179,228 +229,395 @@ fn main() -> anyhow::Result<()> {
             let Some(spec) = worlds::by_name(&name) else { bail!("unknown world {name:?}") };
             print!("{}", sim_fleet::world_file::export(&spec));
         }
-        Command::Run {
-            world,
-            world_file,
-            agents,
-            seed,
-            max_sim_time,
-            report,
-            progress,
-            starts,
-            robot_radius_m,
-            range_max_m,
-            map_out,
-            strategy,
-            wheel_noise,
-            rerun,
-            bus,
-            processes,
-            zenoh,
-        } => {
-            let (spec, file_radius) = match &world_file {
-                Some(path) if path.extension().is_some_and(|e| e == "yaml" || e == "yml") => {
-                    let spec = sim_fleet::ros_map::load(path)
-                        .with_context(|| format!("loading ROS map {}", path.display()))?;
-                    (spec, None)
-                }
-                Some(path)
-                    if path.extension().is_some_and(|e| {
-                        ["pgm", "png", "jpg", "jpeg", "bmp"]
-                            .iter()
-                            .any(|x| e.eq_ignore_ascii_case(x))
-                    }) =>
-                {
-                    // The image alone has no resolution or origin.
-                    let yaml = path.with_extension("yaml");
-                    bail!(
-                        "{} is a map image: give the ROS map_server `.yaml` that names it{}",
-                        path.display(),
-                        if yaml.exists() {
-                            format!(" (`--world-file {}`)", yaml.display())
-                        } else {
-                            String::new()
-                        }
-                    );
-                }
-                Some(path) => {
-                    let text = std::fs::read_to_string(path)
-                        .with_context(|| format!("reading {}", path.display()))?;
-                    let stem = path
-                        .file_stem()
-                        .map(|s| s.to_string_lossy().into_owned())
-                        .unwrap_or_default();
-                    let loaded = sim_fleet::world_file::parse(&text, &stem)
-                        .with_context(|| format!("loading {}", path.display()))?;
-                    (loaded.spec, loaded.robot_radius_m)
-                }
-                None => {
-                    let Some(spec) = worlds::by_name(&world) else {
-                        let names: Vec<String> =
-                            worlds::builtin().into_iter().map(|w| w.name).collect();
-                        bail!("unknown world {world:?}; built-in worlds: {}", names.join(", "));
-                    };
-                    (spec, None)
-                }
-            };
-            let robot_radius_m = robot_radius_m.or(file_radius);
-            if agents == 0 || agents > 32 {
-                bail!("--agents must be between 1 and 32, got {agents}");
-            }
-            if !(0.0..0.5).contains(&wheel_noise) {
-                bail!("--wheel-noise must be a fraction in [0, 0.5), got {wheel_noise}");
-            }
-            if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
-                bail!("--max-sim-time must be a positive number of seconds");
-            }
-            let started = std::time::Instant::now();
-            let cfg = RunConfig {
-                agents,
-                seed,
-                max_sim_time_s: max_sim_time,
-                progress,
-                starts: (!starts.is_empty()).then_some(starts),
-                robot_radius_m,
-                range_max_m,
-                strategy,
-                wheel_noise_frac: wheel_noise,
-                ..RunConfig::default()
-            };
-            let sink = rerun.unwrap_or_else(|| {
-                report
-                    .as_ref()
-                    .map_or(viz::RerunSink::Off, |p| viz::RerunSink::Save(p.with_extension("rrd")))
-            });
-            let view = viz::Viewer::open("fleet-sim", &sink)
-                .with_context(|| format!("opening the Rerun view ({sink})"))?;
-            let mut bus_figures = None;
-            let outcome = match bus {
-                BusMode::Inproc => {
-                    if processes {
-                        bail!("--processes needs --bus zenoh");
-                    }
-                    run_with_view(&spec, &cfg, &view)?
-                }
-                BusMode::Zenoh => {
-                    bus::init_logging();
-                    if !(0.0..1.0).contains(&zenoh.drop_fraction) {
-                        bail!("--drop-fraction must be in [0, 1)");
-                    }
-                    let z = *zenoh;
-                    let opts = sim_fleet::bus_run::BusOptions {
-                        bus: z.bus,
-                        processes,
-                        bin_dir: z.bin_dir,
-                        log_dir: z.log_dir,
-                        drop_fraction: z.drop_fraction,
-                        state_dir: z.state_dir,
-                        runs_dir: z.runs_dir,
-                        run_name: z.run_name,
-                        kill_agent: z.kill_agent,
-                        restart_coordinator_at: z.restart_coordinator_at,
-                        sync_timeout_ms: z.sync_timeout_ms,
-                    };
-                    let out = sim_fleet::bus_run::run_on_bus(&spec, &cfg, &opts, &view)?;
-                    bus_figures = Some(out.figures);
-                    out.outcome
-                }
-            };
-            view.flush();
-            if view.errors() > 0 {
-                eprintln!(
-                    "warning: {} Rerun log calls failed (first: {})",
-                    view.errors(),
-                    view.first_error().unwrap_or_default()
-                );
-            }
-            let r = &outcome.report;
-            let wall = started.elapsed().as_secs_f64();
-            println!(
-                "world {} · {} robots · seed {} · strategy {}",
-                r.world, r.agents, r.seed, r.strategy
-            );
-            println!(
-                "done: {} (free edge left {:.2} m) after {:.0} s simulated ({:.1} s wall, {:.0}× real time)",
-                r.done_reason,
-                r.free_edge_m,
-                r.sim_time_s,
-                wall,
-                r.sim_time_s / wall.max(1e-9)
-            );
-            println!(
-                "coverage {:.2} % of {:.2} m², false-free {:.4} m², obstacles erased {}, t90 {}, t99 {}",
-                r.coverage * 100.0,
-                r.free_area_m2,
-                r.false_free_m2,
-                r.obstacles_erased,
-                fmt_t(r.t90_s),
-                fmt_t(r.t99_s)
-            );
-            println!(
-                "scans {}, path {:.1} m, overlap {:.2}, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
-                r.scans,
-                r.path_length_m,
-                r.overlap_ratio,
-                r.collisions.wall,
-                r.collisions.robot,
-                r.planning_ms.p50,
-                r.planning_ms.p95
-            );
-            for p in &r.per_robot {
-                println!("  robot {}: {} scans, {:.1} m", p.id, p.scans, p.path_length_m);
-            }
-            if let Some(path) = map_out {
-                let json = serde_json::to_string(&sim_fleet::geojson::map_geojson(&outcome.map))
-                    .context("serialising the map")?;
-                std::fs::write(&path, json)
-                    .with_context(|| format!("writing {}", path.display()))?;
-                println!("map: {}", path.display());
-            }
-            if let viz::RerunSink::Save(path) = &sink {
-                println!("recording: {} (open with `rerun {}`)", path.display(), path.display());
-            }
-            if let Some(f) = &bus_figures {
-                println!(
-                    "bus: {:.0} messages/m², {:.0} bytes/m² (sim {} / coordinator {} / agents {} messages), decision p50 {:.1} ms p95 {:.1} ms, sync timeouts {}, dropped scans {} paths {}",
-                    f.messages_per_m2,
-                    f.bytes_per_m2,
-                    f.sim_messages,
-                    f.coordinator_messages,
-                    f.agent_messages,
-                    f.decision_ms_p50,
-                    f.decision_ms_p95,
-                    f.sync_timeouts,
-                    f.dropped_scans,
-                    f.dropped_paths
-                );
-                if !f.coordinator_rejected.is_empty() || !f.agent_rejected.is_empty() {
-                    println!(
-                        "rejected: coordinator {:?}, agents {:?}",
-                        f.coordinator_rejected, f.agent_rejected
-                    );
-                }
-            }
-            if let Some(path) = report {
-                let mut value = serde_json::to_value(r).context("serialising the report")?;
-                if let (Some(f), Some(obj)) = (&bus_figures, value.as_object_mut()) {
-                    obj.insert("bus".into(), serde_json::to_value(f)?);
-                }
-                let json =
-                    serde_json::to_string_pretty(&value).context("serialising the report")?;
-                std::fs::write(&path, json)
-                    .with_context(|| format!("writing {}", path.display()))?;
-                println!("report: {}", path.display());
-            }
-            // A run scored on a map older than the coordinator's is not a result.
-            if let Some((held, latest)) = bus_figures.as_ref().and_then(|f| f.stale_final_map) {
-                bail!(
-                    "the figures above describe global map v{held}, the coordinator ended at v{latest} ({} maps failed validation): not a valid result",
-                    bus_figures.as_ref().map_or(0, |f| f.invalid_maps)
-                );
-            }
-        }
+        Command::Run(args) => return run(*args),
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// Options that only mean something over Zenoh, or with `--processes`, given where they
+/// would be ignored.
+fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
+    let z = &a.zenoh;
+    let zenoh_only: [(&str, bool); 8] = [
+        ("--processes", a.processes),
+        ("--drop-fraction", z.drop_fraction != 0.0),
+        ("--connect", !z.bus.connect.is_empty()),
+        ("--listen", !z.bus.listen.is_empty()),
+        ("--zenoh-config", z.bus.zenoh_config.is_some()),
+        ("--no-multicast", z.bus.no_multicast),
+        ("--root", z.bus.root != "fleet"),
+        ("--startup-wait-s", z.startup_wait_s != 30),
+    ];
+    if a.bus == BusMode::Inproc
+        && let Some((flag, _)) = zenoh_only.iter().find(|(_, set)| *set)
+    {
+        bail!(
+            "{flag} applies to --bus zenoh only (this run is in process): add --bus zenoh, or leave {flag} out"
+        );
+    }
+    let processes_only: [(&str, bool); 8] = [
+        ("--kill-agent", z.kill_agent.is_some()),
+        ("--restart-coordinator-at", z.restart_coordinator_at.is_some()),
+        ("--state-dir", z.state_dir.is_some()),
+        ("--runs-dir", z.runs_dir.is_some()),
+        ("--run-name", z.run_name.is_some()),
+        ("--bin-dir", z.bin_dir.is_some()),
+        ("--log-dir", z.log_dir.is_some()),
+        ("--keep-logs", z.keep_logs),
+    ];
+    if !a.processes
+        && let Some((flag, _)) = processes_only.iter().find(|(_, set)| *set)
+    {
+        bail!(
+            "{flag} applies to the processes this simulator starts (--bus zenoh --processes); \
+             with a hand-started coordinator and agents give the option to them"
+        );
+    }
+    if a.strategy != Strategy::Nbv && a.bus == BusMode::Zenoh {
+        bail!("--bus zenoh runs the NBV strategy only (the frontier baseline runs in process)");
     }
     Ok(())
+}
+
+/// Fails unless `path` can be written: its folder exists and takes a file, and it is not
+/// a folder itself. Checked before the run, so a long run is not lost at the end.
+fn check_output_file(path: &std::path::Path, option: &str) -> anyhow::Result<()> {
+    if path.is_dir() {
+        bail!("{option} {}: is a folder; give a file name", path.display());
+    }
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    if !parent.is_dir() {
+        bail!("{option} {}: the folder {} does not exist", path.display(), parent.display());
+    }
+    let probe = parent.join(format!(".fleet-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"").with_context(|| {
+        format!("{option} {}: cannot write in {}", path.display(), parent.display())
+    })?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Like [`check_output_file`] for a folder the run writes into (created if missing).
+fn check_output_dir(dir: &std::path::Path, option: &str) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("{option} {}: cannot create the folder", dir.display()))?;
+    let probe = dir.join(format!(".fleet-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("{option} {}: cannot write in the folder", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// Everything about a run's options that can be checked before it starts.
+fn validate(a: &RunArgs) -> anyhow::Result<()> {
+    check_mode_options(a)?;
+    if a.agents == 0 || a.agents > 32 {
+        bail!("--agents must be between 1 and 32, got {}", a.agents);
+    }
+    if !(0.0..0.5).contains(&a.wheel_noise) {
+        bail!("--wheel-noise must be a fraction in [0, 0.5), got {}", a.wheel_noise);
+    }
+    if !(a.max_sim_time.is_finite() && a.max_sim_time > 0.0) {
+        bail!("--max-sim-time must be a positive number of seconds, got {}", a.max_sim_time);
+    }
+    if !(a.heartbeat_s.is_finite() && a.heartbeat_s >= 0.0) {
+        bail!("--heartbeat-s must be 0 (off) or a positive number of seconds");
+    }
+    if let Some(r) = a.robot_radius_m
+        && !(r > 0.01 && r < 2.0)
+    {
+        bail!("--robot-radius-m must be in (0.01, 2) m, got {r}");
+    }
+    if let Some(r) = a.range_max_m
+        && !(r > 0.1 && r < 60.0)
+    {
+        bail!("--range-max-m must be in (0.1, 60) m, got {r}");
+    }
+    if !(0.0..1.0).contains(&a.zenoh.drop_fraction) {
+        bail!("--drop-fraction must be in [0, 1), got {}", a.zenoh.drop_fraction);
+    }
+    if let Some(p) = &a.report {
+        check_output_file(p, "--report")?;
+    }
+    if let Some(p) = &a.map_out {
+        check_output_file(p, "--map-out")?;
+    }
+    if let viz::RerunSink::Save(p) = &a.rerun {
+        check_output_file(p, "--rerun save=")?;
+    }
+    if a.bus == BusMode::Zenoh {
+        a.zenoh.bus.validate()?;
+    }
+    let z = &a.zenoh;
+    for (dir, option) in
+        [(&z.state_dir, "--state-dir"), (&z.runs_dir, "--runs-dir"), (&z.log_dir, "--log-dir")]
+    {
+        if let Some(d) = dir {
+            check_output_dir(d, option)?;
+        }
+    }
+    if let Some(n) = &z.run_name
+        && protocol::RunName::new(n).is_err()
+    {
+        bail!("--run-name `{n}`: use letters, digits, `-`, `_`, `.` (at most 64)");
+    }
+    Ok(())
+}
+
+/// The world to explore and the robot radius its file sets (if any).
+fn load_world(a: &RunArgs) -> anyhow::Result<(worlds::WorldSpec, Option<f64>)> {
+    let Some(path) = &a.world_file else {
+        let Some(spec) = worlds::by_name(&a.world) else {
+            let names: Vec<String> = worlds::builtin().into_iter().map(|w| w.name).collect();
+            bail!("unknown world {:?}; built-in worlds: {}", a.world, names.join(", "));
+        };
+        return Ok((spec, None));
+    };
+    let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    match ext.as_deref() {
+        Some("yaml" | "yml") => {
+            let started = std::time::Instant::now();
+            let (spec, notes) = sim_fleet::ros_map::load_with_notes(path, |pgm| {
+                if pgm.width * pgm.height >= 250_000 {
+                    eprintln!(
+                        "loading ROS map {} ({}×{} px): turning the image into a world…",
+                        path.display(),
+                        pgm.width,
+                        pgm.height
+                    );
+                }
+            })
+            .with_context(|| format!("loading ROS map {}", path.display()))?;
+            if notes.width_px * notes.height_px >= 250_000 {
+                eprintln!("loaded in {:.1} s", started.elapsed().as_secs_f64());
+            }
+            if let Some(w) = notes.dropped_warning(spec.world.free_area()) {
+                eprintln!("warning: {w}");
+            }
+            Ok((spec, None))
+        }
+        Some("pgm" | "png" | "jpg" | "jpeg" | "bmp") => {
+            // The image alone has no resolution or origin.
+            let yaml = path.with_extension("yaml");
+            bail!(
+                "{} is a map image: give the ROS map_server `.yaml` that names it{}",
+                path.display(),
+                if yaml.exists() {
+                    format!(" (`--world-file {}`)", yaml.display())
+                } else {
+                    String::new()
+                }
+            );
+        }
+        _ => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let stem =
+                path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let loaded = sim_fleet::world_file::parse(&text, &stem)
+                .with_context(|| format!("loading {}", path.display()))?;
+            Ok((loaded.spec, loaded.robot_radius_m))
+        }
+    }
+}
+
+fn plural(n: usize, one: &str, many: &str) -> String {
+    format!("{n} {}", if n == 1 { one } else { many })
+}
+
+/// Rounds values that print as zero to zero (no "-0.00").
+fn z(x: f64, decimals: i32) -> f64 {
+    if x.abs() < 0.5 * 10f64.powi(-decimals) { 0.0 } else { x }
+}
+
+fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
+    validate(&a)?;
+    let (spec, file_radius) = load_world(&a)?;
+    let cfg = RunConfig {
+        agents: a.agents,
+        seed: a.seed,
+        max_sim_time_s: a.max_sim_time,
+        progress: a.progress,
+        heartbeat_s: a.heartbeat_s,
+        starts: (!a.starts.is_empty()).then(|| a.starts.clone()),
+        robot_radius_m: a.robot_radius_m.or(file_radius),
+        range_max_m: a.range_max_m,
+        strategy: a.strategy,
+        wheel_noise_frac: a.wheel_noise,
+        ..RunConfig::default()
+    };
+    // The header first: a long run shows what it is running from the start.
+    println!(
+        "world {} · {} · seed {} · strategy {} · {}",
+        spec.name,
+        plural(cfg.agents, "robot", "robots"),
+        cfg.seed,
+        a.strategy.name(),
+        match (a.bus, a.processes) {
+            (BusMode::Inproc, _) => "in process",
+            (BusMode::Zenoh, false) => "over Zenoh",
+            (BusMode::Zenoh, true) => "over Zenoh, coordinator and agents as child processes",
+        }
+    );
+    let started = std::time::Instant::now();
+    let view = viz::Viewer::open("fleet-sim", &a.rerun)
+        .with_context(|| format!("opening the Rerun view ({})", a.rerun))?;
+    let mut bus_figures = None;
+    let outcome = match a.bus {
+        BusMode::Inproc => run_with_view(&spec, &cfg, &view)?,
+        BusMode::Zenoh => {
+            bus::init_logging();
+            let z = a.zenoh;
+            let opts = sim_fleet::bus_run::BusOptions {
+                bus: z.bus,
+                processes: a.processes,
+                bin_dir: z.bin_dir,
+                log_dir: z.log_dir,
+                drop_fraction: z.drop_fraction,
+                state_dir: z.state_dir,
+                runs_dir: z.runs_dir,
+                run_name: z.run_name,
+                kill_agent: z.kill_agent,
+                restart_coordinator_at: z.restart_coordinator_at,
+                sync_timeout_ms: z.sync_timeout_ms,
+                startup_wait_s: z.startup_wait_s,
+                keep_logs: z.keep_logs,
+            };
+            let out = sim_fleet::bus_run::run_on_bus(&spec, &cfg, &opts, &view)?;
+            bus_figures = Some(out.figures);
+            out.outcome
+        }
+    };
+    view.flush();
+    if view.errors() > 0 {
+        eprintln!(
+            "warning: {} Rerun log calls failed (first: {})",
+            view.errors(),
+            view.first_error().unwrap_or_default()
+        );
+    }
+    print_summary(&outcome.report, bus_figures.as_ref(), started.elapsed().as_secs_f64());
+    if let Some(path) = &a.map_out {
+        let json = serde_json::to_string(&sim_fleet::geojson::map_geojson(&outcome.map))
+            .context("serialising the map")?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+        println!("map: {}", path.display());
+    }
+    if let viz::RerunSink::Save(path) = &a.rerun {
+        println!("recording: {} (open with `rerun {}`)", path.display(), path.display());
+    }
+    if let Some(path) = &a.report {
+        let mut value = serde_json::to_value(&outcome.report).context("serialising the report")?;
+        if let (Some(f), Some(obj)) = (&bus_figures, value.as_object_mut()) {
+            obj.insert("bus".into(), serde_json::to_value(f)?);
+        }
+        let json = serde_json::to_string_pretty(&value).context("serialising the report")?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+        println!("report: {}", path.display());
+    }
+    let Some(f) = &bus_figures else { return Ok(std::process::ExitCode::SUCCESS) };
+    if let Some(dir) = &f.log_dir {
+        println!("logs: {}", dir.display());
+    }
+    if let Some(sig) = &f.interrupted {
+        eprintln!("interrupted by {sig}: the figures above are of the run so far");
+        return Ok(exit_code(sim_fleet::bus_run::interrupted_exit_code(sig)));
+    }
+    // A run scored on a map older than the coordinator's is not a result.
+    if let Some((held, latest)) = f.stale_final_map {
+        bail!(
+            "the figures above describe global map v{held}, the coordinator ended at v{latest} ({} maps failed validation): not a valid result",
+            f.invalid_maps
+        );
+    }
+    if !f.children_exited.is_empty() {
+        bail!(
+            "processes of the fleet exited during the run ({}): the figures above are of a broken run{}",
+            f.children_exited.join("; "),
+            f.log_dir
+                .as_ref()
+                .map_or(String::new(), |d| format!("; their logs are in {}", d.display()))
+        );
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+fn print_summary(
+    r: &sim_fleet::fleet::Report,
+    bus_figures: Option<&sim_fleet::bus_run::BusFigures>,
+    wall: f64,
+) {
+    let why = match r.done_reason.as_str() {
+        "complete" if r.free_edge_m >= 0.005 => format!(
+            "complete: no view adds area ({:.2} m of free edge left that robots looked at and cannot resolve)",
+            r.free_edge_m
+        ),
+        "complete" => "complete: no view adds area, no free edge left".to_string(),
+        "nothing_reachable" => format!(
+            "nothing reachable: {:.2} m of free edge left that no robot can reach a view of",
+            r.free_edge_m
+        ),
+        "time_limit" => {
+            format!("time limit: {:.2} m of free edge still to explore", z(r.free_edge_m, 2))
+        }
+        other => format!("{other} ({:.2} m of free edge left)", z(r.free_edge_m, 2)),
+    };
+    println!(
+        "done: {why}, after {:.0} s simulated ({:.1} s wall, {:.0}× real time)",
+        r.sim_time_s,
+        wall,
+        r.sim_time_s / wall.max(1e-9)
+    );
+    println!(
+        "coverage {:.2} % of {:.2} m², false-free {:.4} m², obstacles erased {}, t90 {}, t99 {}",
+        r.coverage * 100.0,
+        r.free_area_m2,
+        z(r.false_free_m2, 4),
+        r.obstacles_erased,
+        fmt_t(r.t90_s),
+        fmt_t(r.t99_s)
+    );
+    println!(
+        "scans {}, path {:.1} m, overlap {:.2}, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
+        r.scans,
+        z(r.path_length_m, 1),
+        z(r.overlap_ratio, 2),
+        r.collisions.wall,
+        r.collisions.robot,
+        r.planning_ms.p50,
+        r.planning_ms.p95
+    );
+    for p in &r.per_robot {
+        println!(
+            "  robot {}: {}, {:.1} m",
+            p.id,
+            plural(p.scans, "scan", "scans"),
+            z(p.path_length_m, 1)
+        );
+    }
+    let Some(f) = bus_figures else { return };
+    println!(
+        "bus: {:.0} messages/m², {:.0} bytes/m² (sim {} / coordinator {} / agents {} messages), decision p50 {:.1} ms p95 {:.1} ms, sync timeouts {}, dropped scans {} paths {}",
+        f.messages_per_m2,
+        f.bytes_per_m2,
+        f.sim_messages,
+        f.coordinator_messages,
+        f.agent_messages,
+        f.decision_ms_p50,
+        f.decision_ms_p95,
+        f.sync_timeouts,
+        f.dropped_scans,
+        f.dropped_paths
+    );
+    if !f.coordinator_rejected.is_empty() || !f.agent_rejected.is_empty() {
+        println!(
+            "rejected: coordinator {:?}, agents {:?}",
+            f.coordinator_rejected, f.agent_rejected
+        );
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -436,6 +653,11 @@ fn bench(
     }
     if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
         bail!("--max-sim-time must be a positive number of seconds");
+    }
+    // Found now, not after hours of runs.
+    check_output_dir(out, "--out")?;
+    if let Some(0) = jobs {
+        bail!("--jobs must be at least 1");
     }
     let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let spec = sim_fleet::bench::BenchSpec {

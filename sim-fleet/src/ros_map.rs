@@ -185,6 +185,12 @@ pub fn parse_pgm(bytes: &[u8]) -> Result<Pgm, RosMapError> {
 
 /// The world of an occupancy image: the largest free component.
 pub fn world_from_grid(pgm: &Pgm, yaml: &MapYaml) -> Result<World, RosMapError> {
+    world_and_dropped(pgm, yaml).map(|(w, _)| w)
+}
+
+/// [`world_from_grid`], and the areas of the free components left out (m², largest
+/// first): a map of two rooms without a door between them explores one.
+pub fn world_and_dropped(pgm: &Pgm, yaml: &MapYaml) -> Result<(World, Vec<f64>), RosMapError> {
     let res = yaml.resolution;
     let (ox, oy) = yaml.origin;
     let mut runs: Vec<Vec<[f64; 2]>> = Vec::new();
@@ -214,16 +220,67 @@ pub fn world_from_grid(pgm: &Pgm, yaml: &MapYaml) -> Result<World, RosMapError> 
     }
     let shapes = runs.simplify_shape(FillRule::NonZero);
     let pts = |r: &Vec<[f64; 2]>| r.iter().map(|p| Point2::new(p[0], p[1])).collect::<Vec<_>>();
-    let largest = shapes
-        .iter()
-        .max_by(|a, b| signed_area(&pts(&a[0])).abs().total_cmp(&signed_area(&pts(&b[0])).abs()))
-        .ok_or_else(|| RosMapError::NoFreeSpace("no free component".into()))?;
-    World::new(pts(&largest[0]), largest[1..].iter().map(pts).collect())
-        .map_err(|e| RosMapError::NoFreeSpace(e.to_string()))
+    let area = |shape: &Vec<Vec<[f64; 2]>>| {
+        signed_area(&pts(&shape[0])).abs()
+            - shape[1..].iter().map(|h| signed_area(&pts(h)).abs()).sum::<f64>()
+    };
+    let mut by_area: Vec<(f64, &Vec<Vec<[f64; 2]>>)> =
+        shapes.iter().filter(|s| !s.is_empty()).map(|s| (area(s), s)).collect();
+    by_area.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let Some(&(_, largest)) = by_area.first() else {
+        return Err(RosMapError::NoFreeSpace("no free component".into()));
+    };
+    let world = World::new(pts(&largest[0]), largest[1..].iter().map(pts).collect())
+        .map_err(|e| RosMapError::NoFreeSpace(e.to_string()))?;
+    Ok((world, by_area[1..].iter().map(|(a, _)| *a).collect()))
+}
+
+/// What loading a map found that a user should hear about.
+#[derive(Debug, Clone, Default)]
+pub struct LoadNotes {
+    /// Image size, pixels.
+    pub width_px: usize,
+    /// See `width_px`.
+    pub height_px: usize,
+    /// Free components left out (not connected to the largest), m², largest first.
+    pub dropped_m2: Vec<f64>,
+}
+
+impl LoadNotes {
+    /// The warning about dropped regions, if any are big enough to matter (above 0.5 m²).
+    pub fn dropped_warning(&self, world_m2: f64) -> Option<String> {
+        let big: Vec<f64> = self.dropped_m2.iter().copied().filter(|&a| a >= 0.5).collect();
+        if big.is_empty() {
+            return None;
+        }
+        let total: f64 = big.iter().sum();
+        let regions = if big.len() == 1 {
+            format!("1 free region not connected to the largest one ({total:.1} m²)")
+        } else {
+            format!(
+                "{} free regions not connected to the largest one ({total:.1} m² in all, largest {:.1} m²)",
+                big.len(),
+                big[0]
+            )
+        };
+        Some(format!(
+            "the map has {regions}: only the largest ({world_m2:.1} m²) is explored (robots \
+             cannot reach the others; open a door in the image to include them)"
+        ))
+    }
 }
 
 /// Loads `file.yaml` and its image as a world (robots at the clearest points).
 pub fn load(yaml_path: &Path) -> Result<WorldSpec, RosMapError> {
+    load_with_notes(yaml_path, |_| {}).map(|(spec, _)| spec)
+}
+
+/// [`load`], telling `on_image` the image size before the (slow, for big images)
+/// conversion, and returning what a user should hear about.
+pub fn load_with_notes(
+    yaml_path: &Path,
+    on_image: impl FnOnce(&Pgm),
+) -> Result<(WorldSpec, LoadNotes), RosMapError> {
     let read = |p: &Path| {
         std::fs::read(p).map_err(|source| RosMapError::Io { path: p.to_path_buf(), source })
     };
@@ -234,14 +291,18 @@ pub fn load(yaml_path: &Path) -> Result<WorldSpec, RosMapError> {
     } else {
         yaml_path.parent().unwrap_or(Path::new(".")).join(image)
     };
-    let world = world_from_grid(&parse_pgm(&read(&image)?)?, &yaml)?;
+    let pgm = parse_pgm(&read(&image)?)?;
+    on_image(&pgm);
+    let (world, dropped_m2) = world_and_dropped(&pgm, &yaml)?;
     let starts = crate::world_file::clearest_points(&world, 4);
     let name = yaml_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    Ok(WorldSpec {
+    let notes = LoadNotes { width_px: pgm.width, height_px: pgm.height, dropped_m2 };
+    let spec = WorldSpec {
         name,
         description: format!("ROS map {}", yaml_path.display()),
         world,
         starts,
         range_max_m: 2.0,
-    })
+    };
+    Ok((spec, notes))
 }

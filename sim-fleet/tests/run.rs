@@ -205,7 +205,7 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
         .output()
         .unwrap();
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(!out.status.success() && err.contains("robot_radius_m must be in"), "{err}");
+    assert!(!out.status.success() && err.contains("--robot-radius-m must be in"), "{err}");
     // A ROS map's image given where its `.yaml` belongs: a hint, not "invalid UTF-8".
     let dir = std::env::temp_dir().join(format!("fleet-cli-pgm-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -525,9 +525,18 @@ fn a_run_saves_a_recording_that_reads_back_with_every_entity() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let stdout = String::from_utf8(out.stdout).unwrap();
+    // A report alone writes no recording (it is big and slows the run).
     let rrd = dir.join("run.rrd");
-    assert!(stdout.contains("recording:") && rrd.exists(), "saved next to the report: {stdout}");
+    assert!(!rrd.exists(), "a recording was written unasked");
+    let out = Command::new(exe)
+        .args(["run", "--world", "seed-multi-step", "--agents", "2", "--seed", "1", "--report"])
+        .arg(&report)
+        .arg(format!("--rerun=save={}", rrd.display()))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8(out.stdout).unwrap();
+    assert!(stdout.contains("recording:") && rrd.exists(), "saved where asked: {stdout}");
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     let scans = json["scans"].as_u64().unwrap();
@@ -571,4 +580,151 @@ fn a_run_saves_a_recording_that_reads_back_with_every_entity() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(!out.status.success() && err.contains("save=FILE.rrd"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `sim-fleet` with `args`, no backtraces; (success, stdout, stderr).
+fn sim(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_sim-fleet"))
+        .args(args)
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Asserts a failure before any work: non-zero, no summary printed, every `needle` in
+/// the message.
+fn fails_up_front(args: &[&str], needles: &[&str]) {
+    let (ok, out, err) = sim(args);
+    assert!(!ok, "{args:?} succeeded:\n{out}");
+    assert!(!out.contains("done:"), "{args:?} ran before failing:\n{out}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: no `{n}` in:\n{err}");
+    }
+    // Each cause once, on one line (no backtrace, no "Caused by" repeat).
+    assert_eq!(err.trim().lines().count(), 1, "{args:?}:\n{err}");
+}
+
+#[test]
+fn options_that_cannot_work_fail_before_the_run_naming_the_fix() {
+    let dir = std::env::temp_dir().join(format!("fleet-cli-early-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let d = dir.to_string_lossy().into_owned();
+    // Options of another mode are refused, not ignored.
+    fails_up_front(&["run", "--kill-agent", "1@10"], &["--kill-agent", "--processes"]);
+    fails_up_front(&["run", "--drop-fraction", "0.2"], &["--drop-fraction", "--bus zenoh"]);
+    fails_up_front(&["run", "--state-dir", &d], &["--state-dir", "--processes"]);
+    fails_up_front(&["run", "--connect", "tcp/127.0.0.1:7447"], &["--connect", "--bus zenoh"]);
+    fails_up_front(&["run", "--bus", "zenoh", "--strategy", "frontier"], &["NBV strategy only"]);
+    // Network options are checked before anything opens.
+    fails_up_front(
+        &["run", "--bus", "zenoh", "--zenoh-config", &format!("{d}/missing.json5")],
+        &["--zenoh-config", "missing.json5", "no such file"],
+    );
+    fails_up_front(
+        &["run", "--bus", "zenoh", "--connect", "tcp/127.0.0.1"],
+        &["--connect tcp/127.0.0.1", "no port"],
+    );
+    fails_up_front(&["run", "--bus", "zenoh", "--listen", "127.0.0.1:7447"], &["PROTOCOL/ADDRESS"]);
+    // Output paths that cannot be written are found before a long run, not after it.
+    fails_up_front(
+        &["run", "--report", &format!("{d}/no/such/folder/r.json")],
+        &["--report", "does not exist"],
+    );
+    fails_up_front(&["run", "--map-out", &d], &["--map-out", "is a folder"]);
+    std::fs::write(dir.join("a-file"), b"x").unwrap();
+    fails_up_front(
+        &["run", "--bus", "zenoh", "--processes", "--state-dir", &format!("{d}/a-file/state")],
+        &["--state-dir", "cannot create"],
+    );
+    fails_up_front(&["bench", "--out", &format!("{d}/a-file")], &["--out", "cannot create"]);
+    fails_up_front(&["run", "--heartbeat-s", "-1"], &["--heartbeat-s"]);
+    // A missing world file: the cause once.
+    let (ok, _, err) = sim(&["run", "--world-file", &format!("{d}/nowhere.toml")]);
+    assert!(!ok);
+    assert_eq!(err.matches("No such file").count(), 1, "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A ROS map (PGM + YAML) in `dir` from rows of `#` (wall) and `.` (free), 0.1 m/px.
+fn ros_map(dir: &std::path::Path, name: &str, rows: &[String], negate: bool) -> String {
+    let (w, h) = (rows[0].len(), rows.len());
+    let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
+    for r in rows {
+        pgm.extend(r.bytes().map(|c| if c == b'#' { 0u8 } else { 254u8 }));
+    }
+    std::fs::write(dir.join(format!("{name}.pgm")), pgm).unwrap();
+    let yaml = format!(
+        "image: {name}.pgm\nresolution: 0.1\norigin: [-2.0, -1.5, 0.0]\nnegate: {}\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        u8::from(negate)
+    );
+    let path = dir.join(format!("{name}.yaml"));
+    std::fs::write(&path, yaml).unwrap();
+    path.to_string_lossy().into_owned()
+}
+
+#[test]
+fn ros_maps_report_dropped_rooms_negate_and_loading() {
+    let dir = std::env::temp_dir().join(format!("fleet-cli-ros-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // Two rooms without a door: 3 × 3 m and 2.9 × 3 m (the smaller one is dropped).
+    let row = |inner: &str| format!("#{inner}#");
+    let mut rows = vec!["#".repeat(62)];
+    for _ in 0..30 {
+        rows.push(row(&format!("{}#{}", ".".repeat(30), ".".repeat(29))));
+    }
+    rows.push("#".repeat(62));
+    let two = ros_map(&dir, "two", &rows, false);
+    let (ok, out, err) =
+        sim(&["run", "--world-file", &two, "--agents", "1", "--max-sim-time", "50"]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("1 free region not connected to the largest") && err.contains("8.7 m²"),
+        "{err}"
+    );
+    assert!(out.contains("time limit"), "{out}");
+    // The same image read with `negate: 1`: the walls (one pixel thick) become the free
+    // space, too thin for a robot; the error says so and names `negate` (not "start 0 is
+    // not in free space" for a start nobody gave).
+    let negated = ros_map(&dir, "negated", &rows, true);
+    let (ok, _, err) = sim(&["run", "--world-file", &negated, "--agents", "1"]);
+    assert!(!ok);
+    assert!(err.contains("no free spot") && err.contains("negate"), "{err}");
+    // A big image says it is loading before the (slow) conversion.
+    let mut big = vec!["#".repeat(520)];
+    for _ in 0..500 {
+        big.push(row(&".".repeat(518)));
+    }
+    big.push("#".repeat(520));
+    let big = ros_map(&dir, "big", &big, false);
+    let (ok, _, err) = sim(&["run", "--world-file", &big, "--agents", "1", "--max-sim-time", "1"]);
+    assert!(ok, "{err}");
+    assert!(err.contains("loading ROS map") && err.contains("520×502 px"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_summary_reads_plainly() {
+    let (ok, out, err) = sim(&["run", "--world", "seed-single-view", "--agents", "1"]);
+    assert!(ok, "{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    // The header comes first, robots counted in words that agree with the number.
+    assert!(lines[0].starts_with("world seed-single-view · 1 robot ·"), "{out}");
+    assert!(lines[1].starts_with("done: "), "{out}");
+    assert!(
+        !out.contains("1 robots") && !out.contains("1 scans") && !out.contains("-0.0"),
+        "{out}"
+    );
+    assert!(!out.contains('\u{1b}') && !err.contains('\u{1b}'), "colour codes off a terminal");
+    // The terms are explained where a user looks.
+    let (_, help, _) = sim(&["run", "--help"]);
+    for term in ["free edge", "false-free", "t90", "overlap", "Exit status"] {
+        assert!(help.contains(term), "--help does not explain {term}");
+    }
 }

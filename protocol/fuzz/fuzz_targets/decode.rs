@@ -20,6 +20,7 @@ fn check_any(msg: &AnyMessage) {
         AnyMessage::MarkerPose(m) => m.check(),
         AnyMessage::NodeStats(m) => m.check(),
         AnyMessage::Control(m) => m.check(),
+        AnyMessage::NodeInfo(m) => m.check(),
     };
 }
 
