@@ -78,10 +78,77 @@ pub struct AgentFile {
 }
 
 impl AgentFile {
-    /// Parses a config file's text.
-    pub fn parse(text: &str) -> Result<AgentConfig, toml::de::Error> {
+    /// Parses a config file's text and range-checks every `[agent]` value.
+    pub fn parse(text: &str) -> Result<AgentConfig, AgentConfigError> {
         let file: AgentFile = toml::from_str(text)?;
-        Ok(AgentConfig { scan: file.scan, ..file.agent })
+        let cfg = AgentConfig { scan: file.scan, ..file.agent };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// A config file that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AgentConfigError {
+    /// Not TOML, an unknown key, a wrong type.
+    #[error(transparent)]
+    Toml(#[from] toml::de::Error),
+    /// A value outside its range.
+    #[error("[agent] {key} = {value}: must be {expected}")]
+    Range {
+        /// The key.
+        key: &'static str,
+        /// Its value.
+        value: f64,
+        /// The range, in words.
+        expected: &'static str,
+    },
+}
+
+impl AgentConfig {
+    /// Checks every value against its range (finite, and positive where zero or less
+    /// cannot work).
+    pub fn validate(&self) -> Result<(), AgentConfigError> {
+        let checks: [(&'static str, f64, fn(f64) -> bool, &'static str); 7] = [
+            ("max_speed_m_s", self.max_speed_m_s, |v| v > 0.0 && v <= 20.0, "in (0, 20] m/s"),
+            (
+                "pose_jump_slack_m",
+                self.pose_jump_slack_m,
+                |v| (0.0..=100.0).contains(&v),
+                "in [0, 100] m",
+            ),
+            (
+                "sensor_range_max_m",
+                self.sensor_range_max_m,
+                |v| v > 0.0 && v <= 100.0,
+                "in (0, 100] m",
+            ),
+            (
+                "max_stamp_jump_s",
+                self.max_stamp_jump_s,
+                |v| v > 0.0 && v <= 3600.0,
+                "in (0, 3600] s",
+            ),
+            (
+                "stats_period_s",
+                self.stats_period_s,
+                |v| (0.05..=60.0).contains(&v),
+                "in [0.05, 60] s",
+            ),
+            ("stall_s", self.stall_s, |v| v > 0.0 && v <= 3600.0, "in (0, 3600] s"),
+            (
+                "stall_progress_m",
+                self.stall_progress_m,
+                |v| (0.0..=10.0).contains(&v),
+                "in [0, 10] m",
+            ),
+        ];
+        for (key, value, ok, expected) in checks {
+            if !(value.is_finite() && ok(value)) {
+                return Err(AgentConfigError::Range { key, value, expected });
+            }
+        }
+        Ok(())
     }
 }
 

@@ -18,3 +18,15 @@ fn default_file_is_the_code_default_and_documents_every_key() {
     let trust = AgentFile::parse("[scan]\nrange_trust_m = 0.8\n").unwrap();
     assert_eq!(trust.scan.range_trust_m, Some(0.8));
 }
+
+#[test]
+fn values_out_of_range_are_refused_at_load_naming_the_key() {
+    for (text, key) in [
+        ("[agent]\nstats_period_s = 0.0\n", "stats_period_s"),
+        ("[agent]\nmax_speed_m_s = -1.0\n", "max_speed_m_s"),
+        ("[agent]\nsensor_range_max_m = nan\n", "sensor_range_max_m"),
+    ] {
+        let err = AgentFile::parse(text).unwrap_err().to_string();
+        assert!(err.contains(key) && err.contains("must be"), "{err}");
+    }
+}

@@ -969,8 +969,14 @@ async fn await_coordinator(
             return Ok(st.clone());
         }
         if since.elapsed() > limit {
+            let peers = session.info().peers_zid().await.count();
+            let reached = if peers == 0 {
+                "no Zenoh peer reached".to_string()
+            } else {
+                format!("{peers} Zenoh peers reached, none a coordinator on this root")
+            };
             bail!(
-                "no coordinator on root `{}` after {} s (nothing on {}; {}): start \
+                "no coordinator on root `{}` after {} s ({reached}; nothing on {}; {}): start \
                  `coordinator run --root {}` with the same network options, or use --processes",
                 announcer.root,
                 limit.as_secs(),

@@ -563,6 +563,10 @@ fn print_summary(
         "time_limit" => {
             format!("time limit: {:.2} m of free edge still to explore", z(r.free_edge_m, 2))
         }
+        "interrupted" => format!(
+            "interrupted: {:.2} m of free edge still to explore (the figures are of the run so far)",
+            z(r.free_edge_m, 2)
+        ),
         other => format!("{other} ({:.2} m of free edge left)", z(r.free_edge_m, 2)),
     };
     println!(

@@ -644,6 +644,26 @@ fn options_that_cannot_work_fail_before_the_run_naming_the_fix() {
     );
     fails_up_front(&["bench", "--out", &format!("{d}/a-file")], &["--out", "cannot create"]);
     fails_up_front(&["run", "--heartbeat-s", "-1"], &["--heartbeat-s"]);
+    // A coordinator nobody runs: a bounded wait, then an error saying what was tried.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let dead = format!("tcp/127.0.0.1:{port}");
+    let (ok, out, err) = sim(&[
+        "run",
+        "--bus",
+        "zenoh",
+        "--connect",
+        &dead,
+        "--no-multicast",
+        "--startup-wait-s",
+        "2",
+    ]);
+    assert!(!ok && !out.contains("done:"), "{out}");
+    assert!(
+        err.contains("no coordinator on root `fleet` after 2 s")
+            && err.contains("no Zenoh peer reached")
+            && err.contains(&dead),
+        "{err}"
+    );
     // A missing world file: the cause once.
     let (ok, _, err) = sim(&["run", "--world-file", &format!("{d}/nowhere.toml")]);
     assert!(!ok);

@@ -805,3 +805,207 @@ fn stalled_target_subscriber() {
         .unwrap();
     std::thread::sleep(Duration::from_secs(900));
 }
+
+/// The commands between the `separate-processes` markers of the README.
+fn readme_commands() -> Vec<Vec<String>> {
+    let readme =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
+            .unwrap();
+    let start = readme.find("<!-- separate-processes: begin -->").expect("begin marker");
+    let end = readme.find("<!-- separate-processes: end -->").expect("end marker");
+    readme[start..end]
+        .lines()
+        .skip(1)
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(|l| l.split_whitespace().map(String::from).collect())
+        .collect()
+}
+
+/// One README command, run from `dir` with the built binaries first on the PATH.
+fn readme_command(words: &[String], dir: &Path) -> Command {
+    let path = format!("{}:{}", bin_dir().display(), std::env::var("PATH").unwrap_or_default());
+    let mut cmd = Command::new(&words[0]);
+    cmd.args(&words[1..]).current_dir(dir).env("PATH", path).env("RUST_BACKTRACE", "0");
+    cmd
+}
+
+#[test]
+fn the_readme_separate_process_commands_run_as_written_and_a_finished_state_is_not_rerun() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("readme");
+    let commands = readme_commands();
+    assert_eq!(commands.len(), 5, "{commands:?}");
+    let (sim, helpers) = commands.split_last().unwrap();
+    assert_eq!(sim[0], "sim-fleet");
+    let started: Vec<Proc> = helpers
+        .iter()
+        .enumerate()
+        .map(|(i, words)| {
+            Proc::spawn(&format!("{}-{i}", words[0]), &mut readme_command(words, &dir), &dir)
+        })
+        .collect();
+    let out = readme_command(sim, &dir).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("done: complete"), "{text}");
+    let coverage: f64 = text
+        .split("coverage ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no coverage in {text}"));
+    assert!(coverage >= 97.0, "{text}");
+    // The coordinator took the world's sensor from the robots' announcements.
+    drop(started);
+    let log = std::fs::read_to_string(dir.join("coordinator-0.log")).unwrap();
+    assert!(log.contains("taken from the robot's announcement"), "{log}");
+    assert!(dir.join("state/snapshot.json").exists());
+
+    // The same coordinator line again: the finished exploration is refused, naming --fresh.
+    let again = readme_command(&commands[0], &dir).output().unwrap();
+    let err = String::from_utf8_lossy(&again.stderr).to_string();
+    assert!(!again.status.success(), "a finished state was resumed:\n{err}");
+    assert!(err.contains("finished exploration") && err.contains("--fresh"), "{err}");
+    // Reopened on purpose (--resume) it holds the old map, and a new simulation refuses
+    // to be scored on it instead of printing `complete` after 0 s.
+    let mut resumed_words = commands[0].clone();
+    resumed_words.push("--resume".into());
+    let resumed =
+        Proc::spawn("coordinator-resumed", &mut readme_command(&resumed_words, &dir), &dir);
+    let agents: Vec<Proc> = helpers[1..]
+        .iter()
+        .enumerate()
+        .map(|(i, w)| Proc::spawn(&format!("agent-again-{i}"), &mut readme_command(w, &dir), &dir))
+        .collect();
+    let out = readme_command(sim, &dir).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "a run on the old map passed:\n{text}");
+    assert!(!text.contains("done:"), "{text}");
+    assert!(err.contains("already holds a map") && err.contains("--fresh"), "{err}");
+    drop(agents);
+    drop(resumed);
+}
+
+#[test]
+fn a_hand_started_fleet_that_does_not_match_is_refused_naming_the_fix() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("mismatch");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let root = "mismatch/fleet";
+    let net = ["--no-multicast", "--root", root];
+    let sim = |extra: &[&str]| {
+        let mut cmd = Command::new(bin("sim-fleet"));
+        cmd.args(["run", "--bus", "zenoh", "--connect", &endpoint, "--startup-wait-s", "5"]);
+        cmd.args(net).args(extra).env("RUST_BACKTRACE", "0");
+        let out = cmd.output().unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    // A coordinator pinned to a 2 m sensor, a world with a 0.8 m one.
+    let mut cmd = Command::new(bin("coordinator"));
+    cmd.args(["run", "--listen", &endpoint, "--no-record", "--range-max-m", "2"]).args(net);
+    let coordinator = Proc::spawn("coordinator", &mut cmd, &dir);
+    let (ok, out, err) = sim(&["--world", "arena", "--agents", "1"]);
+    assert!(!ok && !out.contains("done:"), "{out}");
+    assert!(
+        err.contains("sensor range 0.8 m vs 2 m") && err.contains("--range-max-m 0.8"),
+        "{err}"
+    );
+    drop(coordinator);
+    // A coordinator that takes the robots' settings, two agents for three robots.
+    let mut cmd = Command::new(bin("coordinator"));
+    cmd.args(["run", "--listen", &endpoint, "--no-record"]).args(net);
+    let _coordinator = Proc::spawn("coordinator-learning", &mut cmd, &dir);
+    let _agents: Vec<Proc> = (0..2)
+        .map(|i| {
+            let mut cmd = Command::new(bin("agent"));
+            cmd.args(["--robot-id", &i.to_string(), "--connect", &endpoint]).args(net);
+            Proc::spawn(&format!("agent-{i}"), &mut cmd, &dir)
+        })
+        .collect();
+    let since = Instant::now();
+    let (ok, out, err) = sim(&["--world", "two-rooms", "--agents", "3"]);
+    assert!(!ok && !out.contains("done:"), "{out}");
+    assert!(
+        err.contains("no agent for robot 2 after 5 s") && err.contains("agent --robot-id"),
+        "{err}"
+    );
+    assert!(since.elapsed() < Duration::from_secs(20), "the wait is bounded");
+}
+
+/// Pids whose parent is `parent` (from /proc).
+fn children_of(parent: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().filter_map(Result::ok) {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
+        // `pid (comm) state ppid …`; comm may hold spaces, so read after the last `)`.
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { continue };
+        if rest.split_whitespace().nth(1).and_then(|p| p.parse::<u32>().ok()) == Some(parent) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+#[test]
+fn sigint_and_sigterm_stop_the_simulator_its_children_and_its_temp_folder() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    for (signal, code) in [("INT", 130), ("TERM", 143)] {
+        let dir = scratch(&format!("signal-{signal}"));
+        let tmp = dir.join("tmp");
+        std::fs::create_dir_all(&tmp).unwrap();
+        let mut cmd = Command::new(bin("sim-fleet"));
+        // A world that takes long enough to be interrupted mid-run.
+        cmd.args(["run", "--world", "warehouse", "--agents", "2", "--bus", "zenoh", "--processes"]);
+        cmd.args(["--no-multicast", "--root", &format!("signal-{signal}/fleet")]);
+        cmd.arg("--bin-dir").arg(bin_dir()).env("TMPDIR", &tmp).env("RUST_BACKTRACE", "0");
+        let mut sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+        let pid = sim.child.id();
+        let since = Instant::now();
+        let children = loop {
+            let c = children_of(pid);
+            if c.len() == 3 {
+                break c;
+            }
+            assert!(since.elapsed() < Duration::from_secs(60), "children never started: {c:?}");
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        // Into the run: the robots move.
+        std::thread::sleep(Duration::from_secs(4));
+        assert!(sim.running(), "the run ended before the signal");
+        let status =
+            Command::new("kill").args([&format!("-{signal}"), &pid.to_string()]).status().unwrap();
+        assert!(status.success());
+        let since = Instant::now();
+        while sim.running() {
+            assert!(since.elapsed() < Duration::from_secs(30), "SIG{signal} did not stop it");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let exit = sim.child.wait().unwrap();
+        assert_eq!(exit.code(), Some(code), "SIG{signal}");
+        let mut out = String::new();
+        if let Some(mut o) = sim.child.stdout.take() {
+            use std::io::Read;
+            o.read_to_string(&mut out).unwrap();
+        }
+        assert!(
+            out.contains("done: interrupted") && out.contains("coverage"),
+            "partial summary: {out}"
+        );
+        let alive: Vec<u32> = children
+            .iter()
+            .copied()
+            .filter(|c| Path::new(&format!("/proc/{c}")).exists())
+            .collect();
+        assert!(alive.is_empty(), "SIG{signal} left children {alive:?} of {children:?}");
+        let left: Vec<_> =
+            std::fs::read_dir(&tmp).unwrap().filter_map(Result::ok).map(|e| e.path()).collect();
+        assert!(left.is_empty(), "SIG{signal} left {left:?}");
+    }
+}
