@@ -105,11 +105,14 @@ pub enum AgentConfigError {
     },
 }
 
+/// A key, its value, whether the value is in range, and the range in words.
+type RangeCheck = (&'static str, f64, fn(f64) -> bool, &'static str);
+
 impl AgentConfig {
     /// Checks every value against its range (finite, and positive where zero or less
     /// cannot work).
     pub fn validate(&self) -> Result<(), AgentConfigError> {
-        let checks: [(&'static str, f64, fn(f64) -> bool, &'static str); 7] = [
+        let checks: [RangeCheck; 7] = [
             ("max_speed_m_s", self.max_speed_m_s, |v| v > 0.0 && v <= 20.0, "in (0, 20] m/s"),
             (
                 "pose_jump_slack_m",
