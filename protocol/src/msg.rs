@@ -554,7 +554,15 @@ impl NodeInfo {
     /// assert_eq!(protocol::NodeInfo::metres(0.8), 0.8);
     /// ```
     pub fn metres(x: f32) -> f64 {
-        (f64::from(x) * 1e6).round() / 1e6
+        let micro = f64::from(x) * 1e6;
+        // (No `f64::round` without std.) Lengths here are bounded far below 2^63 µm; a
+        // NaN or infinity passes through unchanged.
+        if !micro.is_finite() || micro.abs() > 1e15 {
+            return f64::from(x);
+        }
+        #[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)]
+        let rounded = (if micro >= 0.0 { micro + 0.5 } else { micro - 0.5 }) as i64 as f64;
+        rounded / 1e6
     }
 
     /// `name` cut to a world name the wire accepts: other characters become `_`, and it
