@@ -123,8 +123,8 @@ impl AgentConfig {
             (
                 "sensor_range_max_m",
                 self.sensor_range_max_m,
-                |v| v > 0.0 && v <= 100.0,
-                "in (0, 100] m",
+                |v| v > 0.1 && v < 60.0,
+                "in (0.1, 60) m",
             ),
             (
                 "max_stamp_jump_s",

@@ -113,7 +113,7 @@ async fn run(args: Args) -> Result<()> {
     // What the robot says of itself: its sensor (taken when no flag or file sets it), its
     // size and world (announced again as ours, for the coordinator and simulator to check).
     let mut robot_info: Option<NodeInfo> = None;
-    let cfg = if range_given {
+    let mut cfg = if range_given {
         cfg
     } else {
         let info = tokio::select! {
@@ -162,7 +162,10 @@ async fn run(args: Args) -> Result<()> {
     }
     let mut agent = Agent::new(robot, cfg.clone());
     #[allow(clippy::cast_possible_truncation)]
-    let sensor_range_m = cfg.sensor_range_max_m as f32;
+    let mut sensor_range_m = cfg.sensor_range_max_m as f32;
+    // The robot's run id as last announced: a new one means it restarted (a new
+    // simulation, a power cycle), and what this agent remembers of it is void.
+    let mut robot_run: Option<u64> = robot_info.as_ref().map(|i| i.run_id);
     let run_id = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
@@ -252,6 +255,20 @@ async fn run(args: Args) -> Result<()> {
                                 detail: format!("announcement of {:?} on robot {robot}'s key", info.node),
                             }),
                             Ok(info) => {
+                                if robot_run.is_some_and(|r| r != info.run_id) {
+                                    if !range_given {
+                                        let range = NodeInfo::metres(info.sensor.range_max_m);
+                                        if check_range(range).is_ok() {
+                                            cfg.sensor_range_max_m = range;
+                                            #[allow(clippy::cast_possible_truncation)]
+                                            { sensor_range_m = range as f32; }
+                                        }
+                                    }
+                                    tracing::info!(%robot, world = %info.world, range_max_m = cfg.sensor_range_max_m, "the robot restarted (new run id): starting over with it");
+                                    agent = Agent::new(robot, cfg.clone());
+                                    robot_info = None;
+                                }
+                                robot_run = Some(info.run_id);
                                 let ours = own_info(robot, run_id, sensor_range_m, None);
                                 let wrong = ours.disagreements(&info);
                                 if wrong.is_empty() {
@@ -309,8 +326,9 @@ async fn run(args: Args) -> Result<()> {
 }
 
 fn check_range(range_max_m: f64) -> Result<()> {
-    if !(range_max_m.is_finite() && range_max_m > 0.0 && range_max_m <= 100.0) {
-        bail!("--range-max-m / sensor_range_max_m must be in (0, 100] m, not {range_max_m}");
+    // The coordinator's range, so that no agent runs with a sensor the fleet cannot.
+    if !(range_max_m.is_finite() && range_max_m > 0.1 && range_max_m < 60.0) {
+        bail!("--range-max-m / sensor_range_max_m must be in (0.1, 60) m, not {range_max_m}");
     }
     Ok(())
 }

@@ -21,12 +21,18 @@ pub fn point_from_wire(p: WirePoint) -> Point2 {
 
 /// Map pose to wire pose.
 #[allow(clippy::cast_possible_truncation)]
+///
+/// The heading goes out wrapped to [−π, π): an `f32` holds a heading of many turns
+/// (a robot that integrates its rotation, a careless `--start`) only to within radians,
+/// and a scan's bearings are relative to it.
 pub fn pose_to_wire(p: Pose2) -> WirePose {
-    WirePose {
-        x_m: p.position.x as f32,
-        y_m: p.position.y as f32,
-        heading_rad: p.heading_rad as f32,
-    }
+    let turns = (p.heading_rad / std::f64::consts::TAU).round();
+    let heading = if turns.is_finite() {
+        p.heading_rad - turns * std::f64::consts::TAU
+    } else {
+        p.heading_rad
+    };
+    WirePose { x_m: p.position.x as f32, y_m: p.position.y as f32, heading_rad: heading as f32 }
 }
 
 /// Wire pose to map pose.

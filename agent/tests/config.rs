@@ -30,3 +30,15 @@ fn values_out_of_range_are_refused_at_load_naming_the_key() {
         assert!(err.contains(key) && err.contains("must be"), "{err}");
     }
 }
+
+#[test]
+fn a_negative_robot_id_is_a_bad_value_not_an_unknown_option() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_agent"))
+        .args(["--robot-id", "-1"])
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("invalid value '-1'") && err.contains("--robot-id"), "{err}");
+}

@@ -191,7 +191,7 @@ impl BusArgs {
         let config = self.zenoh_config()?;
         tracing::debug!(connect = ?self.connect, listen = ?self.listen, "opening the Zenoh session");
         zenoh::open(config).await.map_err(|e| {
-            let why = e.to_string();
+            let why = without_source_locations(&e.to_string());
             if self.listen.is_empty() {
                 BusError::Zenoh(why)
             } else {
@@ -212,6 +212,40 @@ impl BusArgs {
             format!("connecting to {}, {scouting}", self.connect.join(", "))
         }
     }
+}
+
+/// A Zenoh error message without the ` at /…/file.rs:NN.` locations it appends (the
+/// build machine's paths say nothing to a user).
+///
+/// ```
+/// let e = "listener failed: [busy at /root/.cargo/x/tcp.rs:61.] at /root/y/unicast.rs:338.";
+/// assert_eq!(bus::without_source_locations(e), "listener failed: [busy]");
+/// ```
+pub fn without_source_locations(message: &str) -> String {
+    let mut out = String::with_capacity(message.len());
+    let mut rest = message;
+    while let Some(i) = rest.find(" at /") {
+        out.push_str(&rest[..i]);
+        let tail = &rest[i + 4..];
+        // The location ends after `.rs:<digits>` and an optional `.`.
+        match tail.find(".rs:") {
+            Some(j) => {
+                let after = &tail[j + 4..];
+                let digits = after.bytes().take_while(u8::is_ascii_digit).count();
+                let mut end = j + 4 + digits;
+                if tail[end..].starts_with('.') {
+                    end += 1;
+                }
+                rest = &tail[end..];
+            }
+            None => {
+                out.push_str(&rest[i..]);
+                rest = "";
+            }
+        }
+    }
+    out.push_str(rest);
+    out.trim_end().to_string()
 }
 
 /// Logs to stderr, `RUST_LOG` style filter (default `info`).

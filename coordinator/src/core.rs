@@ -108,6 +108,13 @@ impl CoordinatorConfig {
             }
             nbv.robot_radius_m = r;
         }
+        // A robot must see past its own clearance to choose anywhere to go: with less,
+        // one scan's map has no spot to drive to and exploration "ends" where it began.
+        if range_max_m < 2.0 * nbv.clearance_m() {
+            return Err(ConfigError(
+                "range_max_m must be at least twice the robot's clearance (robot radius + wall margin): a shorter sensor sees no spot to drive to",
+            ));
+        }
         let resolution_m = frontier_resolution_m(range_max_m);
         let frontier = FrontierConfig {
             robot_radius_m: nbv.robot_radius_m,

@@ -101,14 +101,15 @@ fn run(cli: Cli) -> Result<()> {
                 println!("rebuilt area: {area:.4} m²");
                 match replay.recorded_area_m2 {
                     Some(rec) => println!(
-                        "recorded:     {rec:.4} m² (difference {:.4} %)",
-                        100.0 * (area - rec).abs() / rec.max(1e-9)
+                        "recorded:     {:.4} m² (difference {:.4} %)",
+                        rec + 0.0,
+                        100.0 * (area - rec).abs() / rec.abs().max(1e-3)
                     ),
                     None => println!("recorded:     no global map in the log"),
                 }
                 if replay.skipped_records > 0 {
                     println!(
-                        "skipped:      {} damaged stretches of the log (checksum failed)",
+                        "skipped:      {} damaged stretch(es) of the log (checksum failed)",
                         replay.skipped_records
                     );
                 }
@@ -122,6 +123,15 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(path) = map_out {
                 std::fs::write(&path, serde_json::to_string(&replay.map)?)
                     .with_context(|| format!("writing {}", path.display()))?;
+            }
+            // A check that does not hold is a failure, not a report.
+            if let Some(rec) = replay.recorded_area_m2
+                && (area - rec).abs() > (1e-3 * rec.abs()).max(1e-3)
+            {
+                anyhow::bail!(
+                    "the rebuilt map ({area:.4} m²) differs from the recorded one ({rec:.4} m²) by \
+                     more than 0.1 %: the log does not replay to what was published"
+                );
             }
             Ok(())
         }

@@ -60,7 +60,7 @@ pub struct RunArgs {
     #[arg(long)]
     run_name: Option<String>,
     /// Record nothing.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["runs_dir", "run_name"])]
     no_record: bool,
     /// How long to wait for the local map of a scan before planning without it, ms.
     #[arg(long, default_value_t = 1500)]
@@ -134,6 +134,9 @@ struct Shell {
     info_sent: Option<Instant>,
     /// Whether the end of exploration has been logged (once per end, not per decision).
     done_logged: bool,
+    /// The settings came from a robot's announcement (no flag, no snapshot): while the
+    /// map is empty, a robot of a new run may bring others.
+    learned: bool,
 }
 
 fn stamp(t: f64) -> Timestamp {
@@ -508,13 +511,18 @@ impl Shell {
     /// Checks a member's announcement against this coordinator's settings. A fresh map
     /// takes its world name from the first robot that names one.
     fn compare(&mut self, info: &NodeInfo) -> Result<(), Rejected> {
-        if self.settings.world.is_empty()
-            && !info.world.is_empty()
-            && matches!(info.node, NodeRole::Robot(_))
-            && self.core.map().area() == 0.0
-        {
-            tracing::info!(world = %info.world, node = ?info.node, "world named by a robot");
-            self.settings.world.clone_from(&info.world);
+        // While nothing is mapped the map is of no world yet: a robot names it (again, for
+        // a new simulation after one that was refused), and brings its sensor and size
+        // when those were learned from robots in the first place.
+        let empty = self.core.map().area() == 0.0;
+        if empty && matches!(info.node, NodeRole::Robot(_)) {
+            if !info.world.is_empty() && self.settings.world != info.world {
+                tracing::info!(world = %info.world, node = ?info.node, "world named by a robot");
+                self.settings.world.clone_from(&info.world);
+            }
+            if self.learned && !self.info().disagreements(info).is_empty() {
+                self.relearn(info);
+            }
         }
         let wrong = self.info().disagreements(info);
         if wrong.is_empty() {
@@ -532,6 +540,38 @@ impl Shell {
         })
     }
 
+    /// Takes a robot's sensor and size for a map that is still empty (the settings were
+    /// learned from robots, not given).
+    fn relearn(&mut self, info: &NodeInfo) {
+        let radius = if info.robot_radius_m > 0.0 {
+            NodeInfo::metres(info.robot_radius_m)
+        } else {
+            self.settings.robot_radius_m
+        };
+        let range = NodeInfo::metres(info.sensor.range_max_m);
+        match CoordinatorConfig::for_sensor(Strategy::Nbv, range, Some(radius)) {
+            Ok(cfg) => {
+                tracing::info!(
+                    range_max_m = range,
+                    robot_radius_m = radius,
+                    node = ?info.node,
+                    "empty map: sensor and robot size taken from a robot of a new run"
+                );
+                self.core = Coordinator::new(cfg);
+                self.settings.range_max_m = range;
+                self.settings.range_min_m = NodeInfo::metres(info.sensor.range_min_m);
+                self.settings.robot_radius_m = radius;
+                #[allow(clippy::cast_possible_truncation)]
+                {
+                    self.reach_m = (range * 1.1 + 0.3) as f32;
+                }
+            }
+            Err(e) => {
+                tracing::warn!(node = ?info.node, "announced settings unusable ({e}); keeping ours");
+            }
+        }
+    }
+
     /// This coordinator's announcement.
     fn info(&self) -> NodeInfo {
         #[allow(clippy::cast_possible_truncation)]
@@ -547,6 +587,22 @@ impl Shell {
             map_version: self.core.map_version(),
             map_area_m2: self.core.map().area() as f32,
             exploration: self.exploration(),
+        }
+    }
+
+    /// Handles the announcements that arrived (at most 256 per call; more are dropped by
+    /// the channel, and a node repeats its own every second).
+    fn take_announcements(&mut self, rx: &std::sync::mpsc::Receiver<bus::Inbound>) {
+        for m in rx.try_iter().take(256) {
+            let Some(topic) = self.keys.parse(&m.key) else { continue };
+            let result = match m.oversized {
+                Some(_) => m.decode::<NodeInfo>().map(|_| None),
+                None => self.handle_sample(topic, &m.payload),
+            };
+            match result {
+                Ok(_) => self.counters.accepted(m.len()),
+                Err(r) => self.counters.reject(&m.key, &r),
+            }
         }
     }
 
@@ -940,6 +996,16 @@ fn set_aside(dir: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The sensor flags, checked before anything starts.
+fn check_flags(params: &super::FleetParams) -> Result<()> {
+    let default_radius = shared_map::nbv::NbvConfig::default().robot_radius_m;
+    let range = params.range_max_m.unwrap_or(2.0);
+    let radius = params.robot_radius_m.unwrap_or(default_radius);
+    CoordinatorConfig::for_sensor(Strategy::Nbv, range, Some(radius))
+        .map_err(|e| anyhow!("--range-max-m / --robot-radius-m: {e}"))?;
+    Ok(())
+}
+
 /// Settings known without asking the robots: `--range-max-m` (with `--robot-radius-m`,
 /// else the snapshot's radius, else the NBV default), else the resumed snapshot's. Flags
 /// that contradict the snapshot's map are refused. `None`: learn them from the robots.
@@ -1004,6 +1070,16 @@ async fn learn_settings(
                         range_max_m: NodeInfo::metres(info.sensor.range_max_m),
                         robot_radius_m: radius,
                     };
+                    // A network message must not end the coordinator: settings it cannot
+                    // run with are ignored, and the wait goes on.
+                    if let Err(e) = CoordinatorConfig::for_sensor(
+                        Strategy::Nbv,
+                        settings.range_max_m,
+                        Some(settings.robot_radius_m),
+                    ) {
+                        tracing::warn!(%robot, "announced settings unusable ({e}); still waiting");
+                        continue;
+                    }
                     tracing::info!(
                         %robot,
                         world = %settings.world,
@@ -1088,8 +1164,24 @@ pub async fn run(args: RunArgs) -> Result<()> {
     {
         anyhow::bail!("--run-name `{name}`: use letters, digits, `-`, `_`, `.`");
     }
+    check_flags(&args.params)?;
     let snapshot = starting_snapshot(args.state_dir.as_deref(), args.fresh, args.resume)?;
     let known = settings_without_robots(&args.params, snapshot.as_ref())?;
+    let learned = known.is_none();
+    if !args.no_record {
+        let resumed_run = snapshot.as_ref().and_then(|s| s.run.as_deref());
+        if let Some(name) = &args.run_name
+            && resumed_run != Some(name.as_str())
+            && args.runs_dir.join(name).join(coordinator::record::LOG_FILE).exists()
+        {
+            anyhow::bail!(
+                "--run-name {name}: {} already holds a recorded run (appending another \
+                 exploration to it would make its replay meaningless): choose another name, \
+                 or resume that run from its --state-dir",
+                args.runs_dir.join(name).display()
+            );
+        }
+    }
     let view = match args.rerun {
         viz::RerunSink::Off => viz::Viewer::off(),
         ref sink => viz::Viewer::open("fleet-coordinator", sink).unwrap_or_else(|e| {
@@ -1164,6 +1256,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
             ^ (u64::from(std::process::id()) << 40),
         info_sent: None,
         done_logged: false,
+        learned,
     };
     if !args.no_record {
         // A resumed coordinator appends to the run it resumes (one run, one log), unless
@@ -1209,8 +1302,6 @@ pub async fn run(args: RunArgs) -> Result<()> {
         keys.all_robots(RobotTopic::AgentStatus),
         keys.all_marker_poses(),
         keys.key(Topic::Control),
-        keys.all_robots(RobotTopic::RobotInfo),
-        keys.all_robots(RobotTopic::AgentInfo),
     ];
     for key in inputs {
         let keys = keys.clone();
@@ -1218,6 +1309,19 @@ pub async fn run(args: RunArgs) -> Result<()> {
             bus::subscribe_into(&session, &key, &inbox, &shell.counters, move |m| {
                 // Keys outside the table (a `*` matched an invented chunk) are not queued.
                 keys.parse(&m.key).is_some().then_some(Input::Sample(m))
+            })
+            .await?,
+        );
+    }
+    // Announcements (about one per node per second) stay out of the ordered stream: they
+    // change no map and hold no simulator's clock, and handled as inputs they made every
+    // one of them a point where planning could run. A bounded channel, read each tick.
+    let (info_tx, info_rx) = std::sync::mpsc::sync_channel::<bus::Inbound>(256);
+    for key in [keys.all_robots(RobotTopic::RobotInfo), keys.all_robots(RobotTopic::AgentInfo)] {
+        let tx = info_tx.clone();
+        subscriptions.push(
+            bus::subscribe(&session, &key, move |m| {
+                let _ = tx.try_send(m);
             })
             .await?,
         );
@@ -1248,6 +1352,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         let (input, ack) = tokio::select! {
             input = inbox.pop() => (Some(input), false),
             _ = tick.tick() => {
+                shell.take_announcements(&info_rx);
                 shell.snapshot();
                 shell.announce(&session).await;
                 (None, true)

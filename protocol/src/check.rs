@@ -115,10 +115,19 @@ fn coordinate(v: f32, what: &'static str) -> Result<(), Invalid> {
     }
 }
 
+/// Largest heading magnitude accepted, radians (a few hundred turns): beyond it an `f32`
+/// heading is off by more than a milliradian, and a scan's bearings with it. Senders wrap
+/// headings to one turn.
+pub const MAX_HEADING_RAD: f32 = 2048.0;
+
 fn pose(p: &Pose2, what: &'static str) -> Result<(), Invalid> {
     coordinate(p.x_m, what)?;
     coordinate(p.y_m, what)?;
-    if p.heading_rad.is_finite() { Ok(()) } else { Err(Invalid::NotFinite(what)) }
+    if p.heading_rad.is_finite() && p.heading_rad.abs() <= MAX_HEADING_RAD {
+        Ok(())
+    } else {
+        Err(Invalid::NotFinite(what))
+    }
 }
 
 fn point(p: &Point2, what: &'static str) -> Result<(), Invalid> {

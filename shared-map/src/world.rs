@@ -30,7 +30,7 @@ pub enum WorldError {
     #[error("ring {0} has a non-finite vertex")]
     NonFinite(usize),
     /// An island is not inside the outer wall.
-    #[error("island {0} is not inside the outer wall")]
+    #[error("island {0} (counting from 0 in the order given) is not inside the outer wall")]
     IslandOutside(usize),
 }
 
@@ -84,7 +84,7 @@ impl World {
                 island.reverse();
             }
             if !island.iter().all(|p| point_in_ring(*p, &outer)) {
-                return Err(WorldError::IslandOutside(i + 1));
+                return Err(WorldError::IslandOutside(i));
             }
         }
         Ok(Self { outer, islands })

@@ -63,6 +63,9 @@ pub struct BusOptions {
     /// Longest wait for the coordinator and every robot's agent to come up, seconds
     /// (0: 30 s).
     pub startup_wait_s: u64,
+    /// Start the coordinator with `--fresh` (its `--state-dir` snapshots set aside; a
+    /// coordinator restarted by the test hook resumes as usual).
+    pub fresh: bool,
     /// Keep the children's logs when they went to a temporary folder (by default it is
     /// removed after a run that went well, and kept, with a message naming it, otherwise).
     pub keep_logs: bool,
@@ -139,6 +142,8 @@ struct Children {
     coordinator: Option<Child>,
     agents: BTreeMap<u16, Child>,
     coordinator_cmd: Option<Command>,
+    /// Whether the next coordinator start is the first one (`--fresh` applies to it only).
+    coordinator_fresh: bool,
     log_dir: PathBuf,
     /// Whether `log_dir` is ours to remove (a temporary folder, not `--log-dir`).
     temporary: bool,
@@ -313,6 +318,13 @@ async fn run_async(
     let (agent_info, _agent_info_sub) =
         mailbox(&session, &keys.all_robots(RobotTopic::AgentInfo)).await?;
     let announcer = Announcer::new(&sim, spec, &keys);
+    // A new boot epoch per run, as a robot draws one at power-up: agents still running
+    // from an earlier run take `seq = 0` as a restart, not as a stale scan.
+    #[allow(clippy::cast_possible_truncation)]
+    let boot = (announcer.run_id() ^ (announcer.run_id() >> 32)) as u32;
+    for r in &mut sim.robots {
+        r.core = r.core.clone().with_boot(boot);
+    }
 
     let (log_dir, temporary) = match &opts.log_dir {
         Some(d) => (d.clone(), false),
@@ -322,13 +334,19 @@ async fn run_async(
         coordinator: None,
         agents: BTreeMap::new(),
         coordinator_cmd: None,
+        coordinator_fresh: opts.fresh,
         log_dir: log_dir.clone(),
         temporary,
         remove_logs: false,
     };
-    if opts.processes {
-        spawn_children(&mut children, &sim, cfg, opts, &endpoint, &keys)?;
+    if opts.processes
+        && let Err(e) = spawn_children(&mut children, &sim, cfg, opts, &endpoint, &keys)
+    {
+        // Nothing started (a missing binary): the folder holds no log worth keeping.
+        children.remove_logs = children.coordinator.is_none() && children.agents.is_empty();
+        return Err(e);
     }
+    let mut coordinators = CoordinatorWatch::default();
     let startup =
         Duration::from_secs(if opts.startup_wait_s == 0 { 30 } else { opts.startup_wait_s });
     let coordinator_up = await_coordinator(
@@ -416,6 +434,7 @@ async fn run_async(
                 let _ = c.wait();
             }
             tracing::warn!(t_s = t, "coordinator killed (test hook): restarting it");
+            coordinators = CoordinatorWatch::default();
             spawn_coordinator(&mut children)?;
             // Hold the clock until the new one speaks and has seen the agents again.
             let since = Instant::now();
@@ -435,6 +454,25 @@ async fn run_async(
             tokio::time::sleep(Duration::from_millis(1000)).await;
         }
 
+        // Announcements: drained every tick (the mailboxes are unbounded), and two
+        // coordinators answering on one root stop the run (they would hand out
+        // conflicting targets; peers that cannot see each other miss the liveliness check).
+        while let Ok(Some(m)) = coord_info.try_recv() {
+            if let Ok(i) = bus::decode::<NodeInfo>(&m.payload)
+                && i.node == NodeRole::Coordinator
+            {
+                coordinators.heard(i.run_id);
+            }
+        }
+        while let Ok(Some(_)) = agent_info.try_recv() {}
+        if t >= next_status_s && coordinators.concurrent() > 1 {
+            bail!(
+                "{} coordinators announce themselves on root `{}` at once: stop all but one \
+                 (each would hand out its own targets), or give each fleet its own --root",
+                coordinators.concurrent(),
+                keys.root()
+            );
+        }
         if opts.processes && t >= next_status_s {
             // Without its coordinator the run cannot go on (the restart hook replaces it
             // above, before this check).
@@ -549,10 +587,20 @@ async fn run_async(
                 }
                 if since.elapsed() > timeout {
                     figures.sync_timeouts += 1;
+                    let waiting_for: Vec<String> = stats_latest
+                        .as_ref()
+                        .map(|s| {
+                            s.last_plans
+                                .iter()
+                                .filter(|p| !arrived.contains(&p.plan_id))
+                                .map(|p| format!("plan {} of robot {}", p.plan_id, p.robot))
+                                .collect()
+                        })
+                        .unwrap_or_default();
                     tracing::warn!(
                         t_s = t,
                         processed_until_s = stats_latest.as_ref().map(|s| s.processed_until.as_secs_f64()),
-                        plans = ?stats_latest.as_ref().map(|s| s.last_plans.clone()),
+                        waiting_for = %waiting_for.join(", "),
                         "no word from the coordinator: going on"
                     );
                     break;
@@ -790,8 +838,14 @@ fn live(children: &Children, opts: &BusOptions, robot: u16) -> bool {
 }
 
 fn spawn_coordinator(children: &mut Children) -> Result<()> {
-    let Some(cmd) = children.coordinator_cmd.as_mut() else { return Ok(()) };
-    cmd.stdout(Stdio::null()).stderr(log_file(&children.log_dir, "coordinator")?);
+    let Some(base) = children.coordinator_cmd.as_ref() else { return Ok(()) };
+    let mut cmd = Command::new(base.get_program());
+    cmd.args(base.get_args());
+    if std::mem::take(&mut children.coordinator_fresh) {
+        cmd.arg("--fresh");
+    }
+    cmd.stdin(Stdio::piped()).stdout(Stdio::null());
+    cmd.stderr(log_file(&children.log_dir, "coordinator")?);
     children.coordinator = Some(cmd.spawn().context("starting the coordinator")?);
     Ok(())
 }
@@ -850,8 +904,8 @@ fn spawn_children(
     }
     tracing::info!(
         logs = %children.log_dir.display(),
-        "coordinator and {} agents started",
-        children.agents.len()
+        agents = children.agents.len(),
+        "coordinator and agents started"
     );
     Ok(())
 }
@@ -908,6 +962,11 @@ impl Announcer {
             coordinator_key: keys.key(Topic::CoordinatorInfo),
             agent_keys: keys.all_robots(RobotTopic::AgentInfo),
         }
+    }
+
+    /// This run's id (every robot announces it).
+    fn run_id(&self) -> u64 {
+        self.reference().map_or(0, |i| i.run_id)
     }
 
     /// What every robot of this simulation announces (they share world, sensor and size).
@@ -973,7 +1032,10 @@ async fn await_coordinator(
             let reached = if peers == 0 {
                 "no Zenoh peer reached".to_string()
             } else {
-                format!("{peers} Zenoh peers reached, none a coordinator on this root")
+                format!(
+                    "{peers} Zenoh peer{} reached, none a coordinator on this root",
+                    if peers == 1 { "" } else { "s" }
+                )
             };
             bail!(
                 "no coordinator on root `{}` after {} s ({reached}; nothing on {}; {}): start \
@@ -1023,9 +1085,10 @@ fn check_coordinator(announcer: &Announcer, info: &NodeInfo) -> Result<()> {
     }
     if info.map_area_m2 > 0.0 {
         bail!(
-            "the coordinator on root `{}` already holds a map ({:.2} m², version {}, world {}): \
-             it resumed an earlier exploration from its --state-dir, and this simulation starts \
-             from scratch: restart it with --fresh (or another --state-dir)",
+            "the coordinator on root `{}` already holds a map ({:.2} m², version {}, world {}) \
+             from before this simulation (resumed from its --state-dir, or explored by an \
+             earlier simulation), and this one starts from scratch: restart the coordinator \
+             (with --fresh if it has a --state-dir; `sim-fleet run --processes --fresh` does it)",
             announcer.root,
             info.map_area_m2,
             info.map_version,
@@ -1090,8 +1153,8 @@ async fn await_agents(
                 if !wrong.is_empty() {
                     bail!(
                         "the agent of robot {r} runs with other settings than its robot ({}; \
-                         the robot's first): restart it with `--range-max-m {}`, or without it \
-                         (it then takes the robot's)",
+                         the robot's first): restart it with `--range-max-m {}`, or without \
+                         --range-max-m and --config (it then takes the robot's)",
                         wrong.join(", "),
                         ours.sensor.range_max_m
                     );
@@ -1106,9 +1169,9 @@ async fn await_agents(
         let list = missing.iter().map(u16::to_string).collect::<Vec<_>>().join(", ");
         if since.elapsed() > limit {
             bail!(
-                "no agent for robot{} {list} after {} s (nothing on {}): start \
-                 `agent --robot-id <id> --root {}` for each, with the same network options \
-                 (or use --processes)",
+                "no agent for robot{} {list} after {} s (agents announce themselves on {}): \
+                 start `agent --robot-id <id> --root {}` for each, with the same network \
+                 options (or use --processes)",
                 if missing.len() == 1 { "" } else { "s" },
                 limit.as_secs(),
                 announcer.agent_keys,
@@ -1120,5 +1183,50 @@ async fn await_agents(
             tracing::info!(robots = %list, waited_s = since.elapsed().as_secs(), "waiting for the agents of these robots");
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// Which coordinators (by run id) have announced themselves lately.
+#[derive(Default)]
+struct CoordinatorWatch {
+    /// Run id → (last heard, times heard).
+    heard: BTreeMap<u64, (Instant, u32)>,
+}
+
+impl CoordinatorWatch {
+    fn heard(&mut self, run_id: u64) {
+        let e = self.heard.entry(run_id).or_insert((Instant::now(), 0));
+        *e = (Instant::now(), e.1.saturating_add(1));
+        // Old ones are forgotten (a coordinator that was replaced).
+        self.heard.retain(|_, (at, _)| at.elapsed() < Duration::from_secs(10));
+    }
+
+    /// How many coordinators announced themselves at least twice, each within the last
+    /// 2.5 s (one announces about once a second).
+    fn concurrent(&self) -> usize {
+        self.heard
+            .values()
+            .filter(|(at, n)| *n >= 2 && at.elapsed() < Duration::from_millis(2500))
+            .count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_coordinators_announcing_at_once_are_seen_and_a_replaced_one_is_not() {
+        let mut w = CoordinatorWatch::default();
+        w.heard(1);
+        assert_eq!(w.concurrent(), 0, "one announcement proves nothing");
+        w.heard(1);
+        assert_eq!(w.concurrent(), 1);
+        w.heard(2);
+        w.heard(2);
+        assert_eq!(w.concurrent(), 2);
+        // One that fell silent long ago (killed and replaced) does not count.
+        w.heard.insert(1, (Instant::now() - Duration::from_secs(5), 9));
+        assert_eq!(w.concurrent(), 1);
     }
 }

@@ -291,7 +291,7 @@ pub struct Outcome {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RunError {
     /// `starts` does not give one pose per robot.
-    #[error("{given} start poses for {agents} robots: give one --start per robot")]
+    #[error("{given} start poses for {agents} robot(s): give one --start per robot")]
     StartCount {
         /// Poses given.
         given: usize,
@@ -328,9 +328,32 @@ pub enum RunError {
         /// Free area of the world.
         free_m2: f64,
     },
+    /// The world offers no start at all (a map whose free space is too small or thin).
+    #[error(
+        "the world offers no start pose (its free space is {free_m2:.2} m²): give --start x,y,theta, \
+         or, for a ROS map, check its resolution, `negate` and thresholds"
+    )]
+    NoStart {
+        /// Free area of the world.
+        free_m2: f64,
+    },
     /// Two starts overlap.
     #[error("starts {0} and {1} are closer than two robot radii")]
     StartsOverlap(usize, usize),
+    /// The world has room for fewer robots than asked at the starts it picks itself.
+    #[error(
+        "the world has room for {fits} robots at the starts it picks (robots {0} and {1} would overlap): \
+         use fewer --agents or give one --start per robot",
+        .first, .second
+    )]
+    TooManyRobots {
+        /// Robots that fit.
+        fits: usize,
+        /// One of the overlapping two.
+        first: usize,
+        /// The other.
+        second: usize,
+    },
     /// Nonsensical override.
     #[error("invalid run parameter: {0}")]
     Invalid(&'static str),
@@ -367,7 +390,11 @@ pub fn extra_starts(spec: &WorldSpec, agents: usize, radius_m: f64) -> Vec<Pose2
                 }
             }
         }
-        // No room: repeat a start; `run` reports the overlap clearly.
+        // No room: repeat a start; `run` reports the overlap clearly (a world without
+        // starts gets none: `run` reports that too).
+        if spec.starts.is_empty() {
+            break;
+        }
         starts.push(spec.starts[starts.len() % spec.starts.len()]);
     }
     starts
@@ -420,6 +447,9 @@ impl<'a> Sim<'a> {
             Some(s) => s.clone(),
             None => extra_starts(spec, cfg.agents, radius),
         };
+        if starts.len() < cfg.agents {
+            return Err(RunError::NoStart { free_m2: spec.world.free_area() });
+        }
         for (i, s) in starts.iter().enumerate() {
             let clear = spec
                 .world
@@ -440,6 +470,9 @@ impl<'a> Sim<'a> {
             if let Some(j) =
                 (0..i).find(|&j| starts[j].position.distance(s.position) < 2.0 * radius)
             {
+                if cfg.starts.is_none() {
+                    return Err(RunError::TooManyRobots { fits: i, first: j, second: i });
+                }
                 return Err(RunError::StartsOverlap(j, i));
             }
         }
@@ -839,7 +872,7 @@ impl Heartbeat {
             self.countdown -= 1;
             return;
         }
-        self.countdown = 256;
+        self.countdown = 16;
         let wall = self.started.elapsed().as_secs_f64();
         if wall >= self.next_s {
             self.next_s = wall + self.every_s;

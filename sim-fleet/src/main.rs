@@ -43,6 +43,10 @@ struct ZenohRun {
     /// Coordinator `--run-name`.
     #[arg(long)]
     run_name: Option<String>,
+    /// Coordinator `--fresh`: set the `--state-dir` snapshots aside and start a new
+    /// exploration (the test hook's restart still resumes).
+    #[arg(long, requires = "state_dir")]
+    fresh: bool,
     /// Test hook: drop this fraction of scan and path messages at random (seeded).
     #[arg(long, default_value_t = 0.0)]
     drop_fraction: f64,
@@ -56,8 +60,8 @@ struct ZenohRun {
     /// Longest wait for the coordinator per synchronisation, ms.
     #[arg(long, default_value_t = 3000)]
     sync_timeout_ms: u64,
-    /// Longest wait for the coordinator and every robot's agent to come up, seconds.
-    #[arg(long, default_value_t = 30)]
+    /// Longest wait for the coordinator and every robot's agent to come up, seconds (≥ 1).
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
     startup_wait_s: u64,
     /// Keep the children's logs (by default the temporary log folder is removed after a
     /// run that went well; `--log-dir` folders are always kept).
@@ -78,7 +82,8 @@ struct RunArgs {
     /// Number of robots.
     #[arg(long, default_value_t = 2)]
     agents: usize,
-    /// Seed of every random choice: same seed, same run.
+    /// Seed of every random choice: same seed, same run in process (over Zenoh the
+    /// processes' timing makes runs differ).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Simulated-time limit, seconds.
@@ -238,7 +243,8 @@ fn run_cli() -> anyhow::Result<std::process::ExitCode> {
 /// would be ignored.
 fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
     let z = &a.zenoh;
-    let zenoh_only: [(&str, bool); 8] = [
+    let zenoh_only: [(&str, bool); 9] = [
+        ("--sync-timeout-ms", z.sync_timeout_ms != 3000),
         ("--processes", a.processes),
         ("--drop-fraction", z.drop_fraction != 0.0),
         ("--connect", !z.bus.connect.is_empty()),
@@ -255,7 +261,8 @@ fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
             "{flag} applies to --bus zenoh only (this run is in process): add --bus zenoh, or leave {flag} out"
         );
     }
-    let processes_only: [(&str, bool); 8] = [
+    let processes_only: [(&str, bool); 9] = [
+        ("--fresh", z.fresh),
         ("--kill-agent", z.kill_agent.is_some()),
         ("--restart-coordinator-at", z.restart_coordinator_at.is_some()),
         ("--state-dir", z.state_dir.is_some()),
@@ -311,6 +318,12 @@ fn check_output_dir(dir: &std::path::Path, option: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Whether two paths name one file (by their absolute form: the files need not exist).
+fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
+    let abs = |p: &std::path::Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    abs(a) == abs(b)
+}
+
 /// Everything about a run's options that can be checked before it starts.
 fn validate(a: &RunArgs) -> anyhow::Result<()> {
     check_mode_options(a)?;
@@ -357,6 +370,47 @@ fn validate(a: &RunArgs) -> anyhow::Result<()> {
     {
         if let Some(d) = dir {
             check_output_dir(d, option)?;
+        }
+    }
+    if let Some((robot, at)) = z.kill_agent {
+        if usize::from(robot) >= a.agents {
+            bail!(
+                "--kill-agent {robot}@{at}: there is no robot {robot} (robots 0..{})",
+                a.agents - 1
+            );
+        }
+        if !(at.is_finite() && at >= 0.0 && at < a.max_sim_time) {
+            bail!(
+                "--kill-agent {robot}@{at}: the time must be in [0, --max-sim-time {}) s",
+                a.max_sim_time
+            );
+        }
+    }
+    if let Some(at) = z.restart_coordinator_at
+        && !(at.is_finite() && at >= 0.0 && at < a.max_sim_time)
+    {
+        bail!("--restart-coordinator-at {at}: must be in [0, --max-sim-time {}) s", a.max_sim_time);
+    }
+    if z.sync_timeout_ms == 0 {
+        bail!("--sync-timeout-ms must be at least 1");
+    }
+    // Two outputs into one file: the second would overwrite the first.
+    let rrd = match &a.rerun {
+        viz::RerunSink::Save(p) => Some(p),
+        _ => None,
+    };
+    let outputs = [
+        ("--report", a.report.as_ref()),
+        ("--map-out", a.map_out.as_ref()),
+        ("--rerun save=", rrd),
+    ];
+    for (i, (x, px)) in outputs.iter().enumerate() {
+        for (y, py) in &outputs[i + 1..] {
+            if let (Some(px), Some(py)) = (px, py)
+                && same_file(px, py)
+            {
+                bail!("{x} and {y} name the same file {}: give each its own", px.display());
+            }
         }
     }
     if let Some(n) = &z.run_name
@@ -433,9 +487,33 @@ fn z(x: f64, decimals: i32) -> f64 {
     if x.abs() < 0.5 * 10f64.powi(-decimals) { 0.0 } else { x }
 }
 
+/// Refuses worlds no indoor fleet explores (a size typed in millimetres as metres), and
+/// says so before a big one's slow setup.
+fn check_world_size(spec: &worlds::WorldSpec) -> anyhow::Result<()> {
+    let (mut lo, mut hi) =
+        (shared_map::Point2::new(f64::MAX, f64::MAX), shared_map::Point2::new(f64::MIN, f64::MIN));
+    for (a, _, _) in spec.world.walls() {
+        lo = shared_map::Point2::new(lo.x.min(a.x), lo.y.min(a.y));
+        hi = shared_map::Point2::new(hi.x.max(a.x), hi.y.max(a.y));
+    }
+    let (w, h) = (hi.x - lo.x, hi.y - lo.y);
+    if !(w.is_finite() && h.is_finite()) || w > 1000.0 || h > 1000.0 {
+        bail!(
+            "world {} is {w:.0} × {h:.0} m: larger than 1 km, not an indoor area (are its \
+             coordinates in millimetres? they are metres)",
+            spec.name
+        );
+    }
+    if w * h > 40_000.0 {
+        eprintln!("preparing a large world ({w:.0} × {h:.0} m): setting up takes a while…");
+    }
+    Ok(())
+}
+
 fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
     validate(&a)?;
     let (spec, file_radius) = load_world(&a)?;
+    check_world_size(&spec)?;
     let cfg = RunConfig {
         agents: a.agents,
         seed: a.seed,
@@ -485,6 +563,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
                 sync_timeout_ms: z.sync_timeout_ms,
                 startup_wait_s: z.startup_wait_s,
                 keep_logs: z.keep_logs,
+                fresh: z.fresh,
             };
             let out = sim_fleet::bus_run::run_on_bus(&spec, &cfg, &opts, &view)?;
             bus_figures = Some(out.figures);
@@ -560,6 +639,9 @@ fn print_summary(
             "nothing reachable: {:.2} m of free edge left that no robot can reach a view of",
             r.free_edge_m
         ),
+        "time_limit" if r.scans == 0 => {
+            "time limit before the first scan ended: nothing explored".to_string()
+        }
         "time_limit" => {
             format!("time limit: {:.2} m of free edge still to explore", z(r.free_edge_m, 2))
         }
@@ -577,7 +659,7 @@ fn print_summary(
     );
     println!(
         "coverage {:.2} % of {:.2} m², false-free {:.4} m², obstacles erased {}, t90 {}, t99 {}",
-        r.coverage * 100.0,
+        z(r.coverage * 100.0, 2),
         r.free_area_m2,
         z(r.false_free_m2, 4),
         r.obstacles_erased,
@@ -703,7 +785,10 @@ fn parse_pose(s: &str) -> Result<shared_map::Pose2, String> {
     if !(x.is_finite() && y.is_finite() && theta.is_finite()) {
         return Err("start pose must be finite".to_string());
     }
-    Ok(shared_map::Pose2::new(x, y, theta))
+    if theta.abs() > 1e3 {
+        return Err(format!("theta {theta} rad is not a heading (give it within ±π)"));
+    }
+    Ok(shared_map::Pose2::new(x, y, shared_map::geom::wrap_tau(theta)))
 }
 
 fn fmt_t(t: Option<f64>) -> String {

@@ -60,7 +60,22 @@ pub fn parse_yaml(text: &str) -> Result<MapYaml, RosMapError> {
     for line in text.lines() {
         let line = line.split('#').next().unwrap_or("").trim();
         if let Some((k, v)) = line.split_once(':') {
-            get.insert(k.trim().to_string(), v.trim().trim_matches(['"', '\'']).to_string());
+            let key = k.trim().to_string();
+            let value = v.trim().trim_matches(['"', '\'']).to_string();
+            if get.insert(key.clone(), value).is_some() {
+                return Err(RosMapError::Yaml(format!("key {key} appears twice")));
+            }
+        }
+    }
+    // map_server's `mode`: trinary (the default) and scale read free space the same way
+    // (occupancy below free_thresh); raw stores occupancy values, which this loader does
+    // not read.
+    match get.get("mode").map(String::as_str) {
+        None | Some("trinary" | "scale") => {}
+        Some(other) => {
+            return Err(RosMapError::Yaml(format!(
+                "mode {other:?} is not supported (trinary or scale)"
+            )));
         }
     }
     let num = |k: &str, default: Option<f64>| -> Result<f64, RosMapError> {
@@ -74,8 +89,12 @@ pub fn parse_yaml(text: &str) -> Result<MapYaml, RosMapError> {
     let image =
         get.get("image").cloned().ok_or_else(|| RosMapError::Yaml("missing key image".into()))?;
     let resolution = num("resolution", None)?;
-    if !(resolution > 0.0 && resolution.is_finite()) {
-        return Err(RosMapError::Yaml(format!("resolution {resolution} must be positive")));
+    // Below a millimetre per pixel, or above a metre, it is not an indoor map (or the
+    // unit is wrong).
+    if !(resolution.is_finite() && (0.001..=1.0).contains(&resolution)) {
+        return Err(RosMapError::Yaml(format!(
+            "resolution {resolution} m/px is outside 0.001–1 m/px"
+        )));
     }
     let origin = get.get("origin").ok_or_else(|| RosMapError::Yaml("missing key origin".into()))?;
     let parts: Vec<f64> = origin
@@ -90,13 +109,28 @@ pub fn parse_yaml(text: &str) -> Result<MapYaml, RosMapError> {
     if yaw.abs() > 1e-9 {
         return Err(RosMapError::Yaml("rotated maps (origin yaw ≠ 0) are not supported".into()));
     }
+    let (occupied_thresh, free_thresh) =
+        (num("occupied_thresh", Some(0.65))?, num("free_thresh", Some(0.196))?);
+    if !(0.0..=1.0).contains(&free_thresh)
+        || !(0.0..=1.0).contains(&occupied_thresh)
+        || free_thresh > occupied_thresh
+    {
+        return Err(RosMapError::Yaml(format!(
+            "thresholds free_thresh {free_thresh} and occupied_thresh {occupied_thresh}: each in \
+             [0, 1], free_thresh not above occupied_thresh"
+        )));
+    }
+    let negate = num("negate", Some(0.0))?;
+    if negate != 0.0 && negate != 1.0 {
+        return Err(RosMapError::Yaml(format!("negate {negate}: 0 or 1")));
+    }
     Ok(MapYaml {
         image,
         resolution,
         origin: (*x, *y),
-        negate: num("negate", Some(0.0))? != 0.0,
-        occupied_thresh: num("occupied_thresh", Some(0.65))?,
-        free_thresh: num("free_thresh", Some(0.196))?,
+        negate: negate != 0.0,
+        occupied_thresh,
+        free_thresh,
     })
 }
 

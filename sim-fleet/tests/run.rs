@@ -605,8 +605,9 @@ fn fails_up_front(args: &[&str], needles: &[&str]) {
     for n in needles {
         assert!(err.contains(n), "{args:?}: no `{n}` in:\n{err}");
     }
-    // Each cause once, on one line (no backtrace, no "Caused by" repeat).
-    assert_eq!(err.trim().lines().count(), 1, "{args:?}:\n{err}");
+    // One error line (no backtrace, no "Caused by" repeat; clap adds a `--help` hint).
+    assert_eq!(err.lines().filter(|l| l.starts_with("error")).count(), 1, "{args:?}:\n{err}");
+    assert!(!err.contains("Caused by") && !err.contains("backtrace"), "{args:?}:\n{err}");
 }
 
 #[test]
@@ -644,6 +645,38 @@ fn options_that_cannot_work_fail_before_the_run_naming_the_fix() {
     );
     fails_up_front(&["bench", "--out", &format!("{d}/a-file")], &["--out", "cannot create"]);
     fails_up_front(&["run", "--heartbeat-s", "-1"], &["--heartbeat-s"]);
+    // Values that would make a run meaningless.
+    fails_up_front(&["run", "--start", "1.1,0.8,1e9", "--agents", "1"], &["not a heading"]);
+    fails_up_front(
+        &["run", "--world", "seed-single-view", "--range-max-m", "0.15"],
+        &["twice the robot's clearance"],
+    );
+    fails_up_front(
+        &["run", "--world", "seed-single-view", "--agents", "32"],
+        &["has room for", "fewer --agents"],
+    );
+    fails_up_front(
+        &["run", "--report", &format!("{d}/x.json"), "--map-out", &format!("{d}/./x.json")],
+        &["name the same file"],
+    );
+    fails_up_front(
+        &["run", "--bus", "zenoh", "--processes", "--kill-agent", "5@10"],
+        &["there is no robot 5"],
+    );
+    fails_up_front(
+        &["run", "--bus", "zenoh", "--processes", "--kill-agent", "0@NaN"],
+        &["--kill-agent"],
+    );
+    fails_up_front(&["run", "--sync-timeout-ms", "5"], &["--sync-timeout-ms", "--bus zenoh"]);
+    fails_up_front(&["run", "--bus", "zenoh", "--processes", "--fresh"], &["--state-dir"]);
+    // A world in millimetres typed as metres.
+    let huge = dir.join("huge.toml");
+    std::fs::write(
+        &huge,
+        "name = \"huge\"\nouter = [[0.0, 0.0], [3000.0, 0.0], [3000.0, 2000.0], [0.0, 2000.0]]\nstarts = [[10.0, 10.0, 0.0]]\n",
+    )
+    .unwrap();
+    fails_up_front(&["run", "--world-file", &huge.to_string_lossy()], &["larger than 1 km"]);
     // A coordinator nobody runs: a bounded wait, then an error saying what was tried.
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let dead = format!("tcp/127.0.0.1:{port}");
@@ -716,6 +749,34 @@ fn ros_maps_report_dropped_rooms_negate_and_loading() {
     let (ok, _, err) = sim(&["run", "--world-file", &negated, "--agents", "1"]);
     assert!(!ok);
     assert!(err.contains("no free spot") && err.contains("negate"), "{err}");
+    // YAML that map_server would read otherwise, or that cannot be meant.
+    for (extra, needle) in [
+        ("mode: raw\n", "mode \"raw\" is not supported"),
+        ("resolution: 0.2\n", "appears twice"),
+        ("free_thresh: 0.9\noccupied_thresh: 0.1\n", "free_thresh not above occupied_thresh"),
+    ] {
+        let text = std::fs::read_to_string(&two).unwrap();
+        let text: String = text
+            .lines()
+            .filter(|l| {
+                !extra.lines().any(|e| {
+                    e.split(':').next() == l.split(':').next() && !e.starts_with("resolution")
+                })
+            })
+            .map(|l| format!("{l}\n"))
+            .collect::<String>()
+            + extra;
+        let path = dir.join("odd.yaml");
+        std::fs::write(&path, text).unwrap();
+        let (ok, _, err) = sim(&["run", "--world-file", &path.to_string_lossy(), "--agents", "1"]);
+        assert!(!ok && err.contains(needle), "{extra:?}: {err}");
+    }
+    let tiny =
+        std::fs::read_to_string(&two).unwrap().replace("resolution: 0.1", "resolution: 0.0001");
+    std::fs::write(dir.join("tiny.yaml"), tiny).unwrap();
+    let (ok, _, err) =
+        sim(&["run", "--world-file", &dir.join("tiny.yaml").to_string_lossy(), "--agents", "1"]);
+    assert!(!ok && err.contains("0.001–1 m/px") && !err.contains("panicked"), "{err}");
     // A big image says it is loading before the (slow) conversion.
     let mut big = vec!["#".repeat(520)];
     for _ in 0..500 {
@@ -742,6 +803,20 @@ fn the_summary_reads_plainly() {
         "{out}"
     );
     assert!(!out.contains('\u{1b}') && !err.contains('\u{1b}'), "colour codes off a terminal");
+    // A long run says it is alive (here every few milliseconds of wall time).
+    let (ok, _, err) = sim(&[
+        "run",
+        "--world",
+        "office",
+        "--agents",
+        "1",
+        "--heartbeat-s",
+        "0.01",
+        "--max-sim-time",
+        "600",
+    ]);
+    assert!(ok, "{err}");
+    assert!(err.contains("s simulated") && err.contains("% covered"), "no heartbeat: {err}");
     // The terms are explained where a user looks.
     let (_, help, _) = sim(&["run", "--help"]);
     for term in ["free edge", "false-free", "t90", "overlap", "Exit status"] {

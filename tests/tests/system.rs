@@ -860,6 +860,9 @@ fn the_readme_separate_process_commands_run_as_written_and_a_finished_state_is_n
     drop(started);
     let log = std::fs::read_to_string(dir.join("coordinator-0.log")).unwrap();
     assert!(log.contains("taken from the robot's announcement"), "{log}");
+    // The end is logged once (not once per decision after it), in plain text.
+    assert_eq!(log.matches("exploration over").count(), 1, "{log}");
+    assert!(!log.contains('\u{1b}'), "colour codes in a log file");
     assert!(dir.join("state/snapshot.json").exists());
 
     // The same coordinator line again: the finished exploration is refused, naming --fresh.
@@ -936,6 +939,66 @@ fn a_hand_started_fleet_that_does_not_match_is_refused_naming_the_fix() {
         "{err}"
     );
     assert!(since.elapsed() < Duration::from_secs(20), "the wait is bounded");
+    // The same coordinator and agents serve the next simulation, of another world: the
+    // empty map takes its world, the agents start over with their robots' new run (no
+    // scan of the new run is taken for a stale or jumping one).
+    let report = dir.join("again.json");
+    let report_arg = report.to_string_lossy().into_owned();
+    let (ok, out, err) =
+        sim(&["--world", "seed-single-view", "--agents", "2", "--report", &report_arg]);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("done: complete"), "{out}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let bus = &r["bus"];
+    assert_eq!(bus["agent_rejected"].as_object().map(serde_json::Map::len), Some(0), "{bus:#}");
+    assert_eq!(bus["sync_timeouts"], 0, "{bus:#}");
+}
+
+#[test]
+fn two_coordinators_that_cannot_see_each_other_stop_the_run() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("two-coordinators");
+    let a = format!("tcp/127.0.0.1:{}", free_port());
+    let b = format!("tcp/127.0.0.1:{}", free_port());
+    let net = ["--no-multicast", "--root", "two/fleet"];
+    // Each listens on its own port; the agent and the simulator reach both, the two
+    // coordinators may never meet (their liveliness check cannot see each other).
+    let coordinators: Vec<Proc> = [&a, &b]
+        .iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let mut cmd = Command::new(bin("coordinator"));
+            cmd.args(["run", "--listen", e, "--no-record"]).args(net);
+            Proc::spawn(&format!("coordinator-{i}"), &mut cmd, &dir)
+        })
+        .collect();
+    let mut cmd = Command::new(bin("agent"));
+    cmd.args(["--robot-id", "0", "--connect", &a, "--connect", &b]).args(net);
+    let _agent = Proc::spawn("agent-0", &mut cmd, &dir);
+    let out = Command::new(bin("sim-fleet"))
+        .args(["run", "--bus", "zenoh", "--agents", "1", "--world", "two-rooms"])
+        .args(["--connect", &a, "--connect", &b])
+        .args(net)
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    // Either one refused to start (they found each other) or the simulator saw both and
+    // failed: never a run with two coordinators handing out targets.
+    let logs: String = (0..2)
+        .map(|i| {
+            std::fs::read_to_string(dir.join(format!("coordinator-{i}.log"))).unwrap_or_default()
+        })
+        .collect();
+    let refused = logs.matches("already has a coordinator").count() == 1;
+    let detected = !out.status.success() && err.contains("2 coordinators announce themselves");
+    assert!(refused || detected, "two coordinators served one run:\n{text}\n{err}\n{logs}");
+    if refused {
+        assert!(out.status.success(), "{text}\n{err}");
+    }
+    drop(coordinators);
 }
 
 /// Pids whose parent is `parent` (from /proc).
