@@ -121,14 +121,14 @@ pub fn parse_yaml(text: &str) -> Result<MapYaml, RosMapError> {
         )));
     }
     let negate = num("negate", Some(0.0))?;
-    if negate != 0.0 && negate != 1.0 {
+    if !(negate.abs() < 1e-9 || (negate - 1.0).abs() < 1e-9) {
         return Err(RosMapError::Yaml(format!("negate {negate}: 0 or 1")));
     }
     Ok(MapYaml {
         image,
         resolution,
         origin: (*x, *y),
-        negate: negate != 0.0,
+        negate: negate.abs() >= 1e-9,
         occupied_thresh,
         free_thresh,
     })
