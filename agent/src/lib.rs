@@ -512,10 +512,16 @@ mod tests {
     }
 
     #[test]
-    fn a_huge_heading_does_not_hang_the_scan() {
+    fn a_huge_heading_is_refused_not_a_hang_and_a_few_turns_are_fine() {
+        // An f32 heading of 2^56 rad is off by whole turns: the scan is refused (before,
+        // it was built, and had to be built without hanging).
         let mut agent = Agent::new(RobotId(3), AgentConfig::default());
         let mut scan = fixtures::scan(90, 1);
         scan.pose.heading_rad = 2f32.powi(56);
+        assert_eq!(agent.on_scan(&scan).map(|_| ()).unwrap_err().reason, RejectReason::Invalid);
+        // A robot that integrates its heading over a few hundred turns is still served.
+        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        scan.pose.heading_rad = 2000.0;
         let local = agent.on_scan(&scan).unwrap_or_else(|e| panic!("{e}"));
         assert!(local.region().area() > 0.5);
     }
