@@ -43,6 +43,9 @@ pub struct AgentConfig {
     /// Largest step of a pose or marker stamp accepted without a second stamp confirming
     /// it, seconds (a forged far-future stamp must not make every real pose stale).
     pub max_stamp_jump_s: f64,
+    /// A scan's stamp may lie at most this far before the robot's latest pose estimate
+    /// (a scan takes minutes) and at most `max_stamp_jump_s` after it, seconds.
+    pub max_scan_age_s: f64,
     /// Counter publication period, seconds.
     pub stats_period_s: f64,
     /// A robot following a path whose remaining length has not shrunk by
@@ -60,6 +63,7 @@ impl Default for AgentConfig {
             pose_jump_slack_m: 0.3,
             sensor_range_max_m: 2.0,
             max_stamp_jump_s: 5.0,
+            max_scan_age_s: 900.0,
             stats_period_s: 1.0,
             stall_s: 20.0,
             stall_progress_m: 0.05,
@@ -112,7 +116,13 @@ impl AgentConfig {
     /// Checks every value against its range (finite, and positive where zero or less
     /// cannot work).
     pub fn validate(&self) -> Result<(), AgentConfigError> {
-        let checks: [RangeCheck; 7] = [
+        let checks: [RangeCheck; 8] = [
+            (
+                "max_scan_age_s",
+                self.max_scan_age_s,
+                |v| v > 0.0 && v <= 86_400.0,
+                "in (0, 86400] s",
+            ),
             ("max_speed_m_s", self.max_speed_m_s, |v| v > 0.0 && v <= 20.0, "in (0, 20] m/s"),
             (
                 "pose_jump_slack_m",
@@ -279,6 +289,14 @@ impl Agent {
         let input = scan_input(scan);
         if let Some((stamp, at)) = self.last_pose {
             let dt = scan.stamp.as_secs_f64() - stamp.as_secs_f64();
+            // Off the robot's own clock: a forged scan (a new "boot epoch" with a far
+            // stamp) must not be merged, whatever its sequence number says.
+            if dt > self.cfg.max_stamp_jump_s || dt < -self.cfg.max_scan_age_s {
+                return Err(Rejection::new(
+                    RejectReason::Jump,
+                    format!("scan stamped {dt:.1} s from the robot's latest pose estimate"),
+                ));
+            }
             let moved = at.distance(input.pose.position);
             if dt.abs() < 5.0
                 && moved > self.cfg.max_speed_m_s * dt.abs() + self.cfg.pose_jump_slack_m
@@ -493,8 +511,16 @@ mod tests {
         assert_eq!(agent.on_pose(&future).unwrap_err().reason, RejectReason::Jump);
         pose.stamp.micros += 100_000;
         assert!(agent.on_pose(&pose).is_ok(), "a real pose after the forged one");
-        // A reboot is a new epoch: its sequence restarts.
-        assert!(agent.on_scan(&Scan { boot: 99, ..scan(0) }).is_ok());
+        // A "reboot" (new epoch) stamped off the robot's clock is not its scan: a forger
+        // can claim any epoch and sequence, not the robot's time.
+        let far = Scan { boot: 98, stamp: future.stamp, pose: pose.pose, ..scan(0) };
+        assert_eq!(agent.on_scan(&far).map(|_| ()).unwrap_err().reason, RejectReason::Jump);
+        // A real reboot is a new epoch on the robot's clock: its sequence restarts.
+        assert!(
+            agent
+                .on_scan(&Scan { boot: 99, stamp: pose.stamp, pose: pose.pose, ..scan(0) })
+                .is_ok()
+        );
     }
 
     #[test]
