@@ -87,6 +87,7 @@ impl AgentFile {
         let file: AgentFile = toml::from_str(text)?;
         let cfg = AgentConfig { scan: file.scan, ..file.agent };
         cfg.validate()?;
+        cfg.scan.validate()?;
         Ok(cfg)
     }
 }
@@ -97,6 +98,9 @@ pub enum AgentConfigError {
     /// Not TOML, an unknown key, a wrong type.
     #[error(transparent)]
     Toml(#[from] toml::de::Error),
+    /// A `[scan]` value outside its range.
+    #[error("[scan]: {0}")]
+    Scan(#[from] shared_map::scan::ScanError),
     /// A value outside its range.
     #[error("[agent] {key} = {value}: must be {expected}")]
     Range {

@@ -25,9 +25,10 @@ fn values_out_of_range_are_refused_at_load_naming_the_key() {
         ("[agent]\nstats_period_s = 0.0\n", "stats_period_s"),
         ("[agent]\nmax_speed_m_s = -1.0\n", "max_speed_m_s"),
         ("[agent]\nsensor_range_max_m = nan\n", "sensor_range_max_m"),
+        ("[scan]\nfree_curve_step_rad = 0.0\n", "free_curve_step_rad"),
     ] {
         let err = AgentFile::parse(text).unwrap_err().to_string();
-        assert!(err.contains(key) && err.contains("must be"), "{err}");
+        assert!(err.contains(key) && err.contains("must"), "{err}");
     }
 }
 

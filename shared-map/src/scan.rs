@@ -733,26 +733,45 @@ fn validate(scan: &ScanInput, cfg: &ScanConfig) -> Result<(), ScanError> {
             return Err(ScanError::BadSample(i));
         }
     }
-    let tau = cfg.incidence_limit_rad;
-    if !(tau > 0.0 && tau < 89f64.to_radians()) {
-        return Err(ScanError::BadConfig("incidence_limit_rad must be in (0°, 89°)"));
-    }
-    if !(cfg.free_curve_step_rad > 1e-3 && cfg.free_curve_step_rad <= 0.5) {
-        return Err(ScanError::BadConfig("free_curve_step_rad must be in (0.001, 0.5]"));
-    }
-    if !(cfg.max_wall_incidence_rad > 0.0 && cfg.max_wall_incidence_rad <= 90f64.to_radians()) {
-        return Err(ScanError::BadConfig("max_wall_incidence_rad must be in (0°, 90°]"));
-    }
-    if !(cfg.max_gap_m > 0.0 && cfg.max_bearing_gap_rad > 0.0) {
-        return Err(ScanError::BadConfig("max_gap_m and max_bearing_gap_rad must be > 0"));
-    }
-    if !(cfg.confidence_sigmas >= 0.0 && cfg.false_free_tolerance_m >= 0.0) {
-        return Err(ScanError::BadConfig(
-            "confidence_sigmas and false_free_tolerance_m must be ≥ 0",
-        ));
-    }
+    cfg.validate()?;
     if cfg.range_trust_m.is_some_and(|t| !(t.is_finite() && t > min_m)) {
         return Err(ScanError::BadConfig("range_trust_m must exceed the minimum range"));
     }
     Ok(())
+}
+
+impl ScanConfig {
+    /// Checks every value against its range (what a config file can get wrong), so a bad
+    /// file is refused when it is loaded, not at the first scan.
+    ///
+    /// ```
+    /// use shared_map::scan::ScanConfig;
+    /// assert!(ScanConfig::default().validate().is_ok());
+    /// assert!(ScanConfig { free_curve_step_rad: 0.0, ..ScanConfig::default() }.validate().is_err());
+    /// ```
+    pub fn validate(&self) -> Result<(), ScanError> {
+        let cfg = self;
+        let tau = cfg.incidence_limit_rad;
+        if !(tau > 0.0 && tau < 89f64.to_radians()) {
+            return Err(ScanError::BadConfig("incidence_limit_rad must be in (0°, 89°)"));
+        }
+        if !(cfg.free_curve_step_rad > 1e-3 && cfg.free_curve_step_rad <= 0.5) {
+            return Err(ScanError::BadConfig("free_curve_step_rad must be in (0.001, 0.5]"));
+        }
+        if !(cfg.max_wall_incidence_rad > 0.0 && cfg.max_wall_incidence_rad <= 90f64.to_radians()) {
+            return Err(ScanError::BadConfig("max_wall_incidence_rad must be in (0°, 90°]"));
+        }
+        if !(cfg.max_gap_m > 0.0 && cfg.max_bearing_gap_rad > 0.0) {
+            return Err(ScanError::BadConfig("max_gap_m and max_bearing_gap_rad must be > 0"));
+        }
+        if !(cfg.confidence_sigmas >= 0.0 && cfg.false_free_tolerance_m >= 0.0) {
+            return Err(ScanError::BadConfig(
+                "confidence_sigmas and false_free_tolerance_m must be ≥ 0",
+            ));
+        }
+        if cfg.range_trust_m.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+            return Err(ScanError::BadConfig("range_trust_m must be a positive number of metres"));
+        }
+        Ok(())
+    }
 }

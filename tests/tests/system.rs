@@ -887,6 +887,13 @@ fn the_readme_separate_process_commands_run_as_written_and_a_finished_state_is_n
     assert!(!out.status.success(), "a run on the old map passed:\n{text}");
     assert!(!text.contains("done:"), "{text}");
     assert!(err.contains("already holds a map") && err.contains("--fresh"), "{err}");
+    // Another world against that map: named as such (not "coverage 29 %, exit 0").
+    let mut office = sim.clone();
+    office.extend(["--world".to_string(), "office".to_string()]);
+    let out = readme_command(&office, &dir).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(err.contains("holds a map of world two-rooms") && err.contains("office"), "{err}");
     drop(agents);
     drop(resumed);
 }
