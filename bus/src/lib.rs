@@ -659,3 +659,22 @@ pub fn error_line(e: &(dyn std::error::Error + 'static)) -> String {
     }
     parts.join(": ")
 }
+
+/// Makes a closed standard output (`sim-fleet run | head -2`) end the process quietly
+/// with the shell's status for SIGPIPE (141), as command-line tools do, instead of a
+/// panic message: Rust ignores SIGPIPE, so `println!` panics on a broken pipe.
+pub fn exit_quietly_on_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let message = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or_default();
+        if message.contains("failed printing to stdout") && message.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
+}

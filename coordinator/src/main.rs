@@ -60,6 +60,7 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     bus::init_logging();
+    bus::exit_quietly_on_broken_pipe();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

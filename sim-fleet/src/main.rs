@@ -203,6 +203,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    bus::exit_quietly_on_broken_pipe();
     match run_cli() {
         Ok(code) => code,
         Err(e) => {

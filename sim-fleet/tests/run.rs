@@ -817,6 +817,18 @@ fn the_summary_reads_plainly() {
     ]);
     assert!(ok, "{err}");
     assert!(err.contains("s simulated") && err.contains("% covered"), "no heartbeat: {err}");
+    // Output into a pipe closed early (`| head -1`): the shell's SIGPIPE status, no panic.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sim-fleet"))
+        .args(["run", "--world", "seed-single-view", "--agents", "1"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(141), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
     // The terms are explained where a user looks.
     let (_, help, _) = sim(&["run", "--help"]);
     for term in ["free edge", "false-free", "t90", "overlap", "Exit status"] {
