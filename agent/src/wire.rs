@@ -153,4 +153,15 @@ mod tests {
         };
         assert!(region_from_wire(&[bad]).is_err());
     }
+
+    #[test]
+    fn headings_go_out_within_one_turn_in_the_same_direction() {
+        for h in [0.0, 3.0, -3.0, 7.0, -100.0, 2000.0, 1e9] {
+            let w = pose_to_wire(Pose2::new(1.0, 2.0, h));
+            let pi = std::f32::consts::PI + 1e-6;
+            assert!((-pi..=pi).contains(&w.heading_rad), "{h} -> {}", w.heading_rad);
+            let (s, c) = (f64::from(w.heading_rad).sin(), f64::from(w.heading_rad).cos());
+            assert!((s - h.sin()).abs() < 1e-4 && (c - h.cos()).abs() < 1e-4, "{h}");
+        }
+    }
 }

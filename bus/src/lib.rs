@@ -678,3 +678,30 @@ pub fn exit_quietly_on_broken_pipe() {
         default(info);
     }));
 }
+
+#[cfg(test)]
+mod error_line_tests {
+    use super::*;
+
+    /// An error whose message quotes its cause (as `anyhow`'s contexts often do).
+    #[derive(Debug)]
+    struct Reading(std::io::Error);
+
+    impl std::fmt::Display for Reading {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "reading map.yaml: {}", self.0)
+        }
+    }
+
+    impl std::error::Error for Reading {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn each_cause_is_printed_once() {
+        let e = Reading(std::io::Error::other("disk full"));
+        assert_eq!(error_line(&e), "reading map.yaml: disk full");
+    }
+}

@@ -941,14 +941,13 @@ fn unix_secs() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
 }
 
-/// The snapshot to start from. `--fresh` sets the folder's snapshots aside and starts
-/// empty; `--resume` insists on one; without either an unfinished exploration is resumed
+/// The snapshot to start from. `--fresh` starts empty (the caller sets the folder's
+/// snapshots aside once it owns the root); `--resume` insists on one; without either an unfinished exploration is resumed
 /// and a finished one refused (a second run with the same folder must not "complete"
 /// at once on the old map).
 fn starting_snapshot(dir: Option<&Path>, fresh: bool, resume: bool) -> Result<Option<Snapshot>> {
     let Some(dir) = dir else { return Ok(None) };
     if fresh {
-        set_aside(dir)?;
         return Ok(None);
     }
     let snap = load_snapshot(dir)?;
@@ -1191,6 +1190,13 @@ pub async fn run(args: RunArgs) -> Result<()> {
     };
     let session = args.bus.open().await.context("opening the Zenoh session")?;
     let _token = claim_the_root(&session, &keys).await?;
+    // Only now, as the root's one coordinator: a second `--fresh` coordinator that is
+    // refused must not have moved the running one's snapshots.
+    if args.fresh
+        && let Some(dir) = &args.state_dir
+    {
+        set_aside(dir)?;
+    }
     let mut shutdown = std::pin::pin!(bus::shutdown_signal(args.exit_on_stdin_close));
     let settings = match known {
         Some(s) => s,
@@ -1462,6 +1468,8 @@ mod tests {
         // --fresh starts empty and keeps the old snapshots aside.
         let fresh = starting_snapshot(Some(&dir), true, false).unwrap_or_else(|e| panic!("{e:#}"));
         assert!(fresh.is_none());
+        assert!(dir.join(SNAPSHOT_FILE).exists(), "nothing moves before the root is ours");
+        set_aside(&dir).unwrap_or_else(|e| panic!("{e:#}"));
         assert!(!dir.join(SNAPSHOT_FILE).exists());
         let aside: Vec<_> = std::fs::read_dir(&dir)
             .unwrap_or_else(|e| panic!("{e}"))

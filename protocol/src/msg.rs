@@ -530,6 +530,14 @@ impl NodeInfo {
     /// b.sensor.range_max_m = 0.8;
     /// b.world.clear();
     /// assert_eq!(a.disagreements(&b), ["sensor range 2 m vs 0.8 m"]);
+    /// let mut c = node_info();
+    /// c.robot_radius_m = 0.2;
+    /// c.world = "office".into();
+    /// assert_eq!(a.disagreements(&c), ["robot radius 0.08 m vs 0.2 m", "world two-rooms vs office"]);
+    /// // A radius of 0 and an empty world are "not known": they agree with anything.
+    /// c.robot_radius_m = 0.0;
+    /// c.world.clear();
+    /// assert!(a.disagreements(&c).is_empty());
     /// ```
     pub fn disagreements(&self, other: &NodeInfo) -> Vec<String> {
         let mut out = Vec::new();

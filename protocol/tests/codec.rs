@@ -388,3 +388,22 @@ fn errors_render_for_logs() {
     let err = codec::decode_any(&[1, 2]).unwrap_err();
     assert_eq!(err.to_string(), "payload of 2 bytes is shorter than the 3-byte header");
 }
+
+#[test]
+fn announcements_with_impossible_settings_fail_their_check() {
+    use protocol::check::Check;
+    assert!(fixtures::node_info().check().is_ok());
+    let bad: [fn(&mut NodeInfo); 6] = [
+        |i| i.sensor.range_max_m = f32::NAN,
+        |i| i.sensor.range_max_m = 0.01,
+        |i| i.robot_radius_m = 6.0,
+        |i| i.map_area_m2 = -1.0,
+        |i| i.world = "a b".into(),
+        |i| i.world = "x".repeat(65),
+    ];
+    for (k, spoil) in bad.iter().enumerate() {
+        let mut info = fixtures::node_info();
+        spoil(&mut info);
+        assert!(info.check().is_err(), "case {k}: {info:?}");
+    }
+}

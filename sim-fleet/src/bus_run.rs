@@ -357,6 +357,7 @@ async fn run_async(
         (&coord_info, &coord_stats),
         startup,
         &bus_args,
+        &mut coordinators,
     )
     .await;
     let agents_up = match coordinator_up {
@@ -376,8 +377,23 @@ async fn run_async(
         }
     };
     let mut agents_latest: BTreeMap<u16, NodeStats> = BTreeMap::new();
-    // The coordinator sees their liveliness tokens about as soon.
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // The coordinator sees the agents' liveliness tokens about as soon. Meanwhile, a
+    // second coordinator on the root (one the first cannot see) announces itself too:
+    // both are heard within about a second of each other.
+    let settle = Instant::now();
+    while settle.elapsed() < Duration::from_millis(1200) {
+        coordinators.drain(&coord_info);
+        announcer.announce(&session, &counters).await;
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    if coordinators.recent() > 1 {
+        bail!(
+            "{} coordinators announce themselves on root `{}`: stop all but one (each would \
+             hand out its own targets), or give each fleet its own --root",
+            coordinators.recent(),
+            keys.root()
+        );
+    }
 
     let mut drop_rng = StdRng::seed_from_u64(cfg.seed ^ 0x00d5_0b5e_55ed);
     let mut figures = BusFigures::default();
@@ -457,13 +473,7 @@ async fn run_async(
         // Announcements: drained every tick (the mailboxes are unbounded), and two
         // coordinators answering on one root stop the run (they would hand out
         // conflicting targets; peers that cannot see each other miss the liveliness check).
-        while let Ok(Some(m)) = coord_info.try_recv() {
-            if let Ok(i) = bus::decode::<NodeInfo>(&m.payload)
-                && i.node == NodeRole::Coordinator
-            {
-                coordinators.heard(i.run_id);
-            }
-        }
+        coordinators.drain(&coord_info);
         while let Ok(Some(_)) = agent_info.try_recv() {}
         if t >= next_status_s && coordinators.concurrent() > 1 {
             bail!(
@@ -1004,10 +1014,14 @@ async fn await_coordinator(
     (info_box, stats_box): (&Mailbox, &Mailbox),
     limit: Duration,
     bus_args: &BusArgs,
+    watch: &mut CoordinatorWatch,
 ) -> Result<NodeStats> {
     let since = Instant::now();
     let mut told = since;
     let (mut info, mut stats): (Option<NodeInfo>, Option<NodeStats>) = (None, None);
+    // A coordinator with an empty map takes world (and a learned sensor) from the robots'
+    // announcements on its next tick: its first word may still be of the last run.
+    let mut mismatch_since: Option<Instant> = None;
     loop {
         announcer.announce(session, counters).await;
         if let Some(sig) = stop_requested() {
@@ -1018,14 +1032,25 @@ async fn await_coordinator(
         }
         while let Ok(Some(m)) = info_box.try_recv() {
             match bus::decode::<NodeInfo>(&m.payload) {
-                Ok(i) if i.node == NodeRole::Coordinator => info = Some(i),
+                Ok(i) if i.node == NodeRole::Coordinator => {
+                    watch.heard(i.run_id);
+                    info = Some(i);
+                }
                 _ => tracing::warn!(key = %m.key, "bad coordinator announcement ignored"),
             }
         }
         drain_coordinator_stats(stats_box, &mut stats);
         if let (Some(i), Some(st)) = (&info, &stats) {
-            check_coordinator(announcer, i)?;
-            return Ok(st.clone());
+            match check_coordinator(announcer, i) {
+                Ok(()) => return Ok(st.clone()),
+                Err(e) if i.map_area_m2 > 0.0 => return Err(e),
+                Err(e) => {
+                    let since = *mismatch_since.get_or_insert_with(Instant::now);
+                    if since.elapsed() > Duration::from_secs(3) {
+                        return Err(e);
+                    }
+                }
+            }
         }
         if since.elapsed() > limit {
             let peers = session.info().peers_zid().await.count();
@@ -1194,6 +1219,23 @@ struct CoordinatorWatch {
 }
 
 impl CoordinatorWatch {
+    /// Takes every coordinator announcement waiting in `mailbox`.
+    fn drain(&mut self, mailbox: &Mailbox) {
+        while let Ok(Some(m)) = mailbox.try_recv() {
+            if let Ok(i) = bus::decode::<NodeInfo>(&m.payload)
+                && i.node == NodeRole::Coordinator
+            {
+                self.heard(i.run_id);
+            }
+        }
+    }
+
+    /// How many coordinators announced themselves within the last 2.5 s (at start-up,
+    /// when none can have been replaced yet).
+    fn recent(&self) -> usize {
+        self.heard.values().filter(|(at, _)| at.elapsed() < Duration::from_millis(2500)).count()
+    }
+
     fn heard(&mut self, run_id: u64) {
         let e = self.heard.entry(run_id).or_insert((Instant::now(), 0));
         *e = (Instant::now(), e.1.saturating_add(1));

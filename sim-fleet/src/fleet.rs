@@ -877,8 +877,9 @@ impl Heartbeat {
         if wall >= self.next_s {
             self.next_s = wall + self.every_s;
             eprintln!(
-                "… {wall:.0} s: {t_s:.0} s simulated, {:.1} % covered, {scans} scans",
-                coverage * 100.0
+                "… {wall:.0} s: {t_s:.0} s simulated, {:.1} % covered, {scans} scan{}",
+                coverage * 100.0,
+                if scans == 1 { "" } else { "s" }
             );
         }
     }

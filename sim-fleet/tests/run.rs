@@ -644,7 +644,7 @@ fn options_that_cannot_work_fail_before_the_run_naming_the_fix() {
         &["--state-dir", "cannot create"],
     );
     fails_up_front(&["bench", "--out", &format!("{d}/a-file")], &["--out", "cannot create"]);
-    fails_up_front(&["run", "--heartbeat-s", "-1"], &["--heartbeat-s"]);
+    fails_up_front(&["run", "--heartbeat-s", "-1"], &["--heartbeat-s must be 0 (off)"]);
     // Values that would make a run meaningless.
     fails_up_front(&["run", "--start", "1.1,0.8,1e9", "--agents", "1"], &["not a heading"]);
     fails_up_front(

@@ -916,12 +916,37 @@ fn a_hand_started_fleet_that_does_not_match_is_refused_naming_the_fix() {
             String::from_utf8_lossy(&out.stderr).to_string(),
         )
     };
+    // A state folder that cannot be made: refused before anything starts.
+    std::fs::write(dir.join("a-file"), b"x").unwrap();
+    let started = Instant::now();
+    let out = Command::new(bin("coordinator"))
+        .args(["run", "--no-record", "--state-dir"])
+        .arg(dir.join("a-file/state"))
+        .args(net)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        !out.status.success() && err.contains("--state-dir") && err.contains("cannot create"),
+        "{err}"
+    );
+    assert!(started.elapsed() < Duration::from_secs(5), "found only after starting");
     // A coordinator pinned to a 2 m sensor, a world with a 0.8 m one.
     let mut cmd = Command::new(bin("coordinator"));
     cmd.args(["run", "--listen", &endpoint, "--no-record", "--range-max-m", "2"]).args(net);
     let coordinator = Proc::spawn("coordinator", &mut cmd, &dir);
     let (ok, out, err) = sim(&["--world", "arena", "--agents", "1"]);
     assert!(!ok && !out.contains("done:"), "{out}");
+    // The coordinator counted the robots' other settings too.
+    let since = Instant::now();
+    loop {
+        let log = std::fs::read_to_string(dir.join("coordinator.log")).unwrap_or_default();
+        if log.contains("ConfigMismatch") {
+            break;
+        }
+        assert!(since.elapsed() < Duration::from_secs(5), "no ConfigMismatch:\n{log}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
     assert!(
         err.contains("sensor range 0.8 m vs 2 m") && err.contains("--range-max-m 0.8"),
         "{err}"
@@ -939,6 +964,18 @@ fn a_hand_started_fleet_that_does_not_match_is_refused_naming_the_fix() {
         })
         .collect();
     let since = Instant::now();
+    // An agent started with another sensor than its robot's: named, with the fix.
+    let mut cmd = Command::new(bin("agent"));
+    cmd.args(["--robot-id", "5", "--range-max-m", "1.5", "--connect", &endpoint]).args(net);
+    let odd_agent = Proc::spawn("agent-5", &mut cmd, &dir);
+    let (ok, out, err) = sim(&["--world", "two-rooms", "--agents", "6"]);
+    assert!(!ok && !out.contains("done:"), "{out}");
+    assert!(
+        err.contains("the agent of robot 5 runs with other settings")
+            && err.contains("--range-max-m 2"),
+        "{err}"
+    );
+    drop(odd_agent);
     let (ok, out, err) = sim(&["--world", "two-rooms", "--agents", "3"]);
     assert!(!ok && !out.contains("done:"), "{out}");
     assert!(
@@ -969,23 +1006,30 @@ fn two_coordinators_that_cannot_see_each_other_stop_the_run() {
     let a = format!("tcp/127.0.0.1:{}", free_port());
     let b = format!("tcp/127.0.0.1:{}", free_port());
     let net = ["--no-multicast", "--root", "two/fleet"];
-    // Each listens on its own port; the agent and the simulator reach both, the two
-    // coordinators may never meet (their liveliness check cannot see each other).
+    // Each listens on its own port with gossip off: the agent and the simulator reach
+    // both, the two coordinators never meet (so their liveliness check cannot see each
+    // other, and only the simulator can tell).
+    let no_gossip = dir.join("no-gossip.json5");
+    std::fs::write(&no_gossip, "{ scouting: { gossip: { enabled: false } } }").unwrap();
     let coordinators: Vec<Proc> = [&a, &b]
         .iter()
         .enumerate()
         .map(|(i, e)| {
             let mut cmd = Command::new(bin("coordinator"));
             cmd.args(["run", "--listen", e, "--no-record"]).args(net);
+            cmd.arg("--zenoh-config").arg(&no_gossip);
             Proc::spawn(&format!("coordinator-{i}"), &mut cmd, &dir)
         })
         .collect();
     let mut cmd = Command::new(bin("agent"));
-    cmd.args(["--robot-id", "0", "--connect", &a, "--connect", &b]).args(net);
+    // The simulator listens too: the agent reaches it directly (no gossip between them
+    // through the coordinators).
+    let c = format!("tcp/127.0.0.1:{}", free_port());
+    cmd.args(["--robot-id", "0", "--connect", &a, "--connect", &b, "--connect", &c]).args(net);
     let _agent = Proc::spawn("agent-0", &mut cmd, &dir);
     let out = Command::new(bin("sim-fleet"))
         .args(["run", "--bus", "zenoh", "--agents", "1", "--world", "two-rooms"])
-        .args(["--connect", &a, "--connect", &b])
+        .args(["--connect", &a, "--connect", &b, "--listen", &c])
         .args(net)
         .env("RUST_BACKTRACE", "0")
         .output()
@@ -999,12 +1043,9 @@ fn two_coordinators_that_cannot_see_each_other_stop_the_run() {
             std::fs::read_to_string(dir.join(format!("coordinator-{i}.log"))).unwrap_or_default()
         })
         .collect();
-    let refused = logs.matches("already has a coordinator").count() == 1;
-    let detected = !out.status.success() && err.contains("2 coordinators announce themselves");
-    assert!(refused || detected, "two coordinators served one run:\n{text}\n{err}\n{logs}");
-    if refused {
-        assert!(out.status.success(), "{text}\n{err}");
-    }
+    assert!(!logs.contains("already has a coordinator"), "they met after all:\n{logs}");
+    assert!(!out.status.success(), "a run with two coordinators passed:\n{text}");
+    assert!(err.contains("2 coordinators announce themselves"), "{err}\n{logs}");
     drop(coordinators);
 }
 
@@ -1046,8 +1087,9 @@ fn sigint_and_sigterm_stop_the_simulator_its_children_and_its_temp_folder() {
             assert!(since.elapsed() < Duration::from_secs(60), "children never started: {c:?}");
             std::thread::sleep(Duration::from_millis(100));
         };
-        // Into the run: the robots move.
+        // Into the run: the robots move. The logs went to a folder in our TMPDIR.
         std::thread::sleep(Duration::from_secs(4));
+        assert!(tmp.join(format!("fleet-sim-{pid}")).is_dir(), "no temporary log folder");
         assert!(sim.running(), "the run ended before the signal");
         let status =
             Command::new("kill").args([&format!("-{signal}"), &pid.to_string()]).status().unwrap();
