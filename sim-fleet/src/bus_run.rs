@@ -351,9 +351,7 @@ async fn run_async(
         Duration::from_secs(if opts.startup_wait_s == 0 { 30 } else { opts.startup_wait_s });
     let coordinator_up = await_coordinator(
         &mut children,
-        &announcer,
-        &session,
-        &counters,
+        (&announcer, &session, &counters),
         (&coord_info, &coord_stats),
         startup,
         &bus_args,
@@ -361,9 +359,11 @@ async fn run_async(
     )
     .await;
     let agents_up = match coordinator_up {
-        Ok(_) => await_agents(&mut children, &announcer, &session, &counters, &agent_info, startup)
-            .await
-            .map(|()| coordinator_up.ok()),
+        Ok(_) => {
+            await_agents(&mut children, (&announcer, &session, &counters), &agent_info, startup)
+                .await
+                .map(|()| coordinator_up.ok())
+        }
         Err(e) => Err(e),
     };
     let mut stats_latest = match agents_up {
@@ -932,6 +932,10 @@ impl std::fmt::Display for Interrupted {
 
 impl std::error::Error for Interrupted {}
 
+/// What announces the robots while the simulator waits: the announcer, the session and
+/// the counters it publishes with.
+type Speaker<'a> = (&'a Announcer, &'a zenoh::Session, &'a Counters);
+
 /// The robots' announcements on `robot/<n>/info` (world, sensor, size), re-sent about
 /// once a second so nodes that join late hear them.
 struct Announcer {
@@ -1008,9 +1012,7 @@ impl Announcer {
 /// or no coordinator within `limit`.
 async fn await_coordinator(
     children: &mut Children,
-    announcer: &Announcer,
-    session: &zenoh::Session,
-    counters: &Counters,
+    (announcer, session, counters): Speaker<'_>,
     (info_box, stats_box): (&Mailbox, &Mailbox),
     limit: Duration,
     bus_args: &BusArgs,
@@ -1128,9 +1130,7 @@ fn check_coordinator(announcer: &Announcer, info: &NodeInfo) -> Result<()> {
 /// agent child that exited.
 async fn await_agents(
     children: &mut Children,
-    announcer: &Announcer,
-    session: &zenoh::Session,
-    counters: &Counters,
+    (announcer, session, counters): Speaker<'_>,
     info_box: &Mailbox,
     limit: Duration,
 ) -> Result<()> {
