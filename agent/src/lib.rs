@@ -46,6 +46,9 @@ pub struct AgentConfig {
     /// A scan's stamp may lie at most this far before the robot's latest pose estimate
     /// (a scan takes minutes) and at most `max_stamp_jump_s` after it, seconds.
     pub max_scan_age_s: f64,
+    /// Refuse scans until a pose estimate of the robot has arrived (they cannot be
+    /// checked against its clock before).
+    pub require_pose_before_scan: bool,
     /// Counter publication period, seconds.
     pub stats_period_s: f64,
     /// A robot following a path whose remaining length has not shrunk by
@@ -64,6 +67,7 @@ impl Default for AgentConfig {
             sensor_range_max_m: 2.0,
             max_stamp_jump_s: 5.0,
             max_scan_age_s: 900.0,
+            require_pose_before_scan: true,
             stats_period_s: 1.0,
             stall_s: 20.0,
             stall_progress_m: 0.05,
@@ -291,6 +295,12 @@ impl Agent {
             return Err(order_rejection(e, "scan"));
         }
         let input = scan_input(scan);
+        if self.last_pose.is_none() && self.cfg.require_pose_before_scan {
+            return Err(Rejection::new(
+                RejectReason::Jump,
+                "no pose estimate of the robot yet: its scan cannot be checked against its clock",
+            ));
+        }
         if let Some((stamp, at)) = self.last_pose {
             let dt = scan.stamp.as_secs_f64() - stamp.as_secs_f64();
             // Off the robot's own clock: a forged scan (a new "boot epoch" with a far
@@ -472,9 +482,29 @@ mod tests {
         }
     }
 
+    /// Scans without a pose stream first (as in process); the default refuses them.
+    fn scan_first() -> AgentConfig {
+        AgentConfig { require_pose_before_scan: false, ..AgentConfig::default() }
+    }
+
+    #[test]
+    fn a_scan_before_any_pose_of_its_robot_is_refused_by_default() {
+        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let scan = fixtures::scan(16, 1);
+        assert_eq!(agent.on_scan(&scan).map(|_| ()).unwrap_err().reason, RejectReason::Jump);
+        let pose = PoseEstimate {
+            robot: RobotId(3),
+            stamp: scan.stamp,
+            pose: scan.pose,
+            ..fixtures::pose_estimate()
+        };
+        assert!(agent.on_pose(&pose).is_ok());
+        assert!(agent.on_scan(&scan).is_ok(), "with a pose on the robot's clock it is taken");
+    }
+
     #[test]
     fn a_scan_becomes_a_local_map() {
-        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut agent = Agent::new(RobotId(3), scan_first());
         let local = agent.on_scan(&fixtures::scan(180, 3)).unwrap_or_else(|e| panic!("{e}"));
         assert!(local.region().area() > 0.5);
         assert_eq!(local.wire.scan_seq, 42);
@@ -484,7 +514,7 @@ mod tests {
 
     #[test]
     fn bad_scans_are_rejected_with_a_reason() {
-        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut agent = Agent::new(RobotId(3), scan_first());
         let mut nan = fixtures::scan(16, 1);
         nan.pose.y_m = f32::INFINITY;
         assert_eq!(agent.on_scan(&nan).map(|_| ()).unwrap_err().reason, RejectReason::Invalid);
@@ -500,7 +530,7 @@ mod tests {
 
     #[test]
     fn one_forged_message_never_silences_the_real_robot() {
-        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut agent = Agent::new(RobotId(3), scan_first());
         let scan = |seq: u32| Scan { seq, ..fixtures::scan(16, 1) };
         assert!(agent.on_scan(&scan(1)).is_ok());
         let forged = agent.on_scan(&scan(u32::MAX)).map(|_| ()).unwrap_err();
@@ -529,7 +559,7 @@ mod tests {
 
     #[test]
     fn a_scan_claiming_a_longer_range_is_refused() {
-        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut agent = Agent::new(RobotId(3), scan_first());
         let mut scan = fixtures::scan(16, 1);
         scan.sensor.range_max_m = 100.0;
         for b in &mut scan.bearings {
@@ -545,12 +575,12 @@ mod tests {
     fn a_huge_heading_is_refused_not_a_hang_and_a_few_turns_are_fine() {
         // An f32 heading of 2^56 rad is off by whole turns: the scan is refused (before,
         // it was built, and had to be built without hanging).
-        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut agent = Agent::new(RobotId(3), scan_first());
         let mut scan = fixtures::scan(90, 1);
         scan.pose.heading_rad = 2f32.powi(56);
         assert_eq!(agent.on_scan(&scan).map(|_| ()).unwrap_err().reason, RejectReason::Invalid);
         // A robot that integrates its heading over a few hundred turns is still served.
-        let mut agent = Agent::new(RobotId(3), AgentConfig::default());
+        let mut agent = Agent::new(RobotId(3), scan_first());
         scan.pose.heading_rad = 2000.0;
         let local = agent.on_scan(&scan).unwrap_or_else(|e| panic!("{e}"));
         assert!(local.region().area() > 0.5);

@@ -672,8 +672,13 @@ pub fn exit_quietly_on_broken_pipe() {
             .map(String::as_str)
             .or_else(|| info.payload().downcast_ref::<&str>().copied())
             .unwrap_or_default();
-        if message.contains("failed printing to stdout") && message.contains("Broken pipe") {
-            std::process::exit(141);
+        if message.contains("failed printing to stdout") {
+            if message.contains("Broken pipe") {
+                std::process::exit(141);
+            }
+            // A full disk, a closed file: a clear error, not a panic.
+            eprintln!("error: cannot write the output: {message}");
+            std::process::exit(1);
         }
         default(info);
     }));

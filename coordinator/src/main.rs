@@ -94,7 +94,16 @@ fn run(cli: Cli) -> Result<()> {
                 .filter(|&r| r > 0.0));
             let cfg = CoordinatorConfig::for_sensor(Strategy::Nbv, range, radius)?;
             let replay = coordinator::record::replay(&dir, &keys, cfg)?;
-            let area = replay.map.area();
+            // (No "-0.0000": an empty map's area rounds to zero.)
+            let area = if replay.map.area().abs() < 5e-5 { 0.0 } else { replay.map.area() };
+            if replay.records > 0 && replay.merged == 0 && replay.recorded_area_m2.is_none() {
+                anyhow::bail!(
+                    "{} holds {} records, none a local or global map of root `{root}`: was the \
+                     run recorded under another --root?",
+                    dir.display(),
+                    replay.records
+                );
+            }
             #[allow(clippy::print_stdout)]
             {
                 println!("records:      {}", replay.records);

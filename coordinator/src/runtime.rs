@@ -917,10 +917,10 @@ fn core_from(
 fn describe_done(d: &DoneReason) -> String {
     match d {
         DoneReason::Complete { free_edge_m, .. } => {
-            format!("complete, {free_edge_m:.2} m of free edge left")
+            format!("complete, {:.2} m of free edge left", free_edge_m.max(0.0))
         }
         DoneReason::NothingReachable { free_edge_m } => {
-            format!("nothing reachable, {free_edge_m:.2} m of free edge out of reach")
+            format!("nothing reachable, {:.2} m of free edge out of reach", free_edge_m.max(0.0))
         }
     }
 }

@@ -731,7 +731,12 @@ pub fn run_with_view(
 ) -> Result<Outcome, RunError> {
     let (mut sim, coord_cfg) = Sim::new(spec, cfg)?;
     let mut coord = Coordinator::new(coord_cfg);
-    let agent_cfg = AgentConfig { sensor_range_max_m: sim.range_max_m, ..AgentConfig::default() };
+    // In process there is no pose stream: the agent takes scans without one.
+    let agent_cfg = AgentConfig {
+        sensor_range_max_m: sim.range_max_m,
+        require_pose_before_scan: false,
+        ..AgentConfig::default()
+    };
     let mut agents: Vec<Agent> =
         sim.robots.iter().map(|r| Agent::new(r.id(), agent_cfg.clone())).collect();
     let radius = sim.radius_m;

@@ -277,8 +277,8 @@ fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
         && let Some((flag, _)) = processes_only.iter().find(|(_, set)| *set)
     {
         bail!(
-            "{flag} applies to the processes this simulator starts (--bus zenoh --processes); \
-             with a hand-started coordinator and agents give the option to them"
+            "{flag} applies only with --bus zenoh --processes (it acts on the coordinator and \
+             agents this simulator starts): add them, or leave {flag} out"
         );
     }
     if a.strategy != Strategy::Nbv && a.bus == BusMode::Zenoh {
@@ -488,9 +488,8 @@ fn z(x: f64, decimals: i32) -> f64 {
     if x.abs() < 0.5 * 10f64.powi(-decimals) { 0.0 } else { x }
 }
 
-/// Refuses worlds no indoor fleet explores (a size typed in millimetres as metres), and
-/// says so before a big one's slow setup.
-fn check_world_size(spec: &worlds::WorldSpec) -> anyhow::Result<()> {
+/// Says so before a big world's slow setup (the size limits are checked at load).
+fn check_world_size(spec: &worlds::WorldSpec) {
     let (mut lo, mut hi) =
         (shared_map::Point2::new(f64::MAX, f64::MAX), shared_map::Point2::new(f64::MIN, f64::MIN));
     for (a, _, _) in spec.world.walls() {
@@ -498,23 +497,15 @@ fn check_world_size(spec: &worlds::WorldSpec) -> anyhow::Result<()> {
         hi = shared_map::Point2::new(hi.x.max(a.x), hi.y.max(a.y));
     }
     let (w, h) = (hi.x - lo.x, hi.y - lo.y);
-    if !(w.is_finite() && h.is_finite()) || w > 1000.0 || h > 1000.0 {
-        bail!(
-            "world {} is {w:.0} × {h:.0} m: larger than 1 km, not an indoor area (are its \
-             coordinates in millimetres? they are metres)",
-            spec.name
-        );
-    }
     if w * h > 40_000.0 {
         eprintln!("preparing a large world ({w:.0} × {h:.0} m): setting up takes a while…");
     }
-    Ok(())
 }
 
 fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
     validate(&a)?;
     let (spec, file_radius) = load_world(&a)?;
-    check_world_size(&spec)?;
+    check_world_size(&spec);
     let cfg = RunConfig {
         agents: a.agents,
         seed: a.seed,

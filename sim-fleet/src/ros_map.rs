@@ -35,6 +35,9 @@ pub enum RosMapError {
     /// No free pixels, or the free space is not a valid world.
     #[error("map has no usable free space: {0}")]
     NoFreeSpace(String),
+    /// Larger than an indoor area, or beyond the wire's coordinates.
+    #[error("{0}")]
+    Extent(String),
 }
 
 /// The YAML of a map_server map.
@@ -106,6 +109,11 @@ pub fn parse_yaml(text: &str) -> Result<MapYaml, RosMapError> {
     let [x, y, yaw] = parts.as_slice() else {
         return Err(RosMapError::Yaml(format!("origin {origin:?} is not [x, y, yaw]")));
     };
+    if !parts.iter().all(|v| v.is_finite() && v.abs() < 1e4) {
+        return Err(RosMapError::Yaml(format!(
+            "origin {origin:?}: each value must be a finite number within ±10 km"
+        )));
+    }
     if yaw.abs() > 1e-9 {
         return Err(RosMapError::Yaml("rotated maps (origin yaw ≠ 0) are not supported".into()));
     }
@@ -328,6 +336,7 @@ pub fn load_with_notes(
     let pgm = parse_pgm(&read(&image)?)?;
     on_image(&pgm);
     let (world, dropped_m2) = world_and_dropped(&pgm, &yaml)?;
+    crate::world_file::check_extent(&world).map_err(RosMapError::Extent)?;
     let starts = crate::world_file::clearest_points(&world, 4);
     let name = yaml_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let notes = LoadNotes { width_px: pgm.width, height_px: pgm.height, dropped_m2 };

@@ -60,6 +60,36 @@ pub enum WorldFileError {
     /// A start is not usable.
     #[error("start {0} is not in free space")]
     Start(usize),
+    /// Not an indoor area the fleet can carry on its wire.
+    #[error("{0}")]
+    Extent(String),
+}
+
+/// Refuses worlds no indoor fleet explores, before any slow step: larger than 1 km (a
+/// size typed in millimetres as metres), or farther from the origin than the wire's
+/// coordinates reach (±10 km, less a margin for the sensor).
+pub fn check_extent(world: &World) -> Result<(), String> {
+    let (mut lo, mut hi) = (Point2::new(f64::MAX, f64::MAX), Point2::new(f64::MIN, f64::MIN));
+    for (a, _, _) in world.walls() {
+        lo = Point2::new(lo.x.min(a.x), lo.y.min(a.y));
+        hi = Point2::new(hi.x.max(a.x), hi.y.max(a.y));
+    }
+    let (w, h) = (hi.x - lo.x, hi.y - lo.y);
+    if !(w.is_finite() && h.is_finite()) || w > 1000.0 || h > 1000.0 {
+        return Err(format!(
+            "the world is {w:.0} × {h:.0} m: larger than 1 km, not an indoor area (are its \
+             coordinates in millimetres? they are metres)"
+        ));
+    }
+    let far = lo.x.abs().max(lo.y.abs()).max(hi.x.abs()).max(hi.y.abs());
+    let reach = f64::from(protocol::check::MAX_COORDINATE_M) - 100.0;
+    if far > reach {
+        return Err(format!(
+            "the world lies up to {far:.0} m from the origin: map coordinates on the wire reach \
+             ±{reach:.0} m; shift it (for a ROS map, its `origin`)"
+        ));
+    }
+    Ok(())
 }
 
 /// A loaded world and its overrides.
@@ -76,6 +106,7 @@ pub fn parse(text: &str, fallback_name: &str) -> Result<LoadedWorld, WorldFileEr
     let file: WorldFile = toml::from_str(text)?;
     let pts = |r: &[[f64; 2]]| r.iter().map(|p| Point2::new(p[0], p[1])).collect::<Vec<_>>();
     let world = World::new(pts(&file.outer), file.islands.iter().map(|i| pts(i)).collect())?;
+    check_extent(&world).map_err(WorldFileError::Extent)?;
     let mut starts: Vec<Pose2> = file.starts.iter().map(|s| Pose2::new(s[0], s[1], s[2])).collect();
     if let Some(i) = starts.iter().position(|s| !world.is_free(s.position)) {
         return Err(WorldFileError::Start(i));

@@ -677,6 +677,19 @@ fn options_that_cannot_work_fail_before_the_run_naming_the_fix() {
     )
     .unwrap();
     fails_up_front(&["run", "--world-file", &huge.to_string_lossy()], &["larger than 1 km"]);
+    // The same without starts (the start search was the slow part) and far from the origin.
+    std::fs::write(&huge, "outer = [[0.0, 0.0], [3000.0, 0.0], [3000.0, 2000.0], [0.0, 2000.0]]\n")
+        .unwrap();
+    fails_up_front(&["run", "--world-file", &huge.to_string_lossy()], &["larger than 1 km"]);
+    std::fs::write(
+        &huge,
+        "outer = [[10000.0, 0.0], [10004.0, 0.0], [10004.0, 3.0], [10000.0, 3.0]]\n",
+    )
+    .unwrap();
+    fails_up_front(
+        &["run", "--world-file", &huge.to_string_lossy()],
+        &["from the origin", "shift it"],
+    );
     // A coordinator nobody runs: a bounded wait, then an error saying what was tried.
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let dead = format!("tcp/127.0.0.1:{port}");
@@ -771,6 +784,11 @@ fn ros_maps_report_dropped_rooms_negate_and_loading() {
         let (ok, _, err) = sim(&["run", "--world-file", &path.to_string_lossy(), "--agents", "1"]);
         assert!(!ok && err.contains(needle), "{extra:?}: {err}");
     }
+    let nan = std::fs::read_to_string(&two).unwrap().replace("origin: [-2.0", "origin: [nan");
+    std::fs::write(dir.join("nan.yaml"), nan).unwrap();
+    let (ok, _, err) =
+        sim(&["run", "--world-file", &dir.join("nan.yaml").to_string_lossy(), "--agents", "1"]);
+    assert!(!ok && err.contains("origin") && !err.contains("panicked"), "{err}");
     let tiny =
         std::fs::read_to_string(&two).unwrap().replace("resolution: 0.1", "resolution: 0.0001");
     std::fs::write(dir.join("tiny.yaml"), tiny).unwrap();

@@ -240,6 +240,15 @@ fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_repla
             .unwrap_or_else(|| panic!("no {label} in {text}"));
         line[label.len()..].split_whitespace().next().unwrap().parse().unwrap()
     };
+    // The log under a root it was not recorded under: an error, not "0 merged, exit 0".
+    let wrong = Command::new(bin("coordinator"))
+        .arg("replay")
+        .arg(dir.join("runs/system-1"))
+        .args(["--root", "elsewhere", "--range-max-m", "2"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&wrong.stderr).to_string();
+    assert!(!wrong.status.success() && err.contains("another --root"), "{err}");
     let rebuilt = number("rebuilt area:");
     let recorded = number("recorded:");
     assert!(recorded > 20.0, "{text}");
