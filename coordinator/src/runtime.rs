@@ -118,7 +118,9 @@ struct Shell {
     planning_ms: Vec<f64>,
     last_plans: Vec<PlanRef>,
     published_version: u64,
-    snapshot_version: (u64, u32),
+    /// What the last snapshot written holds: (map version, last plan id, exploration
+    /// over) — the end of exploration is news too (a finished map is refused on restart).
+    snapshot_version: (u64, u32, bool),
     latest_map: Arc<Mutex<Vec<u8>>>,
     view: viz::Viewer,
     /// Released targets: robot → (lost at, target).
@@ -802,7 +804,11 @@ impl Shell {
 
     fn snapshot(&mut self) {
         let Some(dir) = &self.state_dir else { return };
-        let version = (self.core.map_version(), self.last_plans.last().map_or(0, |p| p.plan_id));
+        let version = (
+            self.core.map_version(),
+            self.last_plans.last().map_or(0, |p| p.plan_id),
+            self.core.done().is_some(),
+        );
         if version == self.snapshot_version {
             return;
         }
@@ -1247,7 +1253,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         planning_ms: Vec::new(),
         last_plans: Vec::new(),
         published_version: u64::MAX,
-        snapshot_version: (0, 0),
+        snapshot_version: (0, 0, false),
         log_errors: 0,
         log_recovered: true,
         run_name: None,

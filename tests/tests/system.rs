@@ -875,9 +875,11 @@ fn the_readme_separate_process_commands_run_as_written_and_a_finished_state_is_n
     assert!(dir.join("state/snapshot.json").exists());
 
     // The same coordinator line again: the finished exploration is refused, naming --fresh.
-    let again = readme_command(&commands[0], &dir).output().unwrap();
-    let err = String::from_utf8_lossy(&again.stderr).to_string();
-    assert!(!again.status.success(), "a finished state was resumed:\n{err}");
+    // (Bounded: a coordinator that resumed the finished map would run until killed.)
+    let again = Proc::spawn("coordinator-again", &mut readme_command(&commands[0], &dir), &dir);
+    let (ok, _) = again.finish(Duration::from_secs(30));
+    let err = std::fs::read_to_string(dir.join("coordinator-again.log")).unwrap();
+    assert!(!ok, "a finished state was resumed:\n{err}");
     assert!(err.contains("finished exploration") && err.contains("--fresh"), "{err}");
     // Reopened on purpose (--resume) it holds the old map, and a new simulation refuses
     // to be scored on it instead of printing `complete` after 0 s.
