@@ -166,10 +166,7 @@ async fn run(args: Args) -> Result<()> {
     // The robot's run id as last announced: a new one means it restarted (a new
     // simulation, a power cycle), and what this agent remembers of it is void.
     let mut robot_run: Option<u64> = robot_info.as_ref().map(|i| i.run_id);
-    let run_id = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-        ^ u64::from(robot.0);
+    let run_id = bus::new_run_id();
     let mut exploration = ExplorationState::Running;
     let mut latest = protocol::Timestamp::default();
     let mut map_version = 0;
@@ -325,12 +322,11 @@ async fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The sensor range checked as the config file's `sensor_range_max_m` is (one rule).
 fn check_range(range_max_m: f64) -> Result<()> {
-    // The coordinator's range, so that no agent runs with a sensor the fleet cannot.
-    if !(range_max_m.is_finite() && range_max_m > 0.1 && range_max_m < 60.0) {
-        bail!("--range-max-m / sensor_range_max_m must be in (0.1, 60) m, not {range_max_m}");
-    }
-    Ok(())
+    AgentConfig { sensor_range_max_m: range_max_m, ..AgentConfig::default() }
+        .validate()
+        .with_context(|| format!("--range-max-m {range_max_m}"))
 }
 
 /// This agent's announcement: its sensor, and the robot's size and world as the robot

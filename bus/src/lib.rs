@@ -660,6 +660,30 @@ pub fn error_line(e: &(dyn std::error::Error + 'static)) -> String {
     parts.join(": ")
 }
 
+/// A fresh run id for a node's announcements: the wall clock's nanoseconds mixed with
+/// the process id (two nodes started in one nanosecond on one machine still differ).
+pub fn new_run_id() -> u64 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    #[allow(clippy::cast_possible_truncation)]
+    let low = nanos as u64;
+    low ^ (u64::from(std::process::id()) << 40)
+}
+
+/// Fails unless `dir` exists (or can be created) and a file can be written in it, the
+/// message naming `option`: a state, runs or output folder that does not work is found
+/// before the run, not during or after it.
+pub fn check_writable_dir(dir: &std::path::Path, option: &str) -> Result<(), String> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| format!("{option} {}: cannot create the folder: {e}", dir.display()))?;
+    let probe = dir.join(format!(".fleet-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .map_err(|e| format!("{option} {}: cannot write in the folder: {e}", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
 /// Makes a closed standard output (`sim-fleet run | head -2`) end the process quietly
 /// with the shell's status for SIGPIPE (141), as command-line tools do, instead of a
 /// panic message: Rust ignores SIGPIPE, so `println!` panics on a broken pipe.
@@ -702,6 +726,15 @@ mod error_line_tests {
         fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
             Some(&self.0)
         }
+    }
+
+    #[test]
+    fn an_unwritable_folder_is_found_naming_the_option() {
+        let file = std::env::temp_dir().join(format!("fleet-not-a-dir-{}", std::process::id()));
+        std::fs::write(&file, b"x").unwrap_or_else(|e| panic!("{e}"));
+        let err = check_writable_dir(&file, "--state-dir").unwrap_err();
+        assert!(err.contains("--state-dir") && err.contains("cannot create"), "{err}");
+        let _ = std::fs::remove_file(&file);
     }
 
     #[test]

@@ -516,17 +516,18 @@ impl Shell {
         // While nothing is mapped the map is of no world yet: a robot names it (again, for
         // a new simulation after one that was refused), and brings its sensor and size
         // when those were learned from robots in the first place.
-        let empty = self.core.map().area() == 0.0;
+        // (Announcements come about once a second per node: no O(map) work here.)
+        let empty = self.core.map().is_empty();
         if empty && matches!(info.node, NodeRole::Robot(_)) {
             if !info.world.is_empty() && self.settings.world != info.world {
                 tracing::info!(world = %info.world, node = ?info.node, "world named by a robot");
                 self.settings.world.clone_from(&info.world);
             }
-            if self.learned && !self.info().disagreements(info).is_empty() {
+            if self.learned && !self.settings_info().disagreements(info).is_empty() {
                 self.relearn(info);
             }
         }
-        let wrong = self.info().disagreements(info);
+        let wrong = self.settings_info().disagreements(info);
         if wrong.is_empty() {
             return Ok(());
         }
@@ -578,6 +579,18 @@ impl Shell {
     fn info(&self) -> NodeInfo {
         #[allow(clippy::cast_possible_truncation)]
         NodeInfo {
+            map_version: self.core.map_version(),
+            map_area_m2: self.core.map().area() as f32,
+            exploration: self.exploration(),
+            ..self.settings_info()
+        }
+    }
+
+    /// The settings part of [`Shell::info`] (what members are compared on), without the
+    /// map's figures.
+    fn settings_info(&self) -> NodeInfo {
+        #[allow(clippy::cast_possible_truncation)]
+        NodeInfo {
             node: NodeRole::Coordinator,
             run_id: self.run_id,
             world: self.settings.world.clone(),
@@ -586,9 +599,9 @@ impl Shell {
                 range_max_m: self.settings.range_max_m as f32,
             },
             robot_radius_m: self.settings.robot_radius_m as f32,
-            map_version: self.core.map_version(),
-            map_area_m2: self.core.map().area() as f32,
-            exploration: self.exploration(),
+            map_version: 0,
+            map_area_m2: 0.0,
+            exploration: ExplorationState::Running,
         }
     }
 
@@ -931,18 +944,6 @@ fn describe_done(d: &DoneReason) -> String {
     }
 }
 
-/// Fails unless `dir` exists (or can be created) and a file can be written in it: a
-/// state or runs folder that does not work is found before the run, not during it.
-pub(crate) fn check_writable_dir(dir: &Path, option: &str) -> Result<()> {
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("{option} {}: cannot create the folder", dir.display()))?;
-    let probe = dir.join(format!(".write-test-{}", std::process::id()));
-    std::fs::write(&probe, b"")
-        .with_context(|| format!("{option} {}: cannot write in the folder", dir.display()))?;
-    let _ = std::fs::remove_file(&probe);
-    Ok(())
-}
-
 fn unix_secs() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
 }
@@ -1159,10 +1160,10 @@ pub async fn run(args: RunArgs) -> Result<()> {
     let keys = args.bus.keys()?;
     args.bus.validate()?;
     if let Some(dir) = &args.state_dir {
-        check_writable_dir(dir, "--state-dir")?;
+        bus::check_writable_dir(dir, "--state-dir").map_err(anyhow::Error::msg)?;
     }
     if !args.no_record {
-        check_writable_dir(&args.runs_dir, "--runs-dir")?;
+        bus::check_writable_dir(&args.runs_dir, "--runs-dir").map_err(anyhow::Error::msg)?;
     }
     if let Some(name) = &args.run_name
         && protocol::RunName::new(name).is_err()
@@ -1262,10 +1263,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         released: BTreeMap::new(),
         ack_due: false,
         settings,
-        run_id: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64)
-            ^ (u64::from(std::process::id()) << 40),
+        run_id: bus::new_run_id(),
         info_sent: None,
         done_logged: false,
         learned,
@@ -1515,15 +1513,5 @@ mod tests {
         assert_eq!(s.world, "arena");
         let err = settings_without_robots(&params(Some(2.0), None), Some(&kept)).unwrap_err();
         assert!(format!("{err:#}").contains("contradicts the snapshot"), "{err:#}");
-    }
-
-    #[test]
-    fn an_unwritable_state_dir_is_found_before_the_run() {
-        let file = temp_dir("not-a-dir");
-        std::fs::write(&file, b"x").unwrap_or_else(|e| panic!("{e}"));
-        let err = check_writable_dir(&file, "--state-dir").unwrap_err();
-        let text = format!("{err:#}");
-        assert!(text.contains("--state-dir") && text.contains("cannot create"), "{text}");
-        let _ = std::fs::remove_file(&file);
     }
 }

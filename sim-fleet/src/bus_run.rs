@@ -948,9 +948,7 @@ struct Announcer {
 
 impl Announcer {
     fn new(sim: &Sim<'_>, spec: &WorldSpec, keys: &KeySpace) -> Self {
-        let run_id = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
+        let run_id = bus::new_run_id();
         #[allow(clippy::cast_possible_truncation)]
         let infos = sim
             .robots
@@ -1006,6 +1004,22 @@ impl Announcer {
     }
 }
 
+/// One round of a start-up wait: the robots announce themselves (about once a second),
+/// and a signal or a coordinator child that exited ends the wait.
+async fn startup_round(
+    children: &mut Children,
+    (announcer, session, counters): Speaker<'_>,
+) -> Result<()> {
+    announcer.announce(session, counters).await;
+    if let Some(sig) = stop_requested() {
+        return Err(Interrupted(sig).into());
+    }
+    match children.coordinator_failed() {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
 /// Waits until the coordinator announces itself and publishes counters, and checks it
 /// runs with this simulation's sensor and robot size on an empty map. Fails, naming the
 /// fix, on a mismatch, a map left from an earlier run, a coordinator child that exited,
@@ -1025,13 +1039,7 @@ async fn await_coordinator(
     // announcements on its next tick: its first word may still be of the last run.
     let mut mismatch_since: Option<Instant> = None;
     loop {
-        announcer.announce(session, counters).await;
-        if let Some(sig) = stop_requested() {
-            return Err(Interrupted(sig).into());
-        }
-        if let Some(e) = children.coordinator_failed() {
-            return Err(e);
-        }
+        startup_round(children, (announcer, session, counters)).await?;
         while let Ok(Some(m)) = info_box.try_recv() {
             match bus::decode::<NodeInfo>(&m.payload) {
                 Ok(i) if i.node == NodeRole::Coordinator => {
@@ -1146,13 +1154,7 @@ async fn await_agents(
     let mut told = since;
     let mut up: BTreeSet<u16> = BTreeSet::new();
     loop {
-        announcer.announce(session, counters).await;
-        if let Some(sig) = stop_requested() {
-            return Err(Interrupted(sig).into());
-        }
-        if let Some(e) = children.coordinator_failed() {
-            return Err(e);
-        }
+        startup_round(children, (announcer, session, counters)).await?;
         let log_dir = children.log_dir.clone();
         let mut gone = None;
         for (id, c) in &mut children.agents {

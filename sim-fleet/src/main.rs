@@ -310,13 +310,7 @@ fn check_output_file(path: &std::path::Path, option: &str) -> anyhow::Result<()>
 
 /// Like [`check_output_file`] for a folder the run writes into (created if missing).
 fn check_output_dir(dir: &std::path::Path, option: &str) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("{option} {}: cannot create the folder", dir.display()))?;
-    let probe = dir.join(format!(".fleet-write-test-{}", std::process::id()));
-    std::fs::write(&probe, b"")
-        .with_context(|| format!("{option} {}: cannot write in the folder", dir.display()))?;
-    let _ = std::fs::remove_file(&probe);
-    Ok(())
+    bus::check_writable_dir(dir, option).map_err(anyhow::Error::msg)
 }
 
 /// Whether two paths name one file (by their absolute form: the files need not exist).
@@ -490,12 +484,7 @@ fn z(x: f64, decimals: i32) -> f64 {
 
 /// Says so before a big world's slow setup (the size limits are checked at load).
 fn check_world_size(spec: &worlds::WorldSpec) {
-    let (mut lo, mut hi) =
-        (shared_map::Point2::new(f64::MAX, f64::MAX), shared_map::Point2::new(f64::MIN, f64::MIN));
-    for (a, _, _) in spec.world.walls() {
-        lo = shared_map::Point2::new(lo.x.min(a.x), lo.y.min(a.y));
-        hi = shared_map::Point2::new(hi.x.max(a.x), hi.y.max(a.y));
-    }
+    let (lo, hi) = sim_fleet::world_file::bounds(&spec.world);
     let (w, h) = (hi.x - lo.x, hi.y - lo.y);
     if w * h > 40_000.0 {
         eprintln!("preparing a large world ({w:.0} × {h:.0} m): setting up takes a while…");

@@ -65,15 +65,21 @@ pub enum WorldFileError {
     Extent(String),
 }
 
-/// Refuses worlds no indoor fleet explores, before any slow step: larger than 1 km (a
-/// size typed in millimetres as metres), or farther from the origin than the wire's
-/// coordinates reach (±10 km, less a margin for the sensor).
-pub fn check_extent(world: &World) -> Result<(), String> {
+/// The lower-left and upper-right corners of a world's walls.
+pub fn bounds(world: &World) -> (Point2, Point2) {
     let (mut lo, mut hi) = (Point2::new(f64::MAX, f64::MAX), Point2::new(f64::MIN, f64::MIN));
     for (a, _, _) in world.walls() {
         lo = Point2::new(lo.x.min(a.x), lo.y.min(a.y));
         hi = Point2::new(hi.x.max(a.x), hi.y.max(a.y));
     }
+    (lo, hi)
+}
+
+/// Refuses worlds no indoor fleet explores, before any slow step: larger than 1 km (a
+/// size typed in millimetres as metres), or farther from the origin than the wire's
+/// coordinates reach (±10 km, less a margin for the sensor).
+pub fn check_extent(world: &World) -> Result<(), String> {
+    let (lo, hi) = bounds(world);
     let (w, h) = (hi.x - lo.x, hi.y - lo.y);
     if !(w.is_finite() && h.is_finite()) || w > 1000.0 || h > 1000.0 {
         return Err(format!(
