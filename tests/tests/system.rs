@@ -772,24 +772,31 @@ fn flood_attacker() {
                 .await
         });
     };
+    // The two small kinds go out every 250 ms ahead of the 8 MiB puts: behind a round of
+    // junk on a congested link (puts with `Drop`) they were once all dropped in a 5 s run,
+    // and the coordinator never saw one.
     let started = Instant::now();
-    let mut sent = 0usize;
-    for round in 0.. {
-        if started.elapsed() > Duration::from_secs(600) {
-            break;
+    let mut small_due = Instant::now();
+    let send_small = |due: &mut Instant| {
+        if Instant::now() < *due {
+            return;
         }
+        for key in &keys {
+            put(key, &over);
+        }
+        for key in keys.iter().filter(|k| k.contains("/0/")) {
+            put(key, &under);
+        }
+        *due = Instant::now() + Duration::from_millis(250);
+    };
+    let mut sent = 0usize;
+    while started.elapsed() < Duration::from_secs(600) {
+        send_small(&mut small_due);
         for key in &keys {
             if sent < total {
                 put(key, &junk);
                 sent += 1;
-            }
-        }
-        if round % 5 == 0 {
-            for key in &keys {
-                put(key, &over);
-            }
-            for key in keys.iter().filter(|k| k.contains("/0/")) {
-                put(key, &under);
+                send_small(&mut small_due);
             }
         }
         std::thread::sleep(Duration::from_millis(50));
