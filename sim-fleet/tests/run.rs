@@ -853,3 +853,56 @@ fn the_summary_reads_plainly() {
         assert!(help.contains(term), "--help does not explain {term}");
     }
 }
+
+/// A readable fingerprint of an in-process run: its outcome in figures, then an FNV-1a
+/// digest of the whole report without the wall-clock planning times.
+fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> String {
+    let spec = worlds::by_name(world).unwrap();
+    let cfg = RunConfig { agents, seed, strategy, ..RunConfig::default() };
+    let r = run(&spec, &cfg).unwrap().report;
+    let stripped = Report { planning_ms: Default::default(), ..r.clone() };
+    let json = serde_json::to_string(&stripped).unwrap();
+    let digest = json
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325_u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3));
+    format!(
+        "{world} x{agents} seed {seed} {}: {} scans {} path {:.6} coverage {:.9} t {:.2} \
+         vertices {} digest {digest:016x}",
+        strategy.name(),
+        r.done_reason,
+        r.scans,
+        r.path_length_m,
+        r.coverage,
+        r.sim_time_s,
+        r.map_vertices
+    )
+}
+
+/// Reference runs pinned field by field (through the digest): a refactor that claims to
+/// change no behaviour must leave these exactly as they are. A change that means to alter
+/// exploration updates them and says so in its commit.
+#[test]
+fn reference_runs_are_pinned() {
+    let runs = [
+        ("two-rooms", 3, 1, Strategy::Nbv),
+        ("furnished", 2, 3, Strategy::Nbv),
+        ("arena", 4, 2, Strategy::Nbv),
+        ("seed-multi-step", 2, 7, Strategy::Frontier),
+    ];
+    let got: Vec<String> =
+        runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
+    let want = [
+        "two-rooms x3 seed 1 nbv: complete scans 28 path 57.507145 coverage 0.993828122 \
+         t 2609.50 vertices 616 digest 7b73996c1484aa7a",
+        "furnished x2 seed 3 nbv: complete scans 18 path 33.810742 coverage 0.992388655 \
+         t 3395.22 vertices 560 digest b9dba1cc10aa8944",
+        "arena x4 seed 2 nbv: complete scans 5 path 0.359175 coverage 0.977996719 t 497.92 \
+         vertices 148 digest f0e5303c339bf50f",
+        "seed-multi-step x2 seed 7 frontier: complete scans 12 path 12.236016 coverage \
+         0.931675628 t 1752.16 vertices 272 digest 60cd6a16c00ea316",
+    ];
+    for g in &got {
+        println!("{g}");
+    }
+    assert_eq!(got, want);
+}
