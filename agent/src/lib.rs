@@ -13,7 +13,6 @@
 //!
 //! Every rejection names its [`RejectReason`]; the binary counts and logs them.
 
-pub mod wire;
 
 use protocol::check::Check;
 use protocol::source::{Admit, OutOfOrder, SeqGuard, StampGuard};
@@ -24,7 +23,8 @@ use protocol::{
 use shared_map::scan::{LocalRegion, ScanConfig, local_region};
 use shared_map::{Point2, SafeRegion};
 
-pub use wire::scan_input;
+pub use map_wire::scan_input;
+
 
 /// Agent tuning (`[agent]` of the config file; `[scan]` is shared-map's table).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -330,7 +330,7 @@ impl Agent {
             scan_boot: scan.boot,
             stamp: scan.stamp,
             pose: scan.pose,
-            polygons: wire::region_to_wire(&local.region),
+            polygons: map_wire::region_to_wire(&local.region),
         };
         Ok(LocalScan { wire, local })
     }
@@ -339,7 +339,7 @@ impl Agent {
     pub fn on_pose(&mut self, pose: &PoseEstimate) -> Result<(), Rejection> {
         self.own(pose.robot)?;
         Self::check(pose)?;
-        let p = wire::point_from_wire(protocol::Point2 { x_m: pose.pose.x_m, y_m: pose.pose.y_m });
+        let p = map_wire::pose_from_wire(pose.pose).position;
         admit_position(&self.cfg, &mut self.pose_clock, &mut self.last_pose, pose.stamp, p, "pose")
     }
 
@@ -348,7 +348,7 @@ impl Agent {
     pub fn on_marker(&mut self, marker: &MarkerPose) -> Result<(), Rejection> {
         Self::check(marker)?;
         let p =
-            wire::point_from_wire(protocol::Point2 { x_m: marker.pose.x_m, y_m: marker.pose.y_m });
+            map_wire::pose_from_wire(marker.pose).position;
         let i = match self.markers.iter().position(|(c, ..)| *c == marker.camera) {
             Some(i) => i,
             None => {
@@ -508,7 +508,7 @@ mod tests {
         let local = agent.on_scan(&fixtures::scan(180, 3)).unwrap_or_else(|e| panic!("{e}"));
         assert!(local.region().area() > 0.5);
         assert_eq!(local.wire.scan_seq, 42);
-        let back = wire::region_from_wire(&local.wire.polygons).unwrap_or_else(|e| panic!("{e}"));
+        let back = map_wire::region_from_wire(&local.wire.polygons).unwrap_or_else(|e| panic!("{e}"));
         assert!((back.area() - local.region().area()).abs() < 1e-4);
     }
 

@@ -15,7 +15,8 @@
 //! * a robot whose agent is *lost* (liveliness gone) is never assigned; its target is
 //!   released and it stays in the map as an obstacle at its last position.
 
-use protocol::{Point2 as WirePoint, RobotId, TargetAssignment};
+use map_wire::TargetPlan;
+use protocol::RobotId;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 use shared_map::frontier::{FrontierConfig, OccupancyGrid, decide_frontier};
@@ -26,7 +27,6 @@ use shared_map::scan::ScanInput;
 use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, merge};
 use std::collections::BTreeMap;
 
-use agent::wire::{point_to_wire, pose_to_wire};
 
 /// How targets are chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -205,9 +205,9 @@ enum Explorer {
 #[derive(Debug, Clone, Default)]
 pub struct Plan {
     /// Back-off moves for stuck robots (send these first).
-    pub back_offs: Vec<TargetAssignment>,
+    pub back_offs: Vec<TargetPlan>,
     /// New targets for idle robots.
-    pub assignments: Vec<TargetAssignment>,
+    pub assignments: Vec<TargetPlan>,
     /// Set when exploration is over.
     pub done: Option<DoneReason>,
     /// Whether a decision ran (some robot was idle); the caller times it.
@@ -503,16 +503,15 @@ impl Coordinator {
         target: Pose2,
         path: &[Point2],
         gain_m2: f64,
-    ) -> TargetAssignment {
+    ) -> TargetPlan {
         self.plan_id += 1;
-        #[allow(clippy::cast_possible_truncation)]
-        TargetAssignment {
+        TargetPlan {
             robot: RobotId(robot),
             plan_id: self.plan_id,
             map_version: self.map_version,
-            target: pose_to_wire(target),
-            path: path.iter().map(|&p| point_to_wire(p)).collect::<Vec<WirePoint>>(),
-            expected_gain_m2: gain_m2 as f32,
+            target,
+            path: path.to_vec(),
+            expected_gain_m2: gain_m2,
         }
     }
 
@@ -656,7 +655,7 @@ impl Coordinator {
         target: Point2,
         waypoints: Vec<Point2>,
         gain_m2: f64,
-    ) -> TargetAssignment {
+    ) -> TargetPlan {
         let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
         let a = self.next_plan(
             id,

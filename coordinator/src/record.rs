@@ -456,8 +456,8 @@ pub fn replay(
                 let Ok(local) = protocol::codec::decode::<protocol::LocalMap>(&r.payload) else {
                     continue;
                 };
-                let Ok(region) = agent::wire::region_from_wire(&local.polygons) else { continue };
-                let at = agent::wire::pose_from_wire(local.pose).position;
+                let Ok(region) = map_wire::region_from_wire(&local.polygons) else { continue };
+                let at = map_wire::pose_from_wire(local.pose).position;
                 core.integrate_region(robot, &region, at, t);
                 merged += 1;
             }

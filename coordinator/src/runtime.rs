@@ -8,6 +8,7 @@ use coordinator::clock::FleetClock;
 use coordinator::core::{FleetSettings, RobotObservation, Snapshot};
 use coordinator::record::{Disposition, RunLog};
 use coordinator::{Coordinator, CoordinatorConfig, Strategy};
+use map_wire::TargetPlan;
 use protocol::check::Check;
 use protocol::codec::{self, WireMessage};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
@@ -101,7 +102,7 @@ struct Shell {
     gave_up: BTreeMap<u16, (u32, u32)>,
     /// The last target published per robot and when (re-sent while the robot waits
     /// without it: targets go out droppable, so a stalled subscriber cannot stall us).
-    sent: BTreeMap<u16, (TargetAssignment, Instant)>,
+    sent: BTreeMap<u16, (TargetPlan, Instant)>,
     /// Robots whose target is due again.
     resend: BTreeSet<u16>,
     scan_wait: Duration,
@@ -215,16 +216,17 @@ impl Shell {
     }
 
     /// Records and publishes a target (droppable: re-sent while the robot waits for it).
-    async fn publish_target(&mut self, session: &zenoh::Session, a: &TargetAssignment) {
+    async fn publish_target(&mut self, session: &zenoh::Session, plan: &TargetPlan) {
+        let a = plan.to_wire();
         let key = self.keys.key(Topic::Target(a.robot));
-        match codec::encode(a) {
+        match codec::encode(&a) {
             Ok(bytes) => {
                 self.record(Disposition::Published, &key, &bytes);
                 bus::publish_bytes(session, &key, bytes, &self.counters, Delivery::Droppable).await;
             }
             Err(e) => self.counters.publish_failed(&key, &e),
         }
-        self.sent.insert(a.robot.0, (a.clone(), Instant::now()));
+        self.sent.insert(a.robot.0, (plan.clone(), Instant::now()));
     }
 
     /// Handles one input; returns whether a simulator may be waiting on our counters.
@@ -365,7 +367,7 @@ impl Shell {
                     });
                 }
                 let region =
-                    agent::wire::region_from_wire(&local.polygons).map_err(|e| Rejected {
+                    map_wire::region_from_wire(&local.polygons).map_err(|e| Rejected {
                         reason: RejectReason::Invalid,
                         detail: format!("local map region: {e}"),
                     })?;
@@ -383,7 +385,7 @@ impl Shell {
                 {
                     self.pending.remove(&robot.0);
                 }
-                let at = agent::wire::pose_from_wire(local.pose);
+                let at = map_wire::pose_from_wire(local.pose);
                 self.poses.entry(robot.0).or_insert(at);
                 self.core.integrate_region(robot, &region, at.position, stamp.as_secs_f64());
                 if self.view.is_enabled() {
@@ -400,7 +402,7 @@ impl Shell {
                 if self.alive.contains(&robot.0) {
                     self.advance(robot, pose.stamp);
                 }
-                self.poses.insert(robot.0, agent::wire::pose_from_wire(pose.pose));
+                self.poses.insert(robot.0, map_wire::pose_from_wire(pose.pose));
                 Ok(Some(Disposition::Received))
             }
             Topic::RobotStatus(robot) => {
@@ -739,7 +741,7 @@ impl Shell {
                 self.publish_target(session, a).await;
             }
             for a in &plan.assignments {
-                let target = Point2::new(f64::from(a.target.x_m), f64::from(a.target.y_m));
+                let target = a.target.position;
                 let adopted: Vec<u16> = self
                     .released
                     .iter()
@@ -780,7 +782,7 @@ impl Shell {
             let global = GlobalMap {
                 version: self.core.map_version(),
                 stamp: stamp(self.t),
-                polygons: agent::wire::region_to_wire(map),
+                polygons: map_wire::region_to_wire(map),
                 area_m2: map.area() as f32,
                 free_edge_m: map.free_edge_length() as f32,
             };

@@ -54,12 +54,12 @@ fn a_lost_robots_target_goes_to_another_robot_at_the_next_plan() {
         RobotObservation { pose: Pose2::new(1.5, 1.0, 0.0), waiting: false, stuck: false },
     );
     let released = core.lose(RobotId(0)).unwrap();
-    assert!((released.x - f64::from(target.x_m)).abs() < 1e-4);
+    assert!((released.x - target.position.x).abs() < 1e-4);
     assert!(core.wants_plan(1.0), "a loss plans at once");
     let plan = core.plan(1.0, &mut rng);
     let adopted =
         plan.assignments.iter().find(|a| a.robot == RobotId(1)).expect("robot 1 adopts the view");
-    assert!((f64::from(adopted.target.x_m) - released.x).abs() < 1e-3);
+    assert!((adopted.target.position.x - released.x).abs() < 1e-3);
     assert!(plan.assignments.iter().all(|a| a.robot != RobotId(0)), "lost robots get nothing");
     assert_eq!(core.counters().released_targets, 1);
 }
@@ -101,7 +101,7 @@ fn after_a_reset_waiting_robots_scan_again_instead_of_calling_it_complete() {
     assert!(plan.done.is_none(), "an empty map is not complete");
     assert_eq!(plan.assignments.len(), 1);
     assert_eq!(plan.assignments[0].path.len(), 1, "a rescan where it stands");
-    assert!((plan.assignments[0].path[0].x_m - 1.0).abs() < 1e-6);
+    assert!((plan.assignments[0].path[0].x - 1.0).abs() < 1e-6);
 }
 
 /// Robots whose clocks differ by two hours: a view blacklisted on the fast robot's stamp is

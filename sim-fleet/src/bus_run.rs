@@ -15,7 +15,7 @@
 //! agent at a simulated time, kill and restart the coordinator (same `--state-dir`).
 
 use crate::fleet::{Outcome, RunConfig, RunError, Sim};
-use agent::wire::{point_from_wire, pose_to_wire, region_from_wire};
+use map_wire::{point_from_wire, pose_to_wire, region_from_wire};
 use anyhow::{Context, Result, anyhow, bail};
 use bus::{BusArgs, Counters};
 use protocol::keys::{KeySpace, RobotTopic, Topic};

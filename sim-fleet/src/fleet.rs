@@ -15,7 +15,7 @@
 //! processes over Zenoh. The run ends when the decision says exploration is done (or at
 //! the time limit), and the [`Report`] says why.
 
-use agent::wire::{point_from_wire, pose_to_wire};
+use map_wire::pose_to_wire;
 use agent::{Agent, AgentConfig};
 use coordinator::{Coordinator, CoordinatorConfig, RobotObservation};
 use firmware_core::kinematics::{WheelSpeeds, body_to_global, wheels_to_body};
@@ -33,7 +33,7 @@ use shared_map::world::gaussian;
 use shared_map::{Point2, Pose2, RangeNoise, SafeRegion};
 use std::time::Instant;
 
-pub use agent::scan_input;
+pub use map_wire::scan_input;
 pub use coordinator::Strategy;
 
 use crate::worlds::WorldSpec;
@@ -716,9 +716,7 @@ pub(crate) fn view_plan(
         view.reachable(&rings);
     }
     for a in &plan.assignments {
-        let waypoints: Vec<Point2> = a.path.iter().map(|&p| point_from_wire(p)).collect();
-        let target = point_from_wire(protocol::Point2 { x_m: a.target.x_m, y_m: a.target.y_m });
-        view.plan(a.robot.0, &waypoints, target);
+        view.plan(a.robot.0, &a.path, a.target.position);
     }
 }
 
@@ -823,7 +821,7 @@ pub fn run_with_view(
             for b in &plan.back_offs {
                 let r = &mut sim.robots[usize::from(b.robot.0)];
                 r.stuck_s = 0.0;
-                r.core.on_path(b);
+                r.core.on_path(&b.to_wire());
             }
             if plan.decided {
                 planning.push(ms);
@@ -832,7 +830,7 @@ pub fn run_with_view(
                 done = plan.done;
             }
             for a in &plan.assignments {
-                sim.robots[usize::from(a.robot.0)].core.on_path(a);
+                sim.robots[usize::from(a.robot.0)].core.on_path(&a.to_wire());
             }
         }
         if draw_robots {

@@ -1,9 +1,31 @@
-//! The one place where wire types (`protocol`, `f32`) become geometry types (`shared-map`,
-//! `f64`) and back. Every process converts here: agents, the coordinator, the simulator.
+//! The one seam between wire types (`protocol`: `f32`, whole millimetres, ids) and geometry
+//! types (`shared-map`: `f64` metres). Every process converts here and only here: a node
+//! converts what it receives once on the way in and what it sends once on the way out;
+//! everything between works on geometry.
+//!
+//! | wire (`protocol`) | geometry | in | out |
+//! |---|---|---|---|
+//! | `Point2` | `shared_map::Point2` | [`point_from_wire`] | [`point_to_wire`] |
+//! | `Pose2` | `shared_map::Pose2` | [`pose_from_wire`] | [`pose_to_wire`] |
+//! | `[MapPolygon]` | `SafeRegion` | [`region_from_wire`] (validated) | [`region_to_wire`] |
+//! | `Scan` | `shared_map::scan::ScanInput` | [`scan_input`] | — (robots and the simulator build scans on the wire side) |
+//! | `TargetAssignment` | [`TargetPlan`] | [`TargetPlan::from_wire`] | [`TargetPlan::to_wire`] |
+//!
+//! `f32` keeps a point to within a millimetre out to 10 km (the checks bound coordinates
+//! there), so a map survives the round trip; headings go out wrapped to one turn.
+//!
+//! ```
+//! use map_wire::{pose_from_wire, pose_to_wire};
+//! use shared_map::Pose2;
+//! let wire = pose_to_wire(Pose2::new(1.5, -2.0, 7.0));
+//! let back = pose_from_wire(wire);
+//! assert!((back.position.x - 1.5).abs() < 1e-6);
+//! assert!(back.heading_rad.abs() < std::f64::consts::PI); // 7 rad is one turn and 0.72
+//! ```
 
 use protocol::{
     EdgeLabel as WireLabel, MapPolygon, MapRing, Point2 as WirePoint, Pose2 as WirePose,
-    RangeSample, Scan,
+    RangeSample, RobotId, Scan, TargetAssignment,
 };
 use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
 use shared_map::{EdgeLabel, Point2, Polygon, Pose2, RegionError, Ring, SafeRegion};
@@ -120,6 +142,51 @@ pub fn scan_input(scan: &Scan) -> ScanInput {
     }
 }
 
+/// A target with its path, as the coordinator plans it: the geometry twin of
+/// `protocol::TargetAssignment`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TargetPlan {
+    /// The robot it is for.
+    pub robot: RobotId,
+    /// Increases with every plan the coordinator makes (a robot takes each once).
+    pub plan_id: u32,
+    /// Global map version it was planned on.
+    pub map_version: u64,
+    /// Where to scan next; the heading is the robot's own (omnidirectional, it need not turn).
+    pub target: Pose2,
+    /// Waypoints from the robot to the target, target last.
+    pub path: Vec<Point2>,
+    /// Area the view there is expected to add, m².
+    pub expected_gain_m2: f64,
+}
+
+impl TargetPlan {
+    /// The plan as sent on `agent/<n>/target` and `robot/<n>/path`.
+    #[allow(clippy::cast_possible_truncation)]
+    pub fn to_wire(&self) -> TargetAssignment {
+        TargetAssignment {
+            robot: self.robot,
+            plan_id: self.plan_id,
+            map_version: self.map_version,
+            target: pose_to_wire(self.target),
+            path: self.path.iter().map(|&p| point_to_wire(p)).collect(),
+            expected_gain_m2: self.expected_gain_m2 as f32,
+        }
+    }
+
+    /// A plan received from the wire.
+    pub fn from_wire(a: &TargetAssignment) -> Self {
+        TargetPlan {
+            robot: a.robot,
+            plan_id: a.plan_id,
+            map_version: a.map_version,
+            target: pose_from_wire(a.target),
+            path: a.path.iter().map(|&p| point_from_wire(p)).collect(),
+            expected_gain_m2: f64::from(a.expected_gain_m2),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,6 +207,21 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         let back = region_from_wire(&region_to_wire(&region)).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(back, region);
+    }
+
+    #[test]
+    fn a_plan_round_trips_through_the_wire() {
+        let plan = TargetPlan {
+            robot: RobotId(3),
+            plan_id: 70_000,
+            map_version: 12,
+            target: Pose2::new(2.25, -1.5, 0.5),
+            path: vec![Point2::new(0.5, 0.25), Point2::new(2.25, -1.5)],
+            expected_gain_m2: 1.75,
+        };
+        let wire = plan.to_wire();
+        assert_eq!(wire.path.len(), 2);
+        assert_eq!(TargetPlan::from_wire(&wire), plan, "values exact in f32 come back exact");
     }
 
     #[test]
