@@ -1,0 +1,131 @@
+//! The layering of the workspace, as ARCHITECTURE.md draws it, checked on every member's
+//! `Cargo.toml`: which of our crates each may depend on, and that the pure crates name no
+//! I/O crate. A new dependency that breaks a layer fails here, naming the rule.
+#![allow(clippy::unwrap_used)]
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Our crates, by package name, and the ones of ours each may depend on (normal and build
+/// dependencies; dev-dependencies are free). `sim-fleet` is the one application that may
+/// use the others: it runs agent and coordinator in process.
+const ALLOWED: &[(&str, &[&str])] = &[
+    ("protocol", &[]),
+    ("shared-map", &[]),
+    ("map-wire", &["protocol", "shared-map"]),
+    ("firmware-core", &["protocol"]),
+    ("fleet-bus", &["protocol"]),
+    ("fleet-viz", &["shared-map"]),
+    ("agent", &["protocol", "shared-map", "map-wire", "fleet-bus"]),
+    ("coordinator", &["protocol", "shared-map", "map-wire", "fleet-bus", "fleet-viz"]),
+    (
+        "sim-fleet",
+        &[
+            "protocol",
+            "shared-map",
+            "map-wire",
+            "firmware-core",
+            "fleet-viz",
+            "fleet-bus",
+            "agent",
+            "coordinator",
+        ],
+    ),
+    ("system-tests", &[]),
+];
+
+/// Crates that do I/O or keep time: the pure core (wire contract, geometry, the seam, the
+/// robot logic) names none of them.
+const IO_CRATES: &[&str] = &["zenoh", "tokio", "rerun", "opencv", "rumqttc", "tracing-subscriber"];
+const PURE: &[&str] = &["protocol", "shared-map", "map-wire", "firmware-core"];
+
+/// Every workspace member: package name → (dependencies as package names, member folder).
+fn members() -> BTreeMap<String, (Vec<String>, String)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let workspace: toml::Table =
+        std::fs::read_to_string(root.join("Cargo.toml")).unwrap().parse().unwrap();
+    // Workspace dependency key → package name (`bus = { path = "bus", package = "fleet-bus" }`).
+    let aliases: BTreeMap<String, String> = workspace["workspace"]["dependencies"]
+        .as_table()
+        .unwrap()
+        .iter()
+        .map(|(key, spec)| {
+            let package = spec.get("package").and_then(|p| p.as_str()).unwrap_or(key);
+            (key.clone(), package.to_string())
+        })
+        .collect();
+    let mut out = BTreeMap::new();
+    for member in workspace["workspace"]["members"].as_array().unwrap() {
+        let folder = member.as_str().unwrap().to_string();
+        let manifest: toml::Table = std::fs::read_to_string(root.join(&folder).join("Cargo.toml"))
+            .unwrap()
+            .parse()
+            .unwrap();
+        let name = manifest["package"]["name"].as_str().unwrap().to_string();
+        let mut deps = Vec::new();
+        for section in ["dependencies", "build-dependencies"] {
+            for (key, spec) in manifest.get(section).and_then(|s| s.as_table()).into_iter().flatten()
+            {
+                let package = spec
+                    .get("package")
+                    .and_then(|p| p.as_str())
+                    .map(String::from)
+                    .or_else(|| aliases.get(key).cloned())
+                    .unwrap_or_else(|| key.clone());
+                deps.push(package);
+            }
+        }
+        out.insert(name, (deps, folder));
+    }
+    out
+}
+
+/// What breaks the table in `members`, one line per breach.
+fn breaches(members: &BTreeMap<String, (Vec<String>, String)>) -> Vec<String> {
+    let ours: Vec<&str> = ALLOWED.iter().map(|(name, _)| *name).collect();
+    let mut broken: Vec<String> = members
+        .keys()
+        .filter(|name| !ours.contains(&name.as_str()))
+        .map(|name| format!("`{name}` is not in the layering table of tests/tests/layering.rs"))
+        .collect();
+    for (name, allowed) in ALLOWED {
+        let Some((deps, folder)) = members.get(*name) else {
+            broken.push(format!("no member `{name}`"));
+            continue;
+        };
+        for dep in deps.iter().filter(|d| ours.contains(&d.as_str())) {
+            if !allowed.contains(&dep.as_str()) {
+                broken.push(format!("{folder}: `{name}` may not depend on `{dep}`"));
+            }
+        }
+        if PURE.contains(name) {
+            for dep in deps.iter().filter(|d| IO_CRATES.contains(&d.as_str())) {
+                broken.push(format!("{folder}: `{name}` is pure and may not depend on `{dep}`"));
+            }
+        }
+    }
+    broken
+}
+
+#[test]
+fn every_crate_depends_only_on_the_layers_below_it() {
+    let broken = breaches(&members());
+    assert!(broken.is_empty(), "layering broken:\n{}", broken.join("\n"));
+}
+
+#[test]
+fn a_breach_is_named() {
+    // The real manifests, with the breaches this table exists to stop.
+    let mut members = members();
+    members.get_mut("coordinator").unwrap().0.push("agent".into());
+    members.get_mut("shared-map").unwrap().0.push("zenoh".into());
+    members.insert("camera-tracker".into(), (vec![], "camera-tracker".into()));
+    assert_eq!(
+        breaches(&members),
+        [
+            "`camera-tracker` is not in the layering table of tests/tests/layering.rs",
+            "shared-map: `shared-map` is pure and may not depend on `zenoh`",
+            "coordinator: `coordinator` may not depend on `agent`",
+        ]
+    );
+}
