@@ -13,7 +13,6 @@
 //!
 //! Every rejection names its [`RejectReason`]; the binary counts and logs them.
 
-
 use protocol::check::Check;
 use protocol::source::{Admit, OutOfOrder, SeqGuard, StampGuard};
 use protocol::{
@@ -24,7 +23,6 @@ use shared_map::scan::{LocalRegion, ScanConfig, local_region};
 use shared_map::{Point2, SafeRegion};
 
 pub use map_wire::scan_input;
-
 
 /// Agent tuning (`[agent]` of the config file; `[scan]` is shared-map's table).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -347,8 +345,7 @@ impl Agent {
     /// against the previous sighting (camera stamps are another clock than the robot's).
     pub fn on_marker(&mut self, marker: &MarkerPose) -> Result<(), Rejection> {
         Self::check(marker)?;
-        let p =
-            map_wire::pose_from_wire(marker.pose).position;
+        let p = map_wire::pose_from_wire(marker.pose).position;
         let i = match self.markers.iter().position(|(c, ..)| *c == marker.camera) {
             Some(i) => i,
             None => {
@@ -508,7 +505,8 @@ mod tests {
         let local = agent.on_scan(&fixtures::scan(180, 3)).unwrap_or_else(|e| panic!("{e}"));
         assert!(local.region().area() > 0.5);
         assert_eq!(local.wire.scan_seq, 42);
-        let back = map_wire::region_from_wire(&local.wire.polygons).unwrap_or_else(|e| panic!("{e}"));
+        let back =
+            map_wire::region_from_wire(&local.wire.polygons).unwrap_or_else(|e| panic!("{e}"));
         assert!((back.area() - local.region().area()).abs() < 1e-4);
     }
 

@@ -29,20 +29,20 @@
 //!
 //! ```
 //! use coordinator::clock::FleetClock;
-//! use protocol::Timestamp;
+//! use protocol::{RobotId, Timestamp};
 //! let s = |secs: u64| Timestamp { micros: secs * 1_000_000 };
 //! let mut clock = FleetClock::default();
-//! clock.observe(0, s(99));
-//! clock.observe(0, s(100)); // robot 0's clock runs: the fleet clock starts on it
-//! clock.observe(1, s(100 + 7_200)); // two hours ahead: mapped onto t = 100 s
+//! clock.observe(RobotId(0), s(99));
+//! clock.observe(RobotId(0), s(100)); // robot 0's clock runs: the fleet clock starts on it
+//! clock.observe(RobotId(1), s(100 + 7_200)); // two hours ahead: mapped onto t = 100 s
 //! assert_eq!(clock.now(), s(100));
-//! clock.observe(1, s(100 + 7_260));
+//! clock.observe(RobotId(1), s(100 + 7_260));
 //! assert_eq!(clock.now(), s(160)); // robot 1 alone moves the clock on
-//! clock.observe(0, s(u64::MAX / 2_000_000)); // a forged stamp re-anchors robot 0 only
+//! clock.observe(RobotId(0), s(u64::MAX / 2_000_000)); // a forged stamp re-anchors robot 0 only
 //! assert_eq!(clock.now(), s(160));
 //! ```
 
-use protocol::Timestamp;
+use protocol::{RobotId, Timestamp};
 use std::collections::BTreeMap;
 
 /// One source's mapping into the fleet timeline.
@@ -59,8 +59,8 @@ pub struct FleetClock {
     /// Not started yet since start or resume.
     fresh: bool,
     /// Until started: each source's last stamp, µs.
-    candidates: BTreeMap<u16, u64>,
-    sources: BTreeMap<u16, Source>,
+    candidates: BTreeMap<RobotId, u64>,
+    sources: BTreeMap<RobotId, Source>,
     reanchors: u64,
 }
 
@@ -74,7 +74,7 @@ impl FleetClock {
     }
 
     /// Takes a stamp of `source` and returns it in fleet time.
-    pub fn observe(&mut self, source: u16, stamp: Timestamp) -> Timestamp {
+    pub fn observe(&mut self, source: RobotId, stamp: Timestamp) -> Timestamp {
         let raw = i128::from(stamp.micros);
         let now = match self.now {
             Some(now) if !self.fresh => now,
@@ -130,7 +130,7 @@ mod tests {
         let mut c = FleetClock::default();
         for t in 0..100u64 {
             let stamp = Timestamp { micros: t * 1_234_567 + 1 };
-            assert_eq!(c.observe(u16::try_from(t % 3).unwrap_or(0), stamp), stamp);
+            assert_eq!(c.observe(RobotId(u16::try_from(t % 3).unwrap_or(0)), stamp), stamp);
             // It starts once one source has shown two rising stamps (t = 3: source 0 again).
             if t >= 3 {
                 assert_eq!(c.now(), stamp);
@@ -142,17 +142,17 @@ mod tests {
     #[test]
     fn a_robot_two_hours_ahead_keeps_the_clock_going_when_the_other_goes_quiet() {
         let mut c = FleetClock::default();
-        c.observe(0, s(999));
-        c.observe(0, s(1_000));
-        c.observe(1, s(1_000 + 7_200));
+        c.observe(RobotId(0), s(999));
+        c.observe(RobotId(0), s(1_000));
+        c.observe(RobotId(1), s(1_000 + 7_200));
         for k in 1..=10 {
-            c.observe(0, s(1_000 + k));
-            c.observe(1, s(1_000 + 7_200 + k));
+            c.observe(RobotId(0), s(1_000 + k));
+            c.observe(RobotId(1), s(1_000 + 7_200 + k));
         }
         assert_eq!(c.now(), s(1_010));
         // Robot 0 stops; robot 1 alone still moves time on, at its own pace.
         for k in 11..=600 {
-            c.observe(1, s(1_000 + 7_200 + k));
+            c.observe(RobotId(1), s(1_000 + 7_200 + k));
         }
         assert_eq!(c.now(), s(1_600));
     }
@@ -160,23 +160,27 @@ mod tests {
     #[test]
     fn a_resumed_clock_follows_the_first_robot_then_guards_the_rest() {
         let mut c = FleetClock::starting_at(s(500));
-        c.observe(0, s(739));
-        assert_eq!(c.observe(0, s(740)), s(740), "time went on while the coordinator was down");
+        c.observe(RobotId(0), s(739));
+        assert_eq!(
+            c.observe(RobotId(0), s(740)),
+            s(740),
+            "time went on while the coordinator was down"
+        );
         assert_eq!(c.now(), s(740));
-        assert_eq!(c.observe(1, s(741)), s(741));
-        assert_eq!(c.observe(2, s(9_000)), s(741), "an outlier joins on the fleet's time");
+        assert_eq!(c.observe(RobotId(1), s(741)), s(741));
+        assert_eq!(c.observe(RobotId(2), s(9_000)), s(741), "an outlier joins on the fleet's time");
     }
 
     #[test]
     fn a_reboot_or_a_forgery_never_moves_the_clock_far() {
         let mut c = FleetClock::starting_at(s(500));
-        c.observe(0, s(499));
-        c.observe(0, s(500));
-        assert_eq!(c.observe(0, s(3)), s(500), "rebooted clock mapped onto fleet time");
-        assert_eq!(c.observe(0, s(4)), s(501));
-        c.observe(0, Timestamp { micros: u64::MAX });
+        c.observe(RobotId(0), s(499));
+        c.observe(RobotId(0), s(500));
+        assert_eq!(c.observe(RobotId(0), s(3)), s(500), "rebooted clock mapped onto fleet time");
+        assert_eq!(c.observe(RobotId(0), s(4)), s(501));
+        c.observe(RobotId(0), Timestamp { micros: u64::MAX });
         assert_eq!(c.now(), s(501));
-        assert_eq!(c.observe(0, s(5)), s(501), "back to the real stream");
+        assert_eq!(c.observe(RobotId(0), s(5)), s(501), "back to the real stream");
         assert!(c.reanchors() >= 3);
     }
 
@@ -187,14 +191,14 @@ mod tests {
         let mut c = FleetClock::default();
         let forged = Timestamp { micros: u64::MAX / 2 };
         for _ in 0..5 {
-            c.observe(0, forged);
+            c.observe(RobotId(0), forged);
         }
         assert_eq!(c.now(), s(0), "a repeated stamp is not a running clock");
-        c.observe(0, s(1));
-        c.observe(1, s(1));
-        c.observe(1, s(2));
+        c.observe(RobotId(0), s(1));
+        c.observe(RobotId(1), s(1));
+        c.observe(RobotId(1), s(2));
         assert_eq!(c.now(), s(2), "the real robots start it");
-        c.observe(0, forged);
+        c.observe(RobotId(0), forged);
         assert_eq!(c.now(), s(2));
     }
 }

@@ -27,7 +27,6 @@ use shared_map::scan::ScanInput;
 use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, merge};
 use std::collections::BTreeMap;
 
-
 /// How targets are chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Strategy {
@@ -243,7 +242,7 @@ pub struct Snapshot {
     /// View memory.
     pub blacklist: Blacklist,
     /// Robot slots.
-    pub robots: BTreeMap<u16, RobotSlot>,
+    pub robots: BTreeMap<RobotId, RobotSlot>,
     /// Last plan id handed out.
     pub plan_id: u32,
     /// Global map version.
@@ -286,7 +285,7 @@ pub const SNAPSHOT_FORMAT: u32 = 1;
 pub struct Coordinator {
     cfg: CoordinatorConfig,
     explorer: Explorer,
-    robots: BTreeMap<u16, RobotSlot>,
+    robots: BTreeMap<RobotId, RobotSlot>,
     plan_id: u32,
     map_version: u64,
     replan: bool,
@@ -368,14 +367,14 @@ impl Coordinator {
     }
 
     /// The robots' slots.
-    pub fn robots(&self) -> &BTreeMap<u16, RobotSlot> {
+    pub fn robots(&self) -> &BTreeMap<RobotId, RobotSlot> {
         &self.robots
     }
 
     /// Records what a robot reports about itself (adds it on first sight; a lost robot
     /// that reports again is still lost until [`Coordinator::found`]).
     pub fn observe(&mut self, robot: RobotId, obs: RobotObservation) {
-        let slot = self.robots.entry(robot.0).or_insert_with(|| RobotSlot {
+        let slot = self.robots.entry(robot).or_insert_with(|| RobotSlot {
             pose: obs.pose,
             waiting: false,
             stuck: false,
@@ -394,7 +393,7 @@ impl Coordinator {
     /// Its agent reports that it made no progress on its path: handled like a stuck robot
     /// (target blacklisted, back-off) at a plan that runs at once.
     pub fn report_stalled(&mut self, robot: RobotId) {
-        if let Some(slot) = self.robots.get_mut(&robot.0)
+        if let Some(slot) = self.robots.get_mut(&robot)
             && !slot.lost
         {
             slot.stall_reported = true;
@@ -404,7 +403,7 @@ impl Coordinator {
 
     /// Its agent is back (liveliness token seen again).
     pub fn found(&mut self, robot: RobotId) {
-        if let Some(slot) = self.robots.get_mut(&robot.0)
+        if let Some(slot) = self.robots.get_mut(&robot)
             && slot.lost
         {
             slot.lost = false;
@@ -415,7 +414,7 @@ impl Coordinator {
     /// Its agent is gone: the target is released (returned) and a plan is due now, so an
     /// idle robot can take over the view.
     pub fn lose(&mut self, robot: RobotId) -> Option<Point2> {
-        let slot = self.robots.get_mut(&robot.0)?;
+        let slot = self.robots.get_mut(&robot)?;
         slot.lost = true;
         slot.waiting = false;
         slot.path.clear();
@@ -447,7 +446,7 @@ impl Coordinator {
         self.map_version += 1;
         self.counters.merges += 1;
         let nbv = &self.cfg.nbv;
-        let slot = self.robots.get_mut(&robot.0);
+        let slot = self.robots.get_mut(&robot);
         // View memory: a target whose scan revealed far less than it promised (A(q) is
         // optimistic behind thin free edges) is not worth visiting again soon, and the
         // free edge in its view is unresolvable from here.
@@ -479,7 +478,7 @@ impl Coordinator {
         *region = grid.free_region();
         self.map_version += 1;
         self.counters.merges += 1;
-        if let Some(s) = self.robots.get_mut(&robot.0) {
+        if let Some(s) = self.robots.get_mut(&robot) {
             s.path.clear();
             // Frontier cells still near a goal just scanned at cannot be resolved from there.
             if let Some(target) = s.target.take() {
@@ -499,14 +498,14 @@ impl Coordinator {
 
     fn next_plan(
         &mut self,
-        robot: u16,
+        robot: RobotId,
         target: Pose2,
         path: &[Point2],
         gain_m2: f64,
     ) -> TargetPlan {
         self.plan_id += 1;
         TargetPlan {
-            robot: RobotId(robot),
+            robot,
             plan_id: self.plan_id,
             map_version: self.map_version,
             target,
@@ -523,7 +522,7 @@ impl Coordinator {
         let nbv = self.cfg.nbv.clone();
         // Watchdog: a robot pressed against something has failed its target: blacklist it
         // and back off, then plan again from where the robot stands.
-        let stuck: Vec<u16> = self
+        let stuck: Vec<RobotId> = self
             .robots
             .iter()
             .filter(|(_, s)| (s.stuck || s.stall_reported) && !s.lost)
@@ -574,7 +573,7 @@ impl Coordinator {
             .robots
             .iter()
             .filter(|(_, s)| s.waiting && !s.lost)
-            .map(|(&id, s)| IdleRobot { id: u32::from(id), position: s.pose.position })
+            .map(|(&id, s)| IdleRobot { id: id.0, position: s.pose.position })
             .collect();
         if idle.is_empty() {
             return plan;
@@ -583,7 +582,7 @@ impl Coordinator {
             // Nothing known (after a reset): that is not "complete". Waiting robots scan
             // again where they stand (a path to their own position).
             for r in &idle {
-                let id = u16::try_from(r.id).unwrap_or(u16::MAX);
+                let id = RobotId(r.id);
                 let heading = self.robots.get(&id).map_or(0.0, |s| s.pose.heading_rad);
                 let here = Pose2 { position: r.position, heading_rad: heading };
                 let a = self.next_plan(id, here, &[r.position], 0.0);
@@ -614,7 +613,7 @@ impl Coordinator {
             })
             .collect();
         plan.decided = true;
-        let chosen: Vec<(u32, Point2, Vec<Point2>, f64)> = match &mut self.explorer {
+        let chosen: Vec<(u16, Point2, Vec<Point2>, f64)> = match &mut self.explorer {
             Explorer::Nbv { global, blacklist } => {
                 blacklist.expire(t);
                 let d = decide(global, &idle, &busy, blacklist, t, &nbv, rng);
@@ -640,7 +639,7 @@ impl Coordinator {
             }
         };
         for (robot, target, waypoints, gain) in chosen {
-            let id = u16::try_from(robot).unwrap_or(u16::MAX);
+            let id = RobotId(robot);
             let a = self.send_to(id, target, waypoints, gain);
             plan.assignments.push(a);
         }
@@ -651,7 +650,7 @@ impl Coordinator {
     /// A new plan sending robot `id` to `target` along `waypoints`, remembered in its slot.
     fn send_to(
         &mut self,
-        id: u16,
+        id: RobotId,
         target: Point2,
         waypoints: Vec<Point2>,
         gain_m2: f64,
@@ -683,7 +682,7 @@ impl Coordinator {
         let clearance = self.cfg.nbv.clearance_m();
         let pieces = shared_map::reachable::eroded(self.map(), clearance);
         for (target, gain) in std::mem::take(&mut self.orphans) {
-            let mut best: Option<(bool, f64, u16, Vec<Point2>)> = None;
+            let mut best: Option<(bool, f64, RobotId, Vec<Point2>)> = None;
             for (&id, s) in self.robots.iter().filter(|(_, s)| !s.lost) {
                 let at = s.pose.position;
                 let Some(reach) = shared_map::reachable::reachable_in(&pieces, at, clearance, &[])

@@ -92,19 +92,19 @@ struct Shell {
     fleet_clock: FleetClock,
     /// How far a local map's vertices may lie from its scan pose, metres.
     reach_m: f32,
-    alive: BTreeSet<u16>,
-    poses: BTreeMap<u16, Pose2>,
+    alive: BTreeSet<RobotId>,
+    poses: BTreeMap<RobotId, Pose2>,
     /// Order of merged local maps per robot (boot epoch, sequence).
-    last_seq: BTreeMap<u16, SeqGuard>,
+    last_seq: BTreeMap<RobotId, SeqGuard>,
     /// Scans seen whose local map has not arrived: (boot, seq, stamp, when seen).
-    pending: BTreeMap<u16, (u32, u32, Timestamp, Instant)>,
+    pending: BTreeMap<RobotId, (u32, u32, Timestamp, Instant)>,
     /// The last scan per robot whose local map was waited for in vain.
-    gave_up: BTreeMap<u16, (u32, u32)>,
+    gave_up: BTreeMap<RobotId, (u32, u32)>,
     /// The last target published per robot and when (re-sent while the robot waits
     /// without it: targets go out droppable, so a stalled subscriber cannot stall us).
-    sent: BTreeMap<u16, (TargetPlan, Instant)>,
+    sent: BTreeMap<RobotId, (TargetPlan, Instant)>,
     /// Robots whose target is due again.
-    resend: BTreeSet<u16>,
+    resend: BTreeSet<RobotId>,
     scan_wait: Duration,
     paused: bool,
     log: Option<RunLog>,
@@ -125,7 +125,7 @@ struct Shell {
     latest_map: Arc<Mutex<Vec<u8>>>,
     view: viz::Viewer,
     /// Released targets: robot → (lost at, target).
-    released: BTreeMap<u16, (f64, Point2)>,
+    released: BTreeMap<RobotId, (f64, Point2)>,
     /// The input just handled is one a simulator may be waiting on.
     ack_due: bool,
     /// World, sensor and robot size this coordinator runs with (announced on
@@ -226,7 +226,7 @@ impl Shell {
             }
             Err(e) => self.counters.publish_failed(&key, &e),
         }
-        self.sent.insert(a.robot.0, (plan.clone(), Instant::now()));
+        self.sent.insert(a.robot, (plan.clone(), Instant::now()));
     }
 
     /// Handles one input; returns whether a simulator may be waiting on our counters.
@@ -236,15 +236,15 @@ impl Shell {
                 let Some(Topic::AgentAlive(robot)) = self.keys.parse(&key) else { return false };
                 if alive {
                     tracing::info!(%robot, "agent up");
-                    self.alive.insert(robot.0);
+                    self.alive.insert(robot);
                     self.core.found(robot);
                 } else {
                     tracing::warn!(%robot, t_s = self.t, "agent lost (liveliness gone)");
-                    self.alive.remove(&robot.0);
-                    self.pending.remove(&robot.0);
+                    self.alive.remove(&robot);
+                    self.pending.remove(&robot);
                     if let Some(target) = self.core.lose(robot) {
                         tracing::warn!(%robot, t_s = self.t, x = target.x, y = target.y, "target released");
-                        self.released.insert(robot.0, (self.t, target));
+                        self.released.insert(robot, (self.t, target));
                     }
                 }
                 true
@@ -293,14 +293,14 @@ impl Shell {
     fn advance(&mut self, robot: RobotId, s: Timestamp) -> Timestamp {
         // The clock is kept in whole microseconds: a round trip through f64 seconds can
         // lose one, and a simulator waiting for `processed_until >= now` would wait forever.
-        let mapped = self.fleet_clock.observe(robot.0, s);
+        let mapped = self.fleet_clock.observe(robot, s);
         self.clock = self.clock.max(self.fleet_clock.now());
         self.t = self.t.max(self.clock.as_secs_f64());
         mapped
     }
 
     fn known(&self, robot: RobotId) -> Result<(), Rejected> {
-        if self.alive.contains(&robot.0) {
+        if self.alive.contains(&robot) {
             Ok(())
         } else {
             Err(Rejected {
@@ -337,12 +337,12 @@ impl Shell {
                 // only for maps not merged yet, once per scan (a repeated or forged scan
                 // whose map never comes must not hold planning back again and again).
                 let merged =
-                    self.last_seq.get(&robot.0).is_some_and(|g| g.has_seen(scan.boot, scan.seq));
+                    self.last_seq.get(&robot).is_some_and(|g| g.has_seen(scan.boot, scan.seq));
                 let id = (scan.boot, scan.seq);
-                let waited = self.pending.get(&robot.0).is_some_and(|p| (p.0, p.1) == id)
-                    || self.gave_up.get(&robot.0) == Some(&id);
-                if self.alive.contains(&robot.0) && !merged && !waited {
-                    self.pending.insert(robot.0, (scan.boot, scan.seq, at, Instant::now()));
+                let waited = self.pending.get(&robot).is_some_and(|p| (p.0, p.1) == id)
+                    || self.gave_up.get(&robot) == Some(&id);
+                if self.alive.contains(&robot) && !merged && !waited {
+                    self.pending.insert(robot, (scan.boot, scan.seq, at, Instant::now()));
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -358,7 +358,7 @@ impl Shell {
                 })?;
                 if self
                     .last_seq
-                    .get(&robot.0)
+                    .get(&robot)
                     .is_some_and(|g| g.has_seen(local.scan_boot, local.scan_seq))
                 {
                     return Err(Rejected {
@@ -366,13 +366,12 @@ impl Shell {
                         detail: format!("local map of scan {} already merged", local.scan_seq),
                     });
                 }
-                let region =
-                    map_wire::region_from_wire(&local.polygons).map_err(|e| Rejected {
-                        reason: RejectReason::Invalid,
-                        detail: format!("local map region: {e}"),
-                    })?;
+                let region = map_wire::region_from_wire(&local.polygons).map_err(|e| Rejected {
+                    reason: RejectReason::Invalid,
+                    detail: format!("local map region: {e}"),
+                })?;
                 self.last_seq
-                    .entry(robot.0)
+                    .entry(robot)
                     .or_default()
                     .admit(local.scan_boot, local.scan_seq)
                     .map_err(order_rejection)?;
@@ -380,13 +379,13 @@ impl Shell {
                 self.ack_due = true;
                 if self
                     .pending
-                    .get(&robot.0)
+                    .get(&robot)
                     .is_some_and(|p| p.0 != local.scan_boot || p.1 <= local.scan_seq)
                 {
-                    self.pending.remove(&robot.0);
+                    self.pending.remove(&robot);
                 }
                 let at = map_wire::pose_from_wire(local.pose);
-                self.poses.entry(robot.0).or_insert(at);
+                self.poses.entry(robot).or_insert(at);
                 self.core.integrate_region(robot, &region, at.position, stamp.as_secs_f64());
                 if self.view.is_enabled() {
                     self.view.set_sim_time(self.t);
@@ -399,33 +398,32 @@ impl Shell {
                 own(robot, pose.robot)?;
                 // Only robots with a live agent move the fleet clock (anyone can publish
                 // on an invented robot's key).
-                if self.alive.contains(&robot.0) {
+                if self.alive.contains(&robot) {
                     self.advance(robot, pose.stamp);
                 }
-                self.poses.insert(robot.0, map_wire::pose_from_wire(pose.pose));
+                self.poses.insert(robot, map_wire::pose_from_wire(pose.pose));
                 Ok(Some(Disposition::Received))
             }
             Topic::RobotStatus(robot) => {
                 let status: RobotStatus = decode(payload)?;
                 own(robot, status.robot)?;
-                if self.alive.contains(&robot.0) {
+                if self.alive.contains(&robot) {
                     self.advance(robot, status.stamp);
                 }
-                let known =
-                    self.alive.contains(&robot.0) || self.core.robots().contains_key(&robot.0);
+                let known = self.alive.contains(&robot) || self.core.robots().contains_key(&robot);
                 // A robot waiting without the plan we sent it: the target was lost (or
                 // dropped for a congested link); send it again.
                 if status.state == RobotState::WaitingForPath
-                    && let Some((sent, at)) = self.sent.get(&robot.0)
+                    && let Some((sent, at)) = self.sent.get(&robot)
                     && status.plan_id != Some(sent.plan_id)
                     && at.elapsed() >= RESEND_AFTER
                 {
-                    self.resend.insert(robot.0);
+                    self.resend.insert(robot);
                 }
                 // A simulator waits for our word on waiting or failed robots only.
                 self.ack_due |=
                     status.state == RobotState::WaitingForPath || status.failure.is_some();
-                if let (true, Some(&pose)) = (known, self.poses.get(&robot.0)) {
+                if let (true, Some(&pose)) = (known, self.poses.get(&robot)) {
                     self.core.observe(
                         robot,
                         RobotObservation {
@@ -698,7 +696,7 @@ impl Shell {
         self.pending.retain(|robot, (boot, seq, _, seen)| {
             let keep = seen.elapsed() < wait;
             if !keep {
-                tracing::warn!(robot, seq, "no local map for this scan: planning without it");
+                tracing::warn!(%robot, seq, "no local map for this scan: planning without it");
                 gave_up.insert(*robot, (*boot, *seq));
             }
             keep
@@ -715,7 +713,7 @@ impl Shell {
         for robot in std::mem::take(&mut self.resend) {
             if let Some((a, _)) = self.sent.get(&robot).cloned() {
                 tracing::info!(
-                    robot,
+                    %robot,
                     plan = a.plan_id,
                     "robot waits without its target: sending it again"
                 );
@@ -742,7 +740,7 @@ impl Shell {
             }
             for a in &plan.assignments {
                 let target = a.target.position;
-                let adopted: Vec<u16> = self
+                let adopted: Vec<RobotId> = self
                     .released
                     .iter()
                     .filter(|(_, (_, p))| p.distance(target) < 1e-3)
@@ -751,7 +749,7 @@ impl Shell {
                 for lost in adopted {
                     if let Some((at, _)) = self.released.remove(&lost) {
                         tracing::warn!(
-                            lost_robot = lost,
+                            lost_robot = %lost,
                             robot = %a.robot,
                             lost_at_s = at,
                             assigned_at_s = self.t,

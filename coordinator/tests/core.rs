@@ -122,7 +122,7 @@ fn robots_two_hours_apart_still_blacklist_and_release_a_view() {
     let mut largest = 0.0f64;
     let mut hear = |robot: RobotId, stamp: Timestamp| {
         largest = largest.max(stamp.as_secs_f64());
-        (clock.observe(robot.0, stamp).as_secs_f64(), largest)
+        (clock.observe(robot, stamp).as_secs_f64(), largest)
     };
     hear(slow, s(999));
     hear(slow, s(1_000));

@@ -95,7 +95,7 @@ fn bench_decision(c: &mut Criterion) {
         .filter(|p| p.position.x < 6.5 && global.contains(p.position))
         .take(8)
         .enumerate()
-        .map(|(i, p)| IdleRobot { id: i as u32, position: p.position })
+        .map(|(i, p)| IdleRobot { id: u16::try_from(i).unwrap_or(u16::MAX), position: p.position })
         .collect();
     println!(
         "decision map: {} vertices, {:.1} m², {:.1} m free edge; {} robots",

@@ -509,7 +509,7 @@ pub struct FrontierCluster {
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrontierAssignment {
     /// The idle robot's id.
-    pub robot: u32,
+    pub robot: u16,
     /// Where to scan next.
     pub target: Point2,
     /// Waypoints from the robot to the target (robot position first).

@@ -314,8 +314,8 @@ impl Blacklist {
 /// A robot waiting for a target.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IdleRobot {
-    /// Caller's id (returned in the assignment).
-    pub id: u32,
+    /// The robot's number in the fleet (`protocol::RobotId`'s; returned in the assignment).
+    pub id: u16,
     /// Where it is.
     pub position: Point2,
 }
@@ -350,7 +350,7 @@ pub struct Candidate {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Assignment {
     /// The robot's id.
-    pub robot: u32,
+    pub robot: u16,
     /// Where to scan next.
     pub target: Point2,
     /// How to get there (start and target included).
@@ -422,7 +422,7 @@ pub struct Decision {
     /// One target per robot that got one.
     pub assignments: Vec<Assignment>,
     /// Idle robots left without a target (others may still reveal something).
-    pub waiting: Vec<u32>,
+    pub waiting: Vec<u16>,
     /// Set when exploration is over.
     pub done: Option<DoneReason>,
     /// Every candidate considered (for display).
@@ -433,7 +433,7 @@ pub struct Decision {
 }
 
 /// Paths planned to candidates: (robot id, waypoints).
-pub type CandidatePaths = Vec<(u32, Vec<Point2>)>;
+pub type CandidatePaths = Vec<(u16, Vec<Point2>)>;
 
 /// Weighted sample points of the area a candidate may reveal.
 struct View {
@@ -659,7 +659,7 @@ fn assign(
     busy: &[BusyRobot],
     cfg: &NbvConfig,
     rng: &mut impl Rng,
-) -> (Vec<Assignment>, Vec<u32>, CandidatePaths) {
+) -> (Vec<Assignment>, Vec<u16>, CandidatePaths) {
     let sep = cfg.separation_m();
     // Per idle robot: its reachable region (other robots cut out) and path lengths.
     let mut per_robot: Vec<(IdleRobot, Vec<Option<Path>>)> = Vec::new();
@@ -788,7 +788,7 @@ fn assign(
             mark(&mut covered, target);
         }
     }
-    let waiting: Vec<u32> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
+    let waiting: Vec<u16> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
     let searched = per_robot
         .iter()
         .flat_map(|(r, paths)| paths.iter().flatten().map(|p| (r.id, p.waypoints.clone())))

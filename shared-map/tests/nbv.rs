@@ -423,7 +423,7 @@ fn three_robots_explore_the_rooms_together() {
         let idle: Vec<IdleRobot> = poses
             .iter()
             .enumerate()
-            .map(|(i, p)| IdleRobot { id: i as u32, position: p.position })
+            .map(|(i, p)| IdleRobot { id: u16::try_from(i).unwrap(), position: p.position })
             .collect();
         let d = decide(&global, &idle, &[], &Blacklist::default(), 0.0, &cfg, &mut rng);
         if let Some(reason) = d.done {

@@ -15,13 +15,13 @@
 //! agent at a simulated time, kill and restart the coordinator (same `--state-dir`).
 
 use crate::fleet::{Outcome, RunConfig, RunError, Sim};
-use map_wire::{point_from_wire, pose_to_wire, region_from_wire};
 use anyhow::{Context, Result, anyhow, bail};
 use bus::{BusArgs, Counters};
+use map_wire::{point_from_wire, pose_to_wire, region_from_wire};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
 use protocol::{
     ExplorationState, FailureReason, GlobalMap, NodeInfo, NodeRole, NodeStats, PoseCovariance,
-    PoseEstimate, PoseSource, RobotState, RobotStatus, TargetAssignment,
+    PoseEstimate, PoseSource, RobotId, RobotState, RobotStatus, TargetAssignment,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -140,7 +140,7 @@ pub struct BusOutcome {
 /// (SIGKILL, abort), the pipes close and the children leave on their own.
 struct Children {
     coordinator: Option<Child>,
-    agents: BTreeMap<u16, Child>,
+    agents: BTreeMap<RobotId, Child>,
     coordinator_cmd: Option<Command>,
     /// Whether the next coordinator start is the first one (`--fresh` applies to it only).
     coordinator_fresh: bool,
@@ -376,7 +376,7 @@ async fn run_async(
             return Err(e);
         }
     };
-    let mut agents_latest: BTreeMap<u16, NodeStats> = BTreeMap::new();
+    let mut agents_latest: BTreeMap<RobotId, NodeStats> = BTreeMap::new();
     // The coordinator sees the agents' liveliness tokens about as soon. Meanwhile, a
     // second coordinator on the root (one the first cannot see) announces itself too:
     // both are heard within about a second of each other.
@@ -433,7 +433,7 @@ async fn run_async(
                 .is_some_and(|r| r.core.state() == RobotState::Following)
         {
             killed_agent = true;
-            if let Some(mut c) = children.agents.remove(&robot) {
+            if let Some(mut c) = children.agents.remove(&RobotId(robot)) {
                 let _ = c.kill();
                 let _ = c.wait();
                 tracing::warn!(robot, t_s = t, "agent killed (test hook)");
@@ -586,7 +586,7 @@ async fn run_async(
                 let handled = stats_latest.as_ref().is_some_and(|s| {
                     s.processed_until >= now
                         && s.last_plans.iter().all(|p| {
-                            arrived.contains(&p.plan_id) || !live(&children, opts, p.robot.0)
+                            arrived.contains(&p.plan_id) || !live(&children, opts, p.robot)
                         })
                 });
                 if handled {
@@ -799,12 +799,12 @@ fn drain_coordinator_stats(mailbox: &Mailbox, latest: &mut Option<NodeStats>) {
 }
 
 /// Keeps the newest counters of every agent that arrived.
-fn drain_agent_stats(mailbox: &Mailbox, latest: &mut BTreeMap<u16, NodeStats>) {
+fn drain_agent_stats(mailbox: &Mailbox, latest: &mut BTreeMap<RobotId, NodeStats>) {
     while let Ok(Some(s)) = mailbox.try_recv() {
         if let Ok(st) = bus::decode::<NodeStats>(&s.payload)
             && let NodeRole::Agent(r) = st.node
         {
-            latest.insert(r.0, st);
+            latest.insert(r, st);
         }
     }
 }
@@ -843,7 +843,7 @@ fn deliver_paths(
 }
 
 /// Whether a robot's agent is still running (plans for dead agents are not waited for).
-fn live(children: &Children, opts: &BusOptions, robot: u16) -> bool {
+fn live(children: &Children, opts: &BusOptions, robot: RobotId) -> bool {
     !opts.processes || children.agents.contains_key(&robot)
 }
 
@@ -904,7 +904,7 @@ fn spawn_children(
     children.coordinator_cmd = Some(cmd);
     spawn_coordinator(children)?;
     for r in &sim.robots {
-        let id = r.id().0;
+        let id = r.id();
         let mut cmd = Command::new(&agent_bin);
         cmd.args(["--robot-id", &id.to_string()]);
         cmd.args(["--range-max-m", &sim.range_max_m.to_string()]);
@@ -1142,17 +1142,17 @@ async fn await_agents(
     info_box: &Mailbox,
     limit: Duration,
 ) -> Result<()> {
-    let robots: Vec<u16> = announcer
+    let robots: Vec<RobotId> = announcer
         .infos
         .iter()
         .filter_map(|(_, i)| match i.node {
-            NodeRole::Robot(r) => Some(r.0),
+            NodeRole::Robot(r) => Some(r),
             _ => None,
         })
         .collect();
     let since = Instant::now();
     let mut told = since;
-    let mut up: BTreeSet<u16> = BTreeSet::new();
+    let mut up: BTreeSet<RobotId> = BTreeSet::new();
     loop {
         startup_round(children, (announcer, session, counters)).await?;
         let log_dir = children.log_dir.clone();
@@ -1172,7 +1172,7 @@ async fn await_agents(
         while let Ok(Some(m)) = info_box.try_recv() {
             let Ok(info) = bus::decode::<NodeInfo>(&m.payload) else { continue };
             let NodeRole::Agent(r) = info.node else { continue };
-            if !robots.contains(&r.0) {
+            if !robots.contains(&r) {
                 continue;
             }
             if let Some(ours) = announcer.reference() {
@@ -1187,13 +1187,13 @@ async fn await_agents(
                     );
                 }
             }
-            up.insert(r.0);
+            up.insert(r);
         }
-        let missing: Vec<u16> = robots.iter().copied().filter(|r| !up.contains(r)).collect();
+        let missing: Vec<RobotId> = robots.iter().copied().filter(|r| !up.contains(r)).collect();
         if missing.is_empty() {
             return Ok(());
         }
-        let list = missing.iter().map(u16::to_string).collect::<Vec<_>>().join(", ");
+        let list = missing.iter().map(RobotId::to_string).collect::<Vec<_>>().join(", ");
         if since.elapsed() > limit {
             bail!(
                 "no agent for robot{} {list} after {} s (agents announce themselves on {}): \

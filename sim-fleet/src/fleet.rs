@@ -15,11 +15,11 @@
 //! processes over Zenoh. The run ends when the decision says exploration is done (or at
 //! the time limit), and the [`Report`] says why.
 
-use map_wire::pose_to_wire;
 use agent::{Agent, AgentConfig};
 use coordinator::{Coordinator, CoordinatorConfig, RobotObservation};
 use firmware_core::kinematics::{WheelSpeeds, body_to_global, wheels_to_body};
 use firmware_core::robot::{Inputs, Robot, RobotConfig};
+use map_wire::pose_to_wire;
 use protocol::{RangeSample, RobotId, Scan, SensorParams, Timestamp};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -33,8 +33,8 @@ use shared_map::world::gaussian;
 use shared_map::{Point2, Pose2, RangeNoise, SafeRegion};
 use std::time::Instant;
 
-pub use map_wire::scan_input;
 pub use coordinator::Strategy;
+pub use map_wire::scan_input;
 
 use crate::worlds::WorldSpec;
 /// Run parameters.

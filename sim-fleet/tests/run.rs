@@ -901,8 +901,5 @@ fn reference_runs_are_pinned() {
         "seed-multi-step x2 seed 7 frontier: complete scans 12 path 12.236016 coverage \
          0.931675628 t 1752.16 vertices 272 digest 60cd6a16c00ea316",
     ];
-    for g in &got {
-        println!("{g}");
-    }
     assert_eq!(got, want);
 }

@@ -64,7 +64,8 @@ fn members() -> BTreeMap<String, (Vec<String>, String)> {
         let name = manifest["package"]["name"].as_str().unwrap().to_string();
         let mut deps = Vec::new();
         for section in ["dependencies", "build-dependencies"] {
-            for (key, spec) in manifest.get(section).and_then(|s| s.as_table()).into_iter().flatten()
+            for (key, spec) in
+                manifest.get(section).and_then(|s| s.as_table()).into_iter().flatten()
             {
                 let package = spec
                     .get("package")

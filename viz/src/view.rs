@@ -408,12 +408,11 @@ impl Viewer {
     }
 
     /// Paths planned to every candidate of the last decision (thin, robot colours).
-    pub fn candidate_paths(&self, paths: &[(u32, Vec<Point2>)]) {
+    pub fn candidate_paths(&self, paths: &[(u16, Vec<Point2>)]) {
         if !self.is_enabled() {
             return;
         }
-        let colours =
-            paths.iter().map(|(r, _)| rgba(robot_rgb(u16::try_from(*r).unwrap_or(0)), 0.35));
+        let colours = paths.iter().map(|(r, _)| rgba(robot_rgb(*r), 0.35));
         self.log(
             e::CANDIDATE_PATHS,
             &LineStrips2D::new(
