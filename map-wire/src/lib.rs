@@ -8,7 +8,7 @@
 //! | `Point2` | `shared_map::Point2` | [`point_from_wire`] | [`point_to_wire`] |
 //! | `Pose2` | `shared_map::Pose2` | [`pose_from_wire`] | [`pose_to_wire`] |
 //! | `[MapPolygon]` | `SafeRegion` | [`region_from_wire`] (validated) | [`region_to_wire`] |
-//! | `Scan` | `shared_map::scan::ScanInput` | [`scan_input`] | — (robots and the simulator build scans on the wire side) |
+//! | `Scan` | `shared_map::scan::ScanInput` | [`scan_input`] | [`scan_to_wire`] (a scan simulated on geometry; robots build theirs on the wire side) |
 //! | `TargetAssignment` | [`TargetPlan`] | [`TargetPlan::from_wire`] | [`TargetPlan::to_wire`] |
 //!
 //! `f32` keeps a point to within a millimetre out to 10 km (the checks bound coordinates
@@ -24,8 +24,8 @@
 //! ```
 
 use protocol::{
-    EdgeLabel as WireLabel, MapPolygon, MapRing, Point2 as WirePoint, Pose2 as WirePose,
-    RangeSample, RobotId, Scan, TargetAssignment,
+    BearingSamples, EdgeLabel as WireLabel, MapPolygon, MapRing, Point2 as WirePoint,
+    Pose2 as WirePose, RangeSample, RobotId, Scan, SensorParams, TargetAssignment, Timestamp,
 };
 use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
 use shared_map::{EdgeLabel, Point2, Polygon, Pose2, RegionError, Ring, SafeRegion};
@@ -142,6 +142,47 @@ pub fn scan_input(scan: &Scan) -> ScanInput {
     }
 }
 
+/// A scan simulated on geometry (`shared_map::world::World::simulate_scan`) as a robot
+/// would send it: ranges in whole millimetres (saturating at 65.535 m), `seq` within boot
+/// epoch `boot`.
+#[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+pub fn scan_to_wire(
+    robot: RobotId,
+    boot: u32,
+    seq: u32,
+    stamp: Timestamp,
+    scan: &ScanInput,
+) -> Scan {
+    Scan {
+        robot,
+        seq,
+        boot,
+        stamp,
+        pose: pose_to_wire(scan.pose),
+        sensor: SensorParams {
+            range_min_m: scan.range_min_m as f32,
+            range_max_m: scan.range_max_m as f32,
+        },
+        bearings: scan
+            .bearings
+            .iter()
+            .map(|b| BearingSamples {
+                bearing_rad: b.bearing_rad as f32,
+                samples: b
+                    .samples
+                    .iter()
+                    .map(|s| match *s {
+                        // `as` saturates: a negative range is 0 mm, a huge one 65 535 mm.
+                        RangeReading::Range(m) => RangeSample::Mm((m * 1000.0).round() as u16),
+                        RangeReading::OutOfRange => RangeSample::OutOfRange,
+                        RangeReading::Fault => RangeSample::Fault,
+                    })
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
 /// A target with its path, as the coordinator plans it: the geometry twin of
 /// `protocol::TargetAssignment`.
 #[derive(Debug, Clone, PartialEq)]
@@ -222,6 +263,38 @@ mod tests {
         let wire = plan.to_wire();
         assert_eq!(wire.path.len(), 2);
         assert_eq!(TargetPlan::from_wire(&wire), plan, "values exact in f32 come back exact");
+    }
+
+    #[test]
+    fn a_scan_goes_out_in_millimetres_and_comes_back_in_metres() {
+        let scan = ScanInput {
+            pose: Pose2::new(1.0, 2.0, 0.5),
+            range_min_m: 0.03,
+            range_max_m: 2.0,
+            bearings: vec![BearingReadings {
+                bearing_rad: 0.25,
+                samples: vec![
+                    RangeReading::Range(1.2344),
+                    RangeReading::OutOfRange,
+                    RangeReading::Fault,
+                    RangeReading::Range(70.0),
+                ],
+            }],
+        };
+        let wire = scan_to_wire(RobotId(2), 9, 4, Timestamp { micros: 5 }, &scan);
+        assert_eq!(
+            wire.bearings[0].samples,
+            [
+                RangeSample::Mm(1234),
+                RangeSample::OutOfRange,
+                RangeSample::Fault,
+                RangeSample::Mm(65_535)
+            ]
+        );
+        let back = scan_input(&wire);
+        assert_eq!(back.bearings[0].samples[0], RangeReading::Range(1.234));
+        assert_eq!((wire.robot, wire.boot, wire.seq), (RobotId(2), 9, 4));
+        assert!((back.range_max_m - 2.0).abs() < 1e-6);
     }
 
     #[test]

@@ -1139,3 +1139,74 @@ fn sigint_and_sigterm_stop_the_simulator_its_children_and_its_temp_folder() {
         assert!(left.is_empty(), "SIG{signal} left {left:?}");
     }
 }
+
+/// One of the newcomer's examples (`examples/`, built by `cargo test --workspace`).
+fn example(name: &str) -> Command {
+    let path = bin_dir().join("examples").join(name);
+    assert!(
+        path.is_file(),
+        "{} missing: cargo test --workspace builds the examples",
+        path.display()
+    );
+    let mut cmd = Command::new(path);
+    cmd.env("RUST_BACKTRACE", "0");
+    cmd
+}
+
+#[test]
+fn the_examples_run_as_their_docs_say() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let number_after = |text: &str, word: &str| -> f64 {
+        text.split(word)
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no number after {word:?} in {text}"))
+    };
+    // Two scans: the second adds area, nothing false-free.
+    let out = example("merge_two_scans").output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success(), "{text}");
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 2, "{text}");
+    let (first, second) = (number_after(lines[0], "map "), number_after(lines[1], "map "));
+    assert!(second > first + 1.0, "{text}");
+    assert!(lines.iter().all(|l| l.ends_with("false-free 0.0000 m²")), "{text}");
+    // One view: a target east along the corridor, with a path to it.
+    let out = example("plan_one_view").output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success() && text.contains("robot 0 goes to ("), "{text}");
+    assert!(text.contains("waypoint ("), "{text}");
+
+    // Over Zenoh, against a real coordinator and agent started the way its docs say.
+    let dir = scratch("examples");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let root = "examples/fleet";
+    let mut coordinator = Command::new(bin("coordinator"));
+    coordinator.args(["run", "--listen", &endpoint, "--no-multicast", "--root", root]);
+    coordinator.args(["--range-max-m", "2", "--robot-radius-m", "0.08", "--no-record"]);
+    coordinator.arg("--state-dir").arg(dir.join("state"));
+    let _coordinator = Proc::spawn("coordinator", &mut coordinator, &dir);
+    let mut agent = Command::new(bin("agent"));
+    agent.args(["--robot-id", "0", "--connect", &endpoint, "--no-multicast", "--root", root]);
+    agent.args(["--range-max-m", "2"]);
+    let _agent = Proc::spawn("agent", &mut agent, &dir);
+    let out = example("scan_over_zenoh")
+        .args(["--connect", &endpoint, "--no-multicast", "--root", root, "--timeout-s", "60"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    // One scan from the middle of a 4 × 3 m room with a 2 m sensor sees most of it.
+    let area = number_after(&text, ": ");
+    assert!(area > 6.0 && area <= 12.0, "{text}");
+    // Nobody there: it says so and fails.
+    let alone = format!("tcp/127.0.0.1:{}", free_port());
+    let out = example("scan_over_zenoh")
+        .args(["--listen", &alone, "--no-multicast", "--root", root, "--timeout-s", "2"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no map with the scan in it within 2 s"), "{err}");
+}
