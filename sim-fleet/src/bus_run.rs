@@ -1133,6 +1133,11 @@ fn check_coordinator(announcer: &Announcer, info: &NodeInfo) -> Result<()> {
     Ok(())
 }
 
+/// How long an agent may keep announcing other settings than its robot's before the
+/// simulator calls it misconfigured (agents announce once a second and re-learn their
+/// robot's settings when it announces a new run).
+const AGENT_SETTLE: Duration = Duration::from_secs(3);
+
 /// Waits until every robot's agent announces itself with this simulation's sensor. Fails
 /// naming the robots without an agent after `limit`, an agent with other settings, or an
 /// agent child that exited.
@@ -1153,6 +1158,9 @@ async fn await_agents(
     let since = Instant::now();
     let mut told = since;
     let mut up: BTreeSet<RobotId> = BTreeSet::new();
+    // Agents announcing other settings: since when, and the error naming the fix.
+    let mut disagreeing: BTreeMap<RobotId, Instant> = BTreeMap::new();
+    let mut messages: BTreeMap<RobotId, String> = BTreeMap::new();
     loop {
         startup_round(children, (announcer, session, counters)).await?;
         let log_dir = children.log_dir.clone();
@@ -1175,19 +1183,35 @@ async fn await_agents(
             if !robots.contains(&r) {
                 continue;
             }
-            if let Some(ours) = announcer.reference() {
-                let wrong = ours.disagreements(&info);
-                if !wrong.is_empty() {
-                    bail!(
+            let wrong = announcer
+                .reference()
+                .map(|ours| (ours.disagreements(&info), ours.sensor.range_max_m))
+                .filter(|(wrong, _)| !wrong.is_empty());
+            if let Some((wrong, range_max_m)) = wrong {
+                up.remove(&r);
+                disagreeing.entry(r).or_insert_with(Instant::now);
+                messages.insert(
+                    r,
+                    format!(
                         "the agent of robot {r} runs with other settings than its robot ({}; \
-                         the robot's first): restart it with `--range-max-m {}`, or without \
-                         --range-max-m and --config (it then takes the robot's)",
-                        wrong.join(", "),
-                        ours.sensor.range_max_m
-                    );
-                }
+                         the robot's first): restart it with `--range-max-m {range_max_m}`, or \
+                         without --range-max-m and --config (it then takes the robot's)",
+                        wrong.join(", ")
+                    ),
+                );
+            } else {
+                disagreeing.remove(&r);
+                up.insert(r);
             }
-            up.insert(r);
+        }
+        // An agent that takes its settings from the robots announces the last run's until
+        // it has heard this one's (about a second): only a disagreement that outlasts that
+        // is an agent with other settings.
+        if let Some((r, _)) = disagreeing
+            .iter()
+            .find(|(_, first)| first.elapsed() >= AGENT_SETTLE || since.elapsed() > limit)
+        {
+            bail!("{}", messages.remove(r).unwrap_or_default());
         }
         let missing: Vec<RobotId> = robots.iter().copied().filter(|r| !up.contains(r)).collect();
         if missing.is_empty() {

@@ -1000,7 +1000,7 @@ fn a_hand_started_fleet_that_does_not_match_is_refused_naming_the_fix() {
         err.contains("no agent for robot 2 after 5 s") && err.contains("agent --robot-id"),
         "{err}"
     );
-    assert!(since.elapsed() < Duration::from_secs(20), "the wait is bounded");
+    assert!(since.elapsed() < Duration::from_secs(25), "the wait is bounded");
     // The same coordinator and agents serve the next simulation, of another world: the
     // empty map takes its world, the agents start over with their robots' new run (no
     // scan of the new run is taken for a stale or jumping one).
