@@ -16,7 +16,7 @@
 //!   released and it stays in the map as an obstacle at its last position.
 
 use map_wire::TargetPlan;
-use protocol::RobotId;
+use protocol::{FailureReason, RobotId, RobotState, RobotStatus};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
 use shared_map::frontier::{FrontierConfig, OccupancyGrid, decide_frontier};
@@ -158,6 +158,19 @@ pub struct RobotObservation {
     pub waiting: bool,
     /// Reports that it cannot make progress (pressed against something).
     pub stuck: bool,
+}
+
+impl RobotObservation {
+    /// What a robot's status says, at `pose`: the one rule for every driver. Waiting means
+    /// `WaitingForPath`; stuck means the robot reports `Blocked` (the firmware's bumper:
+    /// pressed against something for 10 s).
+    pub fn from_status(pose: Pose2, status: &RobotStatus) -> Self {
+        Self {
+            pose,
+            waiting: status.state == RobotState::WaitingForPath,
+            stuck: matches!(status.failure, Some(FailureReason::Blocked)),
+        }
+    }
 }
 
 /// The coordinator's memory of one robot.

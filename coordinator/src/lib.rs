@@ -1,9 +1,12 @@
-//! The fleet coordinator: [`core`] is the decision logic (pure), [`clock`] the fleet
-//! timeline built from per-source stamps (pure), [`record`] the append-only run log and its
-//! replay.
+//! The fleet coordinator: [`core`] is the decision logic (pure), [`driver`] what every
+//! shell does around it (observations from status, timed planning rounds, released
+//! targets), [`clock`] the fleet timeline built from per-source stamps (pure), [`record`]
+//! the append-only run log and its replay.
 
 pub mod clock;
 pub mod core;
+pub mod driver;
 pub mod record;
 
 pub use crate::core::{Coordinator, CoordinatorConfig, Plan, RobotObservation, Strategy};
+pub use crate::driver::{Driver, Round};

@@ -5,23 +5,23 @@ use anyhow::{Context, Result, anyhow};
 use bus::inbox::{Inbox, InboxLimits};
 use bus::{BusArgs, Counters, Delivery, Rejected};
 use coordinator::clock::FleetClock;
-use coordinator::core::{FleetSettings, RobotObservation, Snapshot};
+use coordinator::core::{FleetSettings, Snapshot};
 use coordinator::record::{Disposition, RunLog};
-use coordinator::{Coordinator, CoordinatorConfig, Strategy};
+use coordinator::{Coordinator, CoordinatorConfig, Driver, Strategy};
 use map_wire::TargetPlan;
 use protocol::check::Check;
 use protocol::codec::{self, WireMessage};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
 use protocol::source::{OutOfOrder, SeqGuard};
 use protocol::{
-    Control, ExplorationState, FailureReason, GlobalMap, LocalMap, NodeInfo, NodeRole, NodeStats,
-    PlanRef, PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, SensorParams,
+    Control, ExplorationState, GlobalMap, LocalMap, NodeInfo, NodeRole, NodeStats, PlanRef,
+    PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, SensorParams,
     TargetAssignment, Timestamp,
 };
 use rand::SeedableRng;
 use rand::rngs::StdRng;
+use shared_map::Pose2;
 use shared_map::nbv::DoneReason;
-use shared_map::{Point2, Pose2};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -81,7 +81,8 @@ enum Input {
 
 struct Shell {
     keys: KeySpace,
-    core: Coordinator,
+    /// The decision logic and the bookkeeping shared with the in-process simulator.
+    driver: Driver,
     rng: StdRng,
     counters: Arc<Counters>,
     /// Fleet clock: the latest input stamp in fleet time, seconds.
@@ -116,7 +117,6 @@ struct Shell {
     log_recovered: bool,
     runs_dir: PathBuf,
     state_dir: Option<PathBuf>,
-    planning_ms: Vec<f64>,
     last_plans: Vec<PlanRef>,
     published_version: u64,
     /// What the last snapshot written holds: (map version, last plan id, exploration
@@ -124,8 +124,6 @@ struct Shell {
     snapshot_version: (u64, u32, bool),
     latest_map: Arc<Mutex<Vec<u8>>>,
     view: viz::Viewer,
-    /// Released targets: robot → (lost at, target).
-    released: BTreeMap<RobotId, (f64, Point2)>,
     /// The input just handled is one a simulator may be waiting on.
     ack_due: bool,
     /// World, sensor and robot size this coordinator runs with (announced on
@@ -237,14 +235,13 @@ impl Shell {
                 if alive {
                     tracing::info!(%robot, "agent up");
                     self.alive.insert(robot);
-                    self.core.found(robot);
+                    self.driver.core.found(robot);
                 } else {
                     tracing::warn!(%robot, t_s = self.t, "agent lost (liveliness gone)");
                     self.alive.remove(&robot);
                     self.pending.remove(&robot);
-                    if let Some(target) = self.core.lose(robot) {
+                    if let Some(target) = self.driver.lose(robot, self.t) {
                         tracing::warn!(%robot, t_s = self.t, x = target.x, y = target.y, "target released");
-                        self.released.insert(robot, (self.t, target));
                     }
                 }
                 true
@@ -321,13 +318,15 @@ impl Shell {
                 own(robot, scan.robot)?;
                 self.known(robot)?;
                 // The agent refuses such a scan: no local map will come, so do not wait.
-                if f64::from(scan.sensor.range_max_m) > self.core.config().nbv.range_max_m + 1e-3 {
+                if f64::from(scan.sensor.range_max_m)
+                    > self.driver.core.config().nbv.range_max_m + 1e-3
+                {
                     return Err(Rejected {
                         reason: RejectReason::SensorMismatch,
                         detail: format!(
                             "scan claims a {} m range, the fleet's sensor reaches {} m",
                             scan.sensor.range_max_m,
-                            self.core.config().nbv.range_max_m
+                            self.driver.core.config().nbv.range_max_m
                         ),
                     });
                 }
@@ -386,10 +385,10 @@ impl Shell {
                 }
                 let at = map_wire::pose_from_wire(local.pose);
                 self.poses.entry(robot).or_insert(at);
-                self.core.integrate_region(robot, &region, at.position, stamp.as_secs_f64());
+                self.driver.core.integrate_region(robot, &region, at.position, stamp.as_secs_f64());
                 if self.view.is_enabled() {
                     self.view.set_sim_time(self.t);
-                    self.view.global_map(self.core.map());
+                    self.view.global_map(self.driver.core.map());
                 }
                 Ok(Some(Disposition::Applied))
             }
@@ -410,7 +409,8 @@ impl Shell {
                 if self.alive.contains(&robot) {
                     self.advance(robot, status.stamp);
                 }
-                let known = self.alive.contains(&robot) || self.core.robots().contains_key(&robot);
+                let known =
+                    self.alive.contains(&robot) || self.driver.core.robots().contains_key(&robot);
                 // A robot waiting without the plan we sent it: the target was lost (or
                 // dropped for a congested link); send it again.
                 if status.state == RobotState::WaitingForPath
@@ -424,14 +424,7 @@ impl Shell {
                 self.ack_due |=
                     status.state == RobotState::WaitingForPath || status.failure.is_some();
                 if let (true, Some(&pose)) = (known, self.poses.get(&robot)) {
-                    self.core.observe(
-                        robot,
-                        RobotObservation {
-                            pose,
-                            waiting: status.state == RobotState::WaitingForPath,
-                            stuck: matches!(status.failure, Some(FailureReason::Blocked)),
-                        },
-                    );
+                    self.driver.observe(robot, pose, &status);
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -440,7 +433,7 @@ impl Shell {
                 match control {
                     Control::Reset => {
                         tracing::warn!("reset: map cleared");
-                        self.core.reset();
+                        self.driver.core.reset();
                         self.last_seq.clear();
                         self.sent.clear();
                         return Ok(Some(Disposition::Applied));
@@ -476,7 +469,7 @@ impl Shell {
                 self.known(robot)?;
                 if status.failure.is_some() {
                     tracing::warn!(%robot, failure = ?status.failure, "agent reports its robot stalled");
-                    self.core.report_stalled(robot);
+                    self.driver.core.report_stalled(robot);
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -517,7 +510,7 @@ impl Shell {
         // a new simulation after one that was refused), and brings its sensor and size
         // when those were learned from robots in the first place.
         // (Announcements come about once a second per node: no O(map) work here.)
-        let empty = self.core.map().is_empty();
+        let empty = self.driver.core.map().is_empty();
         if empty && matches!(info.node, NodeRole::Robot(_)) {
             if !info.world.is_empty() && self.settings.world != info.world {
                 tracing::info!(world = %info.world, node = ?info.node, "world named by a robot");
@@ -560,7 +553,7 @@ impl Shell {
                     node = ?info.node,
                     "empty map: sensor and robot size taken from a robot of a new run"
                 );
-                self.core = Coordinator::new(cfg);
+                self.driver = Driver::new(Coordinator::new(cfg));
                 self.settings.range_max_m = range;
                 self.settings.range_min_m = NodeInfo::metres(info.sensor.range_min_m);
                 self.settings.robot_radius_m = radius;
@@ -579,8 +572,8 @@ impl Shell {
     fn info(&self) -> NodeInfo {
         #[allow(clippy::cast_possible_truncation)]
         NodeInfo {
-            map_version: self.core.map_version(),
-            map_area_m2: self.core.map().area() as f32,
+            map_version: self.driver.core.map_version(),
+            map_area_m2: self.driver.core.map().area() as f32,
             exploration: self.exploration(),
             ..self.settings_info()
         }
@@ -641,7 +634,7 @@ impl Shell {
 
     fn exploration(&self) -> ExplorationState {
         #[allow(clippy::cast_possible_truncation)]
-        match self.core.done() {
+        match self.driver.core.done() {
             _ if self.paused => ExplorationState::Paused,
             Some(DoneReason::Complete { free_edge_m, .. }) => {
                 ExplorationState::Complete { free_edge_m: free_edge_m as f32 }
@@ -654,7 +647,7 @@ impl Shell {
     }
 
     fn stats(&self) -> NodeStats {
-        let mut sorted = self.planning_ms.clone();
+        let mut sorted = self.driver.planning_ms().to_vec();
         sorted.sort_by(f64::total_cmp);
         let pick = |q: f64| {
             if sorted.is_empty() {
@@ -675,7 +668,7 @@ impl Shell {
             node: NodeRole::Coordinator,
             stamp: self.clock,
             processed_until: self.processed_until(),
-            map_version: self.core.map_version(),
+            map_version: self.driver.core.map_version(),
             accepted,
             bytes_in,
             published,
@@ -721,43 +714,32 @@ impl Shell {
             }
         }
         let mut planned = false;
-        if !self.paused && self.pending.is_empty() && self.core.wants_plan(self.t) {
-            let started = Instant::now();
-            let plan = self.core.plan(self.t, &mut self.rng);
-            let ms = started.elapsed().as_secs_f64() * 1e3;
-            if plan.decided {
-                self.planning_ms.push(ms);
-            }
+        let round = if !self.paused && self.pending.is_empty() {
+            self.driver.round(self.t, &mut self.rng)
+        } else {
+            None
+        };
+        if let Some(round) = round {
             self.last_plans.clear();
-            for a in plan.back_offs.iter().chain(&plan.assignments) {
+            for a in round.deliveries() {
                 self.last_plans.push(PlanRef { robot: a.robot, plan_id: a.plan_id });
             }
             // The snapshot that knows these plan ids is on disk before any of them is sent:
             // after a crash the resumed coordinator never issues an id a robot has seen.
             self.snapshot();
-            for a in plan.back_offs.iter().chain(&plan.assignments) {
+            for a in round.deliveries() {
                 self.publish_target(session, a).await;
             }
-            for a in &plan.assignments {
-                let target = a.target.position;
-                let adopted: Vec<RobotId> = self
-                    .released
-                    .iter()
-                    .filter(|(_, (_, p))| p.distance(target) < 1e-3)
-                    .map(|(&r, _)| r)
-                    .collect();
-                for lost in adopted {
-                    if let Some((at, _)) = self.released.remove(&lost) {
-                        tracing::warn!(
-                            lost_robot = %lost,
-                            robot = %a.robot,
-                            lost_at_s = at,
-                            assigned_at_s = self.t,
-                            "released target reassigned"
-                        );
-                    }
-                }
+            for adopted in &round.adopted {
+                tracing::warn!(
+                    lost_robot = %adopted.lost,
+                    robot = %adopted.by,
+                    lost_at_s = adopted.lost_at_s,
+                    assigned_at_s = self.t,
+                    "released target reassigned"
+                );
             }
+            let (plan, ms) = (round.plan, round.ms);
             match plan.done {
                 Some(done) if !self.done_logged => {
                     self.done_logged = true;
@@ -774,11 +756,11 @@ impl Shell {
             }
             planned = true;
         }
-        if self.core.map_version() != self.published_version {
-            let map = self.core.map();
+        if self.driver.core.map_version() != self.published_version {
+            let map = self.driver.core.map();
             #[allow(clippy::cast_possible_truncation)]
             let global = GlobalMap {
-                version: self.core.map_version(),
+                version: self.driver.core.map_version(),
                 stamp: stamp(self.t),
                 polygons: map_wire::region_to_wire(map),
                 area_m2: map.area() as f32,
@@ -790,7 +772,7 @@ impl Shell {
             // coordinator goes on exploring).
             match codec::encode(&global) {
                 Ok(bytes) => {
-                    self.published_version = self.core.map_version();
+                    self.published_version = self.driver.core.map_version();
                     if let Ok(mut latest) = self.latest_map.lock() {
                         latest.clone_from(&bytes);
                     }
@@ -800,7 +782,7 @@ impl Shell {
                         .await;
                 }
                 Err(e) => {
-                    self.published_version = self.core.map_version();
+                    self.published_version = self.driver.core.map_version();
                     self.counters.publish_failed(&key, &e);
                 }
             }
@@ -818,17 +800,17 @@ impl Shell {
     fn snapshot(&mut self) {
         let Some(dir) = &self.state_dir else { return };
         let version = (
-            self.core.map_version(),
+            self.driver.core.map_version(),
             self.last_plans.last().map_or(0, |p| p.plan_id),
-            self.core.done().is_some(),
+            self.driver.core.done().is_some(),
         );
         if version == self.snapshot_version {
             return;
         }
-        let Some(mut snap) = self.core.snapshot(self.t) else { return };
+        let Some(mut snap) = self.driver.core.snapshot(self.t) else { return };
         snap.run.clone_from(&self.run_name);
         snap.fleet = Some(self.settings.clone());
-        snap.finished = self.core.done().map(|d| describe_done(&d));
+        snap.finished = self.driver.core.done().map(|d| describe_done(&d));
         match write_snapshot(dir, &snap) {
             Ok(()) => self.snapshot_version = version,
             Err(e) => tracing::error!(dir = %dir.display(), "snapshot failed: {e:#}"),
@@ -1228,7 +1210,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
     let latest_map = Arc::new(Mutex::new(Vec::new()));
     let mut shell = Shell {
         keys: keys.clone(),
-        core,
+        driver: Driver::new(core),
         rng: StdRng::seed_from_u64(args.seed),
         counters: Arc::new(Counters::default()),
         t: t0,
@@ -1251,7 +1233,6 @@ pub async fn run(args: RunArgs) -> Result<()> {
         log: None,
         runs_dir: args.runs_dir.clone(),
         state_dir: args.state_dir.clone(),
-        planning_ms: Vec::new(),
         last_plans: Vec::new(),
         published_version: u64::MAX,
         snapshot_version: (0, 0, false),
@@ -1260,7 +1241,6 @@ pub async fn run(args: RunArgs) -> Result<()> {
         run_name: None,
         latest_map: latest_map.clone(),
         view,
-        released: BTreeMap::new(),
         ack_due: false,
         settings,
         run_id: bus::new_run_id(),

@@ -14,14 +14,14 @@
 //! Fault hooks for tests: drop a fraction of scans and paths at random (seeded), kill an
 //! agent at a simulated time, kill and restart the coordinator (same `--state-dir`).
 
-use crate::fleet::{Outcome, RunConfig, RunError, Sim};
+use crate::fleet::{BUMPER_S, Outcome, RunConfig, RunError, Sim};
 use anyhow::{Context, Result, anyhow, bail};
 use bus::{BusArgs, Counters};
 use map_wire::{point_from_wire, pose_to_wire, region_from_wire};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
 use protocol::{
-    ExplorationState, FailureReason, GlobalMap, NodeInfo, NodeRole, NodeStats, PoseCovariance,
-    PoseEstimate, PoseSource, RobotId, RobotState, RobotStatus, TargetAssignment,
+    ExplorationState, GlobalMap, NodeInfo, NodeRole, NodeStats, PoseCovariance, PoseEstimate,
+    PoseSource, RobotId, RobotState, TargetAssignment,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -536,7 +536,7 @@ async fn run_async(
                 }
             }
             let state = r.core.state();
-            let stuck = r.stuck_s >= 10.0;
+            let stuck = r.stuck_s >= BUMPER_S;
             let changed = *last != Some(state);
             if changed || status_round || stuck {
                 if changed && state == RobotState::WaitingForPath {
@@ -560,11 +560,7 @@ async fn run_async(
                     source: PoseSource::Camera,
                 };
                 bus::put(&session, &keys.key(Topic::RobotPose(id)), &pose, &counters).await?;
-                let mut status: RobotStatus = r.core.status(now, &pose_to_wire(tick.seen), 12.0);
-                if stuck {
-                    // The firmware's bumper: pressed against something for 10 s.
-                    status.failure = Some(FailureReason::Blocked);
-                }
+                let status = sim.status(i, tick.seen);
                 bus::put(&session, &keys.key(Topic::RobotStatus(id)), &status, &counters).await?;
             }
         }

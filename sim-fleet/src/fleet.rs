@@ -16,11 +16,11 @@
 //! the time limit), and the [`Report`] says why.
 
 use agent::{Agent, AgentConfig};
-use coordinator::{Coordinator, CoordinatorConfig, RobotObservation};
+use coordinator::{Coordinator, CoordinatorConfig, Driver};
 use firmware_core::kinematics::{WheelSpeeds, body_to_global, wheels_to_body};
 use firmware_core::robot::{Inputs, Robot, RobotConfig};
 use map_wire::pose_to_wire;
-use protocol::{RangeSample, RobotId, Scan, SensorParams, Timestamp};
+use protocol::{FailureReason, RangeSample, RobotId, RobotStatus, Scan, SensorParams, Timestamp};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::Serialize;
@@ -37,6 +37,11 @@ pub use coordinator::Strategy;
 pub use map_wire::scan_input;
 
 use crate::worlds::WorldSpec;
+
+/// A robot pressed against something this long reports `Blocked` (its bumper), seconds.
+pub(crate) const BUMPER_S: f64 = 10.0;
+/// The simulated battery, volts (a full 3S LiPo).
+const BATTERY_V: f32 = 12.0;
 /// Run parameters.
 #[derive(Debug, Clone)]
 pub struct RunConfig {
@@ -531,6 +536,17 @@ impl<'a> Sim<'a> {
         Timestamp::from_secs_f64(self.t)
     }
 
+    /// Robot `i`'s status as its firmware reports it, seen by the camera at `seen`: a robot
+    /// pressed against something for [`BUMPER_S`] reports `Blocked` (the bumper).
+    pub(crate) fn status(&self, i: usize, seen: Pose2) -> RobotStatus {
+        let r = &self.robots[i];
+        let mut status = r.core.status(self.now(), &pose_to_wire(seen), BATTERY_V);
+        if r.stuck_s >= BUMPER_S {
+            status.failure = Some(FailureReason::Blocked);
+        }
+        status
+    }
+
     /// Steps robot `i` by one tick: camera estimate, ranger, firmware, motors; undoes and
     /// counts any move into a wall or another robot. `trail` extends its drawn trail.
     pub(crate) fn step_robot(&mut self, i: usize, trail: bool) -> Tick {
@@ -728,7 +744,7 @@ pub fn run_with_view(
     view: &viz::Viewer,
 ) -> Result<Outcome, RunError> {
     let (mut sim, coord_cfg) = Sim::new(spec, cfg)?;
-    let mut coord = Coordinator::new(coord_cfg);
+    let mut driver = Driver::new(Coordinator::new(coord_cfg));
     // In process there is no pose stream: the agent takes scans without one.
     let agent_cfg = AgentConfig {
         sensor_range_max_m: sim.range_max_m,
@@ -738,7 +754,6 @@ pub fn run_with_view(
     let mut agents: Vec<Agent> =
         sim.robots.iter().map(|r| Agent::new(r.id(), agent_cfg.clone())).collect();
     let radius = sim.radius_m;
-    let mut planning = Vec::new();
     let mut done: Option<DoneReason> = None;
     let mut merge_failures = 0usize;
     let mut next_view_s = 0.0;
@@ -771,14 +786,14 @@ pub fn run_with_view(
                 view.robot(id.0, tick.seen, radius, Some(r.pose));
                 markers.push((id.0, tick.seen));
             }
-            let (pose, waiting, stuck) =
-                (r.pose, r.core.state() == protocol::RobotState::WaitingForPath, r.stuck_s >= 10.0);
-            coord.observe(id, RobotObservation { pose, waiting, stuck });
+            let pose = r.pose;
+            let status = sim.status(i, tick.seen);
+            driver.observe(id, pose, &status);
             let Some(scan) = tick.scan else { continue };
             match cfg.strategy {
                 Strategy::Nbv => match agent.on_scan(&scan) {
                     Ok(local) => {
-                        coord.integrate_region(id, local.region(), pose.position, t);
+                        driver.core.integrate_region(id, local.region(), pose.position, t);
                         if view.is_enabled() {
                             let averaged: Vec<Point2> = local
                                 .local
@@ -793,43 +808,39 @@ pub fn run_with_view(
                     }
                     Err(_) => merge_failures += 1,
                 },
-                Strategy::Frontier => coord.integrate_scan(id, &scan_input(&scan)),
+                Strategy::Frontier => driver.core.integrate_scan(id, &scan_input(&scan)),
             }
             scans_total += 1;
-            let cov = sim.score(coord.map());
+            let cov = sim.score(driver.core.map());
             coverage_now = cov;
             if view.is_enabled() {
                 view.set_sim_time(t);
                 #[allow(clippy::cast_possible_truncation)]
                 view.set_scan(scans_total as u64);
-                view.global_map(coord.map());
-                view.plots(Some(cov * 100.0), coord.frontier_m(), scans_total);
+                view.global_map(driver.core.map());
+                view.plots(Some(cov * 100.0), driver.core.frontier_m(), scans_total);
                 view.trail(id.0, &sim.trails[i]);
             }
             if cfg.progress {
                 eprintln!(
                     "t={t:7.1} s  scans={scans_total:3}  coverage={:5.1} %  free edge={:5.2} m",
                     cov * 100.0,
-                    coord.frontier_m()
+                    driver.core.frontier_m()
                 );
             }
         }
-        if coord.wants_plan(t) {
-            let started = Instant::now();
-            let plan = coord.plan(t, &mut sim.rng);
-            let ms = started.elapsed().as_secs_f64() * 1e3;
-            for b in &plan.back_offs {
+        if let Some(round) = driver.round(t, &mut sim.rng) {
+            for b in &round.plan.back_offs {
                 let r = &mut sim.robots[usize::from(b.robot.0)];
                 r.stuck_s = 0.0;
                 r.core.on_path(&b.to_wire());
             }
-            if plan.decided {
-                planning.push(ms);
+            if round.plan.decided {
                 view.set_sim_time(t);
-                view_plan(view, &plan, &coord, ms);
-                done = plan.done;
+                view_plan(view, &round.plan, &driver.core, round.ms);
+                done = round.plan.done;
             }
-            for a in &plan.assignments {
+            for a in &round.plan.assignments {
                 sim.robots[usize::from(a.robot.0)].core.on_path(&a.to_wire());
             }
         }
@@ -838,9 +849,15 @@ pub fn run_with_view(
         }
         sim.t += cfg.dt_s;
     }
-    let map = coord.map().clone();
-    let report =
-        sim.report(&map, done, coord.frontier_m(), planning, coord.counters(), merge_failures);
+    let map = driver.core.map().clone();
+    let report = sim.report(
+        &map,
+        done,
+        driver.core.frontier_m(),
+        driver.planning_ms().to_vec(),
+        driver.core.counters(),
+        merge_failures,
+    );
     view.set_sim_time(sim.t);
     view.event(&format!(
         "done: {} after {:.0} s, coverage {:.2} %",

@@ -1,0 +1,161 @@
+//! The one coordinator driver: what every shell does around the pure [`Coordinator`]
+//! (the Zenoh runtime of the `coordinator` binary and `sim-fleet`'s in-process run).
+//!
+//! * robot observations come from robot status messages, by one rule
+//!   ([`RobotObservation::from_status`]);
+//! * a planning round runs when the core wants one, is timed (wall clock: a measurement
+//!   for the figures, never an input to a decision) and hands back what to deliver, back-offs
+//!   first, each plan id once;
+//! * targets released by robots whose agent was lost are remembered with the time of the
+//!   loss and reported when another robot takes them over.
+//!
+//! The caller keeps the I/O: it decides when a round may run (paused, waiting for a local
+//! map), snapshots before delivering (so no plan id is reused after a crash), and delivers.
+
+use crate::core::{Coordinator, Plan, RobotObservation};
+use map_wire::TargetPlan;
+use protocol::{RobotId, RobotStatus};
+use rand::rngs::StdRng;
+use shared_map::{Point2, Pose2};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// A target given up by a lost robot and taken over in a round.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Adoption {
+    /// The robot whose agent was lost.
+    pub lost: RobotId,
+    /// The robot that took its target.
+    pub by: RobotId,
+    /// When the agent was lost, fleet seconds.
+    pub lost_at_s: f64,
+}
+
+/// One planning round.
+#[derive(Debug, Clone)]
+pub struct Round {
+    /// The core's plan (targets, candidates for the view, `done`).
+    pub plan: Plan,
+    /// Wall time the plan took, ms.
+    pub ms: f64,
+    /// Released targets taken over in this round.
+    pub adopted: Vec<Adoption>,
+}
+
+impl Round {
+    /// Every plan to deliver, back-offs first.
+    pub fn deliveries(&self) -> impl Iterator<Item = &TargetPlan> {
+        self.plan.back_offs.iter().chain(&self.plan.assignments)
+    }
+}
+
+/// The coordinator core with the bookkeeping every shell shares.
+#[derive(Debug, Clone)]
+pub struct Driver {
+    /// The pure decision logic.
+    pub core: Coordinator,
+    /// Wall time of every decision that ran, ms.
+    planning_ms: Vec<f64>,
+    /// Lost robot → (when, its released target), until another robot takes it.
+    released: BTreeMap<RobotId, (f64, Point2)>,
+}
+
+impl Driver {
+    /// Drives `core`.
+    pub fn new(core: Coordinator) -> Self {
+        Self { core, planning_ms: Vec::new(), released: BTreeMap::new() }
+    }
+
+    /// A robot's status, heard with the robot at `pose`.
+    pub fn observe(&mut self, robot: RobotId, pose: Pose2, status: &RobotStatus) {
+        self.core.observe(robot, RobotObservation::from_status(pose, status));
+    }
+
+    /// Its agent is gone at `t_s`: its target is released (and returned).
+    pub fn lose(&mut self, robot: RobotId, t_s: f64) -> Option<Point2> {
+        let target = self.core.lose(robot)?;
+        self.released.insert(robot, (t_s, target));
+        Some(target)
+    }
+
+    /// A planning round at `t_s` if the core wants one.
+    pub fn round(&mut self, t_s: f64, rng: &mut StdRng) -> Option<Round> {
+        if !self.core.wants_plan(t_s) {
+            return None;
+        }
+        let started = Instant::now();
+        let plan = self.core.plan(t_s, rng);
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        if plan.decided {
+            self.planning_ms.push(ms);
+        }
+        let mut adopted = Vec::new();
+        for a in &plan.assignments {
+            // A released target is handed over exactly (the core plans to the same point).
+            let taken: Vec<RobotId> = self
+                .released
+                .iter()
+                .filter(|(_, (_, p))| p.distance(a.target.position) < 1e-3)
+                .map(|(&r, _)| r)
+                .collect();
+            for lost in taken {
+                if let Some((lost_at_s, _)) = self.released.remove(&lost) {
+                    adopted.push(Adoption { lost, by: a.robot, lost_at_s });
+                }
+            }
+        }
+        Some(Round { plan, ms, adopted })
+    }
+
+    /// Wall time of every decision so far, ms.
+    pub fn planning_ms(&self) -> &[f64] {
+        &self.planning_ms
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::CoordinatorConfig;
+    use protocol::{FailureReason, RobotState, fixtures};
+    use rand::SeedableRng;
+
+    fn status(robot: u16, state: RobotState, failure: Option<FailureReason>) -> RobotStatus {
+        RobotStatus { robot: RobotId(robot), state, failure, ..fixtures::robot_status() }
+    }
+
+    #[test]
+    fn status_makes_the_observation_by_one_rule() {
+        let pose = Pose2::new(1.0, 2.0, 0.0);
+        let waiting =
+            RobotObservation::from_status(pose, &status(0, RobotState::WaitingForPath, None));
+        assert!(waiting.waiting && !waiting.stuck);
+        let blocked = RobotObservation::from_status(
+            pose,
+            &status(0, RobotState::Following, Some(FailureReason::Blocked)),
+        );
+        assert!(!blocked.waiting && blocked.stuck);
+    }
+
+    #[test]
+    fn a_round_runs_only_when_the_core_wants_one_and_is_timed() {
+        let cfg = CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, None)
+            .unwrap_or_else(|e| panic!("{e:?}"));
+        let mut driver = Driver::new(Coordinator::new(cfg));
+        let mut rng = StdRng::seed_from_u64(1);
+        // Nobody known: nothing to plan.
+        assert!(driver.round(0.0, &mut rng).is_none());
+        driver.observe(
+            RobotId(0),
+            Pose2::new(0.0, 0.0, 0.0),
+            &status(0, RobotState::WaitingForPath, None),
+        );
+        // Waiting on an empty map: it is sent to scan where it stands, after the replan period.
+        let round = driver.round(60.0, &mut rng).expect("a waiting robot is planned for");
+        let plans: Vec<&TargetPlan> = round.deliveries().collect();
+        assert_eq!(plans.len(), 1);
+        assert_eq!(plans[0].robot, RobotId(0));
+        assert!(round.adopted.is_empty());
+        assert!(driver.round(60.0, &mut rng).is_none(), "planned: not again at once");
+    }
+}
