@@ -119,6 +119,12 @@ pub enum AgentConfigError {
 type RangeCheck = (&'static str, f64, fn(f64) -> bool, &'static str);
 
 impl AgentConfig {
+    /// The pose-jump rule, for scans and pose estimates alike: moving `moved_m` in `dt_s`
+    /// (either way in time) is more than the robot can drive, with slack for the camera.
+    pub fn beyond_reach(&self, moved_m: f64, dt_s: f64) -> bool {
+        moved_m > self.max_speed_m_s * dt_s.abs() + self.pose_jump_slack_m
+    }
+
     /// Checks every value against its range (finite, and positive where zero or less
     /// cannot work).
     pub fn validate(&self) -> Result<(), AgentConfigError> {
@@ -310,9 +316,7 @@ impl Agent {
                 ));
             }
             let moved = at.distance(input.pose.position);
-            if dt.abs() < 5.0
-                && moved > self.cfg.max_speed_m_s * dt.abs() + self.cfg.pose_jump_slack_m
-            {
+            if dt.abs() < 5.0 && self.cfg.beyond_reach(moved, dt) {
                 return Err(Rejection::new(
                     RejectReason::PoseJump,
                     format!("scan pose {moved:.2} m from the pose estimate {dt:.1} s earlier"),
@@ -451,7 +455,7 @@ fn admit_position(
         // An accepted step is at most `max_stamp_jump_s` long: always speed-checked.
         let dt = stamp.as_secs_f64() - last_stamp.as_secs_f64();
         let moved = at.distance(p);
-        if moved > cfg.max_speed_m_s * dt + cfg.pose_jump_slack_m {
+        if cfg.beyond_reach(moved, dt) {
             return Err(Rejection::new(
                 RejectReason::PoseJump,
                 format!("{what} moved {moved:.2} m in {dt:.2} s"),

@@ -227,6 +227,13 @@ impl Shell {
         self.sent.insert(a.robot, (plan.clone(), Instant::now()));
     }
 
+    /// Whether the local map of `robot`'s scan `seq` of boot `boot` is already merged (the
+    /// one stale-sequence rule: a scan whose map is merged is not waited for, a map merged
+    /// once is not merged again).
+    fn merged(&self, robot: RobotId, boot: u32, seq: u32) -> bool {
+        self.last_seq.get(&robot).is_some_and(|g| g.has_seen(boot, seq))
+    }
+
     /// Handles one input; returns whether a simulator may be waiting on our counters.
     fn handle(&mut self, input: Input) -> bool {
         match input {
@@ -335,8 +342,7 @@ impl Shell {
                 // Its local map travels through the agent and may overtake the scan: wait
                 // only for maps not merged yet, once per scan (a repeated or forged scan
                 // whose map never comes must not hold planning back again and again).
-                let merged =
-                    self.last_seq.get(&robot).is_some_and(|g| g.has_seen(scan.boot, scan.seq));
+                let merged = self.merged(robot, scan.boot, scan.seq);
                 let id = (scan.boot, scan.seq);
                 let waited = self.pending.get(&robot).is_some_and(|p| (p.0, p.1) == id)
                     || self.gave_up.get(&robot) == Some(&id);
@@ -355,11 +361,7 @@ impl Shell {
                     reason: RejectReason::BeyondRange,
                     detail: format!("local map: {e}"),
                 })?;
-                if self
-                    .last_seq
-                    .get(&robot)
-                    .is_some_and(|g| g.has_seen(local.scan_boot, local.scan_seq))
-                {
+                if self.merged(robot, local.scan_boot, local.scan_seq) {
                     return Err(Rejected {
                         reason: RejectReason::Stale,
                         detail: format!("local map of scan {} already merged", local.scan_seq),
