@@ -9,6 +9,7 @@ pub mod bus_run;
 pub mod fleet;
 pub mod geojson;
 mod overlap;
+pub mod raster;
 pub mod ros_map;
 pub mod world_file;
 pub mod worlds;

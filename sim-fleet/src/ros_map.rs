@@ -8,11 +8,9 @@
 //! the map. Free pixels are merged row by row into runs, unioned into polygons, and the
 //! largest free component becomes the world: its outline the outer wall, its holes islands.
 
+use crate::raster;
 use crate::worlds::WorldSpec;
-use i_overlay::core::fill_rule::FillRule;
-use i_overlay::float::simplify::SimplifyShape;
-use shared_map::geom::signed_area;
-use shared_map::{Point2, World};
+use shared_map::World;
 use std::path::{Path, PathBuf};
 
 /// Why a map could not be loaded.
@@ -233,48 +231,18 @@ pub fn world_from_grid(pgm: &Pgm, yaml: &MapYaml) -> Result<World, RosMapError> 
 /// [`world_from_grid`], and the areas of the free components left out (m², largest
 /// first): a map of two rooms without a door between them explores one.
 pub fn world_and_dropped(pgm: &Pgm, yaml: &MapYaml) -> Result<(World, Vec<f64>), RosMapError> {
-    let res = yaml.resolution;
-    let (ox, oy) = yaml.origin;
-    let mut runs: Vec<Vec<[f64; 2]>> = Vec::new();
-    for row in 0..pgm.height {
-        let y0 = oy + (pgm.height - 1 - row) as f64 * res;
-        let mut col = 0;
-        while col < pgm.width {
-            let free = |c: usize| {
-                let v = f64::from(pgm.pixels[row * pgm.width + c]) / f64::from(pgm.maxval);
-                let occupancy = if yaml.negate { v } else { 1.0 - v };
-                occupancy < yaml.free_thresh
-            };
-            if !free(col) {
-                col += 1;
-                continue;
-            }
-            let start = col;
-            while col < pgm.width && free(col) {
-                col += 1;
-            }
-            let (x0, x1) = (ox + start as f64 * res, ox + col as f64 * res);
-            runs.push(vec![[x0, y0], [x1, y0], [x1, y0 + res], [x0, y0 + res]]);
-        }
-    }
-    if runs.is_empty() {
-        return Err(RosMapError::NoFreeSpace("no free pixels".into()));
-    }
-    let shapes = runs.simplify_shape(FillRule::NonZero);
-    let pts = |r: &Vec<[f64; 2]>| r.iter().map(|p| Point2::new(p[0], p[1])).collect::<Vec<_>>();
-    let area = |shape: &Vec<Vec<[f64; 2]>>| {
-        signed_area(&pts(&shape[0])).abs()
-            - shape[1..].iter().map(|h| signed_area(&pts(h)).abs()).sum::<f64>()
-    };
-    let mut by_area: Vec<(f64, &Vec<Vec<[f64; 2]>>)> =
-        shapes.iter().filter(|s| !s.is_empty()).map(|s| (area(s), s)).collect();
-    by_area.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let Some(&(_, largest)) = by_area.first() else {
-        return Err(RosMapError::NoFreeSpace("no free component".into()));
-    };
-    let world = World::new(pts(&largest[0]), largest[1..].iter().map(pts).collect())
-        .map_err(|e| RosMapError::NoFreeSpace(e.to_string()))?;
-    Ok((world, by_area[1..].iter().map(|(a, _)| *a).collect()))
+    raster::world_from_free_cells(
+        pgm.width,
+        pgm.height,
+        yaml.resolution,
+        yaml.origin,
+        |row, col| {
+            let v = f64::from(pgm.pixels[row * pgm.width + col]) / f64::from(pgm.maxval);
+            let occupancy = if yaml.negate { v } else { 1.0 - v };
+            occupancy < yaml.free_thresh
+        },
+    )
+    .map_err(RosMapError::NoFreeSpace)
 }
 
 /// What loading a map found that a user should hear about.

@@ -148,29 +148,15 @@ fn raster(width_m: f64, height_m: f64, walls: &[(f64, f64, f64, f64)]) -> World 
     let res = 0.05;
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
     let (w, h) = ((width_m / res).round() as usize + 2, (height_m / res).round() as usize + 2);
-    let mut pixels = vec![254u32; w * h];
-    for row in 0..h {
-        for col in 0..w {
-            // Cell centre in map metres (one border cell of wall all round).
-            let x = (col as f64 - 0.5) * res;
-            let y = ((h - 1 - row) as f64 - 0.5) * res;
-            let border = row == 0 || col == 0 || row == h - 1 || col == w - 1;
-            if border || walls.iter().any(|&(x0, y0, x1, y1)| x > x0 && x < x1 && y > y0 && y < y1)
-            {
-                pixels[row * w + col] = 0;
-            }
-        }
-    }
-    let pgm = crate::ros_map::Pgm { width: w, height: h, maxval: 255, pixels };
-    let yaml = crate::ros_map::MapYaml {
-        image: String::new(),
-        resolution: res,
-        origin: (-res, -res),
-        negate: false,
-        occupied_thresh: 0.65,
-        free_thresh: 0.196,
+    let blocked = |row: usize, col: usize| {
+        // Cell centre in map metres (one border cell of wall all round).
+        let x = (col as f64 - 0.5) * res;
+        let y = ((h - 1 - row) as f64 - 0.5) * res;
+        let border = row == 0 || col == 0 || row == h - 1 || col == w - 1;
+        border || walls.iter().any(|&(x0, y0, x1, y1)| x > x0 && x < x1 && y > y0 && y < y1)
     };
-    crate::ros_map::world_from_grid(&pgm, &yaml)
+    crate::raster::world_from_free_cells(w, h, res, (-res, -res), |row, col| !blocked(row, col))
+        .map(|(world, _)| world)
         .unwrap_or_else(|e| unreachable!("built-in raster world: {e}"))
 }
 
