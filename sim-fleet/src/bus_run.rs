@@ -297,369 +297,251 @@ async fn run_async(
     if cfg.strategy != crate::fleet::Strategy::Nbv {
         bail!("--bus zenoh runs the NBV strategy only (the frontier baseline runs in process)");
     }
-    let (mut sim, coord_cfg) = Sim::new(spec, cfg).map_err(|e: RunError| anyhow!(e))?;
-    let keys: KeySpace = opts.bus.keys()?;
-    let mut bus_args = opts.bus.clone();
-    if bus_args.listen.is_empty() {
-        bus_args.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
-    }
-    let endpoint = bus_args.listen[0].clone();
-    let session = bus_args.open().await.context("opening the simulator's Zenoh session")?;
-    watch_signals();
-    let counters = Counters::default();
-    // Callbacks into channels: Zenoh's threads never wait on the simulation loop.
-    let (paths, _paths_sub) = mailbox(&session, &keys.all_robots(RobotTopic::RobotPath)).await?;
-    let (coord_stats, _stats_sub) = mailbox(&session, &keys.key(Topic::CoordinatorStats)).await?;
-    let (agent_stats, _agent_sub) =
-        mailbox(&session, &keys.all_robots(RobotTopic::AgentStats)).await?;
-    let (maps, _maps_sub) = mailbox(&session, &keys.key(Topic::GlobalMap)).await?;
-    let (coord_info, _coord_info_sub) =
-        mailbox(&session, &keys.key(Topic::CoordinatorInfo)).await?;
-    let (agent_info, _agent_info_sub) =
-        mailbox(&session, &keys.all_robots(RobotTopic::AgentInfo)).await?;
-    let announcer = Announcer::new(&sim, spec, &keys);
-    // A new boot epoch per run, as a robot draws one at power-up: agents still running
-    // from an earlier run take `seq = 0` as a restart, not as a stale scan.
-    #[allow(clippy::cast_possible_truncation)]
-    let boot = (announcer.run_id() ^ (announcer.run_id() >> 32)) as u32;
-    for r in &mut sim.robots {
-        r.core = r.core.clone().with_boot(boot);
-    }
-
-    let (log_dir, temporary) = match &opts.log_dir {
-        Some(d) => (d.clone(), false),
-        None => (std::env::temp_dir().join(format!("fleet-sim-{}", std::process::id())), true),
-    };
-    let mut children = Children {
-        coordinator: None,
-        agents: BTreeMap::new(),
-        coordinator_cmd: None,
-        coordinator_fresh: opts.fresh,
-        log_dir: log_dir.clone(),
-        temporary,
-        remove_logs: false,
-    };
-    if opts.processes
-        && let Err(e) = spawn_children(&mut children, &sim, cfg, opts, &endpoint, &keys)
-    {
-        // Nothing started (a missing binary): the folder holds no log worth keeping.
-        children.remove_logs = children.coordinator.is_none() && children.agents.is_empty();
-        return Err(e);
-    }
-    let mut coordinators = CoordinatorWatch::default();
-    let startup =
-        Duration::from_secs(if opts.startup_wait_s == 0 { 30 } else { opts.startup_wait_s });
-    let coordinator_up = await_coordinator(
-        &mut children,
-        (&announcer, &session, &counters),
-        (&coord_info, &coord_stats),
-        startup,
-        &bus_args,
-        &mut coordinators,
-    )
-    .await;
-    let agents_up = match coordinator_up {
-        Ok(_) => {
-            await_agents(&mut children, (&announcer, &session, &counters), &agent_info, startup)
-                .await
-                .map(|()| coordinator_up.ok())
-        }
-        Err(e) => Err(e),
-    };
-    let mut stats_latest = match agents_up {
-        Ok(stats) => stats,
-        Err(e) => {
-            // Interrupted while starting: nothing went wrong that the logs would explain.
-            if e.is::<Interrupted>() {
-                children.remove_logs = !opts.keep_logs;
-            }
-            return Err(e);
-        }
-    };
-    let mut agents_latest: BTreeMap<RobotId, NodeStats> = BTreeMap::new();
-    // The coordinator sees the agents' liveliness tokens about as soon. Meanwhile, a
-    // second coordinator on the root (one the first cannot see) announces itself too:
-    // both are heard within about a second of each other.
-    let settle = Instant::now();
-    while settle.elapsed() < Duration::from_millis(1200) {
-        coordinators.drain(&coord_info);
-        announcer.announce(&session, &counters).await;
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    if coordinators.recent() > 1 {
-        bail!(
-            "{} coordinators announce themselves on root `{}`: stop all but one (each would \
-             hand out its own targets), or give each fleet its own --root",
-            coordinators.recent(),
-            keys.root()
-        );
-    }
-
-    let mut drop_rng = StdRng::seed_from_u64(cfg.seed ^ 0x00d5_0b5e_55ed);
-    let mut figures = BusFigures::default();
-    let mut map = SafeRegion::empty();
-    let mut map_version = 0u64;
-    let mut arrived: BTreeSet<u32> = BTreeSet::new();
-    let mut last_state: Vec<Option<RobotState>> = vec![None; sim.robots.len()];
-    let mut next_status_s = 0.0;
-    let mut next_wait_sync_s = 0.0;
-    let mut done: Option<DoneReason> = None;
-    let mut killed_agent = false;
-    let mut restarted = false;
-    let timeout =
-        Duration::from_millis(if opts.sync_timeout_ms == 0 { 3000 } else { opts.sync_timeout_ms });
-    view.set_sim_time(0.0);
-    view.ground_truth(&spec.world);
-    let mut next_view_s = 0.0;
-
+    let mut run = Lockstep::start(spec, cfg, opts, view).await?;
     let mut heartbeat = crate::fleet::Heartbeat::new(cfg.heartbeat_s);
-    let mut coverage_now = 0.0;
-    while sim.t < cfg.max_sim_time_s && done.is_none() {
-        let t = sim.t;
-        heartbeat.beat(t, coverage_now, sim.robots.iter().map(|r| r.scans).sum());
+    while run.sim.t < cfg.max_sim_time_s && run.done.is_none() {
+        heartbeat.beat(run.sim.t, run.coverage_now, run.sim.robots.iter().map(|r| r.scans).sum());
         if let Some(sig) = stop_requested() {
-            figures.interrupted = Some(sig.to_string());
+            run.figures.interrupted = Some(sig.to_string());
             break;
         }
-        announcer.announce(&session, &counters).await;
-        // Fault hooks, in simulated time.
-        // The agent is killed while its robot drives to a target (so there is one to hand over).
-        if let Some((robot, at)) = opts.kill_agent
-            && !killed_agent
-            && t >= at
-            && sim
-                .robots
-                .get(usize::from(robot))
-                .is_some_and(|r| r.core.state() == RobotState::Following)
-        {
-            killed_agent = true;
-            if let Some(mut c) = children.agents.remove(&RobotId(robot)) {
-                let _ = c.kill();
-                let _ = c.wait();
-                tracing::warn!(robot, t_s = t, "agent killed (test hook)");
-            }
+        run.tick().await?;
+    }
+    run.finish(started).await
+}
+
+/// The simulator's subscriptions: callbacks into channels, so Zenoh's threads never wait
+/// on the simulation loop. The subscriptions last as long as this.
+struct Inputs {
+    paths: Mailbox,
+    coord_stats: Mailbox,
+    agent_stats: Mailbox,
+    maps: Mailbox,
+    coord_info: Mailbox,
+    agent_info: Mailbox,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+impl Inputs {
+    async fn subscribe(session: &zenoh::Session, keys: &KeySpace) -> Result<Self> {
+        let mut subscribers = Vec::new();
+        let mut one = async |key: String| -> Result<Mailbox> {
+            let (mailbox, sub) = mailbox(session, &key).await?;
+            subscribers.push(sub);
+            Ok(mailbox)
+        };
+        let paths = one(keys.all_robots(RobotTopic::RobotPath)).await?;
+        let coord_stats = one(keys.key(Topic::CoordinatorStats)).await?;
+        let agent_stats = one(keys.all_robots(RobotTopic::AgentStats)).await?;
+        let maps = one(keys.key(Topic::GlobalMap)).await?;
+        let coord_info = one(keys.key(Topic::CoordinatorInfo)).await?;
+        let agent_info = one(keys.all_robots(RobotTopic::AgentInfo)).await?;
+        Ok(Self {
+            paths,
+            coord_stats,
+            agent_stats,
+            maps,
+            coord_info,
+            agent_info,
+            _subscribers: subscribers,
+        })
+    }
+}
+
+/// One run over Zenoh in lock-step simulated time: [`Lockstep::start`] brings the nodes
+/// up and checks them, [`Lockstep::tick`] is one 20 ms step (fault hooks, the nodes'
+/// health, robots publishing, waiting for the coordinator's word, the newest map), and
+/// [`Lockstep::finish`] collects the final map and figures.
+struct Lockstep<'a> {
+    cfg: &'a RunConfig,
+    opts: &'a BusOptions,
+    view: &'a viz::Viewer,
+    sim: Sim<'a>,
+    session: zenoh::Session,
+    keys: KeySpace,
+    counters: Counters,
+    inputs: Inputs,
+    announcer: Announcer,
+    children: Children,
+    coordinators: CoordinatorWatch,
+    /// The coordinator's newest counters (lock-step: `processed_until`, `last_plans`).
+    stats_latest: Option<NodeStats>,
+    agents_latest: BTreeMap<RobotId, NodeStats>,
+    drop_rng: StdRng,
+    figures: BusFigures,
+    /// The newest global map received, and its version.
+    map: SafeRegion,
+    map_version: u64,
+    /// Every plan id whose path arrived.
+    arrived: BTreeSet<u32>,
+    last_state: Vec<Option<RobotState>>,
+    next_status_s: f64,
+    next_wait_sync_s: f64,
+    done: Option<DoneReason>,
+    killed_agent: bool,
+    restarted: bool,
+    /// Longest wait for the coordinator's word.
+    timeout: Duration,
+    next_view_s: f64,
+    coverage_now: f64,
+}
+
+impl<'a> Lockstep<'a> {
+    /// Opens the session, starts the children (`--processes`), waits for a coordinator
+    /// and every agent that match this simulation, and refuses a second coordinator.
+    async fn start(
+        spec: &'a WorldSpec,
+        cfg: &'a RunConfig,
+        opts: &'a BusOptions,
+        view: &'a viz::Viewer,
+    ) -> Result<Self> {
+        let (mut sim, _) = Sim::new(spec, cfg).map_err(|e: RunError| anyhow!(e))?;
+        let keys: KeySpace = opts.bus.keys()?;
+        let mut bus_args = opts.bus.clone();
+        if bus_args.listen.is_empty() {
+            bus_args.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
         }
-        if let Some(at) = opts.restart_coordinator_at
-            && !restarted
-            && t >= at
-        {
-            restarted = true;
-            figures.area_before_restart_m2 = Some(map.area());
-            if let Some(mut c) = children.coordinator.take() {
-                let _ = c.kill();
-                let _ = c.wait();
-            }
-            tracing::warn!(t_s = t, "coordinator killed (test hook): restarting it");
-            coordinators = CoordinatorWatch::default();
-            spawn_coordinator(&mut children)?;
-            // Hold the clock until the new one speaks and has seen the agents again.
-            let since = Instant::now();
-            loop {
-                if since.elapsed() > Duration::from_secs(30) {
-                    bail!("the restarted coordinator did not come up within 30 s");
-                }
-                if let Ok(Some(s)) = coord_stats.try_recv()
-                    && let Ok(st) = bus::decode::<NodeStats>(&s.payload)
-                    && since.elapsed() > Duration::from_millis(300)
-                {
-                    stats_latest = Some(st);
-                    break;
-                }
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
-            tokio::time::sleep(Duration::from_millis(1000)).await;
+        let endpoint = bus_args.listen[0].clone();
+        let session = bus_args.open().await.context("opening the simulator's Zenoh session")?;
+        watch_signals();
+        let counters = Counters::default();
+        let inputs = Inputs::subscribe(&session, &keys).await?;
+        let announcer = Announcer::new(&sim, spec, &keys);
+        // A new boot epoch per run, as a robot draws one at power-up: agents still running
+        // from an earlier run take `seq = 0` as a restart, not as a stale scan.
+        #[allow(clippy::cast_possible_truncation)]
+        let boot = (announcer.run_id() ^ (announcer.run_id() >> 32)) as u32;
+        for r in &mut sim.robots {
+            r.core = r.core.clone().with_boot(boot);
         }
 
-        // Announcements: drained every tick (the mailboxes are unbounded), and two
-        // coordinators answering on one root stop the run (they would hand out
-        // conflicting targets; peers that cannot see each other miss the liveliness check).
-        coordinators.drain(&coord_info);
-        while let Ok(Some(_)) = agent_info.try_recv() {}
-        if t >= next_status_s && coordinators.concurrent() > 1 {
+        let (log_dir, temporary) = match &opts.log_dir {
+            Some(d) => (d.clone(), false),
+            None => (std::env::temp_dir().join(format!("fleet-sim-{}", std::process::id())), true),
+        };
+        let mut children = Children {
+            coordinator: None,
+            agents: BTreeMap::new(),
+            coordinator_cmd: None,
+            coordinator_fresh: opts.fresh,
+            log_dir,
+            temporary,
+            remove_logs: false,
+        };
+        if opts.processes
+            && let Err(e) = spawn_children(&mut children, &sim, cfg, opts, &endpoint, &keys)
+        {
+            // Nothing started (a missing binary): the folder holds no log worth keeping.
+            children.remove_logs = children.coordinator.is_none() && children.agents.is_empty();
+            return Err(e);
+        }
+        let mut coordinators = CoordinatorWatch::default();
+        let startup =
+            Duration::from_secs(if opts.startup_wait_s == 0 { 30 } else { opts.startup_wait_s });
+        let coordinator_up = await_coordinator(
+            &mut children,
+            (&announcer, &session, &counters),
+            (&inputs.coord_info, &inputs.coord_stats),
+            startup,
+            &bus_args,
+            &mut coordinators,
+        )
+        .await;
+        let agents_up = match coordinator_up {
+            Ok(_) => await_agents(
+                &mut children,
+                (&announcer, &session, &counters),
+                &inputs.agent_info,
+                startup,
+            )
+            .await
+            .map(|()| coordinator_up.ok()),
+            Err(e) => Err(e),
+        };
+        let stats_latest = match agents_up {
+            Ok(stats) => stats,
+            Err(e) => {
+                // Interrupted while starting: nothing went wrong that the logs would explain.
+                if e.is::<Interrupted>() {
+                    children.remove_logs = !opts.keep_logs;
+                }
+                return Err(e);
+            }
+        };
+        // The coordinator sees the agents' liveliness tokens about as soon. Meanwhile, a
+        // second coordinator on the root (one the first cannot see) announces itself too:
+        // both are heard within about a second of each other.
+        let settle = Instant::now();
+        while settle.elapsed() < Duration::from_millis(1200) {
+            coordinators.drain(&inputs.coord_info);
+            announcer.announce(&session, &counters).await;
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        if coordinators.recent() > 1 {
             bail!(
-                "{} coordinators announce themselves on root `{}` at once: stop all but one \
-                 (each would hand out its own targets), or give each fleet its own --root",
-                coordinators.concurrent(),
+                "{} coordinators announce themselves on root `{}`: stop all but one (each would \
+                 hand out its own targets), or give each fleet its own --root",
+                coordinators.recent(),
                 keys.root()
             );
         }
-        if opts.processes && t >= next_status_s {
-            // Without its coordinator the run cannot go on (the restart hook replaces it
-            // above, before this check).
-            if let Some(e) = children.coordinator_failed() {
-                return Err(e);
-            }
-            if figures.children_exited.is_empty() {
-                figures.children_exited = children.exited();
-                for c in &figures.children_exited {
-                    tracing::error!("{c}");
-                }
-            }
-        }
-        // Paths that arrived.
-        deliver_paths(
-            &paths,
-            &mut sim.robots,
-            &mut arrived,
-            opts.drop_fraction,
-            &mut drop_rng,
-            &mut figures.dropped_paths,
+        view.set_sim_time(0.0);
+        view.ground_truth(&spec.world);
+        let robots = sim.robots.len();
+        Ok(Self {
+            cfg,
+            opts,
             view,
-        );
-        let draw = view.is_enabled() && t >= next_view_s;
+            sim,
+            session,
+            keys,
+            counters,
+            inputs,
+            announcer,
+            children,
+            coordinators,
+            stats_latest,
+            agents_latest: BTreeMap::new(),
+            drop_rng: StdRng::seed_from_u64(cfg.seed ^ 0x00d5_0b5e_55ed),
+            figures: BusFigures::default(),
+            map: SafeRegion::empty(),
+            map_version: 0,
+            arrived: BTreeSet::new(),
+            last_state: vec![None; robots],
+            next_status_s: 0.0,
+            next_wait_sync_s: 0.0,
+            done: None,
+            killed_agent: false,
+            restarted: false,
+            timeout: Duration::from_millis(if opts.sync_timeout_ms == 0 {
+                3000
+            } else {
+                opts.sync_timeout_ms
+            }),
+            next_view_s: 0.0,
+            coverage_now: 0.0,
+        })
+    }
+
+    /// One step of simulated time.
+    async fn tick(&mut self) -> Result<()> {
+        let t = self.sim.t;
+        self.announcer.announce(&self.session, &self.counters).await;
+        self.fault_hooks(t).await?;
+        self.watch_nodes(t)?;
+        self.take_paths();
+        let draw = self.view.is_enabled() && t >= self.next_view_s;
         if draw {
-            next_view_s = t + 1.0;
-            view.set_sim_time(t);
+            self.next_view_s = t + 1.0;
+            self.view.set_sim_time(t);
         }
-        let mut sync = false;
-        let status_round = t >= next_status_s;
-        if status_round {
-            next_status_s = t + 1.0;
+        if self.publish_robots(t, draw).await? {
+            self.wait_for_coordinator(t).await;
         }
-        let wait_round = t >= next_wait_sync_s;
-        if wait_round {
-            next_wait_sync_s = t + 5.0;
-        }
-        for (i, last) in last_state.iter_mut().enumerate() {
-            let tick = sim.step_robot(i, draw);
-            let r = &sim.robots[i];
-            let id = r.id();
-            if draw {
-                view.robot(id.0, tick.seen, sim.radius_m, Some(r.pose));
-            }
-            if let Some(scan) = tick.scan {
-                sync = true;
-                if opts.drop_fraction > 0.0 && drop_rng.random::<f64>() < opts.drop_fraction {
-                    figures.dropped_scans += 1;
-                } else {
-                    bus::put(&session, &keys.key(Topic::Scan(id)), &scan, &counters).await?;
-                }
-            }
-            let state = r.core.state();
-            let stuck = r.stuck_s >= BUMPER_S;
-            let changed = *last != Some(state);
-            if changed || status_round || stuck {
-                if changed && state == RobotState::WaitingForPath {
-                    sync = true;
-                }
-                // While a robot waits the coordinator re-plans every 30 s: wait for its word
-                // every 5 s (not every status round; a robot whose agent is gone waits for good).
-                if wait_round && state == RobotState::WaitingForPath {
-                    sync = true;
-                }
-                if stuck {
-                    sync = true;
-                }
-                *last = Some(state);
-                let now = sim.now();
-                let pose = PoseEstimate {
-                    robot: id,
-                    stamp: now,
-                    pose: pose_to_wire(tick.seen),
-                    covariance: PoseCovariance([4e-6, 0.0, 0.0, 4e-6, 0.0, 1e-5]),
-                    source: PoseSource::Camera,
-                };
-                bus::put(&session, &keys.key(Topic::RobotPose(id)), &pose, &counters).await?;
-                let status = sim.status(i, tick.seen);
-                bus::put(&session, &keys.key(Topic::RobotStatus(id)), &status, &counters).await?;
-            }
-        }
-        if sync {
-            let now = sim.now();
-            let since = Instant::now();
-            loop {
-                // Counters, maps, paths.
-                drain_coordinator_stats(&coord_stats, &mut stats_latest);
-                deliver_paths(
-                    &paths,
-                    &mut sim.robots,
-                    &mut arrived,
-                    opts.drop_fraction,
-                    &mut drop_rng,
-                    &mut figures.dropped_paths,
-                    view,
-                );
-                let handled = stats_latest.as_ref().is_some_and(|s| {
-                    s.processed_until >= now
-                        && s.last_plans.iter().all(|p| {
-                            arrived.contains(&p.plan_id) || !live(&children, opts, p.robot)
-                        })
-                });
-                if handled {
-                    break;
-                }
-                if stop_requested().is_some() {
-                    break;
-                }
-                if since.elapsed() > timeout {
-                    figures.sync_timeouts += 1;
-                    let waiting_for: Vec<String> = stats_latest
-                        .as_ref()
-                        .map(|s| {
-                            s.last_plans
-                                .iter()
-                                .filter(|p| !arrived.contains(&p.plan_id))
-                                .map(|p| format!("plan {} of robot {}", p.plan_id, p.robot))
-                                .collect()
-                        })
-                        .unwrap_or_default();
-                    tracing::warn!(
-                        t_s = t,
-                        processed_until_s = stats_latest.as_ref().map(|s| s.processed_until.as_secs_f64()),
-                        waiting_for = %waiting_for.join(", "),
-                        "no word from the coordinator: going on"
-                    );
-                    break;
-                }
-                tokio::time::sleep(Duration::from_micros(200)).await;
-            }
-        }
-        // Newest global map.
-        let mut newest: Option<GlobalMap> = None;
-        while let Ok(Some(s)) = maps.try_recv() {
-            if let Ok(m) = bus::decode::<GlobalMap>(&s.payload)
-                && m.version > map_version
-            {
-                map_version = m.version;
-                newest = Some(m);
-            }
-        }
-        if let Some(m) = newest {
-            match region_from_wire(&m.polygons) {
-                Ok(region) => {
-                    figures.maps_received += 1;
-                    if restarted && figures.area_after_restart_m2.is_none() {
-                        figures.area_after_restart_m2 = Some(region.area());
-                    }
-                    map = region;
-                    let cov = sim.score(&map);
-                    coverage_now = cov;
-                    if view.is_enabled() {
-                        view.set_sim_time(t);
-                        view.global_map(&map);
-                        view.plots(
-                            Some(cov * 100.0),
-                            map.free_edge_length(),
-                            sim.robots.iter().map(|r| r.scans).sum(),
-                        );
-                    }
-                    if cfg.progress {
-                        eprintln!(
-                            "t={t:7.1} s  map v{}  coverage={:5.1} %",
-                            m.version,
-                            cov * 100.0
-                        );
-                    }
-                }
-                Err(e) => {
-                    figures.invalid_maps += 1;
-                    tracing::warn!("global map v{} does not validate: {e}", m.version);
-                }
-            }
-        }
-        drain_agent_stats(&agent_stats, &mut agents_latest);
-        if let Some(s) = &stats_latest {
-            done = match s.exploration {
+        self.take_newest_map(t);
+        drain_agent_stats(&self.inputs.agent_stats, &mut self.agents_latest);
+        if let Some(s) = &self.stats_latest {
+            self.done = match s.exploration {
                 ExplorationState::Complete { free_edge_m } => Some(DoneReason::Complete {
                     free_edge_m: f64::from(free_edge_m),
                     unreachable_m: 0.0,
@@ -670,93 +552,344 @@ async fn run_async(
                 _ => None,
             };
         }
-        sim.t += cfg.dt_s;
+        self.sim.t += self.cfg.dt_s;
+        Ok(())
     }
-    // The final map from the coordinator's queryable: map publications are latest-wins and
-    // the last ones may have been dropped on the way here.
-    if let Ok(replies) =
-        session.get(keys.key(Topic::GlobalMap)).timeout(Duration::from_secs(3)).await
-    {
-        while let Ok(reply) = replies.recv_async().await {
-            let Ok(sample) = reply.result() else { continue };
-            let Ok(m) = bus::decode::<GlobalMap>(&sample.payload().to_bytes()) else { continue };
-            if m.version > map_version
-                && let Ok(region) = region_from_wire(&m.polygons)
+
+    /// The test hooks, in simulated time: an agent killed while its robot drives to a
+    /// target (so there is one to hand over), the coordinator killed and restarted.
+    async fn fault_hooks(&mut self, t: f64) -> Result<()> {
+        if let Some((robot, at)) = self.opts.kill_agent
+            && !self.killed_agent
+            && t >= at
+            && self
+                .sim
+                .robots
+                .get(usize::from(robot))
+                .is_some_and(|r| r.core.state() == RobotState::Following)
+        {
+            self.killed_agent = true;
+            if let Some(mut c) = self.children.agents.remove(&RobotId(robot)) {
+                let _ = c.kill();
+                let _ = c.wait();
+                tracing::warn!(robot, t_s = t, "agent killed (test hook)");
+            }
+        }
+        if let Some(at) = self.opts.restart_coordinator_at
+            && !self.restarted
+            && t >= at
+        {
+            self.restarted = true;
+            self.figures.area_before_restart_m2 = Some(self.map.area());
+            if let Some(mut c) = self.children.coordinator.take() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+            tracing::warn!(t_s = t, "coordinator killed (test hook): restarting it");
+            self.coordinators = CoordinatorWatch::default();
+            spawn_coordinator(&mut self.children)?;
+            // Hold the clock until the new one speaks and has seen the agents again.
+            let since = Instant::now();
+            loop {
+                if since.elapsed() > Duration::from_secs(30) {
+                    bail!("the restarted coordinator did not come up within 30 s");
+                }
+                if let Ok(Some(s)) = self.inputs.coord_stats.try_recv()
+                    && let Ok(st) = bus::decode::<NodeStats>(&s.payload)
+                    && since.elapsed() > Duration::from_millis(300)
+                {
+                    self.stats_latest = Some(st);
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            tokio::time::sleep(Duration::from_millis(1000)).await;
+        }
+        Ok(())
+    }
+
+    /// Announcements are drained every tick (the mailboxes are unbounded); two
+    /// coordinators answering on one root stop the run (they would hand out conflicting
+    /// targets; peers that cannot see each other miss the liveliness check), and so does a
+    /// coordinator child that exited. Once a simulated second.
+    fn watch_nodes(&mut self, t: f64) -> Result<()> {
+        self.coordinators.drain(&self.inputs.coord_info);
+        while let Ok(Some(_)) = self.inputs.agent_info.try_recv() {}
+        if t >= self.next_status_s && self.coordinators.concurrent() > 1 {
+            bail!(
+                "{} coordinators announce themselves on root `{}` at once: stop all but one \
+                 (each would hand out its own targets), or give each fleet its own --root",
+                self.coordinators.concurrent(),
+                self.keys.root()
+            );
+        }
+        if self.opts.processes && t >= self.next_status_s {
+            // Without its coordinator the run cannot go on (the restart hook replaces it
+            // before this check).
+            if let Some(e) = self.children.coordinator_failed() {
+                return Err(e);
+            }
+            if self.figures.children_exited.is_empty() {
+                self.figures.children_exited = self.children.exited();
+                for c in &self.figures.children_exited {
+                    tracing::error!("{c}");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Hands the paths that arrived to their robots.
+    fn take_paths(&mut self) {
+        deliver_paths(
+            &self.inputs.paths,
+            &mut self.sim.robots,
+            &mut self.arrived,
+            self.opts.drop_fraction,
+            &mut self.drop_rng,
+            &mut self.figures.dropped_paths,
+            self.view,
+        );
+    }
+
+    /// Steps every robot and publishes its scan (unless the drop hook loses it), and its
+    /// pose and status on a change, once a simulated second, and while it is stuck.
+    /// Returns whether the clock must wait for the coordinator: after a scan, when a robot
+    /// starts waiting or is stuck, and every 5 s while one waits (the coordinator re-plans
+    /// every 30 s for a waiting robot; a robot whose agent is gone waits for good).
+    async fn publish_robots(&mut self, t: f64, draw: bool) -> Result<bool> {
+        let mut sync = false;
+        let status_round = t >= self.next_status_s;
+        if status_round {
+            self.next_status_s = t + 1.0;
+        }
+        let wait_round = t >= self.next_wait_sync_s;
+        if wait_round {
+            self.next_wait_sync_s = t + 5.0;
+        }
+        for i in 0..self.sim.robots.len() {
+            let tick = self.sim.step_robot(i, draw);
+            let r = &self.sim.robots[i];
+            let id = r.id();
+            if draw {
+                self.view.robot(id.0, tick.seen, self.sim.radius_m, Some(r.pose));
+            }
+            if let Some(scan) = tick.scan {
+                sync = true;
+                if self.opts.drop_fraction > 0.0
+                    && self.drop_rng.random::<f64>() < self.opts.drop_fraction
+                {
+                    self.figures.dropped_scans += 1;
+                } else {
+                    let key = self.keys.key(Topic::Scan(id));
+                    bus::put(&self.session, &key, &scan, &self.counters).await?;
+                }
+            }
+            let r = &self.sim.robots[i];
+            let state = r.core.state();
+            let stuck = r.stuck_s >= BUMPER_S;
+            let changed = self.last_state[i] != Some(state);
+            if changed || status_round || stuck {
+                let waiting = state == RobotState::WaitingForPath;
+                if ((changed || wait_round) && waiting) || stuck {
+                    sync = true;
+                }
+                self.last_state[i] = Some(state);
+                let pose = PoseEstimate {
+                    robot: id,
+                    stamp: self.sim.now(),
+                    pose: pose_to_wire(tick.seen),
+                    covariance: PoseCovariance([4e-6, 0.0, 0.0, 4e-6, 0.0, 1e-5]),
+                    source: PoseSource::Camera,
+                };
+                let key = self.keys.key(Topic::RobotPose(id));
+                bus::put(&self.session, &key, &pose, &self.counters).await?;
+                let status = self.sim.status(i, tick.seen);
+                let key = self.keys.key(Topic::RobotStatus(id));
+                bus::put(&self.session, &key, &status, &self.counters).await?;
+            }
+        }
+        Ok(sync)
+    }
+
+    /// Holds the clock until the coordinator has processed everything up to now and the
+    /// paths of its last decision have arrived (plans for robots whose agent is gone are
+    /// not waited for), or the timeout passes (counted, logged with what was missing).
+    async fn wait_for_coordinator(&mut self, t: f64) {
+        let now = self.sim.now();
+        let since = Instant::now();
+        loop {
+            drain_coordinator_stats(&self.inputs.coord_stats, &mut self.stats_latest);
+            self.take_paths();
+            let handled = self.stats_latest.as_ref().is_some_and(|s| {
+                s.processed_until >= now
+                    && s.last_plans.iter().all(|p| {
+                        self.arrived.contains(&p.plan_id)
+                            || !live(&self.children, self.opts, p.robot)
+                    })
+            });
+            if handled || stop_requested().is_some() {
+                return;
+            }
+            if since.elapsed() > self.timeout {
+                self.figures.sync_timeouts += 1;
+                let waiting_for: Vec<String> = self
+                    .stats_latest
+                    .as_ref()
+                    .map(|s| {
+                        s.last_plans
+                            .iter()
+                            .filter(|p| !self.arrived.contains(&p.plan_id))
+                            .map(|p| format!("plan {} of robot {}", p.plan_id, p.robot))
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                tracing::warn!(
+                    t_s = t,
+                    processed_until_s = self.stats_latest.as_ref().map(|s| s.processed_until.as_secs_f64()),
+                    waiting_for = %waiting_for.join(", "),
+                    "no word from the coordinator: going on"
+                );
+                return;
+            }
+            tokio::time::sleep(Duration::from_micros(200)).await;
+        }
+    }
+
+    /// Takes the newest global map that arrived (checked like any input), scores it and
+    /// draws it.
+    fn take_newest_map(&mut self, t: f64) {
+        let mut newest: Option<GlobalMap> = None;
+        while let Ok(Some(s)) = self.inputs.maps.try_recv() {
+            if let Ok(m) = bus::decode::<GlobalMap>(&s.payload)
+                && m.version > self.map_version
             {
-                map_version = m.version;
-                map = region;
-                sim.score(&map);
+                self.map_version = m.version;
+                newest = Some(m);
+            }
+        }
+        let Some(m) = newest else { return };
+        match region_from_wire(&m.polygons) {
+            Ok(region) => {
+                self.figures.maps_received += 1;
+                if self.restarted && self.figures.area_after_restart_m2.is_none() {
+                    self.figures.area_after_restart_m2 = Some(region.area());
+                }
+                self.map = region;
+                let cov = self.sim.score(&self.map);
+                self.coverage_now = cov;
+                if self.view.is_enabled() {
+                    self.view.set_sim_time(t);
+                    self.view.global_map(&self.map);
+                    self.view.plots(
+                        Some(cov * 100.0),
+                        self.map.free_edge_length(),
+                        self.sim.robots.iter().map(|r| r.scans).sum(),
+                    );
+                }
+                if self.cfg.progress {
+                    eprintln!("t={t:7.1} s  map v{}  coverage={:5.1} %", m.version, cov * 100.0);
+                }
+            }
+            Err(e) => {
+                self.figures.invalid_maps += 1;
+                tracing::warn!("global map v{} does not validate: {e}", m.version);
             }
         }
     }
-    // Final counters: give the nodes a moment to publish them.
-    let settle = Instant::now();
-    while settle.elapsed() < Duration::from_millis(1200) {
-        drain_coordinator_stats(&coord_stats, &mut stats_latest);
-        drain_agent_stats(&agent_stats, &mut agents_latest);
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    // (An interrupted run stops mid-decision: its last map may well be on the way.)
-    if let Some(s) = &stats_latest
-        && s.map_version > map_version
-        && figures.interrupted.is_none()
-    {
-        tracing::error!(
-            held = map_version,
-            coordinator = s.map_version,
-            "the final map is not the coordinator's: the figures describe an older one"
-        );
-        figures.stale_final_map = Some((map_version, s.map_version));
-    }
-    let (_, _, sim_messages, sim_bytes) = counters.traffic();
-    figures.sim_messages = sim_messages;
-    figures.sim_bytes = sim_bytes;
-    if let Some(s) = &stats_latest {
-        figures.coordinator_messages = s.published;
-        figures.coordinator_bytes = s.bytes_out;
-        figures.decision_ms_p50 = f64::from(s.decision_ms_p50);
-        figures.decision_ms_p95 = f64::from(s.decision_ms_p95);
-        reason_map(s, &mut figures.coordinator_rejected);
-    }
-    for s in agents_latest.values() {
-        figures.agent_messages += s.published;
-        figures.agent_bytes += s.bytes_out;
-        reason_map(s, &mut figures.agent_rejected);
-    }
-    let area = map.area().max(1e-9);
-    #[allow(clippy::cast_precision_loss)]
-    {
-        figures.messages_per_m2 =
-            (figures.sim_messages + figures.coordinator_messages + figures.agent_messages) as f64
+
+    /// The final map (from the coordinator's queryable: map publications are latest-wins
+    /// and the last ones may have been dropped on the way), the nodes' final counters, the
+    /// figures and the report.
+    async fn finish(mut self, started: Instant) -> Result<BusOutcome> {
+        if let Ok(replies) =
+            self.session.get(self.keys.key(Topic::GlobalMap)).timeout(Duration::from_secs(3)).await
+        {
+            while let Ok(reply) = replies.recv_async().await {
+                let Ok(sample) = reply.result() else { continue };
+                let Ok(m) = bus::decode::<GlobalMap>(&sample.payload().to_bytes()) else {
+                    continue;
+                };
+                if m.version > self.map_version
+                    && let Ok(region) = region_from_wire(&m.polygons)
+                {
+                    self.map_version = m.version;
+                    self.map = region;
+                    self.sim.score(&self.map);
+                }
+            }
+        }
+        // Final counters: give the nodes a moment to publish them.
+        let settle = Instant::now();
+        while settle.elapsed() < Duration::from_millis(1200) {
+            drain_coordinator_stats(&self.inputs.coord_stats, &mut self.stats_latest);
+            drain_agent_stats(&self.inputs.agent_stats, &mut self.agents_latest);
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let figures = &mut self.figures;
+        // (An interrupted run stops mid-decision: its last map may well be on the way.)
+        if let Some(s) = &self.stats_latest
+            && s.map_version > self.map_version
+            && figures.interrupted.is_none()
+        {
+            tracing::error!(
+                held = self.map_version,
+                coordinator = s.map_version,
+                "the final map is not the coordinator's: the figures describe an older one"
+            );
+            figures.stale_final_map = Some((self.map_version, s.map_version));
+        }
+        let (_, _, sim_messages, sim_bytes) = self.counters.traffic();
+        figures.sim_messages = sim_messages;
+        figures.sim_bytes = sim_bytes;
+        if let Some(s) = &self.stats_latest {
+            figures.coordinator_messages = s.published;
+            figures.coordinator_bytes = s.bytes_out;
+            figures.decision_ms_p50 = f64::from(s.decision_ms_p50);
+            figures.decision_ms_p95 = f64::from(s.decision_ms_p95);
+            reason_map(s, &mut figures.coordinator_rejected);
+        }
+        for s in self.agents_latest.values() {
+            figures.agent_messages += s.published;
+            figures.agent_bytes += s.bytes_out;
+            reason_map(s, &mut figures.agent_rejected);
+        }
+        let area = self.map.area().max(1e-9);
+        #[allow(clippy::cast_precision_loss)]
+        {
+            figures.messages_per_m2 = (figures.sim_messages
+                + figures.coordinator_messages
+                + figures.agent_messages) as f64
                 / area;
-        figures.bytes_per_m2 =
-            (figures.sim_bytes + figures.coordinator_bytes + figures.agent_bytes) as f64 / area;
+            figures.bytes_per_m2 =
+                (figures.sim_bytes + figures.coordinator_bytes + figures.agent_bytes) as f64 / area;
+        }
+        figures.wall_s = started.elapsed().as_secs_f64();
+        let mut report = self.sim.report(
+            &self.map,
+            self.done,
+            self.map.free_edge_length(),
+            Vec::new(),
+            coordinator::core::CoreCounters::default(),
+            0,
+        );
+        report.planning_ms.p50 = figures.decision_ms_p50;
+        report.planning_ms.p95 = figures.decision_ms_p95;
+        if figures.interrupted.is_some() {
+            report.done_reason = "interrupted".to_string();
+        }
+        // A temporary log folder goes unless asked for or needed to find out what went wrong.
+        let children = &mut self.children;
+        children.remove_logs = !self.opts.keep_logs && figures.children_exited.is_empty();
+        if self.opts.processes && !(children.temporary && children.remove_logs) {
+            figures.log_dir = Some(children.log_dir.clone());
+        }
+        let Lockstep { children, session, figures, map, view, .. } = self;
+        drop(children);
+        let _ = session.close().await;
+        view.flush();
+        Ok(BusOutcome { outcome: Outcome { report, map }, figures })
     }
-    figures.wall_s = started.elapsed().as_secs_f64();
-    let report = sim.report(
-        &map,
-        done,
-        map.free_edge_length(),
-        Vec::new(),
-        coordinator::core::CoreCounters::default(),
-        0,
-    );
-    let mut report = report;
-    report.planning_ms.p50 = figures.decision_ms_p50;
-    report.planning_ms.p95 = figures.decision_ms_p95;
-    if figures.interrupted.is_some() {
-        report.done_reason = "interrupted".to_string();
-    }
-    // A temporary log folder goes unless asked for or needed to find out what went wrong.
-    children.remove_logs = !opts.keep_logs && figures.children_exited.is_empty();
-    if opts.processes && !(children.temporary && children.remove_logs) {
-        figures.log_dir = Some(children.log_dir.clone());
-    }
-    drop(children);
-    let _ = session.close().await;
-    let _ = coord_cfg;
-    view.flush();
-    Ok(BusOutcome { outcome: Outcome { report, map }, figures })
 }
 
 /// Received samples of one subscription.
