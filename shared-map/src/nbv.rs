@@ -648,145 +648,226 @@ fn paths_closer_than(a: &[Point2], b: &[Point2], d: f64) -> bool {
     })
 }
 
-/// Plans paths for every idle robot to every candidate and assigns greedily (see the module
-/// docs). Returns the assignments and the robots left without one.
-#[allow(clippy::too_many_arguments)]
-fn assign(
-    pieces: &[crate::reachable::FreeShape],
-    index: &VisibilityIndex,
-    candidates: &[(Candidate, View)],
-    idle: &[IdleRobot],
-    busy: &[BusyRobot],
+/// The map as one decision sees it: the eroded free space and the visibility index.
+struct PlanningMap<'a> {
+    pieces: &'a [crate::reachable::FreeShape],
+    index: &'a VisibilityIndex,
+}
+
+/// The robots of one decision: those to assign and those already on their way.
+#[derive(Clone, Copy)]
+struct Robots<'a> {
+    idle: &'a [IdleRobot],
+    busy: &'a [BusyRobot],
+}
+
+/// The best (robot, candidate) pair of one greedy step, by index.
+#[derive(Debug, Clone, Copy)]
+struct Pick {
+    robot: usize,
+    candidate: usize,
+    score: f64,
+    gain_m2: f64,
+}
+
+/// What `robot` must keep clear of: the other idle robots, and every busy robot, its
+/// target and the rest of its route (discs every quarter metre: both move at once).
+fn keep_out(robot: &IdleRobot, robots: Robots<'_>, separation_m: f64) -> Vec<Disc> {
+    let disc = |centre| Disc { centre, radius_m: separation_m };
+    let mut discs: Vec<Disc> =
+        robots.idle.iter().filter(|o| o.id != robot.id).map(|o| disc(o.position)).collect();
+    for b in robots.busy {
+        discs.push(disc(b.position));
+        discs.push(disc(b.target));
+        for w in b.remaining_path.windows(2) {
+            let steps = (w[0].distance(w[1]) / 0.25).ceil().max(1.0) as usize;
+            for k in 1..steps {
+                discs.push(disc(w[0] + (w[1] - w[0]) * (k as f64 / steps as f64)));
+            }
+            discs.push(disc(w[1]));
+        }
+    }
+    discs
+}
+
+/// `robot`'s paths to every candidate through its reachable region (others cut out), or
+/// `None` where there is none. A robot outside its region (too close to a wall) first
+/// steps to the region's entry.
+fn paths_to_candidates(
+    map: &PlanningMap<'_>,
+    robot: &IdleRobot,
+    keep_out: &[Disc],
+    goals: &[Point2],
     cfg: &NbvConfig,
     rng: &mut impl Rng,
-) -> (Vec<Assignment>, Vec<u16>, CandidatePaths) {
-    let sep = cfg.separation_m();
-    // Per idle robot: its reachable region (other robots cut out) and path lengths.
-    let mut per_robot: Vec<(IdleRobot, Vec<Option<Path>>)> = Vec::new();
-    for robot in idle {
-        let mut discs: Vec<Disc> = idle
-            .iter()
-            .filter(|o| o.id != robot.id)
-            .map(|o| Disc { centre: o.position, radius_m: sep })
-            .collect();
-        for b in busy {
-            discs.push(Disc { centre: b.position, radius_m: sep });
-            discs.push(Disc { centre: b.target, radius_m: sep });
-            // Its route, as discs every quarter metre.
-            for w in b.remaining_path.windows(2) {
-                let steps = (w[0].distance(w[1]) / 0.25).ceil().max(1.0) as usize;
-                for k in 1..steps {
-                    discs.push(Disc {
-                        centre: w[0] + (w[1] - w[0]) * (k as f64 / steps as f64),
-                        radius_m: sep,
-                    });
-                }
-                discs.push(Disc { centre: w[1], radius_m: sep });
-            }
+) -> Vec<Option<Path>> {
+    let Some(reach) = reachable_in(map.pieces, robot.position, cfg.clearance_m(), keep_out) else {
+        return vec![None; goals.len()];
+    };
+    let paths = match cfg.planner {
+        PlannerKind::VisibilityGraph => {
+            VisibilityGraph::new(reach.shape.clone()).paths(reach.entry, goals)
         }
-        let Some(reach) = reachable_in(pieces, robot.position, cfg.clearance_m(), &discs) else {
-            per_robot.push((*robot, vec![None; candidates.len()]));
-            continue;
-        };
-        let goals: Vec<Point2> = candidates.iter().map(|c| c.0.position).collect();
-        let paths = match cfg.planner {
-            PlannerKind::VisibilityGraph => {
-                VisibilityGraph::new(reach.shape.clone()).paths(reach.entry, &goals)
-            }
-            PlannerKind::Rrt => {
-                let shape = crate::reachable::IndexedShape::new(reach.shape.clone());
-                goals.iter().map(|&g| rrt(&shape, reach.entry, g, &cfg.rrt, rng)).collect()
-            }
-        };
-        // A robot outside its region (too close to a wall) first steps to the entry.
-        let paths = paths
-            .into_iter()
-            .map(|p| {
-                p.map(|mut p| {
-                    if !reach.robot_inside {
-                        p.waypoints.insert(0, robot.position);
-                        p.length_m += robot.position.distance(reach.entry);
-                    }
-                    p
-                })
+        PlannerKind::Rrt => {
+            let shape = crate::reachable::IndexedShape::new(reach.shape.clone());
+            goals.iter().map(|&g| rrt(&shape, reach.entry, g, &cfg.rrt, rng)).collect()
+        }
+    };
+    paths
+        .into_iter()
+        .map(|p| {
+            p.map(|mut p| {
+                if !reach.robot_inside {
+                    p.waypoints.insert(0, robot.position);
+                    p.length_m += robot.position.distance(reach.entry);
+                }
+                p
             })
-            .collect();
-        per_robot.push((*robot, paths));
+        })
+        .collect()
+}
+
+/// The state of the greedy assignment: which view samples some target already sees, and
+/// the targets and paths taken so far.
+struct Greedy<'a> {
+    index: &'a VisibilityIndex,
+    candidates: &'a [(Candidate, View)],
+    cfg: &'a NbvConfig,
+    separation_m: f64,
+    /// Per candidate, per view sample: seen from a target already given.
+    covered: Vec<Vec<bool>>,
+    taken: Vec<Point2>,
+    /// Paths assigned in this round: robots drive them at the same time.
+    taken_paths: Vec<Vec<Point2>>,
+}
+
+impl<'a> Greedy<'a> {
+    fn new(
+        index: &'a VisibilityIndex,
+        candidates: &'a [(Candidate, View)],
+        busy: &[BusyRobot],
+        cfg: &'a NbvConfig,
+    ) -> Self {
+        let covered = candidates.iter().map(|c| vec![false; c.1.samples.len()]).collect();
+        let mut greedy = Self {
+            index,
+            candidates,
+            cfg,
+            separation_m: cfg.separation_m(),
+            covered,
+            taken: busy.iter().map(|b| b.target).collect(),
+            taken_paths: Vec::new(),
+        };
+        for b in busy {
+            greedy.mark_seen_from(b.target);
+        }
+        greedy
     }
 
-    // Greedy assignment with view discounting.
-    let mut covered: Vec<Vec<bool>> =
-        candidates.iter().map(|c| vec![false; c.1.samples.len()]).collect();
-    let mark = |covered: &mut Vec<Vec<bool>>, target: Point2| {
-        for (ci, (c, view)) in candidates.iter().enumerate() {
-            if c.position.distance(target) > 2.0 * cfg.range_max_m {
+    /// Marks every view sample `target` sees: other robots' views no longer promise it.
+    fn mark_seen_from(&mut self, target: Point2) {
+        for (ci, (c, view)) in self.candidates.iter().enumerate() {
+            if c.position.distance(target) > 2.0 * self.cfg.range_max_m {
                 continue;
             }
             for (si, &(s, _)) in view.samples.iter().enumerate() {
-                if !covered[ci][si] && sees(index, target, s, cfg) {
-                    covered[ci][si] = true;
+                if !self.covered[ci][si] && sees(self.index, target, s, self.cfg) {
+                    self.covered[ci][si] = true;
                 }
             }
         }
-    };
-    for b in busy {
-        mark(&mut covered, b.target);
     }
-    let mut assignments: Vec<Assignment> = Vec::new();
-    let mut taken: Vec<Point2> = busy.iter().map(|b| b.target).collect();
-    // Paths assigned in this round: robots drive them at the same time.
-    let mut taken_paths: Vec<Vec<Point2>> = Vec::new();
-    let mut open: Vec<usize> = (0..per_robot.len()).collect();
-    while !open.is_empty() {
-        let mut best: Option<(usize, usize, f64, f64)> = None;
-        for &ri in &open {
+
+    /// Whether `path` to candidate `q` comes too close to a target or path taken in this
+    /// round (busy ones are already cut out of the reachable region): neither end there nor
+    /// pass through.
+    fn blocked(&self, q: Point2, path: &Path) -> bool {
+        let sep = self.separation_m;
+        self.taken.iter().any(|&t| {
+            t.distance(q) < sep
+                || path.waypoints.windows(2).any(|w| point_segment_distance(t, w[0], w[1]) < sep)
+        }) || self.taken_paths.iter().any(|other| paths_closer_than(&path.waypoints, other, sep))
+    }
+
+    /// Candidate `ci`'s view not yet expected from a target given, m².
+    fn gain_m2(&self, ci: usize) -> f64 {
+        self.candidates[ci]
+            .1
+            .samples
+            .iter()
+            .zip(&self.covered[ci])
+            .filter(|(_, c)| !**c)
+            .map(|(s, _)| s.1)
+            .sum()
+    }
+
+    /// The best pair among the `open` robots: g(q) = A'(q)·e^(−λL(q)); ties broken by
+    /// robot order then candidate order (deterministic).
+    fn best(&self, open: &[usize], per_robot: &[(IdleRobot, Vec<Option<Path>>)]) -> Option<Pick> {
+        let mut best: Option<Pick> = None;
+        for &ri in open {
             for (ci, path) in per_robot[ri].1.iter().enumerate() {
                 let Some(path) = path else { continue };
-                let q = candidates[ci].0.position;
-                // Keep clear of targets taken in this round (busy ones are already cut
-                // out of the reachable region): neither end there nor pass through.
-                let blocked = taken.iter().any(|&t| {
-                    t.distance(q) < sep
-                        || path
-                            .waypoints
-                            .windows(2)
-                            .any(|w| point_segment_distance(t, w[0], w[1]) < sep)
-                }) || taken_paths
-                    .iter()
-                    .any(|other| paths_closer_than(&path.waypoints, other, sep));
-                if blocked {
+                if self.blocked(self.candidates[ci].0.position, path) {
                     continue;
                 }
-                let gain: f64 = candidates[ci]
-                    .1
-                    .samples
-                    .iter()
-                    .zip(&covered[ci])
-                    .filter(|(_, c)| !**c)
-                    .map(|(s, _)| s.1)
-                    .sum();
-                if gain < cfg.min_gain_m2 {
+                let gain_m2 = self.gain_m2(ci);
+                if gain_m2 < self.cfg.min_gain_m2 {
                     continue;
                 }
-                let score = gain * (-cfg.lambda_per_m * path.length_m).exp();
-                // Ties broken by robot order then candidate order: deterministic.
-                if best.is_none_or(|b| score > b.2) {
-                    best = Some((ri, ci, score, gain));
+                let score = gain_m2 * (-self.cfg.lambda_per_m * path.length_m).exp();
+                if best.is_none_or(|b| score > b.score) {
+                    best = Some(Pick { robot: ri, candidate: ci, score, gain_m2 });
                 }
             }
         }
-        let Some((ri, ci, score, gain)) = best else { break };
-        let (robot, paths) = &per_robot[ri];
-        let path = paths[ci].clone().unwrap_or_else(|| unreachable!("scored paths exist"));
-        let target = candidates[ci].0.position;
-        taken_paths.push(path.waypoints.clone());
-        assignments.push(Assignment { robot: robot.id, target, path, gain_m2: gain, score });
-        taken.push(target);
-        open.retain(|&r| r != ri);
-        if !open.is_empty() {
-            // Only robots still to assign care what this target will see.
-            mark(&mut covered, target);
+        best
+    }
+}
+
+/// Assigns candidates to idle robots greedily: best g(q) first, each target's view
+/// discounted from the others', robots kept apart. Returns the assignments, the robots
+/// left waiting and every path searched (for display).
+fn assign(
+    map: &PlanningMap<'_>,
+    candidates: &[(Candidate, View)],
+    robots: Robots<'_>,
+    cfg: &NbvConfig,
+    rng: &mut impl Rng,
+) -> (Vec<Assignment>, Vec<u16>, CandidatePaths) {
+    let goals: Vec<Point2> = candidates.iter().map(|c| c.0.position).collect();
+    let per_robot: Vec<(IdleRobot, Vec<Option<Path>>)> = robots
+        .idle
+        .iter()
+        .map(|robot| {
+            let discs = keep_out(robot, robots, cfg.separation_m());
+            (*robot, paths_to_candidates(map, robot, &discs, &goals, cfg, rng))
+        })
+        .collect();
+
+    let mut greedy = Greedy::new(map.index, candidates, robots.busy, cfg);
+    let mut assignments: Vec<Assignment> = Vec::new();
+    let mut open: Vec<usize> = (0..per_robot.len()).collect();
+    while let Some(pick) = greedy.best(&open, &per_robot) {
+        let (robot, paths) = &per_robot[pick.robot];
+        let path =
+            paths[pick.candidate].clone().unwrap_or_else(|| unreachable!("scored paths exist"));
+        let target = candidates[pick.candidate].0.position;
+        greedy.taken_paths.push(path.waypoints.clone());
+        assignments.push(Assignment {
+            robot: robot.id,
+            target,
+            path,
+            gain_m2: pick.gain_m2,
+            score: pick.score,
+        });
+        greedy.taken.push(target);
+        open.retain(|&r| r != pick.robot);
+        if open.is_empty() {
+            break;
         }
+        // Only robots still to assign care what this target will see.
+        greedy.mark_seen_from(target);
     }
     let waiting: Vec<u16> = open.iter().map(|&ri| per_robot[ri].0.id).collect();
     let searched = per_robot
@@ -840,8 +921,13 @@ pub fn decide(
             &mut candidate_stats,
         );
     }
-    let (mut assignments, mut waiting, mut candidate_paths) =
-        assign(&pieces, &index, &candidates, idle, busy, cfg, rng);
+    let (mut assignments, mut waiting, mut candidate_paths) = assign(
+        &PlanningMap { pieces: &pieces, index: &index },
+        &candidates,
+        Robots { idle, busy },
+        cfg,
+        rng,
+    );
 
     let mut done = None;
     if assignments.is_empty() && busy.iter().all(|b| b.parked) {
@@ -881,8 +967,13 @@ pub fn decide(
         extra.truncate(cfg.candidates);
         candidate_stats.probe_views = extra.len();
         if !extra.is_empty() {
-            (assignments, waiting, candidate_paths) =
-                assign(&pieces, &index, &extra, idle, busy, cfg, rng);
+            (assignments, waiting, candidate_paths) = assign(
+                &PlanningMap { pieces: &pieces, index: &index },
+                &extra,
+                Robots { idle, busy },
+                cfg,
+                rng,
+            );
             candidates.extend(extra);
         }
         if assignments.is_empty() && idle.len() > 1 && candidate_stats.probe_views > 0 {
