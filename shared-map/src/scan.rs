@@ -226,9 +226,15 @@ struct Bearing {
 }
 
 /// Builds the local safe region of `scan`.
+///
+/// In steps: bearings sorted counter-clockwise (`ccw_order`); each bearing's samples
+/// averaged and placed (`read_bearings`); wide unobserved sectors closed with fault
+/// points (`with_unobserved_gaps`); in-range bearings grouped into clusters
+/// (`clusters`), each cluster a chain of walls and steps (`cluster_chain`) joined by free
+/// curves (`boundary_ring`); the ring simplified (label-aware) and normalised through
+/// the boolean engine.
 pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, ScanError> {
     validate(scan, cfg)?;
-    let origin = scan.pose.position;
     let r_min = scan.range_min_m;
     let r_cap = cfg.range_trust_m.map_or(scan.range_max_m, |t| t.min(scan.range_max_m));
     // How far "out of range" may be trusted: a wall just inside the limit returns a
@@ -236,14 +242,41 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     // limit by the same margin a wall reading there would get.
     let samples_per_bearing =
         scan.bearings.iter().map(|b| b.samples.len()).max().unwrap_or(1).max(1);
-    let margin = |r: f64, n: usize| {
-        (cfg.confidence_sigmas * cfg.noise.sigma_m(r) / (n as f64).sqrt()
-            - cfg.false_free_tolerance_m)
-            .max(0.0)
+    let ranges = Ranges {
+        min_m: r_min,
+        cap_m: r_cap,
+        free_m: (r_cap - margin(cfg, r_cap, samples_per_bearing)).max(r_min),
     };
-    let r_free = (r_cap - margin(r_cap, samples_per_bearing)).max(r_min);
+    let order = ccw_order(scan)?;
+    let mut stats = ScanStats::default();
+    let (points, bearings) = read_bearings(scan, &order, cfg, &ranges, &mut stats);
+    let bearings = with_unobserved_gaps(&bearings, cfg, r_min);
+    let (ring, labels) = boundary_ring(&bearings, scan.pose.position, cfg, &ranges, &mut stats);
+    let keep = simplify_ring(&ring, cfg.simplify_tolerance_m, |i, j| labels[i] == labels[j]);
+    let ring_s: Vec<Point2> = keep.iter().map(|&i| ring[i]).collect();
+    let labels_s: Vec<EdgeLabel> = keep.iter().map(|&i| labels[i]).collect();
+    let region = overlay::normalize(&[(ring_s, labels_s)]);
+    Ok(LocalRegion { region, points, stats })
+}
 
-    // Sort counter-clockwise, relative to the first bearing.
+/// The ranges one scan works with, metres: readings below `min_m` are faults, beyond
+/// `cap_m` out of range; "out of range" is trusted out to `free_m`.
+struct Ranges {
+    min_m: f64,
+    cap_m: f64,
+    free_m: f64,
+}
+
+/// How far a reading at `r` averaged over `n` samples is pulled back: `max(0, kσ/√n −
+/// tolerance)` (see the module docs, "Map safety").
+fn margin(cfg: &ScanConfig, r: f64, n: usize) -> f64 {
+    (cfg.confidence_sigmas * cfg.noise.sigma_m(r) / (n as f64).sqrt() - cfg.false_free_tolerance_m)
+        .max(0.0)
+}
+
+/// Bearing indices sorted counter-clockwise from the first bearing; two bearings at the
+/// same angle are an error.
+fn ccw_order(scan: &ScanInput) -> Result<Vec<usize>, ScanError> {
     let b0 = scan.bearings[0].bearing_rad;
     let mut order: Vec<usize> = (0..scan.bearings.len()).collect();
     order.sort_by(|&i, &j| {
@@ -257,27 +290,38 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             return Err(ScanError::DuplicateBearing(w[0], w[1]));
         }
     }
+    Ok(order)
+}
 
-    // 1–2. Readings and placement.
-    let mut stats = ScanStats::default();
+/// Steps 1–2, per bearing in `order`: the samples averaged (a hit when valid readings are
+/// at least as many as out-of-range ones), the boundary placed (a hit pulled back by its
+/// margin, out of range at the trusted free range, a fault at the minimum range).
+fn read_bearings(
+    scan: &ScanInput,
+    order: &[usize],
+    cfg: &ScanConfig,
+    ranges: &Ranges,
+    stats: &mut ScanStats,
+) -> (Vec<MeasuredPoint>, Vec<Bearing>) {
+    let origin = scan.pose.position;
     let mut points = Vec::with_capacity(order.len());
     let mut bearings: Vec<Bearing> = Vec::with_capacity(order.len() + 4);
     // Headings far outside one turn are wrapped first (adding a turn to 2^56 rad changes
-    // nothing, and the free-curve step below would never end); ordinary ones are used as
-    // given so results do not move in the last bit.
+    // nothing, and the free-curve step would never end); ordinary ones are used as given
+    // so results do not move in the last bit.
     let heading = if scan.pose.heading_rad.abs() > 2.0 * TAU {
         scan.pose.heading_rad.rem_euclid(TAU)
     } else {
         scan.pose.heading_rad
     };
-    for &i in &order {
+    for &i in order {
         let b = &scan.bearings[i];
         let angle = heading + b.bearing_rad;
         let (mut valid_sum, mut valid, mut out) = (0.0, 0usize, 0usize);
         for s in &b.samples {
             match *s {
-                RangeReading::Range(r) if r < r_min => {}
-                RangeReading::Range(r) if r > r_cap => out += 1,
+                RangeReading::Range(r) if r < ranges.min_m => {}
+                RangeReading::Range(r) if r > ranges.cap_m => out += 1,
                 RangeReading::Range(r) => {
                     valid_sum += r;
                     valid += 1;
@@ -290,13 +334,13 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             let r = valid_sum / valid as f64;
             let sigma = cfg.noise.sigma_m(r) / (valid as f64).sqrt();
             stats.hits += 1;
-            (BearingKind::Hit, r, (r - margin(r, valid)).max(r_min), sigma)
+            (BearingKind::Hit, r, (r - margin(cfg, r, valid)).max(ranges.min_m), sigma)
         } else if out > 0 {
             stats.out_of_range += 1;
-            (BearingKind::OutOfRange, 0.0, r_free, 0.0)
+            (BearingKind::OutOfRange, 0.0, ranges.free_m, 0.0)
         } else {
             stats.faults += 1;
-            (BearingKind::Fault, r_min, r_min, 0.0)
+            (BearingKind::Fault, ranges.min_m, ranges.min_m, 0.0)
         };
         points.push(MeasuredPoint {
             angle_rad: angle,
@@ -306,8 +350,12 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
         });
         bearings.push(Bearing { angle, kind, placed_range: placed, sigma });
     }
+    (points, bearings)
+}
 
-    // Unobserved sectors: wide angular gaps get fault points at both ends.
+/// Unobserved sectors: an angular gap wider than `max_bearing_gap_rad` gets fault points
+/// at both ends, so nothing is claimed inside it.
+fn with_unobserved_gaps(bearings: &[Bearing], cfg: &ScanConfig, r_min: f64) -> Vec<Bearing> {
     let mut with_gaps: Vec<Bearing> = Vec::with_capacity(bearings.len() + 4);
     let n = bearings.len();
     for k in 0..n {
@@ -332,118 +380,126 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
             }
         }
     }
-    let bearings = with_gaps;
+    with_gaps
+}
 
-    let lambda = cfg.incidence_limit_rad.tan();
-    let mut ring: Vec<Point2> = Vec::new();
-    let mut labels: Vec<EdgeLabel> = Vec::new();
-
+/// Step 3: runs of bearings that are not out of range (hits and faults), each starting
+/// after an out-of-range bearing (one run all around when there is none).
+fn clusters(bearings: &[Bearing]) -> Vec<Vec<usize>> {
     let is_in = |b: &Bearing| b.kind != BearingKind::OutOfRange;
     let n = bearings.len();
-    let in_count = bearings.iter().filter(|b| is_in(b)).count();
-
-    if in_count == 0 {
-        // Nothing seen anywhere: a disc of the trusted free range, all free.
-        let steps = (TAU / cfg.free_curve_step_rad).ceil().max(8.0) as usize;
-        for k in 0..steps {
-            ring.push(origin + Point2::from_polar(r_free, TAU * k as f64 / steps as f64));
-            labels.push(EdgeLabel::Free);
-        }
+    let start = if bearings.iter().all(is_in) {
+        0
     } else {
-        // 3. Clusters: start at the first in-range bearing after an out-of-range one.
-        let start = if in_count == n {
-            0
-        } else {
-            (0..n).find(|&k| is_in(&bearings[k]) && !is_in(&bearings[(k + n - 1) % n])).unwrap_or(0)
-        };
-        let mut clusters: Vec<Vec<usize>> = Vec::new();
-        let mut current: Vec<usize> = Vec::new();
-        for j in 0..n {
-            let k = (start + j) % n;
-            if is_in(&bearings[k]) {
-                current.push(k);
-            } else if !current.is_empty() {
-                clusters.push(std::mem::take(&mut current));
-            }
-        }
-        if !current.is_empty() {
-            clusters.push(current);
-        }
-        stats.clusters = clusters.len();
-        let closed = in_count == n;
-        let walls = WallRules::new(cfg);
-        let chains: Vec<Vec<PolarVertex>> = clusters
-            .iter()
-            .map(|cluster| cluster_chain(&bearings, cluster, origin, &walls, cfg, &mut stats))
-            .collect();
-        let push = |ring: &mut Vec<Point2>, labels: &mut Vec<EdgeLabel>, v: &PolarVertex| {
-            ring.push(origin + Point2::from_polar(v.range, v.angle));
-            labels.push(v.out);
-        };
-        if closed {
-            // One cluster all around. The closing edge is a wall when the last and first
-            // point form one group across the wrap; otherwise a step like any other.
-            let chain = &chains[0];
-            let (first, last) =
-                (&bearings[clusters[0][0]], &bearings[clusters[0][clusters[0].len() - 1]]);
-            let (fp, lp) = (
-                origin + Point2::from_polar(first.placed_range, first.angle),
-                origin + Point2::from_polar(last.placed_range, last.angle),
-            );
-            let joined = last.kind == BearingKind::Hit
-                && first.kind == BearingKind::Hit
-                && lp.distance(fp) <= cfg.max_gap_m
-                && !walls.steep(origin, lp, fp);
-            for v in chain {
-                push(&mut ring, &mut labels, v);
-            }
-            if joined {
-                if let Some(l) = labels.last_mut() {
-                    *l = EdgeLabel::solid(first.sigma.max(last.sigma));
-                }
-            } else if let (Some(a), Some(b)) = (chain.last(), chain.first()) {
-                let mut b = *b;
-                b.angle += TAU;
-                if let Some(step) = depth_step(a, &b) {
-                    push(&mut ring, &mut labels, &step);
-                }
-            }
-        } else {
-            for (ci, chain) in chains.iter().enumerate() {
-                for v in chain {
-                    push(&mut ring, &mut labels, v);
-                }
-                // 5. Free curve to the next cluster.
-                let next = &chains[(ci + 1) % chains.len()];
-                let (Some(a), Some(b)) = (chain.last(), next.first()) else { continue };
-                let theta_a = a.angle;
-                let mut theta_b = b.angle;
-                while theta_b <= theta_a {
-                    theta_b += TAU;
-                }
-                for p in free_curve(
-                    origin,
-                    a.range,
-                    theta_a,
-                    b.range,
-                    theta_b,
-                    r_free,
-                    lambda,
-                    cfg.free_curve_step_rad,
-                ) {
-                    ring.push(p);
-                    labels.push(EdgeLabel::Free);
-                }
-            }
+        (0..n).find(|&k| is_in(&bearings[k]) && !is_in(&bearings[(k + n - 1) % n])).unwrap_or(0)
+    };
+    let mut clusters: Vec<Vec<usize>> = Vec::new();
+    let mut current: Vec<usize> = Vec::new();
+    for j in 0..n {
+        let k = (start + j) % n;
+        if is_in(&bearings[k]) {
+            current.push(k);
+        } else if !current.is_empty() {
+            clusters.push(std::mem::take(&mut current));
         }
     }
+    if !current.is_empty() {
+        clusters.push(current);
+    }
+    clusters
+}
 
-    // Simplify (label-aware) and normalise through the boolean engine.
-    let keep = simplify_ring(&ring, cfg.simplify_tolerance_m, |i, j| labels[i] == labels[j]);
-    let ring_s: Vec<Point2> = keep.iter().map(|&i| ring[i]).collect();
-    let labels_s: Vec<EdgeLabel> = keep.iter().map(|&i| labels[i]).collect();
-    let region = overlay::normalize(&[(ring_s, labels_s)]);
-    Ok(LocalRegion { region, points, stats })
+/// Steps 3–5: the boundary ring around `origin` with the label of each edge leaving a
+/// vertex. Nothing seen anywhere: a disc of the trusted free range. One cluster all
+/// around: its chain, closed by a wall or a step. Otherwise every cluster's chain, joined
+/// to the next by a free curve.
+fn boundary_ring(
+    bearings: &[Bearing],
+    origin: Point2,
+    cfg: &ScanConfig,
+    ranges: &Ranges,
+    stats: &mut ScanStats,
+) -> (Vec<Point2>, Vec<EdgeLabel>) {
+    let mut ring: Vec<Point2> = Vec::new();
+    let mut labels: Vec<EdgeLabel> = Vec::new();
+    if bearings.iter().all(|b| b.kind == BearingKind::OutOfRange) {
+        let steps = (TAU / cfg.free_curve_step_rad).ceil().max(8.0) as usize;
+        for k in 0..steps {
+            ring.push(origin + Point2::from_polar(ranges.free_m, TAU * k as f64 / steps as f64));
+            labels.push(EdgeLabel::Free);
+        }
+        return (ring, labels);
+    }
+    let clusters = clusters(bearings);
+    stats.clusters = clusters.len();
+    let closed = bearings.iter().all(|b| b.kind != BearingKind::OutOfRange);
+    let walls = WallRules::new(cfg);
+    let chains: Vec<Vec<PolarVertex>> = clusters
+        .iter()
+        .map(|cluster| cluster_chain(bearings, cluster, origin, &walls, cfg, stats))
+        .collect();
+    let push = |ring: &mut Vec<Point2>, labels: &mut Vec<EdgeLabel>, v: &PolarVertex| {
+        ring.push(origin + Point2::from_polar(v.range, v.angle));
+        labels.push(v.out);
+    };
+    if closed {
+        // One cluster all around. The closing edge is a wall when the last and first
+        // point form one group across the wrap; otherwise a step like any other.
+        let chain = &chains[0];
+        let (first, last) =
+            (&bearings[clusters[0][0]], &bearings[clusters[0][clusters[0].len() - 1]]);
+        let (fp, lp) = (
+            origin + Point2::from_polar(first.placed_range, first.angle),
+            origin + Point2::from_polar(last.placed_range, last.angle),
+        );
+        let joined = last.kind == BearingKind::Hit
+            && first.kind == BearingKind::Hit
+            && lp.distance(fp) <= cfg.max_gap_m
+            && !walls.steep(origin, lp, fp);
+        for v in chain {
+            push(&mut ring, &mut labels, v);
+        }
+        if joined {
+            if let Some(l) = labels.last_mut() {
+                *l = EdgeLabel::solid(first.sigma.max(last.sigma));
+            }
+        } else if let (Some(a), Some(b)) = (chain.last(), chain.first()) {
+            let mut b = *b;
+            b.angle += TAU;
+            if let Some(step) = depth_step(a, &b) {
+                push(&mut ring, &mut labels, &step);
+            }
+        }
+        return (ring, labels);
+    }
+    let lambda = cfg.incidence_limit_rad.tan();
+    for (ci, chain) in chains.iter().enumerate() {
+        for v in chain {
+            push(&mut ring, &mut labels, v);
+        }
+        // 5. Free curve to the next cluster.
+        let next = &chains[(ci + 1) % chains.len()];
+        let (Some(a), Some(b)) = (chain.last(), next.first()) else { continue };
+        let theta_a = a.angle;
+        let mut theta_b = b.angle;
+        while theta_b <= theta_a {
+            theta_b += TAU;
+        }
+        for p in free_curve(
+            origin,
+            a.range,
+            theta_a,
+            b.range,
+            theta_b,
+            ranges.free_m,
+            lambda,
+            cfg.free_curve_step_rad,
+        ) {
+            ring.push(p);
+            labels.push(EdgeLabel::Free);
+        }
+    }
+    (ring, labels)
 }
 
 /// A ring vertex around the sensor, with the label of the edge that leaves it.
