@@ -393,7 +393,8 @@ impl Agent {
             let remaining = status.progress.remaining_m;
             match self.progress {
                 Some((id, best, _))
-                    if id == plan_id && remaining > best - self.cfg.stall_progress_m as f32 =>
+                    if id == plan_id
+                        && f64::from(remaining) > f64::from(best) - self.cfg.stall_progress_m =>
                 {
                     let since = self.progress.map_or(status.stamp, |p| p.2);
                     let stuck_s = status.stamp.as_secs_f64() - since.as_secs_f64();

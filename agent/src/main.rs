@@ -161,7 +161,10 @@ async fn run(args: Args) -> Result<()> {
         subscriptions.push(bus::subscribe_into(&session, &key, &inbox, &counters, Some).await?);
     }
     let mut agent = Agent::new(robot, cfg.clone());
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+    )]
     let mut sensor_range_m = cfg.sensor_range_max_m as f32;
     // The robot's run id as last announced: a new one means it restarted (a new
     // simulation, a power cycle), and what this agent remembers of it is void.
@@ -257,7 +260,7 @@ async fn run(args: Args) -> Result<()> {
                                         let range = NodeInfo::metres(info.sensor.range_max_m);
                                         if check_range(range).is_ok() {
                                             cfg.sensor_range_max_m = range;
-                                            #[allow(clippy::cast_possible_truncation)]
+                                            #[expect(clippy::cast_possible_truncation, reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)")]
                                             { sensor_range_m = range as f32; }
                                         }
                                     }

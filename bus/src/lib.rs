@@ -666,7 +666,10 @@ pub fn new_run_id() -> u64 {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos());
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "the low 64 bits of the clock's nanoseconds are the point"
+    )]
     let low = nanos as u64;
     low ^ (u64::from(std::process::id()) << 40)
 }

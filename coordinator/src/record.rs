@@ -449,7 +449,6 @@ pub fn replay(
     let (mut merged, mut resets, mut recorded) = (0, 0, None);
     for r in &log.records {
         let topic = keys.parse(&r.key);
-        #[allow(clippy::cast_precision_loss)]
         let t = r.t_micros as f64 / 1e6;
         match (r.disposition, topic) {
             (Disposition::Applied, Some(Topic::LocalMap(robot))) => {

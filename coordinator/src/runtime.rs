@@ -169,7 +169,11 @@ const RESEND_AFTER: Duration = Duration::from_secs(2);
 impl Shell {
     fn record(&mut self, d: Disposition, key: &str, payload: &[u8]) {
         if let Some(log) = &mut self.log {
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "microseconds of the fleet clock, finite and non-negative (`as` saturates)"
+            )]
             let micros = (self.t * 1e6) as u64;
             match log.append(d, micros, key, payload) {
                 Ok(()) if self.log_errors > 0 && !self.log_recovered => {
@@ -559,7 +563,10 @@ impl Shell {
                 self.settings.range_max_m = range;
                 self.settings.range_min_m = NodeInfo::metres(info.sensor.range_min_m);
                 self.settings.robot_radius_m = radius;
-                #[allow(clippy::cast_possible_truncation)]
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+                )]
                 {
                     self.reach_m = (range * 1.1 + 0.3) as f32;
                 }
@@ -572,7 +579,10 @@ impl Shell {
 
     /// This coordinator's announcement.
     fn info(&self) -> NodeInfo {
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        )]
         NodeInfo {
             map_version: self.driver.core.map_version(),
             map_area_m2: self.driver.core.map().area() as f32,
@@ -584,7 +594,10 @@ impl Shell {
     /// The settings part of [`Shell::info`] (what members are compared on), without the
     /// map's figures.
     fn settings_info(&self) -> NodeInfo {
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        )]
         NodeInfo {
             node: NodeRole::Coordinator,
             run_id: self.run_id,
@@ -635,7 +648,10 @@ impl Shell {
     }
 
     fn exploration(&self) -> ExplorationState {
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        )]
         match self.driver.core.done() {
             _ if self.paused => ExplorationState::Paused,
             Some(DoneReason::Complete { free_edge_m, .. }) => {
@@ -655,13 +671,16 @@ impl Shell {
             if sorted.is_empty() {
                 return 0.0;
             }
-            #[allow(
+            #[expect(
                 clippy::cast_possible_truncation,
                 clippy::cast_sign_loss,
-                clippy::cast_precision_loss
+                reason = "a percentile index within 0..len"
             )]
             let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "NodeStats carries milliseconds as f32"
+            )]
             let v = sorted[i] as f32;
             v
         };
@@ -760,7 +779,10 @@ impl Shell {
         }
         if self.driver.core.map_version() != self.published_version {
             let map = self.driver.core.map();
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+            )]
             let global = GlobalMap {
                 version: self.driver.core.map_version(),
                 stamp: stamp(self.t),
@@ -1206,7 +1228,10 @@ pub async fn run(args: RunArgs) -> Result<()> {
     )?;
     // Local-map vertices lie within the ranger's reach of the scan pose (walls at most at
     // the range, free curves inside it); a margin covers float rounding and placement.
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+    )]
     let reach_m = (cfg.nbv.range_max_m * 1.1 + 0.3) as f32;
     let (core, t0, resumed_run) = core_from(cfg, snapshot)?;
     let latest_map = Arc::new(Mutex::new(Vec::new()));

@@ -139,7 +139,11 @@ fn robots_two_hours_apart_still_blacklist_and_release_a_view() {
         (t, t_old) = hear(slow, s(1_000 + k));
     }
     assert!(blacklist.blocks(view, t, &cfg), "one minute later it is still blacklisted");
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "a whole number of seconds of a positive configured duration"
+    )]
     let end = 10 + cfg.blacklist_duration_s as u64 + 5;
     for k in 71..=end {
         (t, t_old) = hear(slow, s(1_000 + k));

@@ -31,7 +31,10 @@ use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
 use shared_map::{EdgeLabel, Point2, Polygon, Pose2, RegionError, Ring, SafeRegion};
 
 /// Map point to wire point (f32: sub-millimetre over kilometres).
-#[allow(clippy::cast_possible_truncation)]
+#[expect(
+    clippy::cast_possible_truncation,
+    reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+)]
 pub fn point_to_wire(p: Point2) -> WirePoint {
     WirePoint { x_m: p.x as f32, y_m: p.y as f32 }
 }
@@ -42,7 +45,10 @@ pub fn point_from_wire(p: WirePoint) -> Point2 {
 }
 
 /// Map pose to wire pose.
-#[allow(clippy::cast_possible_truncation)]
+#[expect(
+    clippy::cast_possible_truncation,
+    reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+)]
 ///
 /// The heading goes out wrapped to [−π, π): an `f32` holds a heading of many turns
 /// (a robot that integrates its rotation, a careless `--start`) only to within radians,
@@ -145,7 +151,11 @@ pub fn scan_input(scan: &Scan) -> ScanInput {
 /// A scan simulated on geometry (`shared_map::world::World::simulate_scan`) as a robot
 /// would send it: ranges in whole millimetres (saturating at 65.535 m), `seq` within boot
 /// epoch `boot`.
-#[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+#[expect(
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    reason = "ranges as whole millimetres (`as` saturates: below 0 is 0, beyond 65.535 m is 65 535)"
+)]
 pub fn scan_to_wire(
     robot: RobotId,
     boot: u32,
@@ -203,7 +213,10 @@ pub struct TargetPlan {
 
 impl TargetPlan {
     /// The plan as sent on `agent/<n>/target` and `robot/<n>/path`.
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+    )]
     pub fn to_wire(&self) -> TargetAssignment {
         TargetAssignment {
             robot: self.robot,

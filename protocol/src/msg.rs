@@ -25,13 +25,16 @@ impl Timestamp {
     /// From seconds (saturating at zero and `u64::MAX`).
     pub fn from_secs_f64(secs: f64) -> Self {
         // `as` saturates for floats, which is what we want for a clock value.
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "`as` saturates, which is what a clock value wants (see above)"
+        )]
         let micros = (secs * 1e6) as u64;
         Self { micros }
     }
 
     /// As seconds.
-    #[allow(clippy::cast_precision_loss)]
     pub fn as_secs_f64(self) -> f64 {
         self.micros as f64 / 1e6
     }
@@ -568,7 +571,10 @@ impl NodeInfo {
         if !micro.is_finite() || micro.abs() > 1e15 {
             return f64::from(x);
         }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "rounding to whole units of a value the checks bound to ±10 km"
+        )]
         let rounded = (if micro >= 0.0 { micro + 0.5 } else { micro - 0.5 }) as i64 as f64;
         rounded / 1e6
     }

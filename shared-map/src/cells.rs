@@ -35,14 +35,20 @@ pub fn cells_along(a: Point2, b: Point2, margin: f64, cell: f64) -> Vec<(i64, i6
     let len = a.distance(b);
     // Pieces no longer than one cell; the count is bounded by the caller's geometry
     // checks (coordinates within ±10 km), and a non-finite length yields one piece.
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "a step count: a finite, positive length over a positive cell"
+    )]
     let pieces = if len.is_finite() { (len / cell).ceil().max(1.0) as usize } else { 1 };
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "a grid key of coordinates checked finite and bounded"
+    )]
     let key = |v: f64| (v / cell).floor() as i64;
     let mut keys = Vec::with_capacity(pieces * 4);
     let mut p = a;
     for i in 1..=pieces {
-        #[allow(clippy::cast_precision_loss)]
         let q = if i == pieces { b } else { a + (b - a) * (i as f64 / pieces as f64) };
         let (x0, x1) = (key(p.x.min(q.x) - grow), key(p.x.max(q.x) + grow));
         let (y0, y1) = (key(p.y.min(q.y) - grow), key(p.y.max(q.y) + grow));
@@ -69,7 +75,10 @@ mod tests {
         let keys = cells_along(a, b, 0.0, cell);
         for k in 0..=1000 {
             let p = a + (b - a) * (f64::from(k) / 1000.0);
-            #[allow(clippy::cast_possible_truncation)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                reason = "a grid key of coordinates checked finite and bounded"
+            )]
             let key = ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
             assert!(keys.binary_search(&key).is_ok(), "{p:?} not covered");
         }

@@ -186,16 +186,18 @@ impl OccupancyGrid {
     fn cell_of(&self, p: Point2) -> Option<Cell> {
         let fx = ((p.x - self.origin.x) / self.resolution_m).floor();
         let fy = ((p.y - self.origin.y) / self.resolution_m).floor();
-        #[allow(clippy::cast_precision_loss)]
         if fx >= 0.0 && fy >= 0.0 && fx < self.width as f64 && fy < self.height as f64 {
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "a cell index checked non-negative and within the grid above"
+            )]
             Some((fx as usize, fy as usize))
         } else {
             None
         }
     }
 
-    #[allow(clippy::cast_precision_loss)]
     fn centre(&self, (x, y): Cell) -> Point2 {
         self.origin
             + Point2::new(
@@ -205,7 +207,11 @@ impl OccupancyGrid {
     }
 
     /// Grows the grid (in 2 m steps) so that the box `min..max` lies inside.
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "grid sizes in cells of a map bounded to ±10 km"
+    )]
     fn ensure(&mut self, min: Point2, max: Point2) {
         let res = self.resolution_m;
         let inside = self.width > 0
@@ -258,11 +264,14 @@ impl OccupancyGrid {
     fn ray_cells(&self, from: Point2, to: Point2) -> Vec<Cell> {
         let len = from.distance(to);
         let step = self.resolution_m * 0.25;
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "a step count: a positive, bounded length over a positive step"
+        )]
         let n = (len / step).ceil().max(1.0) as usize;
         let mut out: Vec<Cell> = Vec::with_capacity(n / 3 + 2);
         for i in 0..=n {
-            #[allow(clippy::cast_precision_loss)]
             let p = from + (to - from) * (i as f64 / n as f64);
             if let Some(c) = self.cell_of(p)
                 && out.last() != Some(&c)
@@ -283,7 +292,6 @@ impl OccupancyGrid {
         self.ensure(origin - Point2::new(r_max, r_max), origin + Point2::new(r_max, r_max));
         let n_max = scan.bearings.iter().map(|b| b.samples.len()).max().unwrap_or(1).max(1);
         let margin = |r: f64, n: usize| {
-            #[allow(clippy::cast_precision_loss)]
             let s = cfg.confidence_sigmas * cfg.noise.sigma_m(r) / (n as f64).sqrt();
             (s - cfg.false_free_tolerance_m).max(0.0)
         };
@@ -310,7 +318,6 @@ impl OccupancyGrid {
                     return None;
                 }
                 if valid > 0 && valid >= out {
-                    #[allow(clippy::cast_precision_loss)]
                     let r = sum / valid as f64;
                     Some((angle, (r - margin(r, valid)).max(0.0), Some(r)))
                 } else if out > 0 {
@@ -339,7 +346,6 @@ impl OccupancyGrid {
         // nominal bearings are not filled: nothing was seen there). "Out of range" also
         // comes back from a wall hit at a grazing angle, so a ray involving one clears only
         // up to the first cell believed occupied (before or by this scan).
-        #[allow(clippy::cast_precision_loss)]
         let nominal = std::f64::consts::TAU / scan.bearings.len().max(1) as f64;
         let mut clearing: Vec<(f64, f64, bool)> =
             rays.iter().map(|&(a, clear, wall)| (a, clear, wall.is_none())).collect();
@@ -351,10 +357,13 @@ impl OccupancyGrid {
                 continue;
             }
             let reach = c0.min(c1);
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "a step count: a positive, bounded length over a positive step"
+            )]
             let subs = ((reach * gap) / (0.5 * self.resolution_m)).ceil().max(1.0) as usize;
             for k in 1..subs {
-                #[allow(clippy::cast_precision_loss)]
                 let a = a0 + gap * (k as f64 / subs as f64);
                 clearing.push((a, reach, w0.is_none() || w1.is_none()));
             }
@@ -405,7 +414,6 @@ impl OccupancyGrid {
                 while x < self.width && self.state((x, y)) == CellState::Free {
                     x += 1;
                 }
-                #[allow(clippy::cast_precision_loss)]
                 let (x0, x1, y0) = (
                     self.origin.x + start as f64 * res,
                     self.origin.x + x as f64 * res,
@@ -471,7 +479,12 @@ impl OccupancyGrid {
                     cells.push(self.centre(c));
                     for dy in -1i64..=1 {
                         for dx in -1i64..=1 {
-                            #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
+                            #[expect(
+                                clippy::cast_possible_wrap,
+                                clippy::cast_sign_loss,
+                                clippy::cast_possible_truncation,
+                                reason = "grid cells: a neighbour of a cell inside the grid (checked next); grids are far below 2^31 cells a side"
+                            )]
                             let (nx, ny) = ((c.0 as i64 + dx) as usize, (c.1 as i64 + dy) as usize);
                             if nx < self.width
                                 && ny < self.height
@@ -484,7 +497,6 @@ impl OccupancyGrid {
                         }
                     }
                 }
-                #[allow(clippy::cast_precision_loss)]
                 let length_m = cells.len() as f64 * self.resolution_m;
                 if length_m >= cfg.min_frontier_m {
                     out.push(FrontierCluster { cells, length_m });
@@ -541,12 +553,14 @@ struct Masks {
 
 fn disc_offsets(radius_m: f64, res: f64) -> Vec<(i64, i64)> {
     // Cells whose square comes closer than `radius_m` to the centre cell's centre.
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "a radius in cells: a positive, bounded length over the resolution"
+    )]
     let k = (radius_m / res).ceil() as i64 + 1;
     let mut out = Vec::new();
     for dy in -k..=k {
         for dx in -k..=k {
-            #[allow(clippy::cast_precision_loss)]
             let (ex, ey) = (
                 ((dx.abs() as f64) - 0.5).max(0.0) * res,
                 ((dy.abs() as f64) - 0.5).max(0.0) * res,
@@ -595,13 +609,21 @@ impl OccupancyGrid {
     /// Cells whose centre lies within `radius_m` of any of `points`.
     fn near_points(&self, points: &[Point2], radius_m: f64) -> Vec<bool> {
         let mut mask = vec![false; self.width * self.height];
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "a radius in cells: a positive, bounded length over the resolution"
+        )]
         let k = (radius_m / self.resolution_m).ceil() as i64 + 1;
         for &p in points {
             let Some((cx, cy)) = self.cell_of(p) else { continue };
             for dy in -k..=k {
                 for dx in -k..=k {
-                    #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
+                    #[expect(
+                        clippy::cast_possible_wrap,
+                        clippy::cast_sign_loss,
+                        clippy::cast_possible_truncation,
+                        reason = "grid cells: a neighbour of a cell inside the grid (checked next); grids are far below 2^31 cells a side"
+                    )]
                     let (x, y) = ((cx as i64 + dx) as usize, (cy as i64 + dy) as usize);
                     if x < self.width
                         && y < self.height
@@ -617,7 +639,12 @@ impl OccupancyGrid {
 
     fn stamp(&self, mask: &mut [bool], (x, y): Cell, offsets: &[(i64, i64)]) {
         for &(dx, dy) in offsets {
-            #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
+            #[expect(
+                clippy::cast_possible_wrap,
+                clippy::cast_sign_loss,
+                clippy::cast_possible_truncation,
+                reason = "grid cells: a neighbour of a cell inside the grid (checked next); grids are far below 2^31 cells a side"
+            )]
             let (nx, ny) = ((x as i64 + dx) as usize, (y as i64 + dy) as usize);
             if nx < self.width && ny < self.height {
                 mask[ny * self.width + nx] = false;
@@ -678,14 +705,24 @@ impl OccupancyGrid {
                     if dx == 0 && dy == 0 {
                         continue;
                     }
-                    #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
+                    #[expect(
+                        clippy::cast_possible_wrap,
+                        clippy::cast_sign_loss,
+                        clippy::cast_possible_truncation,
+                        reason = "grid cells: a neighbour of a cell inside the grid (checked next); grids are far below 2^31 cells a side"
+                    )]
                     let n = ((c.0 as i64 + dx) as usize, (c.1 as i64 + dy) as usize);
                     if n.0 >= w || n.1 >= self.height || !ok(n) {
                         continue;
                     }
                     // No corner cutting between two blocked cells.
                     if dx != 0 && dy != 0 {
-                        #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
+                        #[expect(
+                            clippy::cast_possible_wrap,
+                            clippy::cast_sign_loss,
+                            clippy::cast_possible_truncation,
+                            reason = "grid cells: a neighbour of a cell inside the grid (checked next); grids are far below 2^31 cells a side"
+                        )]
                         let (a, b) =
                             (((c.0 as i64 + dx) as usize, c.1), (c.0, (c.1 as i64 + dy) as usize));
                         if !ok(a) || !ok(b) {
@@ -696,7 +733,10 @@ impl OccupancyGrid {
                     let nd = d + step;
                     if nd < dist[idx(n)] {
                         dist[idx(n)] = nd;
-                        #[allow(clippy::cast_possible_truncation)]
+                        #[expect(
+                            clippy::cast_possible_truncation,
+                            reason = "cell indices are u32: a grid far below 2^32 cells"
+                        )]
                         {
                             parent[idx(n)] = i as u32;
                         }
@@ -758,7 +798,12 @@ pub fn decide_frontier(
             }
             if let Some(cell) = grid.cell_of(*c) {
                 for &(dx, dy) in &reach_offsets {
-                    #[allow(clippy::cast_possible_wrap, clippy::cast_sign_loss)]
+                    #[expect(
+                        clippy::cast_possible_wrap,
+                        clippy::cast_sign_loss,
+                        clippy::cast_possible_truncation,
+                        reason = "grid cells: a neighbour of a cell inside the grid (checked next); grids are far below 2^31 cells a side"
+                    )]
                     let (nx, ny) = ((cell.0 as i64 + dx) as usize, (cell.1 as i64 + dy) as usize);
                     if nx < grid.width && ny < grid.height {
                         goal[ny * grid.width + nx] = true;
@@ -817,7 +862,6 @@ pub fn decide_frontier(
         routes.push(waypoints.clone());
         assignments.push(FrontierAssignment { robot: robot.id, target, waypoints, length_m: len });
     }
-    #[allow(clippy::cast_precision_loss)]
     let untried_m = untried.len() as f64 * grid.resolution_m;
     let done = (assignments.is_empty() && busy.iter().all(|b| b.parked)).then_some(untried_m);
     FrontierDecision { assignments, done, frontier_m }

@@ -31,7 +31,11 @@ impl EdgeLabel {
     /// ```
     pub fn solid(sigma_m: f64) -> Self {
         // Rounded up, at least 1 mm, saturating: a conservative integer.
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "clamped to the u16 range before the cast"
+        )]
         let sigma_mm = (sigma_m * 1000.0).ceil().clamp(1.0, f64::from(u16::MAX)) as u16;
         Self::Solid { observations: 1, sigma_mm }
     }

@@ -194,7 +194,10 @@ impl PointSet {
         Self { cells }
     }
 
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "a grid key of coordinates checked finite and bounded"
+    )]
     fn key(p: Point2) -> (i64, i64) {
         ((p.x / Self::CELL_M).floor() as i64, (p.y / Self::CELL_M).floor() as i64)
     }
@@ -289,10 +292,13 @@ impl Blacklist {
             if point_segment_distance(from, e.a, e.b) > reach {
                 continue;
             }
-            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "a step count: a positive, bounded length over a positive step"
+            )]
             let n = (e.length() / 0.05).ceil().max(1.0) as usize;
             for k in 0..n {
-                #[allow(clippy::cast_precision_loss)]
                 let p = e.a + (e.b - e.a) * ((k as f64 + 0.5) / n as f64);
                 if p.distance(from) <= reach
                     && !known.near(p, 0.02)
@@ -461,6 +467,11 @@ fn potential_view(
             .cast(q + dir * start, dir, (cfg.range_max_m - start).max(0.0))
             .map_or(cfg.range_max_m, |h| start + h.distance);
         // Annulus slice [exit, end], split into pieces of ~step with their areas.
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "a step count: a positive, bounded length over a positive step, at least 1"
+        )]
         let pieces = ((end - exit.distance) / step).ceil().max(1.0) as usize;
         for j in 0..pieces {
             let r0 = exit.distance + (end - exit.distance) * j as f64 / pieces as f64;
@@ -680,6 +691,11 @@ fn keep_out(robot: &IdleRobot, robots: Robots<'_>, separation_m: f64) -> Vec<Dis
         discs.push(disc(b.position));
         discs.push(disc(b.target));
         for w in b.remaining_path.windows(2) {
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "a step count: a positive, bounded length over a positive step, at least 1"
+            )]
             let steps = (w[0].distance(w[1]) / 0.25).ceil().max(1.0) as usize;
             for k in 1..steps {
                 discs.push(disc(w[0] + (w[1] - w[0]) * (k as f64 / steps as f64)));

@@ -82,7 +82,10 @@ pub(crate) type TaggedPolygon = Vec<TaggedRing>;
 
 fn to_grid(p: Point2) -> IntPoint<i32> {
     // Rounded and clamped: the cast cannot overflow.
-    #[allow(clippy::cast_possible_truncation)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "clamped to the integer grid's range before the cast"
+    )]
     let g = |v: f64| (v * UNITS_PER_M).round().clamp(-LIMIT, LIMIT) as i32;
     IntPoint::new(g(p.x), g(p.y))
 }

@@ -113,6 +113,10 @@ impl PartialOrd for Entry {
 
 impl VisibilityGraph {
     /// Builds the graph of `shape`.
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "node indices are u32: a graph over one map's reflex corners has far fewer than 2^32 nodes"
+    )]
     pub fn new(shape: FreeShape) -> Self {
         // (nudged node, corner, its boundary neighbours)
         let mut corners: Vec<(Point2, Point2, (Point2, Point2))> = Vec::new();
@@ -160,6 +164,10 @@ impl VisibilityGraph {
     }
 
     /// Shortest paths from `start` to every goal (`None` where a goal is not reachable).
+    #[expect(
+        clippy::cast_possible_truncation,
+        reason = "node indices are u32: a graph over one map's reflex corners has far fewer than 2^32 nodes"
+    )]
     pub fn paths(&self, start: Point2, goals: &[Point2]) -> Vec<Option<Path>> {
         let n = self.nodes.len();
         if !self.shape.shape.contains(start) {

@@ -45,8 +45,15 @@ impl<T: Copy> SegmentIndex<T> {
         }
         let n = segs.len().max(1) as f64;
         let centre = segs.iter().fold(Point2::default(), |s, (a, _)| s + *a) * (1.0 / n);
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "parry2d works in f32, around a local centre so precision stays sub-millimetre"
+        )]
         let v = |p: Point2| Vector::new((p.x - centre.x) as f32, (p.y - centre.y) as f32);
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "parry indexes segments by u32; a map has far fewer"
+        )]
         let polyline = (!segs.is_empty()).then(|| {
             let vertices = segs.iter().flat_map(|&(a, b)| [v(a), v(b)]).collect();
             let indices = (0..segs.len() as u32).map(|i| [2 * i, 2 * i + 1]).collect();
@@ -73,12 +80,18 @@ impl<T: Copy> SegmentIndex<T> {
     /// The first segment hit by the ray from `origin` along unit `dir`, within `max_m`.
     pub fn cast(&self, origin: Point2, dir: Point2, max_m: f64) -> Option<RayHit<T>> {
         let polyline = self.polyline.as_ref()?;
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "parry2d works in f32, around a local centre so precision stays sub-millimetre"
+        )]
         let ray = Ray::new(
             Vector::new((origin.x - self.centre.x) as f32, (origin.y - self.centre.y) as f32),
             Vector::new(dir.x as f32, dir.y as f32),
         );
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "parry2d works in f32, around a local centre so precision stays sub-millimetre"
+        )]
         let hit = polyline.cast_local_ray_and_get_normal(&ray, max_m as f32, true)?;
         // parry reports the polyline segment as the hit's sub-shape.
         let segment = (hit.subshape as usize).min(self.segments.len() - 1);

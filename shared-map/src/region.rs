@@ -365,7 +365,6 @@ impl<'a> EdgeGrid<'a> {
         let total: f64 = edges.iter().map(Edge::length).sum();
         // (The floor only guards against zero: a millimetre floor put every edge of a map
         // folded into a millimetre in one bucket, a quadratic check.)
-        #[allow(clippy::cast_precision_loss)]
         let cell = (total / edges.len().max(1) as f64).max(1e-7) * 2.0;
         let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
         let (mut cols, mut rows) = ((i64::MAX, i64::MIN), (i64::MAX, i64::MIN));
@@ -384,7 +383,10 @@ impl<'a> EdgeGrid<'a> {
     /// counts once). Any ray's crossing parity decides point-in-ring; the shortest keeps
     /// a probe beside a long comb from walking all its teeth.
     fn crossings(&self, p: Point2) -> Vec<usize> {
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "a grid key of coordinates checked finite and bounded"
+        )]
         let key = |v: f64| (v / self.cell).floor() as i64;
         let (col, row) = (key(p.x), key(p.y));
         // (cells to walk, along x?, towards +?)

@@ -423,6 +423,11 @@ fn boundary_ring(
     let mut ring: Vec<Point2> = Vec::new();
     let mut labels: Vec<EdgeLabel> = Vec::new();
     if bearings.iter().all(|b| b.kind == BearingKind::OutOfRange) {
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "a step count: a positive, bounded length over a positive step, at least 1"
+        )]
         let steps = (TAU / cfg.free_curve_step_rad).ceil().max(8.0) as usize;
         for k in 0..steps {
             ring.push(origin + Point2::from_polar(ranges.free_m, TAU * k as f64 / steps as f64));
@@ -750,6 +755,11 @@ fn free_curve(
         r_max.min(sa).min(sb)
     };
     let span = theta_b - theta_a;
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "a step count: a positive, bounded length over a positive step, at least 1"
+    )]
     let steps = (span / step).ceil().max(1.0) as usize;
     let mut angles: Vec<f64> =
         (1..steps).map(|k| theta_a + span * k as f64 / steps as f64).collect();

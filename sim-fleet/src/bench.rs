@@ -252,7 +252,6 @@ pub fn summary_csv(reports: &[Report]) -> String {
         let erased = runs.iter().map(|r| r.obstacles_erased).max().unwrap_or(0);
         let wall: usize = runs.iter().map(|r| r.collisions.wall).sum();
         let robot: usize = runs.iter().map(|r| r.collisions.robot).sum();
-        #[allow(clippy::cast_precision_loss)]
         let _ = writeln!(
             csv,
             "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{},{ff:.4},{erased},{wall},{robot}",
@@ -419,7 +418,6 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
     for (wi, world) in worlds.iter().enumerate() {
         for strategy in &strategies {
             let Some(base) = median_t99(world, 1, strategy) else { continue };
-            #[allow(clippy::cast_precision_loss)]
             let pts: Vec<(f64, f64)> = agents
                 .iter()
                 .filter_map(|&n| median_t99(world, n, strategy).map(|t| (n as f64, base / t)))
@@ -427,7 +425,6 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
             lines.push((format!("{world} {strategy}"), wi, *strategy == "nbv", pts));
         }
     }
-    #[allow(clippy::cast_precision_loss)]
     let n_max = agents.last().copied().unwrap_or(1).max(2) as f64;
     let y_max = lines.iter().flat_map(|l| l.3.iter().map(|p| p.1)).fold(n_max, f64::max);
     let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();

@@ -409,7 +409,10 @@ impl<'a> Lockstep<'a> {
         let announcer = Announcer::new(&sim, spec, &keys);
         // A new boot epoch per run, as a robot draws one at power-up: agents still running
         // from an earlier run take `seq = 0` as a restart, not as a stale scan.
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "the boot epoch is the run id folded to 32 bits"
+        )]
         let boot = (announcer.run_id() ^ (announcer.run_id() >> 32)) as u32;
         for r in &mut sim.robots {
             r.core = r.core.clone().with_boot(boot);
@@ -855,7 +858,6 @@ impl<'a> Lockstep<'a> {
             reason_map(s, &mut figures.agent_rejected);
         }
         let area = self.map.area().max(1e-9);
-        #[allow(clippy::cast_precision_loss)]
         {
             figures.messages_per_m2 = (figures.sim_messages
                 + figures.coordinator_messages
@@ -1078,7 +1080,10 @@ struct Announcer {
 impl Announcer {
     fn new(sim: &Sim<'_>, spec: &WorldSpec, keys: &KeySpace) -> Self {
         let run_id = bus::new_run_id();
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        )]
         let infos = sim
             .robots
             .iter()

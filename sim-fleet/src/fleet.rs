@@ -266,7 +266,11 @@ pub fn range_sample(
             } else if r > range_max_m {
                 RangeSample::OutOfRange
             } else {
-                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    clippy::cast_sign_loss,
+                    reason = "whole millimetres of a reading within the sensor's range (≤ 65 m)"
+                )]
                 RangeSample::Mm((r * 1000.0).round() as u16)
             }
         }
@@ -278,7 +282,11 @@ pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "a percentile index within 0..len"
+    )]
     let i = ((sorted.len() - 1) as f64 * q).round() as usize;
     sorted[i]
 }
@@ -388,7 +396,6 @@ pub fn extra_starts(spec: &WorldSpec, agents: usize, radius_m: f64) -> Vec<Pose2
                             f64::from(k) * std::f64::consts::TAU / 12.0,
                         );
                     if ok(p, &starts) {
-                        #[allow(clippy::cast_precision_loss)]
                         starts.push(Pose2 { position: p, heading_rad: 0.5 * starts.len() as f64 });
                         continue 'robots;
                     }
@@ -481,7 +488,10 @@ impl<'a> Sim<'a> {
                 return Err(RunError::StartsOverlap(j, i));
             }
         }
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        )]
         let sensor = SensorParams { range_min_m: 0.03, range_max_m: range_max_m as f32 };
         let robot_cfg = RobotConfig {
             bearings: cfg.bearings,
@@ -574,12 +584,18 @@ impl<'a> Sim<'a> {
         if out.request_sample && r.pending.is_none() {
             r.pending = Some(self.t + cfg.timing_budget_s);
         }
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "the firmware works in f32, as the ESP32 does"
+        )]
         let wheels = WheelSpeeds(out.wheels.0.map(|w| {
             let noisy = f64::from(w) * (1.0 + gaussian(rng) * cfg.wheel_noise_frac);
             noisy.clamp(-cfg.wheel_limit_rad_s, cfg.wheel_limit_rad_s) as f32
         }));
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "the firmware works in f32, as the ESP32 does"
+        )]
         let (vx, vy, w) = body_to_global(
             wheels_to_body(&self.robot_cfg.geometry, wheels),
             r.pose.heading_rad as f32,
@@ -667,7 +683,10 @@ impl<'a> Sim<'a> {
             }
             None => ("time_limit", frontier_m),
         };
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "u64 counters as usize counts (64-bit hosts; never near 2^32 on others)"
+        )]
         Report {
             world: self.spec.name.clone(),
             agents: self.cfg.agents,
@@ -815,7 +834,6 @@ pub fn run_with_view(
             coverage_now = cov;
             if view.is_enabled() {
                 view.set_sim_time(t);
-                #[allow(clippy::cast_possible_truncation)]
                 view.set_scan(scans_total as u64);
                 view.global_map(driver.core.map());
                 view.plots(Some(cov * 100.0), driver.core.frontier_m(), scans_total);

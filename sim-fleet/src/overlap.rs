@@ -34,7 +34,11 @@ impl SeenRaster {
         // At most MAX_CELLS per robot: a huge world gets coarser cells, never gigabytes.
         let extent = (hi.x - lo.x).max(1e-3) * (hi.y - lo.y).max(1e-3);
         let cell = CELL_M.max((extent / MAX_CELLS as f64).sqrt() * 1.01);
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "raster cells of a world bounded to 1 km (checked at load)"
+        )]
         let (cols, rows) = (
             ((hi.x - lo.x) / cell).ceil() as usize + 1,
             ((hi.y - lo.y) / cell).ceil() as usize + 1,
@@ -55,7 +59,11 @@ impl SeenRaster {
         if edges.is_empty() {
             return;
         }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "raster cells of a world bounded to 1 km (checked at load)"
+        )]
         let row_range = {
             let first = ((y_lo - self.origin.y) / self.cell - 0.5).ceil().max(0.0) as usize;
             let last =
@@ -64,7 +72,6 @@ impl SeenRaster {
         };
         let mut xs: Vec<f64> = Vec::new();
         for row in row_range {
-            #[allow(clippy::cast_precision_loss)]
             let y = self.origin.y + (row as f64 + 0.5) * self.cell;
             xs.clear();
             for &(a, b) in &edges {
@@ -75,7 +82,11 @@ impl SeenRaster {
             }
             xs.sort_by(f64::total_cmp);
             for span in xs.chunks_exact(2) {
-                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    clippy::cast_sign_loss,
+                    reason = "raster cells of a world bounded to 1 km (checked at load)"
+                )]
                 let (c0, c1) = (
                     ((span[0] - self.origin.x) / self.cell - 0.5).ceil().max(0.0) as usize,
                     (((span[1] - self.origin.x) / self.cell - 0.5).floor() + 1.0).max(0.0) as usize,
@@ -100,7 +111,6 @@ impl SeenRaster {
             }
             union += u64::from(any.count_ones());
         }
-        #[allow(clippy::cast_precision_loss)]
         if union == 0 { 0.0 } else { sum as f64 / union as f64 - 1.0 }
     }
 }

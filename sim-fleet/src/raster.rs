@@ -16,7 +16,6 @@ use shared_map::{Point2, World};
 /// The world of the free cells of a `width × height` raster (`free(row, col)`), and the
 /// areas of the free components left out (m², largest first). Errors say why there is no
 /// world: no free cell, or a largest component that is not a valid world.
-#[allow(clippy::cast_precision_loss)]
 pub fn world_from_free_cells(
     width: usize,
     height: usize,

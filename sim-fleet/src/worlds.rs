@@ -146,7 +146,11 @@ pub fn builtin() -> Vec<WorldSpec> {
 /// become part of the outer boundary, free-standing blocks islands.
 fn raster(width_m: f64, height_m: f64, walls: &[(f64, f64, f64, f64)]) -> World {
     let res = 0.05;
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "cells of a built-in world a few tens of metres wide"
+    )]
     let (w, h) = ((width_m / res).round() as usize + 2, (height_m / res).round() as usize + 2);
     let blocked = |row: usize, col: usize| {
         // Cell centre in map metres (one border cell of wall all round).

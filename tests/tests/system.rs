@@ -522,7 +522,6 @@ fn hostile_geometry_is_rejected_by_reason_and_the_run_completes() {
     huge_ring.robot = RobotId(1);
     huge_ring.scan_seq = 1_000;
     let n = 200_000u32;
-    #[allow(clippy::cast_precision_loss)]
     let circle = (0..n)
         .map(|i| {
             let a = std::f32::consts::TAU * i as f32 / n as f32;

@@ -45,7 +45,11 @@ fn rgb((r, g, b): (u8, u8, u8)) -> Color {
 }
 
 fn rgba((r, g, b): (u8, u8, u8), alpha: f32) -> Color {
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    #[expect(
+        clippy::cast_possible_truncation,
+        clippy::cast_sign_loss,
+        reason = "an alpha clamped to [0, 1] as a byte"
+    )]
     Color::from_unmultiplied_rgba(r, g, b, (alpha.clamp(0.0, 1.0) * 255.0) as u8)
 }
 
@@ -69,7 +73,7 @@ fn robot_colour(id: u16) -> Color {
 /// A polyline in map metres, as Rerun takes it.
 type Strip = Vec<[f32; 2]>;
 
-#[allow(clippy::cast_possible_truncation)]
+#[expect(clippy::cast_possible_truncation, reason = "Rerun takes f32 positions")]
 fn xy(p: Point2) -> [f32; 2] {
     [p.x as f32, p.y as f32]
 }
@@ -292,7 +296,7 @@ impl Viewer {
             return;
         }
         let colour = robot_colour(id);
-        #[allow(clippy::cast_possible_truncation)]
+        #[expect(clippy::cast_possible_truncation, reason = "Rerun takes f32 radii")]
         let radius = radius_m as f32;
         self.log(
             &e::robot(id, RobotPart::Pose),
@@ -363,7 +367,11 @@ impl Viewer {
             return;
         }
         let best = candidates.iter().map(|c| c.1).fold(1e-9, f64::max);
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "colour channels of a gain clamped to [0, 1], scaled within [0, 255]"
+        )]
         let colours = candidates.iter().map(|c| {
             let k = (c.1 / best).clamp(0.0, 1.0);
             Color::from_rgb(
@@ -463,7 +471,6 @@ impl Viewer {
             self.log(e::PLOT_COVERAGE, &Scalars::single(c));
         }
         self.log(e::PLOT_FREE_EDGE, &Scalars::single(free_edge_m));
-        #[allow(clippy::cast_precision_loss)]
         self.log(e::PLOT_SCANS, &Scalars::single(scans as f64));
     }
 
