@@ -455,9 +455,8 @@ pub fn replay(
                 let Ok(local) = protocol::codec::decode::<protocol::LocalMap>(&r.payload) else {
                     continue;
                 };
-                let Ok(region) = map_wire::region_from_wire(&local.polygons) else { continue };
-                let at = map_wire::pose_from_wire(local.pose).position;
-                core.integrate_region(robot, &region, at, t);
+                let Ok((region, at)) = map_wire::local_map_from_wire(&local) else { continue };
+                core.integrate_region(robot, &region, at.position, t);
                 merged += 1;
             }
             (Disposition::Applied, Some(Topic::Control)) => {

@@ -371,7 +371,7 @@ impl Shell {
                         detail: format!("local map of scan {} already merged", local.scan_seq),
                     });
                 }
-                let region = map_wire::region_from_wire(&local.polygons).map_err(|e| Rejected {
+                let (region, at) = map_wire::local_map_from_wire(&local).map_err(|e| Rejected {
                     reason: RejectReason::Invalid,
                     detail: format!("local map region: {e}"),
                 })?;
@@ -389,7 +389,6 @@ impl Shell {
                 {
                     self.pending.remove(&robot);
                 }
-                let at = map_wire::pose_from_wire(local.pose);
                 self.poses.entry(robot).or_insert(at);
                 self.driver.core.integrate_region(robot, &region, at.position, stamp.as_secs_f64());
                 if self.view.is_enabled() {

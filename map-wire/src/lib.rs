@@ -8,6 +8,7 @@
 //! | `Point2` | `shared_map::Point2` | [`point_from_wire`] | [`point_to_wire`] |
 //! | `Pose2` | `shared_map::Pose2` | [`pose_from_wire`] | [`pose_to_wire`] |
 //! | `[MapPolygon]` | `SafeRegion` | [`region_from_wire`] (validated) | [`region_to_wire`] |
+//! | `LocalMap` | `SafeRegion` + scan `Pose2` | [`local_map_from_wire`] | (the agent sends [`region_to_wire`] with the scan's wire pose) |
 //! | `Scan` | `shared_map::scan::ScanInput` | [`scan_input`] | [`scan_to_wire`] (a scan simulated on geometry; robots build theirs on the wire side) |
 //! | `TargetAssignment` | [`TargetPlan`] | [`TargetPlan::from_wire`] | [`TargetPlan::to_wire`] |
 //!
@@ -24,7 +25,7 @@
 //! ```
 
 use protocol::{
-    BearingSamples, EdgeLabel as WireLabel, MapPolygon, MapRing, Point2 as WirePoint,
+    BearingSamples, EdgeLabel as WireLabel, LocalMap, MapPolygon, MapRing, Point2 as WirePoint,
     Pose2 as WirePose, RangeSample, RobotId, Scan, SensorParams, TargetAssignment, Timestamp,
 };
 use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
@@ -121,6 +122,12 @@ pub fn region_from_wire(polygons: &[MapPolygon]) -> Result<SafeRegion, RegionErr
         })
         .collect::<Result<Vec<_>, RegionError>>()?;
     SafeRegion::new(polygons)
+}
+
+/// A local map as the coordinator merges it: the region (validated) and the pose it was
+/// scanned from, in one conversion.
+pub fn local_map_from_wire(local: &LocalMap) -> Result<(SafeRegion, Pose2), RegionError> {
+    Ok((region_from_wire(&local.polygons)?, pose_from_wire(local.pose)))
 }
 
 /// `protocol::Scan` → the geometry's scan.

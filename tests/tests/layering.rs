@@ -130,3 +130,59 @@ fn a_breach_is_named() {
         ]
     );
 }
+
+/// Source lines outside the seam that touch a wire coordinate (`x_m`, `y_m` of
+/// `protocol::Point2` / `Pose2`): a hand-written wire ↔ geometry conversion. Test modules
+/// (after `#[cfg(test)]`) may build odd wire values on purpose. The robot side
+/// (`firmware/`) works in wire types natively and converts nothing.
+fn conversions_outside_the_seam(root: &Path) -> Vec<String> {
+    let mut found = Vec::new();
+    for folder in
+        ["agent/src", "coordinator/src", "sim-fleet/src", "bus/src", "viz/src", "examples"]
+    {
+        let mut stack = vec![root.join(folder)];
+        while let Some(dir) = stack.pop() {
+            for entry in std::fs::read_dir(&dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.is_dir() {
+                    stack.push(path);
+                    continue;
+                }
+                if path.extension().is_none_or(|e| e != "rs") {
+                    continue;
+                }
+                let text = std::fs::read_to_string(&path).unwrap();
+                let code = text.split("#[cfg(test)]").next().unwrap_or("");
+                for (i, line) in code.lines().enumerate() {
+                    let words = line.split(|c: char| !(c.is_alphanumeric() || c == '_'));
+                    if words.into_iter().any(|w| w == "x_m" || w == "y_m") {
+                        found.push(format!("{}:{}: {}", path.display(), i + 1, line.trim()));
+                    }
+                }
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn wire_coordinates_are_converted_only_in_map_wire() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let found = conversions_outside_the_seam(&root);
+    assert!(found.is_empty(), "convert through map-wire instead:\n{}", found.join("\n"));
+    // The check sees a conversion where there is one.
+    let dir = std::env::temp_dir().join(format!("fleet-seam-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("agent/src")).unwrap();
+    std::fs::write(
+        dir.join("agent/src/lib.rs"),
+        "fn f(p: protocol::Point2) -> f64 { f64::from(p.x_m) }\n#[cfg(test)]\nmod t { const Y_M: () = (); fn g() { let _ = p.y_m; } }\n",
+    )
+    .unwrap();
+    for folder in ["coordinator/src", "sim-fleet/src", "bus/src", "viz/src", "examples"] {
+        std::fs::create_dir_all(dir.join(folder)).unwrap();
+    }
+    let found = conversions_outside_the_seam(&dir);
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert!(found[0].ends_with("lib.rs:1: fn f(p: protocol::Point2) -> f64 { f64::from(p.x_m) }"));
+}
