@@ -10,7 +10,8 @@
 //! cargo run --example scan_over_zenoh -- --connect tcp/127.0.0.1:7450 --no-multicast
 //! ```
 //!
-//! It prints the map's version and area and exits 0 once a map holding its scan arrives,
+//! It prints the map's version and area and exits 0 once a map holding its scan (the spot
+//! it scanned from) arrives,
 //! or exits 1 after `--timeout-s`.
 #![allow(clippy::print_stdout)]
 
@@ -79,7 +80,9 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
             received.recv_timeout(wait_until.saturating_duration_since(Instant::now()))
         {
             let region = map_wire::region_from_wire(&map.polygons)?;
-            if region.area() > 0.0 {
+            // Ours once it holds the spot the robot scanned from (a map of an earlier run
+            // elsewhere is not the answer to this scan).
+            if region.contains(pose.position) {
                 println!(
                     "global map v{}: {:.2} m² known ({:.2} m² of the room), {:.2} m of free edge",
                     map.version,

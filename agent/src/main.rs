@@ -163,7 +163,7 @@ async fn run(args: Args) -> Result<()> {
     let mut agent = Agent::new(robot, cfg.clone());
     #[expect(
         clippy::cast_possible_truncation,
-        reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
     )]
     let mut sensor_range_m = cfg.sensor_range_max_m as f32;
     // The robot's run id as last announced: a new one means it restarted (a new
@@ -260,7 +260,7 @@ async fn run(args: Args) -> Result<()> {
                                         let range = NodeInfo::metres(info.sensor.range_max_m);
                                         if check_range(range).is_ok() {
                                             cfg.sensor_range_max_m = range;
-                                            #[expect(clippy::cast_possible_truncation, reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)")]
+                                            #[expect(clippy::cast_possible_truncation, reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative")]
                                             { sensor_range_m = range as f32; }
                                         }
                                     }

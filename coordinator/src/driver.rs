@@ -66,6 +66,12 @@ impl Driver {
         Self { core, planning_ms: Vec::new(), released: BTreeMap::new() }
     }
 
+    /// Drives `core` instead (the coordinator relearned its settings), keeping the
+    /// decision times and released targets.
+    pub fn replace_core(&mut self, core: Coordinator) {
+        self.core = core;
+    }
+
     /// A robot's status, heard with the robot at `pose`.
     pub fn observe(&mut self, robot: RobotId, pose: Pose2, status: &RobotStatus) {
         self.core.observe(robot, RobotObservation::from_status(pose, status));
@@ -119,6 +125,7 @@ mod tests {
     use crate::core::CoordinatorConfig;
     use protocol::{FailureReason, RobotState, fixtures};
     use rand::SeedableRng;
+    use shared_map::Point2;
 
     fn status(robot: u16, state: RobotState, failure: Option<FailureReason>) -> RobotStatus {
         RobotStatus { robot: RobotId(robot), state, failure, ..fixtures::robot_status() }
@@ -138,7 +145,7 @@ mod tests {
     }
 
     #[test]
-    fn a_round_runs_only_when_the_core_wants_one_and_is_timed() {
+    fn a_round_runs_only_when_the_core_wants_one() {
         let cfg = CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, None)
             .unwrap_or_else(|e| panic!("{e:?}"));
         let mut driver = Driver::new(Coordinator::new(cfg));
@@ -157,5 +164,51 @@ mod tests {
         assert_eq!(plans[0].robot, RobotId(0));
         assert!(round.adopted.is_empty());
         assert!(driver.round(60.0, &mut rng).is_none(), "planned: not again at once");
+    }
+
+    /// A 4 × 3 m room, walls solid except the east side (free: more to see there).
+    fn room() -> shared_map::SafeRegion {
+        use shared_map::{EdgeLabel, Point2, Polygon, Ring, SafeRegion};
+        let corners = [(0.0, 0.0), (4.0, 0.0), (4.0, 3.0), (0.0, 3.0)];
+        let labels = vec![
+            EdgeLabel::solid(0.01),
+            EdgeLabel::Free,
+            EdgeLabel::solid(0.01),
+            EdgeLabel::solid(0.01),
+        ];
+        let ring = Ring::new(corners.iter().map(|&(x, y)| Point2::new(x, y)).collect(), labels)
+            .unwrap_or_else(|e| panic!("{e}"));
+        SafeRegion::new(vec![Polygon { outer: ring, holes: vec![] }])
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn a_lost_robots_target_is_taken_over_and_reported_with_the_time_of_the_loss() {
+        let cfg = CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, None)
+            .unwrap_or_else(|e| panic!("{e:?}"));
+        let mut driver = Driver::new(Coordinator::new(cfg));
+        let mut rng = StdRng::seed_from_u64(3);
+        let (r0, r1) = (RobotId(0), RobotId(1));
+        driver.observe(r0, Pose2::new(1.0, 1.5, 0.0), &status(0, RobotState::WaitingForPath, None));
+        driver.core.integrate_region(r0, &room(), Point2::new(1.0, 1.5), 0.0);
+        let first = driver.round(1.0, &mut rng).expect("a merge asks for a plan");
+        let given = first.plan.assignments.first().expect("robot 0 gets a view").clone();
+        assert_eq!(given.robot, r0);
+        assert!(first.ms >= 0.0 && driver.planning_ms().len() == 1, "the decision was timed");
+        driver.observe(r0, Pose2::new(1.2, 1.5, 0.0), &status(0, RobotState::Following, None));
+        driver.observe(r1, Pose2::new(0.5, 0.5, 0.0), &status(1, RobotState::Following, None));
+        // Robot 0's agent is gone: its target is released and a plan is due at once.
+        assert_eq!(driver.lose(r0, 5.0), Some(given.target.position));
+        driver.observe(r1, Pose2::new(0.5, 0.5, 0.0), &status(1, RobotState::WaitingForPath, None));
+        let second = driver.round(5.5, &mut rng).expect("a loss asks for a plan");
+        let taken =
+            second.plan.assignments.iter().find(|a| a.robot == r1).expect("robot 1 takes over");
+        assert!(taken.target.position.distance(given.target.position) < 1e-9);
+        assert_eq!(second.adopted, [Adoption { lost: r0, by: r1, lost_at_s: 5.0 }]);
+        // Reported once: a later round does not report it again.
+        driver.observe(r1, Pose2::new(0.5, 0.5, 0.0), &status(1, RobotState::WaitingForPath, None));
+        if let Some(third) = driver.round(100.0, &mut rng) {
+            assert!(third.adopted.is_empty());
+        }
     }
 }

@@ -558,13 +558,13 @@ impl Shell {
                     node = ?info.node,
                     "empty map: sensor and robot size taken from a robot of a new run"
                 );
-                self.driver = Driver::new(Coordinator::new(cfg));
+                self.driver.replace_core(Coordinator::new(cfg));
                 self.settings.range_max_m = range;
                 self.settings.range_min_m = NodeInfo::metres(info.sensor.range_min_m);
                 self.settings.robot_radius_m = radius;
                 #[expect(
                     clippy::cast_possible_truncation,
-                    reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+                    reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
                 )]
                 {
                     self.reach_m = (range * 1.1 + 0.3) as f32;
@@ -580,7 +580,7 @@ impl Shell {
     fn info(&self) -> NodeInfo {
         #[expect(
             clippy::cast_possible_truncation,
-            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+            reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
         )]
         NodeInfo {
             map_version: self.driver.core.map_version(),
@@ -595,7 +595,7 @@ impl Shell {
     fn settings_info(&self) -> NodeInfo {
         #[expect(
             clippy::cast_possible_truncation,
-            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+            reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
         )]
         NodeInfo {
             node: NodeRole::Coordinator,
@@ -649,7 +649,7 @@ impl Shell {
     fn exploration(&self) -> ExplorationState {
         #[expect(
             clippy::cast_possible_truncation,
-            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+            reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
         )]
         match self.driver.core.done() {
             _ if self.paused => ExplorationState::Paused,
@@ -780,7 +780,7 @@ impl Shell {
             let map = self.driver.core.map();
             #[expect(
                 clippy::cast_possible_truncation,
-                reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+                reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
             )]
             let global = GlobalMap {
                 version: self.driver.core.map_version(),
@@ -1229,7 +1229,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
     // the range, free curves inside it); a margin covers float rounding and placement.
     #[expect(
         clippy::cast_possible_truncation,
-        reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
     )]
     let reach_m = (cfg.nbv.range_max_m * 1.1 + 0.3) as f32;
     let (core, t0, resumed_run) = core_from(cfg, snapshot)?;

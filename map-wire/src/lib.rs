@@ -34,7 +34,7 @@ use shared_map::{EdgeLabel, Point2, Polygon, Pose2, RegionError, Ring, SafeRegio
 /// Map point to wire point (f32: sub-millimetre over kilometres).
 #[expect(
     clippy::cast_possible_truncation,
-    reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+    reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
 )]
 pub fn point_to_wire(p: Point2) -> WirePoint {
     WirePoint { x_m: p.x as f32, y_m: p.y as f32 }
@@ -48,7 +48,7 @@ pub fn point_from_wire(p: WirePoint) -> Point2 {
 /// Map pose to wire pose.
 #[expect(
     clippy::cast_possible_truncation,
-    reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+    reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
 )]
 ///
 /// The heading goes out wrapped to [−π, π): an `f32` holds a heading of many turns
@@ -161,7 +161,7 @@ pub fn scan_input(scan: &Scan) -> ScanInput {
 #[expect(
     clippy::cast_possible_truncation,
     clippy::cast_sign_loss,
-    reason = "ranges as whole millimetres (`as` saturates: below 0 is 0, beyond 65.535 m is 65 535)"
+    reason = "ranges as whole millimetres (`as` saturates: below 0 is 0, beyond 65.535 m is 65 535), angles and sensor limits as the wire's f32"
 )]
 pub fn scan_to_wire(
     robot: RobotId,
@@ -222,7 +222,7 @@ impl TargetPlan {
     /// The plan as sent on `agent/<n>/target` and `robot/<n>/path`.
     #[expect(
         clippy::cast_possible_truncation,
-        reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+        reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
     )]
     pub fn to_wire(&self) -> TargetAssignment {
         TargetAssignment {

@@ -573,7 +573,7 @@ impl NodeInfo {
         }
         #[expect(
             clippy::cast_possible_truncation,
-            reason = "rounding to whole units of a value the checks bound to ±10 km"
+            reason = "rounding to whole micrometres of a value checked above to be within ±1e15 µm"
         )]
         let rounded = (if micro >= 0.0 { micro + 0.5 } else { micro - 0.5 }) as i64 as f64;
         rounded / 1e6

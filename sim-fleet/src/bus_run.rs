@@ -55,7 +55,7 @@ pub struct BusOptions {
     /// Passed to the coordinator.
     pub run_name: Option<String>,
     /// Test hook: kill the agent of this robot at this simulated time.
-    pub kill_agent: Option<(u16, f64)>,
+    pub kill_agent: Option<(RobotId, f64)>,
     /// Test hook: kill the coordinator at this simulated time and start it again.
     pub restart_coordinator_at: Option<f64>,
     /// Longest wait for the coordinator per synchronisation, milliseconds.
@@ -353,6 +353,9 @@ impl Inputs {
 /// health, robots publishing, waiting for the coordinator's word, the newest map), and
 /// [`Lockstep::finish`] collects the final map and figures.
 struct Lockstep<'a> {
+    /// First: fields drop in order, so on an error the children are killed before the
+    /// session and subscriptions close (as they were before this was a struct).
+    children: Children,
     cfg: &'a RunConfig,
     opts: &'a BusOptions,
     view: &'a viz::Viewer,
@@ -362,7 +365,6 @@ struct Lockstep<'a> {
     counters: Counters,
     inputs: Inputs,
     announcer: Announcer,
-    children: Children,
     coordinators: CoordinatorWatch,
     /// The coordinator's newest counters (lock-step: `processed_until`, `last_plans`).
     stats_latest: Option<NodeStats>,
@@ -568,14 +570,14 @@ impl<'a> Lockstep<'a> {
             && self
                 .sim
                 .robots
-                .get(usize::from(robot))
+                .get(usize::from(robot.0))
                 .is_some_and(|r| r.core.state() == RobotState::Following)
         {
             self.killed_agent = true;
-            if let Some(mut c) = self.children.agents.remove(&RobotId(robot)) {
+            if let Some(mut c) = self.children.agents.remove(&robot) {
                 let _ = c.kill();
                 let _ = c.wait();
-                tracing::warn!(robot, t_s = t, "agent killed (test hook)");
+                tracing::warn!(%robot, t_s = t, "agent killed (test hook)");
             }
         }
         if let Some(at) = self.opts.restart_coordinator_at
@@ -1082,7 +1084,7 @@ impl Announcer {
         let run_id = bus::new_run_id();
         #[expect(
             clippy::cast_possible_truncation,
-            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+            reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
         )]
         let infos = sim
             .robots

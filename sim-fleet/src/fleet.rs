@@ -114,8 +114,8 @@ impl Default for RunConfig {
 /// Per-robot figures.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct RobotReport {
-    /// Robot id.
-    pub id: u16,
+    /// Robot id (a plain number in the JSON).
+    pub id: RobotId,
     /// Scans taken.
     pub scans: usize,
     /// Distance driven, metres.
@@ -490,7 +490,7 @@ impl<'a> Sim<'a> {
         }
         #[expect(
             clippy::cast_possible_truncation,
-            reason = "wire and announcement floats are f32 (sub-millimetre within the checked ±10 km)"
+            reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
         )]
         let sensor = SensorParams { range_min_m: 0.03, range_max_m: range_max_m as f32 };
         let robot_cfg = RobotConfig {
@@ -706,7 +706,7 @@ impl<'a> Sim<'a> {
             per_robot: self
                 .robots
                 .iter()
-                .map(|r| RobotReport { id: r.id().0, scans: r.scans, path_length_m: r.path_m })
+                .map(|r| RobotReport { id: r.id(), scans: r.scans, path_length_m: r.path_m })
                 .collect(),
             merge_failures,
             collisions: self.collisions,

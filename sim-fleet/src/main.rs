@@ -539,7 +539,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
                 state_dir: z.state_dir,
                 runs_dir: z.runs_dir,
                 run_name: z.run_name,
-                kill_agent: z.kill_agent,
+                kill_agent: z.kill_agent.map(|(robot, at)| (protocol::RobotId(robot), at)),
                 restart_coordinator_at: z.restart_coordinator_at,
                 sync_timeout_ms: z.sync_timeout_ms,
                 startup_wait_s: z.startup_wait_s,

@@ -888,6 +888,10 @@ fn reference_runs_are_pinned() {
         ("furnished", 2, 3, Strategy::Nbv),
         ("arena", 4, 2, Strategy::Nbv),
         ("seed-multi-step", 2, 7, Strategy::Frontier),
+        // Pinned after the refactor (not compared with the code before it): fleets whose
+        // greedy assignment hands out several targets per decision.
+        ("seed-islands", 4, 2, Strategy::Nbv),
+        ("maze", 3, 1, Strategy::Nbv),
     ];
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
@@ -900,6 +904,10 @@ fn reference_runs_are_pinned() {
          vertices 148 digest f0e5303c339bf50f",
         "seed-multi-step x2 seed 7 frontier: complete scans 12 path 12.236016 coverage \
          0.931675628 t 1752.16 vertices 272 digest 60cd6a16c00ea316",
+        "seed-islands x4 seed 2 nbv: complete scans 20 path 37.969816 coverage 0.994584232 \
+         t 1387.68 vertices 444 digest 9eb26a8f8d364499",
+        "maze x3 seed 1 nbv: complete scans 56 path 153.148795 coverage 0.991663100 \
+         t 5028.86 vertices 1383 digest 3e762d41359b4b52",
     ];
     assert_eq!(got, want);
 }

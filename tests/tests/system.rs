@@ -1159,7 +1159,7 @@ fn the_examples_run_as_their_docs_say() {
         text.split(word)
             .nth(1)
             .and_then(|t| t.split_whitespace().next())
-            .and_then(|v| v.parse().ok())
+            .and_then(|v| v.trim_end_matches(',').parse().ok())
             .unwrap_or_else(|| panic!("no number after {word:?} in {text}"))
     };
     // Two scans: the second adds area, nothing false-free.
@@ -1171,11 +1171,14 @@ fn the_examples_run_as_their_docs_say() {
     let (first, second) = (number_after(lines[0], "map "), number_after(lines[1], "map "));
     assert!(second > first + 1.0, "{text}");
     assert!(lines.iter().all(|l| l.ends_with("false-free 0.0000 m²")), "{text}");
-    // One view: a target east along the corridor, with a path to it.
+    // One view: a target east along the corridor (the robot stands at x = 0.5 m, the
+    // corridor turns north at x = 3 m), with a path to it.
     let out = example("plan_one_view").output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(out.status.success() && text.contains("robot 0 goes to ("), "{text}");
-    assert!(text.contains("waypoint ("), "{text}");
+    assert!(out.status.success(), "{text}");
+    let target_x = number_after(&text, "goes to (");
+    assert!(target_x > 1.0 && target_x < 4.0, "{text}");
+    assert!(text.matches("waypoint (").count() >= 2, "{text}");
 
     // Over Zenoh, against a real coordinator and agent started the way its docs say.
     let dir = scratch("examples");
