@@ -694,11 +694,11 @@ impl<'a> Lockstep<'a> {
             let state = r.core.state();
             let stuck = r.stuck_s >= BUMPER_S;
             let changed = self.last_state[i] != Some(state);
-            if changed || status_round || stuck {
-                let waiting = state == RobotState::WaitingForPath;
-                if ((changed || wait_round) && waiting) || stuck {
-                    sync = true;
-                }
+            let rounds = Rounds { status: status_round, wait: wait_round };
+            let (report, hold) =
+                report_and_hold(rounds, changed, state == RobotState::WaitingForPath, stuck);
+            sync |= hold;
+            if report {
                 self.last_state[i] = Some(state);
                 let pose = PoseEstimate {
                     robot: id,
@@ -894,6 +894,27 @@ impl<'a> Lockstep<'a> {
         view.flush();
         Ok(BusOutcome { outcome: Outcome { report, map }, figures })
     }
+}
+
+/// Which schedules are due at a tick: a status round once a simulated second, a wait
+/// round every 5 s.
+#[derive(Debug, Clone, Copy)]
+struct Rounds {
+    status: bool,
+    wait: bool,
+}
+
+/// Whether a robot publishes its pose and status at this tick, and whether the clock then
+/// holds for the coordinator's word. It reports on a state change, on a status round,
+/// while stuck, and while waiting on a wait round; the clock holds when it starts waiting,
+/// on a wait round while it waits (the coordinator re-plans for a waiting robot every
+/// 30 s), and while it is stuck. A waiting robot reports on every wait round even when
+/// that round misses a status round: the two schedules drift apart on 20 ms ticks, and a
+/// wait round without a report let the clock run free (office, 3 robots: 25 000 s
+/// simulated with nothing to do, 128 000 inputs dropped by the coordinator's full queue).
+fn report_and_hold(rounds: Rounds, changed: bool, waiting: bool, stuck: bool) -> (bool, bool) {
+    let hold = ((changed || rounds.wait) && waiting) || stuck;
+    (changed || rounds.status || hold, hold)
 }
 
 /// Received samples of one subscription.
@@ -1418,6 +1439,22 @@ impl CoordinatorWatch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_waiting_robot_reports_and_holds_the_clock_on_every_wait_round() {
+        let at = |status, wait| Rounds { status, wait };
+        // A wait round that misses the status round (the schedules drift apart).
+        assert_eq!(report_and_hold(at(false, true), false, true, false), (true, true));
+        // Waiting, between rounds: quiet, the clock runs.
+        assert_eq!(report_and_hold(at(false, false), false, true, false), (false, false));
+        // A status round while waiting reports without holding.
+        assert_eq!(report_and_hold(at(true, false), false, true, false), (true, false));
+        // Starting to wait holds; driving does not, not even on a wait round.
+        assert_eq!(report_and_hold(at(false, false), true, true, false), (true, true));
+        assert_eq!(report_and_hold(at(false, true), false, false, false), (false, false));
+        // Stuck: reports and holds every tick.
+        assert_eq!(report_and_hold(at(false, false), false, false, true), (true, true));
+    }
 
     #[test]
     fn two_coordinators_announcing_at_once_are_seen_and_a_replaced_one_is_not() {
