@@ -1212,3 +1212,92 @@ fn the_examples_run_as_their_docs_say() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no map with the scan in it within 2 s"), "{err}");
 }
+
+/// Sends `signal` (`STOP`, `CONT`) to `pid`.
+fn signal(pid: u32, signal: &str) {
+    let ok = Command::new("kill").args([&format!("-{signal}"), &pid.to_string()]).status().unwrap();
+    assert!(ok.success(), "kill -{signal} {pid}");
+}
+
+/// A partition between one agent and the rest, longer than Zenoh's liveliness lease
+/// (10 s): the agent is frozen with SIGSTOP while its robot drives to a target, and thawed
+/// with SIGCONT once the coordinator has lost it. The target goes to another robot, the
+/// agent comes back as itself (no second agent, no refusal), and the run completes.
+#[test]
+fn a_frozen_agent_loses_its_target_to_another_robot_and_rejoins_when_thawed() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("partition");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let root = "partition/fleet";
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args(["run", "--world", "warehouse", "--agents", "3", "--seed", "1"]);
+    cmd.args(["--bus", "zenoh", "--processes", "--no-multicast", "--listen", &endpoint]);
+    cmd.args(["--root", root, "--rerun", "off"]);
+    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
+    cmd.arg("--report").arg(dir.join("report.json"));
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    // Robot 1's status, to freeze its agent while it follows a path (it has a target then).
+    let (rt, session) = test_session(&endpoint, root);
+    let keys = protocol::keys::KeySpace::new(root).unwrap();
+    let key = keys.key(protocol::keys::Topic::RobotStatus(protocol::RobotId(1)));
+    let (tx, rx) = std::sync::mpsc::channel();
+    let _sub = rt
+        .block_on(bus::subscribe(&session, &key, move |m| {
+            if let Ok(s) = m.decode::<protocol::RobotStatus>() {
+                let _ = tx.send(s.state);
+            }
+        }))
+        .unwrap();
+    let since = Instant::now();
+    let pid = loop {
+        assert!(since.elapsed() < Duration::from_secs(120), "robot 1 never followed a path");
+        if let Ok(protocol::RobotState::Following) = rx.recv_timeout(Duration::from_secs(1)) {
+            // Past the start: the third path, not the first few seconds of the run.
+            if since.elapsed() > Duration::from_secs(3) {
+                let pids = pids_with(&["agent", "--robot-id 1 ", root]);
+                assert_eq!(pids.len(), 1, "{pids:?}");
+                break pids[0];
+            }
+        }
+    };
+    signal(pid, "STOP");
+    let log_path = dir.join("logs/coordinator.log");
+    let since = Instant::now();
+    let lost = loop {
+        let log = std::fs::read_to_string(&log_path).unwrap_or_default();
+        if let Some(line) = log.lines().find(|l| l.contains("agent lost") && l.contains("robot=1"))
+        {
+            break line.to_string();
+        }
+        if since.elapsed() > Duration::from_secs(40) {
+            signal(pid, "CONT");
+            panic!("the frozen agent was never lost:\n{log}");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    signal(pid, "CONT");
+    let (ok, out) = sim.finish(Duration::from_secs(300));
+    assert!(ok, "{out}");
+    println!("{out}");
+    let r = report(&dir.join("report.json"));
+    assert_explored(&r);
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    let after_loss = &log[log.find(&lost).unwrap()..];
+    assert!(
+        after_loss.contains("target released") && after_loss.contains("robot=1"),
+        "robot 1 was following a path, so it had a target to release:\n{log}"
+    );
+    assert!(
+        after_loss.lines().any(|l| l.contains("released target reassigned")
+            && l.contains("lost_robot=1")
+            && !l.contains(" robot=1 ")),
+        "the target went to no other robot:\n{log}"
+    );
+    assert!(
+        after_loss.lines().any(|l| l.contains("agent up") && l.contains("robot=1")),
+        "the thawed agent did not come back:\n{log}"
+    );
+    let agent = std::fs::read_to_string(dir.join("logs/agent-1.log")).unwrap();
+    assert!(!agent.contains("ERROR"), "{agent}");
+    assert_eq!(pids_with(&["agent", "--robot-id 1 ", root]).len(), 0, "the agent outlived the run");
+}
