@@ -117,6 +117,15 @@ fn run(cli: Cli) -> Result<()> {
                     ),
                     None => println!("recorded:     no global map in the log"),
                 }
+                match (replay.exact, replay.coordinator_runs) {
+                    (Some(true), _) => println!("exact:        yes (every vertex and label)"),
+                    (Some(false), runs) if runs > 1 => println!(
+                        "exact:        no ({runs} coordinator processes: the log spans a \
+                         restart, so the area is compared)"
+                    ),
+                    (Some(false), _) => println!("exact:        no"),
+                    (None, _) => {}
+                }
                 if replay.skipped_records > 0 {
                     println!(
                         "skipped:      {} damaged stretch(es) of the log (checksum failed)",
@@ -134,7 +143,15 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::write(&path, serde_json::to_string(&replay.map)?)
                     .with_context(|| format!("writing {}", path.display()))?;
             }
-            // A check that does not hold is a failure, not a report.
+            // A check that does not hold is a failure, not a report. One coordinator
+            // process: the same merges in the same order make the same map, exactly.
+            if replay.exact == Some(false) && replay.coordinator_runs <= 1 {
+                anyhow::bail!(
+                    "the rebuilt map differs from the last published one (area {area:.4} m² vs \
+                     {:.4} m²): the log does not replay to what was published",
+                    replay.recorded_area_m2.unwrap_or(0.0)
+                );
+            }
             if let Some(rec) = replay.recorded_area_m2
                 && (area - rec).abs() > (1e-3 * rec.abs()).max(1e-3)
             {

@@ -322,6 +322,56 @@ mod tests {
     }
 
     #[test]
+    fn replay_compares_the_rebuilt_map_with_the_published_one_vertex_for_vertex() {
+        use protocol::codec::encode;
+        use protocol::{NodeInfo, RobotId, fixtures, keys::Topic};
+        let keys = protocol::keys::KeySpace::default();
+        let cfg = || {
+            crate::CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, None)
+                .unwrap_or_else(|e| panic!("{e:?}"))
+        };
+        // What the coordinator would publish after merging the fixture's local map.
+        let local = fixtures::local_map();
+        let mut live = crate::Coordinator::new(cfg());
+        let (region, at) = map_wire::local_map_from_wire(&local).unwrap_or_else(|e| panic!("{e}"));
+        live.integrate_region(RobotId(2), &region, at.position, 0.002);
+        let published = protocol::GlobalMap {
+            polygons: map_wire::region_to_wire(live.map()),
+            ..fixtures::global_map()
+        };
+        let info = |run_id| NodeInfo { run_id, ..fixtures::node_info() };
+        let write = |name: &str, map: &protocol::GlobalMap, runs: &[u64]| {
+            let dir = temp_dir(name);
+            let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+            let mut put = |d, key: String, bytes: Vec<u8>| {
+                log.append(d, 1, &key, &bytes).unwrap_or_else(|e| panic!("{e}"));
+            };
+            for &run in runs {
+                let bytes = encode(&info(run)).unwrap_or_else(|e| panic!("{e}"));
+                put(Disposition::Published, keys.key(Topic::CoordinatorInfo), bytes);
+            }
+            let bytes = encode(&local).unwrap_or_else(|e| panic!("{e}"));
+            put(Disposition::Applied, keys.key(Topic::LocalMap(RobotId(2))), bytes);
+            let bytes = encode(map).unwrap_or_else(|e| panic!("{e}"));
+            put(Disposition::Published, keys.key(Topic::GlobalMap), bytes);
+            drop(log);
+            let r = replay(&dir, &keys, cfg()).unwrap_or_else(|e| panic!("{e}"));
+            let _ = std::fs::remove_dir_all(&dir);
+            r
+        };
+        let same = write("exact-same", &published, &[7]);
+        assert_eq!((same.exact, same.coordinator_runs, same.merged), (Some(true), 1, 1));
+        // One vertex moved by a millimetre: not the same map, whatever the area says.
+        let mut moved = published.clone();
+        moved.polygons[0].outer.vertices[0].x_m += 0.001;
+        let differs = write("exact-moved", &moved, &[7, 7]);
+        assert_eq!((differs.exact, differs.coordinator_runs), (Some(false), 1));
+        // A log spanning a restart (two coordinator processes) is told apart.
+        let restarted = write("exact-restart", &moved, &[7, 8]);
+        assert_eq!(restarted.coordinator_runs, 2);
+    }
+
+    #[test]
     fn records_round_trip_and_a_torn_tail_is_cut_off() {
         let dir = temp_dir("torn");
         let keys = protocol::keys::KeySpace::default();
@@ -430,6 +480,13 @@ pub struct Replay {
     pub map: shared_map::SafeRegion,
     /// Area of the last global map the coordinator published, m² (to compare with).
     pub recorded_area_m2: Option<f64>,
+    /// Whether the rebuilt map, as sent on the wire, is the last published map vertex for
+    /// vertex and label for label (`None`: no map was published).
+    pub exact: Option<bool>,
+    /// Coordinator processes that announced themselves in the log (more than one: the
+    /// log spans a restart, and merges made after the last snapshot before a crash are
+    /// in the log but not in the resumed map, so only the area is compared).
+    pub coordinator_runs: usize,
     /// Bytes cut off the end (a crash mid-record).
     pub torn_tail_bytes: usize,
     /// Bad records skipped on the way.
@@ -446,7 +503,9 @@ pub fn replay(
     use protocol::keys::Topic;
     let log = read_log(dir)?;
     let mut core = crate::Coordinator::new(cfg);
-    let (mut merged, mut resets, mut recorded) = (0, 0, None);
+    let (mut merged, mut resets) = (0, 0);
+    let mut recorded: Option<protocol::GlobalMap> = None;
+    let mut coordinators = std::collections::BTreeSet::new();
     for r in &log.records {
         let topic = keys.parse(&r.key);
         let t = r.t_micros as f64 / 1e6;
@@ -465,7 +524,12 @@ pub fn replay(
             }
             (Disposition::Published, Some(Topic::GlobalMap)) => {
                 if let Ok(map) = protocol::codec::decode::<protocol::GlobalMap>(&r.payload) {
-                    recorded = Some(f64::from(map.area_m2));
+                    recorded = Some(map);
+                }
+            }
+            (Disposition::Published, Some(Topic::CoordinatorInfo)) => {
+                if let Ok(info) = protocol::codec::decode::<protocol::NodeInfo>(&r.payload) {
+                    coordinators.insert(info.run_id);
                 }
             }
             _ => {}
@@ -475,8 +539,10 @@ pub fn replay(
         records: log.records.len(),
         merged,
         resets,
+        exact: recorded.as_ref().map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
+        recorded_area_m2: recorded.map(|m| f64::from(m.area_m2)),
+        coordinator_runs: coordinators.len(),
         map: core.map().clone(),
-        recorded_area_m2: recorded,
         torn_tail_bytes: log.torn_tail_bytes,
         skipped_records: log.skipped_records,
     })

@@ -252,6 +252,8 @@ fn coordinator_and_three_agents_as_processes_explore_two_rooms_and_the_log_repla
     let rebuilt = number("rebuilt area:");
     let recorded = number("recorded:");
     assert!(recorded > 20.0, "{text}");
+    // One coordinator process: the same map, vertex for vertex.
+    assert!(text.contains("exact:        yes"), "{text}");
     assert!(
         (rebuilt - recorded).abs() <= 1e-3 * recorded,
         "replay {rebuilt} vs recorded {recorded}"
