@@ -664,12 +664,12 @@ impl<'a> Lockstep<'a> {
     /// every 30 s for a waiting robot; a robot whose agent is gone waits for good).
     async fn publish_robots(&mut self, t: f64, draw: bool) -> Result<bool> {
         let mut sync = false;
-        let status_round = t >= self.next_status_s;
-        if status_round {
+        let someone_waits = self.last_state.contains(&Some(RobotState::WaitingForPath));
+        let rounds = Rounds::at(t, self.next_status_s, self.next_wait_sync_s, someone_waits);
+        if t >= self.next_status_s {
             self.next_status_s = t + 1.0;
         }
-        let wait_round = t >= self.next_wait_sync_s;
-        if wait_round {
+        if t >= self.next_wait_sync_s {
             self.next_wait_sync_s = t + 5.0;
         }
         for i in 0..self.sim.robots.len() {
@@ -694,7 +694,6 @@ impl<'a> Lockstep<'a> {
             let state = r.core.state();
             let stuck = r.stuck_s >= BUMPER_S;
             let changed = self.last_state[i] != Some(state);
-            let rounds = Rounds { status: status_round, wait: wait_round };
             let (report, hold) =
                 report_and_hold(rounds, changed, state == RobotState::WaitingForPath, stuck);
             sync |= hold;
@@ -897,21 +896,31 @@ impl<'a> Lockstep<'a> {
 }
 
 /// Which schedules are due at a tick: a status round once a simulated second, a wait
-/// round every 5 s.
-#[derive(Debug, Clone, Copy)]
+/// round every 5 s while some robot waits (the coordinator re-plans for a waiting robot
+/// every 30 s, and the clock holds for it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Rounds {
     status: bool,
     wait: bool,
 }
 
+impl Rounds {
+    /// The rounds due at `t`. A wait round is a status round for every robot too: the two
+    /// schedules drift apart on 20 ms ticks, and a wait round on which nobody reported let
+    /// the clock run free (office, 3 robots: 25 000 s simulated with nothing to do, 128 000
+    /// inputs dropped by the coordinator's full queue), while one on which only the waiting
+    /// robot reported stalled when its agent was gone (the coordinator takes the time only
+    /// from robots with an agent, so it never caught up).
+    fn at(t: f64, next_status_s: f64, next_wait_s: f64, someone_waits: bool) -> Self {
+        let wait = t >= next_wait_s && someone_waits;
+        Self { status: t >= next_status_s || wait, wait }
+    }
+}
+
 /// Whether a robot publishes its pose and status at this tick, and whether the clock then
-/// holds for the coordinator's word. It reports on a state change, on a status round,
-/// while stuck, and while waiting on a wait round; the clock holds when it starts waiting,
-/// on a wait round while it waits (the coordinator re-plans for a waiting robot every
-/// 30 s), and while it is stuck. A waiting robot reports on every wait round even when
-/// that round misses a status round: the two schedules drift apart on 20 ms ticks, and a
-/// wait round without a report let the clock run free (office, 3 robots: 25 000 s
-/// simulated with nothing to do, 128 000 inputs dropped by the coordinator's full queue).
+/// holds for the coordinator's word. It reports on a state change, on a status round and
+/// while stuck; the clock holds when it starts waiting, on a wait round while it waits,
+/// and while it is stuck.
 fn report_and_hold(rounds: Rounds, changed: bool, waiting: bool, stuck: bool) -> (bool, bool) {
     let hold = ((changed || rounds.wait) && waiting) || stuck;
     (changed || rounds.status || hold, hold)
@@ -1442,9 +1451,15 @@ mod tests {
 
     #[test]
     fn a_waiting_robot_reports_and_holds_the_clock_on_every_wait_round() {
+        // A wait round that misses the status schedule (they drift apart) is a status
+        // round for everyone, so the robots with agents give the coordinator the time.
+        let due = Rounds::at(5.000_000_1, 5.000_000_2, 5.0, true);
+        assert_eq!(due, Rounds { status: true, wait: true });
+        assert_eq!(report_and_hold(due, false, true, false), (true, true));
+        assert_eq!(report_and_hold(due, false, false, false), (true, false));
+        // Nobody waits: no wait round.
+        assert_eq!(Rounds::at(5.1, 5.2, 5.0, false), Rounds { status: false, wait: false });
         let at = |status, wait| Rounds { status, wait };
-        // A wait round that misses the status round (the schedules drift apart).
-        assert_eq!(report_and_hold(at(false, true), false, true, false), (true, true));
         // Waiting, between rounds: quiet, the clock runs.
         assert_eq!(report_and_hold(at(false, false), false, true, false), (false, false));
         // A status round while waiting reports without holding.
@@ -1452,6 +1467,7 @@ mod tests {
         // Starting to wait holds; driving does not, not even on a wait round.
         assert_eq!(report_and_hold(at(false, false), true, true, false), (true, true));
         assert_eq!(report_and_hold(at(false, true), false, false, false), (false, false));
+        assert_eq!(report_and_hold(at(true, true), false, false, false), (true, false));
         // Stuck: reports and holds every tick.
         assert_eq!(report_and_hold(at(false, false), false, false, true), (true, true));
     }

@@ -1299,7 +1299,10 @@ fn a_frozen_agent_loses_its_target_to_another_robot_and_rejoins_when_thawed() {
         after_loss.lines().any(|l| l.contains("agent up") && l.contains("robot=1")),
         "the thawed agent did not come back:\n{log}"
     );
+    // Zenoh itself logs the transports the others closed while the agent was frozen; the
+    // agent has nothing to complain of, and came back as the one agent of robot 1.
     let agent = std::fs::read_to_string(dir.join("logs/agent-1.log")).unwrap();
-    assert!(!agent.contains("ERROR"), "{agent}");
+    assert!(!agent.lines().any(|l| l.contains("ERROR agent")), "{agent}");
+    assert!(!agent.contains("already has an agent"), "{agent}");
     assert_eq!(pids_with(&["agent", "--robot-id 1 ", root]).len(), 0, "the agent outlived the run");
 }
