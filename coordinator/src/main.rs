@@ -117,6 +117,10 @@ fn run(cli: Cli) -> Result<()> {
                     ),
                     None => println!("recorded:     no global map in the log"),
                 }
+                println!(
+                    "plans:        {} published, {} plan ids reused",
+                    replay.plans, replay.reused_plan_ids
+                );
                 match (replay.exact, replay.coordinator_runs) {
                     (Some(true), _) => println!("exact:        yes (every vertex and label)"),
                     (Some(false), runs) if runs > 1 => println!(
@@ -142,6 +146,13 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(path) = map_out {
                 std::fs::write(&path, serde_json::to_string(&replay.map)?)
                     .with_context(|| format!("writing {}", path.display()))?;
+            }
+            if replay.reused_plan_ids > 0 {
+                anyhow::bail!(
+                    "{} plan ids were published twice for different plans: robots drop the \
+                     second as a duplicate",
+                    replay.reused_plan_ids
+                );
             }
             // A check that does not hold is a failure, not a report. One coordinator
             // process: the same merges in the same order make the same map, exactly.

@@ -372,6 +372,31 @@ mod tests {
     }
 
     #[test]
+    fn replay_counts_a_plan_id_published_for_two_different_plans() {
+        use protocol::{RobotId, fixtures, keys::Topic};
+        let keys = protocol::keys::KeySpace::default();
+        let dir = temp_dir("reused");
+        let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let key = keys.key(Topic::Target(RobotId(2)));
+        let plan = fixtures::target_assignment();
+        let mut other = plan.clone();
+        other.target.x_m += 1.0;
+        let mut later = plan.clone();
+        later.plan_id += 1;
+        // The same plan re-sent is fine; the same id for another plan is not.
+        for p in [&plan, &plan, &later, &other] {
+            let bytes = protocol::codec::encode(p).unwrap_or_else(|e| panic!("{e}"));
+            log.append(Disposition::Published, 1, &key, &bytes).unwrap_or_else(|e| panic!("{e}"));
+        }
+        drop(log);
+        let cfg = crate::CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, None)
+            .unwrap_or_else(|e| panic!("{e:?}"));
+        let r = replay(&dir, &keys, cfg).unwrap_or_else(|e| panic!("{e}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!((r.plans, r.reused_plan_ids), (2, 1));
+    }
+
+    #[test]
     fn records_round_trip_and_a_torn_tail_is_cut_off() {
         let dir = temp_dir("torn");
         let keys = protocol::keys::KeySpace::default();
@@ -487,6 +512,11 @@ pub struct Replay {
     /// log spans a restart, and merges made after the last snapshot before a crash are
     /// in the log but not in the resumed map, so only the area is compared).
     pub coordinator_runs: usize,
+    /// Plans published (a re-send of the same plan counted once).
+    pub plans: usize,
+    /// Plan ids published twice for different plans (a robot takes each id once, so the
+    /// second would be dropped as a duplicate): must be zero, across restarts too.
+    pub reused_plan_ids: usize,
     /// Bytes cut off the end (a crash mid-record).
     pub torn_tail_bytes: usize,
     /// Bad records skipped on the way.
@@ -506,6 +536,8 @@ pub fn replay(
     let (mut merged, mut resets) = (0, 0);
     let mut recorded: Option<protocol::GlobalMap> = None;
     let mut coordinators = std::collections::BTreeSet::new();
+    let mut plans: std::collections::BTreeMap<u32, Vec<u8>> = std::collections::BTreeMap::new();
+    let mut reused = 0;
     for r in &log.records {
         let topic = keys.parse(&r.key);
         let t = r.t_micros as f64 / 1e6;
@@ -527,6 +559,17 @@ pub fn replay(
                     recorded = Some(map);
                 }
             }
+            (Disposition::Published, Some(Topic::Target(_))) => {
+                if let Ok(a) = protocol::codec::decode::<protocol::TargetAssignment>(&r.payload) {
+                    match plans.get(&a.plan_id) {
+                        Some(seen) if *seen != r.payload => reused += 1,
+                        Some(_) => {}
+                        None => {
+                            plans.insert(a.plan_id, r.payload.clone());
+                        }
+                    }
+                }
+            }
             (Disposition::Published, Some(Topic::CoordinatorInfo)) => {
                 if let Ok(info) = protocol::codec::decode::<protocol::NodeInfo>(&r.payload) {
                     coordinators.insert(info.run_id);
@@ -542,6 +585,8 @@ pub fn replay(
         exact: recorded.as_ref().map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
         recorded_area_m2: recorded.map(|m| f64::from(m.area_m2)),
         coordinator_runs: coordinators.len(),
+        plans: plans.len(),
+        reused_plan_ids: reused,
         map: core.map().clone(),
         torn_tail_bytes: log.torn_tail_bytes,
         skipped_records: log.skipped_records,

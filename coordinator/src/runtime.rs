@@ -175,7 +175,11 @@ impl Shell {
                 reason = "microseconds of the fleet clock, finite and non-negative (`as` saturates)"
             )]
             let micros = (self.t * 1e6) as u64;
-            match log.append(d, micros, key, payload) {
+            let appended = log.append(d, micros, key, payload);
+            if appended.is_ok() {
+                crash_point("log-written");
+            }
+            match appended {
                 Ok(()) if self.log_errors > 0 && !self.log_recovered => {
                     self.log_recovered = true;
                     tracing::info!(failed = self.log_errors, "run log writes work again");
@@ -859,6 +863,29 @@ const PLAN_ID_JUMP_ON_RESUME: u32 = 1 << 16;
 /// current one is hard-linked as the previous one; the new one replaces the current one
 /// in one rename; the folder is `fsync`ed. At every instant a complete current snapshot
 /// exists, and after a power cut the newest or the one before it.
+/// Test hook for the crash tests: with `FLEET_CRASH_AT=POINT:N` the process aborts (as
+/// under `kill -9`: no destructor, no flush) the N-th time it reaches `point`:
+/// `snapshot-written` (the new snapshot fsynced, not yet in place), `snapshot-renamed` (in
+/// place, the folder not yet fsynced), `log-written` (a record appended, nothing after it).
+fn crash_point(point: &str) {
+    use std::sync::OnceLock;
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static PLAN: OnceLock<Option<(String, u32)>> = OnceLock::new();
+    static SEEN: AtomicU32 = AtomicU32::new(0);
+    let plan = PLAN.get_or_init(|| {
+        let value = std::env::var("FLEET_CRASH_AT").ok()?;
+        let (name, n) = value.split_once(':')?;
+        Some((name.to_string(), n.parse().ok()?))
+    });
+    if let Some((name, n)) = plan
+        && name == point
+        && SEEN.fetch_add(1, Ordering::Relaxed) + 1 == *n
+    {
+        eprintln!("crash hook: aborting at {point} #{n}");
+        std::process::abort();
+    }
+}
+
 fn write_snapshot(dir: &Path, snap: &Snapshot) -> Result<()> {
     use std::io::Write;
     std::fs::create_dir_all(dir)?;
@@ -867,6 +894,7 @@ fn write_snapshot(dir: &Path, snap: &Snapshot) -> Result<()> {
     file.write_all(&serde_json::to_vec(snap)?)?;
     file.sync_all()?;
     drop(file);
+    crash_point("snapshot-written");
     let current = dir.join(SNAPSHOT_FILE);
     if current.exists() {
         let link = dir.join(format!("{PREVIOUS_SNAPSHOT_FILE}.tmp"));
@@ -875,6 +903,7 @@ fn write_snapshot(dir: &Path, snap: &Snapshot) -> Result<()> {
         std::fs::rename(&link, dir.join(PREVIOUS_SNAPSHOT_FILE))?;
     }
     std::fs::rename(&tmp, &current)?;
+    crash_point("snapshot-renamed");
     std::fs::File::open(dir)?.sync_all()?;
     Ok(())
 }

@@ -58,6 +58,10 @@ pub struct BusOptions {
     pub kill_agent: Option<(RobotId, f64)>,
     /// Test hook: kill the coordinator at this simulated time and start it again.
     pub restart_coordinator_at: Option<f64>,
+    /// Test hook: the first coordinator aborts itself at an injected point inside its
+    /// snapshot or log writes (`POINT:N`, see the coordinator's `FLEET_CRASH_AT`); the
+    /// simulator starts it again and the run goes on.
+    pub crash_coordinator_at: Option<String>,
     /// Longest wait for the coordinator per synchronisation, milliseconds.
     pub sync_timeout_ms: u64,
     /// Longest wait for the coordinator and every robot's agent to come up, seconds
@@ -144,6 +148,8 @@ struct Children {
     coordinator_cmd: Option<Command>,
     /// Whether the next coordinator start is the first one (`--fresh` applies to it only).
     coordinator_fresh: bool,
+    /// The crash hook for the next coordinator start (the first one only).
+    coordinator_crash: Option<String>,
     log_dir: PathBuf,
     /// Whether `log_dir` is ours to remove (a temporary folder, not `--log-dir`).
     temporary: bool,
@@ -429,6 +435,7 @@ impl<'a> Lockstep<'a> {
             agents: BTreeMap::new(),
             coordinator_cmd: None,
             coordinator_fresh: opts.fresh,
+            coordinator_crash: opts.crash_coordinator_at.clone(),
             log_dir,
             temporary,
             remove_logs: false,
@@ -584,32 +591,47 @@ impl<'a> Lockstep<'a> {
             && !self.restarted
             && t >= at
         {
-            self.restarted = true;
-            self.figures.area_before_restart_m2 = Some(self.map.area());
             if let Some(mut c) = self.children.coordinator.take() {
                 let _ = c.kill();
                 let _ = c.wait();
             }
             tracing::warn!(t_s = t, "coordinator killed (test hook): restarting it");
-            self.coordinators = CoordinatorWatch::default();
-            spawn_coordinator(&mut self.children)?;
-            // Hold the clock until the new one speaks and has seen the agents again.
-            let since = Instant::now();
-            loop {
-                if since.elapsed() > Duration::from_secs(30) {
-                    bail!("the restarted coordinator did not come up within 30 s");
-                }
-                if let Ok(Some(s)) = self.inputs.coord_stats.try_recv()
-                    && let Ok(st) = bus::decode::<NodeStats>(&s.payload)
-                    && since.elapsed() > Duration::from_millis(300)
-                {
-                    self.stats_latest = Some(st);
-                    break;
-                }
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
-            tokio::time::sleep(Duration::from_millis(1000)).await;
+            self.restart_coordinator().await?;
         }
+        if self.opts.crash_coordinator_at.is_some()
+            && !self.restarted
+            && let Some(c) = self.children.coordinator.as_mut()
+            && let Ok(Some(status)) = c.try_wait()
+        {
+            self.children.coordinator = None;
+            tracing::warn!(t_s = t, %status, "coordinator crashed (test hook): restarting it");
+            self.restart_coordinator().await?;
+        }
+        Ok(())
+    }
+
+    /// Starts the coordinator again (after the restart or crash hook) and holds the clock
+    /// until the new one speaks and has seen the agents again.
+    async fn restart_coordinator(&mut self) -> Result<()> {
+        self.restarted = true;
+        self.figures.area_before_restart_m2 = Some(self.map.area());
+        self.coordinators = CoordinatorWatch::default();
+        spawn_coordinator(&mut self.children)?;
+        let since = Instant::now();
+        loop {
+            if since.elapsed() > Duration::from_secs(30) {
+                bail!("the restarted coordinator did not come up within 30 s");
+            }
+            if let Ok(Some(s)) = self.inputs.coord_stats.try_recv()
+                && let Ok(st) = bus::decode::<NodeStats>(&s.payload)
+                && since.elapsed() > Duration::from_millis(300)
+            {
+                self.stats_latest = Some(st);
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(1000)).await;
         Ok(())
     }
 
@@ -1016,6 +1038,9 @@ fn spawn_coordinator(children: &mut Children) -> Result<()> {
     cmd.args(base.get_args());
     if std::mem::take(&mut children.coordinator_fresh) {
         cmd.arg("--fresh");
+    }
+    if let Some(point) = children.coordinator_crash.take() {
+        cmd.env("FLEET_CRASH_AT", point);
     }
     cmd.stdin(Stdio::piped()).stdout(Stdio::null());
     cmd.stderr(log_file(&children.log_dir, "coordinator")?);

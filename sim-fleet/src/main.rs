@@ -57,6 +57,11 @@ struct ZenohRun {
     /// Test hook: kill the coordinator at simulated time T and start it again.
     #[arg(long)]
     restart_coordinator_at: Option<f64>,
+    /// Test hook: the first coordinator aborts at an injected point of its snapshot or log
+    /// writes, the N-th time it gets there (`snapshot-written:N`, `snapshot-renamed:N`,
+    /// `log-written:N`), and is started again.
+    #[arg(long, value_name = "POINT:N")]
+    crash_coordinator_at: Option<String>,
     /// Longest wait for the coordinator per synchronisation, ms.
     #[arg(long, default_value_t = 3000)]
     sync_timeout_ms: u64,
@@ -262,10 +267,11 @@ fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
             "{flag} applies to --bus zenoh only (this run is in process): add --bus zenoh, or leave {flag} out"
         );
     }
-    let processes_only: [(&str, bool); 9] = [
+    let processes_only: [(&str, bool); 10] = [
         ("--fresh", z.fresh),
         ("--kill-agent", z.kill_agent.is_some()),
         ("--restart-coordinator-at", z.restart_coordinator_at.is_some()),
+        ("--crash-coordinator-at", z.crash_coordinator_at.is_some()),
         ("--state-dir", z.state_dir.is_some()),
         ("--runs-dir", z.runs_dir.is_some()),
         ("--run-name", z.run_name.is_some()),
@@ -385,6 +391,20 @@ fn validate(a: &RunArgs) -> anyhow::Result<()> {
         && !(at.is_finite() && at >= 0.0 && at < a.max_sim_time)
     {
         bail!("--restart-coordinator-at {at}: must be in [0, --max-sim-time {}) s", a.max_sim_time);
+    }
+    if let Some(hook) = &z.crash_coordinator_at {
+        let known = ["snapshot-written", "snapshot-renamed", "log-written"];
+        let valid = hook.split_once(':').is_some_and(|(point, n)| {
+            known.contains(&point) && n.parse::<u32>().is_ok_and(|n| n >= 1)
+        });
+        if !valid {
+            bail!("--crash-coordinator-at {hook}: expected POINT:N, POINT one of {known:?}, N ≥ 1");
+        }
+        if z.state_dir.is_none() {
+            bail!(
+                "--crash-coordinator-at needs --state-dir (the restarted coordinator resumes from it)"
+            );
+        }
     }
     if z.sync_timeout_ms == 0 {
         bail!("--sync-timeout-ms must be at least 1");
@@ -541,6 +561,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
                 run_name: z.run_name,
                 kill_agent: z.kill_agent.map(|(robot, at)| (protocol::RobotId(robot), at)),
                 restart_coordinator_at: z.restart_coordinator_at,
+                crash_coordinator_at: z.crash_coordinator_at.clone(),
                 sync_timeout_ms: z.sync_timeout_ms,
                 startup_wait_s: z.startup_wait_s,
                 keep_logs: z.keep_logs,

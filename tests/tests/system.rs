@@ -1306,3 +1306,56 @@ fn a_frozen_agent_loses_its_target_to_another_robot_and_rejoins_when_thawed() {
     assert!(!agent.contains("already has an agent"), "{agent}");
     assert_eq!(pids_with(&["agent", "--robot-id 1 ", root]).len(), 0, "the agent outlived the run");
 }
+
+/// The coordinator aborts itself (as under `kill -9`) inside its snapshot and log writes,
+/// at each injected point, and the simulator starts it again: the restart resumes from the
+/// state folder, no area is lost, no plan id is published for two plans, and the one run
+/// log replays (`coordinator replay` checks plan ids and the map). `FLEET_CRASH_REPEAT=50`
+/// repeats each point that many times, at later and later occurrences (the longer run the
+/// issue asks for; the test command runs each point once).
+#[test]
+fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusing_plan_ids() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let repeat: u32 =
+        std::env::var("FLEET_CRASH_REPEAT").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
+    for (point, first) in [("snapshot-written", 4), ("snapshot-renamed", 6), ("log-written", 3000)]
+    {
+        for k in 0..repeat {
+            let name = format!("crash-{point}-{k}");
+            let state = scratch(&format!("{name}-state"));
+            let runs = scratch(&format!("{name}-runs"));
+            let hook = format!("{point}:{}", first + 3 * k);
+            let (r, dir) = sim_with_processes(
+                &name,
+                &[
+                    "--crash-coordinator-at",
+                    &hook,
+                    "--state-dir",
+                    &state.to_string_lossy(),
+                    "--runs-dir",
+                    &runs.to_string_lossy(),
+                ],
+            );
+            assert_explored(&r);
+            let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
+            assert!(log.contains(&format!("crash hook: aborting at {point}")), "{hook}: {log}");
+            assert!(log.contains("resuming from snapshot"), "{hook}: {log}");
+            let before = r["bus"]["area_before_restart_m2"].as_f64().unwrap();
+            let after = r["bus"]["area_after_restart_m2"].as_f64().unwrap_or(0.0);
+            assert!(after >= before - 1e-6, "{hook}: area lost: {before} → {after} m²");
+            let folders: Vec<_> =
+                std::fs::read_dir(&runs).unwrap().filter_map(Result::ok).collect();
+            assert_eq!(folders.len(), 1, "{hook}: {folders:?}");
+            let replay = Command::new(bin("coordinator"))
+                .arg("replay")
+                .arg(folders[0].path())
+                .args(["--root", &format!("{name}/fleet"), "--range-max-m", "2"])
+                .output()
+                .unwrap();
+            let text = String::from_utf8_lossy(&replay.stdout).to_string();
+            let err = String::from_utf8_lossy(&replay.stderr);
+            assert!(replay.status.success(), "{hook}: {text}{err}");
+            assert!(text.contains(" 0 plan ids reused"), "{hook}: {text}");
+        }
+    }
+}
