@@ -66,12 +66,6 @@ impl Driver {
         Self { core, planning_ms: Vec::new(), released: BTreeMap::new() }
     }
 
-    /// Drives `core` instead (the coordinator relearned its settings), keeping the
-    /// decision times and released targets.
-    pub fn replace_core(&mut self, core: Coordinator) {
-        self.core = core;
-    }
-
     /// A robot's status, heard with the robot at `pose`.
     pub fn observe(&mut self, robot: RobotId, pose: Pose2, status: &RobotStatus) {
         self.core.observe(robot, RobotObservation::from_status(pose, status));

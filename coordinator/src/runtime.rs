@@ -562,7 +562,8 @@ impl Shell {
                     node = ?info.node,
                     "empty map: sensor and robot size taken from a robot of a new run"
                 );
-                self.driver.replace_core(Coordinator::new(cfg));
+                // The driver keeps its decision times and released targets.
+                self.driver.core = Coordinator::new(cfg);
                 self.settings.range_max_m = range;
                 self.settings.range_min_m = NodeInfo::metres(info.sensor.range_min_m);
                 self.settings.robot_radius_m = radius;
