@@ -254,10 +254,14 @@ pub fn init_logging() {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     // Colour codes only on a terminal: redirected to a log file they are noise.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    // A log line that cannot be written (a full disk under a redirected stderr) is lost;
+    // reporting it would `eprintln!` to the same full stderr, which panics: a full disk
+    // ended the coordinator with exit status 101.
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .with_ansi(ansi)
+        .log_internal_errors(false)
         .try_init();
 }
 

@@ -115,6 +115,8 @@ struct Shell {
     log_errors: u64,
     /// Whether a write worked since the last failure (logged once).
     log_recovered: bool,
+    /// Snapshot writes failed since the last one that worked.
+    snapshot_errors: u64,
     runs_dir: PathBuf,
     state_dir: Option<PathBuf>,
     last_plans: Vec<PlanRef>,
@@ -190,7 +192,9 @@ impl Shell {
                 Err(e) => {
                     self.log_errors += 1;
                     self.log_recovered = false;
-                    if self.log_errors == 1 || self.log_errors.is_multiple_of(100) {
+                    // Once per outage, then at every power of ten (a full disk fails
+                    // every record, hundreds a second).
+                    if is_power_of_ten(self.log_errors) {
                         tracing::error!(
                             path = %log.path().display(),
                             failed = self.log_errors,
@@ -840,8 +844,26 @@ impl Shell {
         snap.fleet = Some(self.settings.clone());
         snap.finished = self.driver.core.done().map(|d| describe_done(&d));
         match write_snapshot(dir, &snap) {
-            Ok(()) => self.snapshot_version = version,
-            Err(e) => tracing::error!(dir = %dir.display(), "snapshot failed: {e:#}"),
+            Ok(()) => {
+                self.snapshot_version = version;
+                if self.snapshot_errors > 0 {
+                    tracing::info!(failed = self.snapshot_errors, "snapshots are written again");
+                    self.snapshot_errors = 0;
+                }
+            }
+            // A full disk: exploring goes on (the targets are sent regardless; every resume
+            // moves plan ids ahead), the next change is tried again; one warning per
+            // outage, then one at every power of ten.
+            Err(e) => {
+                self.snapshot_errors += 1;
+                if is_power_of_ten(self.snapshot_errors) {
+                    tracing::error!(
+                        dir = %dir.display(),
+                        failed = self.snapshot_errors,
+                        "snapshot failed: {e:#}; exploring on, trying again at the next change"
+                    );
+                }
+            }
         }
         // The log up to the snapshot survives a power cut too.
         if let Some(log) = &self.log
@@ -864,6 +886,23 @@ const PLAN_ID_JUMP_ON_RESUME: u32 = 1 << 16;
 /// current one is hard-linked as the previous one; the new one replaces the current one
 /// in one rename; the folder is `fsync`ed. At every instant a complete current snapshot
 /// exists, and after a power cut the newest or the one before it.
+/// 1, 10, 100, …: when a failure that repeats is worth another warning.
+fn is_power_of_ten(n: u64) -> bool {
+    n > 0 && 10u64.pow(n.ilog10()) == n
+}
+
+/// A write past the process's file-size limit (`ulimit -f`, `prlimit --fsize`) raises
+/// SIGXFSZ, whose default action ends the process. Handled, the write fails with EFBIG
+/// instead, which the snapshot and the run log treat like a full disk: counted, warned
+/// about, retried. (Linux numbers SIGXFSZ 25.)
+fn survive_file_size_limit() {
+    #[cfg(target_os = "linux")]
+    if let Ok(mut xfsz) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::from_raw(25))
+    {
+        tokio::spawn(async move { while xfsz.recv().await.is_some() {} });
+    }
+}
+
 /// Test hook for the crash tests: with `FLEET_CRASH_AT=POINT:N` the process aborts (as
 /// under `kill -9`: no destructor, no flush) the N-th time it reaches `point`:
 /// `snapshot-written` (the new snapshot fsynced, not yet in place), `snapshot-renamed` (in
@@ -1193,6 +1232,7 @@ async fn claim_the_root(
 pub async fn run(args: RunArgs) -> Result<()> {
     // Everything that can be checked without the network, before anything starts.
     let keys = args.bus.keys()?;
+    survive_file_size_limit();
     args.bus.validate()?;
     if let Some(dir) = &args.state_dir {
         bus::check_writable_dir(dir, "--state-dir").map_err(anyhow::Error::msg)?;
@@ -1294,6 +1334,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         snapshot_version: (0, 0, false),
         log_errors: 0,
         log_recovered: true,
+        snapshot_errors: 0,
         run_name: None,
         latest_map: latest_map.clone(),
         view,

@@ -1359,3 +1359,59 @@ fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusi
         }
     }
 }
+
+/// Sets the soft file-size limit of a running process (`prlimit`, util-linux).
+fn file_size_limit(pid: u32, limit: &str) {
+    let ok = Command::new("prlimit")
+        .args(["--pid", &pid.to_string(), &format!("--fsize={limit}:")])
+        .status()
+        .unwrap();
+    assert!(ok.success(), "prlimit --pid {pid} --fsize={limit}");
+}
+
+/// A full disk for the coordinator (a soft file-size limit of 1 byte set on the running
+/// coordinator, lifted after a while): its snapshots, its run log and its own log file
+/// (stderr) cannot grow. It explores on, and writes snapshots and log records again once
+/// there is room, saying how many failed. (The warnings of the outage itself go to the
+/// full log file and are lost; before, the logger's report of that failure panicked and
+/// ended the coordinator with exit status 101.)
+#[test]
+fn a_full_disk_costs_the_coordinator_its_snapshots_not_the_run_and_it_recovers() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("full-disk");
+    let state = dir.join("state");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let root = "full-disk/fleet";
+    let mut cmd = sim_command(&endpoint, root, &dir);
+    cmd.arg("--state-dir").arg(&state).arg("--runs-dir").arg(dir.join("runs"));
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    // Full once the first snapshot is on disk (the map holds something to lose).
+    let since = Instant::now();
+    while !state.join("snapshot.json").exists() {
+        assert!(since.elapsed() < Duration::from_secs(60), "no snapshot was ever written");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pids = pids_with(&["coordinator", "run", root]);
+    assert_eq!(pids.len(), 1, "{pids:?}");
+    file_size_limit(pids[0], "1");
+    std::thread::sleep(Duration::from_millis(1500));
+    file_size_limit(pids[0], "unlimited");
+    finish_sim(sim, &dir);
+    let r = report(&dir.join("report.json"));
+    assert_explored(&r);
+    let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
+    let recovered = |what: &str| -> u64 {
+        let line = log
+            .lines()
+            .find(|l| l.contains(what))
+            .unwrap_or_else(|| panic!("no {what:?}: the disk was never full for it?\n{log}"));
+        let at = line.find("failed=").unwrap_or_else(|| panic!("{line}")) + "failed=".len();
+        line[at..].split_whitespace().next().and_then(|n| n.parse().ok()).unwrap_or(0)
+    };
+    assert!(recovered("snapshots are written again") >= 1, "{log}");
+    // The run log lost the records of the outage and recorded on.
+    assert!(recovered("run log writes work again") >= 1, "{log}");
+    // The last snapshot is the finished map, written after the outage.
+    let snapshot = std::fs::read_to_string(state.join("snapshot.json")).unwrap();
+    assert!(snapshot.contains("\"finished\":\""), "the final snapshot is missing");
+}
