@@ -1341,7 +1341,17 @@ fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusi
             assert!(log.contains(&format!("crash hook: aborting at {point}")), "{hook}: {log}");
             assert!(log.contains("resuming from snapshot"), "{hook}: {log}");
             let before = r["bus"]["area_before_restart_m2"].as_f64().unwrap();
-            let after = r["bus"]["area_after_restart_m2"].as_f64().unwrap_or(0.0);
+            // The first map after the restart; when none newer came (the crash was at the
+            // last snapshot and the resumed coordinator found exploration over at once),
+            // the map it resumed with.
+            let resumed = log
+                .lines()
+                .find(|l| l.contains("resuming from snapshot"))
+                .and_then(|l| l.split("area_m2=").nth(1))
+                .and_then(|v| v.split_whitespace().next())
+                .and_then(|v| v.parse::<f64>().ok())
+                .unwrap_or(0.0);
+            let after = r["bus"]["area_after_restart_m2"].as_f64().unwrap_or(resumed);
             assert!(after >= before - 1e-6, "{hook}: area lost: {before} → {after} m²");
             let folders: Vec<_> =
                 std::fs::read_dir(&runs).unwrap().filter_map(Result::ok).collect();
