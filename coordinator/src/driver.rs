@@ -138,11 +138,16 @@ mod tests {
         assert!(!blocked.waiting && blocked.stuck);
     }
 
-    #[test]
-    fn a_round_runs_only_when_the_core_wants_one() {
+    /// A driver of a fresh NBV core for a 2 m sensor.
+    fn driver() -> Driver {
         let cfg = CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, None)
             .unwrap_or_else(|e| panic!("{e:?}"));
-        let mut driver = Driver::new(Coordinator::new(cfg));
+        Driver::new(Coordinator::new(cfg))
+    }
+
+    #[test]
+    fn a_round_runs_only_when_the_core_wants_one() {
+        let mut driver = driver();
         let mut rng = StdRng::seed_from_u64(1);
         // Nobody known: nothing to plan.
         assert!(driver.round(0.0, &mut rng).is_none());
@@ -178,9 +183,7 @@ mod tests {
 
     #[test]
     fn a_lost_robots_target_is_taken_over_and_reported_with_the_time_of_the_loss() {
-        let cfg = CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, None)
-            .unwrap_or_else(|e| panic!("{e:?}"));
-        let mut driver = Driver::new(Coordinator::new(cfg));
+        let mut driver = driver();
         let mut rng = StdRng::seed_from_u64(3);
         let (r0, r1) = (RobotId(0), RobotId(1));
         driver.observe(r0, Pose2::new(1.0, 1.5, 0.0), &status(0, RobotState::WaitingForPath, None));
