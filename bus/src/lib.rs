@@ -37,7 +37,9 @@ pub struct BusArgs {
     /// Turn multicast scouting off (use explicit endpoints only).
     #[arg(long)]
     pub no_multicast: bool,
-    /// A Zenoh JSON5 config file; the options above are applied on top of it.
+    /// A Zenoh JSON5 config file (e.g. one identity's file of a lab folder written by
+    /// `fleet-deploy secure`); the options above are applied on top of it, and its `mode`
+    /// is kept (peer when it names none).
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
     /// Key-space root: several fleets can share one network.
@@ -159,7 +161,11 @@ impl BusArgs {
         let json = |v: &[String]| {
             format!("[{}]", v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(","))
         };
-        config.insert_json5("mode", "\"peer\"").map_err(z)?;
+        // Peer mode unless a config file chooses (a lab's secure files make every process
+        // a client of the router).
+        if self.zenoh_config.is_none() {
+            config.insert_json5("mode", "\"peer\"").map_err(z)?;
+        }
         if !self.connect.is_empty() {
             config.insert_json5("connect/endpoints", &json(&self.connect)).map_err(z)?;
         }

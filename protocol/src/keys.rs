@@ -309,6 +309,11 @@ impl KeySpace {
         format!("{}/{CAMERA}/{ANY_CHUNK}/{MARKER}/{marker}", self.root)
     }
 
+    /// Key expression matching every marker pose one camera publishes.
+    pub fn markers_of_camera(&self, camera: CameraId) -> String {
+        format!("{}/{CAMERA}/{camera}/{MARKER}/{ANY_CHUNK}", self.root)
+    }
+
     /// Key expression matching every marker pose of every camera.
     pub fn all_marker_poses(&self) -> String {
         format!("{}/{CAMERA}/{ANY_CHUNK}/{MARKER}/{ANY_CHUNK}", self.root)

@@ -7,6 +7,8 @@
 //! * [`keys`]: **the only place key expressions are written**, with the key table;
 //! * [`codec`]: **the only place the wire encoding (postcard) is named**, with a versioned
 //!   header, a size limit and typed decode errors;
+//! * [`access`]: who may publish, subscribe, serve and query what (the secure
+//!   deployment's access control is generated from it);
 //! * [`check`]: plausibility checks after decoding; [`source`]: order of sequence numbers
 //!   and stamps within one source (what a forged message may not break).
 //!
@@ -20,6 +22,7 @@
 
 extern crate alloc;
 
+pub mod access;
 pub mod check;
 pub mod codec;
 pub mod fixtures;

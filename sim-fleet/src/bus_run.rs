@@ -18,6 +18,7 @@ use crate::fleet::{BUMPER_S, Outcome, RunConfig, RunError, Sim};
 use anyhow::{Context, Result, anyhow, bail};
 use bus::{BusArgs, Counters};
 use map_wire::{point_from_wire, pose_to_wire, region_from_wire};
+use protocol::access::Role;
 use protocol::keys::{KeySpace, RobotTopic, Topic};
 use protocol::{
     ExplorationState, GlobalMap, NodeInfo, NodeRole, NodeStats, PoseCovariance, PoseEstimate,
@@ -73,6 +74,23 @@ pub struct BusOptions {
     /// Keep the children's logs when they went to a temporary folder (by default it is
     /// removed after a run that went well, and kept, with a message naming it, otherwise).
     pub keep_logs: bool,
+    /// A lab folder (`fleet-deploy secure`): every process is a client of the lab's router,
+    /// each with its own identity's file.
+    pub secure: Option<PathBuf>,
+}
+
+/// The file of one identity in a lab folder, or an error naming what to do.
+pub fn lab_identity_file(dir: &Path, role: Role) -> Result<PathBuf> {
+    let path = dir.join(format!("{}.json5", role.username()));
+    if !path.is_file() {
+        bail!(
+            "--secure {}: no {} (is it a folder written by `fleet-deploy secure`, with every \
+             robot of this run in its --robots?)",
+            dir.display(),
+            path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+        );
+    }
+    Ok(path)
 }
 
 /// Message and timing figures of a run over Zenoh.
@@ -261,15 +279,33 @@ fn log_file(dir: &Path, name: &str) -> Result<Stdio> {
     Ok(Stdio::from(f))
 }
 
-/// A child's network options: the simulator's endpoint, and every endpoint the simulator
-/// was told to connect to (a router, other peers), so the children join the same network
-/// at once instead of waiting for gossip.
-fn child_bus_args(cmd: &mut Command, endpoint: &str, also: &[String], root: &str) {
-    cmd.args(["--connect", endpoint, "--no-multicast", "--root", root, "--exit-on-stdin-close"]);
-    for e in also {
-        cmd.args(["--connect", e]);
+/// Where a child process joins the network.
+#[derive(Debug, Clone, Copy)]
+enum ChildNet<'a> {
+    /// As a peer: the simulator's endpoint, and every endpoint the simulator was told to
+    /// connect to (a router, other peers), so the children join the same network at once
+    /// instead of waiting for gossip.
+    Peer { endpoint: &'a str, also: &'a [String] },
+    /// As a client of a lab's router, with its own identity's file from this folder.
+    Lab(&'a Path),
+}
+
+/// A child's network options.
+fn child_bus_args(cmd: &mut Command, net: ChildNet<'_>, role: Role, root: &str) -> Result<()> {
+    match net {
+        ChildNet::Peer { endpoint, also } => {
+            cmd.args(["--connect", endpoint, "--no-multicast"]);
+            for e in also {
+                cmd.args(["--connect", e]);
+            }
+        }
+        ChildNet::Lab(dir) => {
+            cmd.arg("--zenoh-config").arg(lab_identity_file(dir, role)?);
+        }
     }
+    cmd.args(["--root", root, "--exit-on-stdin-close"]);
     cmd.stdin(Stdio::piped());
+    Ok(())
 }
 
 fn reason_map(stats: &NodeStats, into: &mut BTreeMap<String, u64>) {
@@ -406,10 +442,13 @@ impl<'a> Lockstep<'a> {
         let (mut sim, _) = Sim::new(spec, cfg).map_err(|e: RunError| anyhow!(e))?;
         let keys: KeySpace = opts.bus.keys()?;
         let mut bus_args = opts.bus.clone();
-        if bus_args.listen.is_empty() {
+        if let Some(dir) = &opts.secure {
+            // A client of the lab's router: it listens on nothing.
+            bus_args.zenoh_config = Some(lab_identity_file(dir, Role::Simulator)?);
+        } else if bus_args.listen.is_empty() {
             bus_args.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
         }
-        let endpoint = bus_args.listen[0].clone();
+        let endpoint = bus_args.listen.first().cloned().unwrap_or_default();
         let session = bus_args.open().await.context("opening the simulator's Zenoh session")?;
         watch_signals();
         let counters = Counters::default();
@@ -1048,7 +1087,8 @@ fn spawn_coordinator(children: &mut Children) -> Result<()> {
     Ok(())
 }
 
-/// Starts the coordinator and one agent per robot, all connected to `endpoint`.
+/// Starts the coordinator and one agent per robot, all connected to `endpoint` (or each
+/// with its identity's file of the lab folder, `--secure`).
 fn spawn_children(
     children: &mut Children,
     sim: &Sim<'_>,
@@ -1067,7 +1107,11 @@ fn spawn_children(
     let agent_bin = bin(&dir, "agent")?;
     let mut cmd = Command::new(&coordinator_bin);
     cmd.arg("run");
-    child_bus_args(&mut cmd, endpoint, &opts.bus.connect, keys.root());
+    let net = match &opts.secure {
+        Some(dir) => ChildNet::Lab(dir),
+        None => ChildNet::Peer { endpoint, also: &opts.bus.connect },
+    };
+    child_bus_args(&mut cmd, net, Role::Coordinator, keys.root())?;
     cmd.args([
         "--range-max-m",
         &sim.range_max_m.to_string(),
@@ -1096,7 +1140,7 @@ fn spawn_children(
         let mut cmd = Command::new(&agent_bin);
         cmd.args(["--robot-id", &id.to_string()]);
         cmd.args(["--range-max-m", &sim.range_max_m.to_string()]);
-        child_bus_args(&mut cmd, endpoint, &opts.bus.connect, keys.root());
+        child_bus_args(&mut cmd, net, Role::Agent(id), keys.root())?;
         cmd.stdout(Stdio::null()).stderr(log_file(&children.log_dir, &format!("agent-{id}"))?);
         children.agents.insert(id, cmd.spawn().context("starting an agent")?);
     }

@@ -72,6 +72,12 @@ struct ZenohRun {
     /// run that went well; `--log-dir` folders are always kept).
     #[arg(long)]
     keep_logs: bool,
+    /// A lab folder written by `fleet-deploy secure`: the simulator connects to the lab's
+    /// router as `simulator`, and with --processes the coordinator and every agent start
+    /// with their own identity's file (TLS, user/password, the router's access control).
+    /// The router must be running (`fleet-deploy router --config DIR/router.json5`).
+    #[arg(long, value_name = "DIR")]
+    secure: Option<std::path::PathBuf>,
 }
 
 /// `sim-fleet run` options.
@@ -249,7 +255,8 @@ fn run_cli() -> anyhow::Result<std::process::ExitCode> {
 /// would be ignored.
 fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
     let z = &a.zenoh;
-    let zenoh_only: [(&str, bool); 9] = [
+    let zenoh_only: [(&str, bool); 10] = [
+        ("--secure", z.secure.is_some()),
         ("--sync-timeout-ms", z.sync_timeout_ms != 3000),
         ("--processes", a.processes),
         ("--drop-fraction", z.drop_fraction != 0.0),
@@ -285,6 +292,20 @@ fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
         bail!(
             "{flag} applies only with --bus zenoh --processes (it acts on the coordinator and \
              agents this simulator starts): add them, or leave {flag} out"
+        );
+    }
+    if z.secure.is_some()
+        && let Some((flag, _)) = [
+            ("--connect", !z.bus.connect.is_empty()),
+            ("--listen", !z.bus.listen.is_empty()),
+            ("--zenoh-config", z.bus.zenoh_config.is_some()),
+        ]
+        .iter()
+        .find(|(_, set)| *set)
+    {
+        bail!(
+            "{flag} and --secure do not go together: the lab folder's files say where the router \
+             is and who each process is"
         );
     }
     if a.strategy != Strategy::Nbv && a.bus == BusMode::Zenoh {
@@ -566,6 +587,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
                 startup_wait_s: z.startup_wait_s,
                 keep_logs: z.keep_logs,
                 fresh: z.fresh,
+                secure: z.secure,
             };
             let out = sim_fleet::bus_run::run_on_bus(&spec, &cfg, &opts, &view)?;
             bus_figures = Some(out.figures);

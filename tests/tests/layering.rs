@@ -31,6 +31,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "coordinator",
         ],
     ),
+    ("fleet-deploy", &["protocol", "fleet-bus"]),
     ("system-tests", &[]),
 ];
 

@@ -825,11 +825,16 @@ fn stalled_target_subscriber() {
 
 /// The commands between the `separate-processes` markers of the README.
 fn readme_commands() -> Vec<Vec<String>> {
+    readme_block("separate-processes")
+}
+
+/// The command lines of one marked block of the README.
+fn readme_block(name: &str) -> Vec<Vec<String>> {
     let readme =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
             .unwrap();
-    let start = readme.find("<!-- separate-processes: begin -->").expect("begin marker");
-    let end = readme.find("<!-- separate-processes: end -->").expect("end marker");
+    let start = readme.find(&format!("<!-- {name}: begin -->")).expect("begin marker");
+    let end = readme.find(&format!("<!-- {name}: end -->")).expect("end marker");
     readme[start..end]
         .lines()
         .skip(1)
@@ -1429,4 +1434,265 @@ fn a_full_disk_costs_the_coordinator_its_snapshots_not_the_run_and_it_recovers()
     // The last snapshot is the finished map, written after the outage.
     let snapshot = std::fs::read_to_string(state.join("snapshot.json")).unwrap();
     assert!(snapshot.contains("\"finished\":\""), "the final snapshot is missing");
+}
+
+/// A lab folder (`fleet-deploy secure`, robots 0–2, root `root`) in `dir/lab` with its
+/// router running on a free loopback port over `proto` (`tls` or `tcp`).
+fn secure_lab(dir: &Path, root: &str, proto: &str) -> (PathBuf, Proc) {
+    let port = free_port();
+    let lab = dir.join("lab");
+    let out = Command::new(bin("fleet-deploy"))
+        .args(["secure", "--robots", "0..3", "--root", root])
+        .args(["--router", &format!("{proto}/127.0.0.1:{port}")])
+        .arg("--out")
+        .arg(&lab)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut cmd = Command::new(bin("fleet-deploy"));
+    cmd.arg("router").arg("--config").arg(lab.join("router.json5"));
+    let router = Proc::spawn("router", &mut cmd, dir);
+    let start = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(start.elapsed() < Duration::from_secs(20), "the router never listened");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    (lab, router)
+}
+
+/// One identity's file of a lab, as JSON (the generated header comments cut off), with
+/// `edit` applied, written next to it as `name`.
+fn edited_identity(
+    lab: &Path,
+    identity: &str,
+    name: &str,
+    edit: impl Fn(&mut serde_json::Value),
+) -> PathBuf {
+    let text = std::fs::read_to_string(lab.join(format!("{identity}.json5"))).unwrap();
+    let mut config: serde_json::Value =
+        serde_json::from_str(&text[text.find('{').unwrap()..]).unwrap();
+    edit(&mut config);
+    let path = lab.join(name);
+    std::fs::write(&path, config.to_string()).unwrap();
+    path
+}
+
+/// A session from a Zenoh config file (a lab identity's), or Zenoh's refusal.
+fn lab_session(file: &Path) -> (tokio::runtime::Runtime, Result<zenoh::Session, String>) {
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let config = zenoh::Config::from_file(file).unwrap();
+    let session = rt.block_on(async { zenoh::open(config).await }).map_err(|e| e.to_string());
+    (rt, session)
+}
+
+/// Keys and payloads seen by a subscriber on `key`, in arrival order.
+type Seen = std::sync::Arc<Mutex<Vec<(String, Vec<u8>)>>>;
+
+fn record(
+    rt: &tokio::runtime::Runtime,
+    session: &zenoh::Session,
+    key: &str,
+) -> (Seen, zenoh::pubsub::Subscriber<()>) {
+    let seen: Seen = std::sync::Arc::default();
+    let sink = seen.clone();
+    let sub = rt
+        .block_on(async {
+            session
+                .declare_subscriber(key)
+                .callback(move |s| {
+                    let bytes = s.payload().to_bytes().to_vec();
+                    sink.lock().unwrap().push((s.key_expr().as_str().to_string(), bytes));
+                })
+                .await
+        })
+        .unwrap();
+    (seen, sub)
+}
+
+/// Zenoh's TLS link with the lab's user/password: the router is reached only with the
+/// lab's CA and an identity's password, and through it an identity's messages go only
+/// where the access table lets them.
+#[test]
+fn a_tls_lab_admits_only_its_identities_and_each_only_on_its_own_keys() {
+    use protocol::RobotId;
+    use protocol::keys::{KeySpace, Topic};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("tls-lab");
+    let root = "tls/fleet";
+    let (lab, _router) = secure_lab(&dir, root, "tls");
+    let keys = KeySpace::new(root).unwrap();
+    // Refused: no password, a wrong password, no CA to check the router with, plain TCP.
+    let no_password = edited_identity(&lab, "robot-1", "no-password.json5", |c| {
+        c["transport"].as_object_mut().unwrap().remove("auth");
+    });
+    let wrong_password = edited_identity(&lab, "robot-1", "wrong-password.json5", |c| {
+        c["transport"]["auth"]["usrpwd"]["password"] = "guess".into();
+    });
+    let no_ca = edited_identity(&lab, "robot-1", "no-ca.json5", |c| {
+        c["transport"]["link"].as_object_mut().unwrap().remove("tls");
+    });
+    let plain_tcp = edited_identity(&lab, "robot-1", "plain-tcp.json5", |c| {
+        let e = c["connect"]["endpoints"][0].as_str().unwrap().replace("tls/", "tcp/");
+        c["connect"]["endpoints"][0] = e.into();
+    });
+    for refused in [&no_password, &wrong_password, &no_ca, &plain_tcp] {
+        let (_rt, session) = lab_session(refused);
+        assert!(session.is_err(), "{} opened a link to the fleet", refused.display());
+    }
+    // Admitted: an operator that reads everything, and robot 1.
+    let (ort, operator) = lab_session(&lab.join("operator.json5"));
+    let operator = operator.unwrap();
+    let (seen, _sub) = record(&ort, &operator, &keys.everything());
+    let (rrt, robot1) = lab_session(&lab.join("robot-1.json5"));
+    let robot1 = robot1.unwrap();
+    let telemetry = protocol::codec::encode(&protocol::fixtures::telemetry()).unwrap();
+    let forged = protocol::codec::encode(&protocol::fixtures::target_assignment()).unwrap();
+    let reset = protocol::codec::encode(&protocol::Control::Reset).unwrap();
+    let own = keys.key(Topic::Telemetry(RobotId(1)));
+    let start = Instant::now();
+    while !seen.lock().unwrap().iter().any(|(k, _)| *k == own) {
+        assert!(start.elapsed() < Duration::from_secs(20), "robot 1's own telemetry never arrived");
+        rrt.block_on(async {
+            robot1.put(&own, telemetry.clone()).await.unwrap();
+            robot1.put(keys.key(Topic::Target(RobotId(0))), forged.clone()).await.unwrap();
+            robot1.put(keys.key(Topic::Control), reset.clone()).await.unwrap();
+            robot1.put(keys.key(Topic::Scan(RobotId(0))), telemetry.clone()).await.unwrap();
+        });
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The forgeries went out with the telemetry, and before it on the same link: had the
+    // router passed them, they would be here.
+    std::thread::sleep(Duration::from_millis(500));
+    let keys_seen: std::collections::BTreeSet<String> =
+        seen.lock().unwrap().iter().map(|(k, _)| k.clone()).collect();
+    assert_eq!(
+        keys_seen.into_iter().collect::<Vec<_>>(),
+        vec![own],
+        "only robot 1's own key got through"
+    );
+}
+
+/// The whole fleet in a lab: every process a client of the router with its own identity.
+/// A stranger cannot join, robot 1's identity forging robot 0's targets and `control`
+/// resets changes nothing, and the run completes. (Plain TCP links: Zenoh 1.10's TLS link
+/// drops now and then under a run's load, see docs/security.md; user/password and access
+/// control are the same on both.)
+#[test]
+fn a_secure_fleet_ignores_a_robot_forging_targets_and_resets_and_completes() {
+    use protocol::keys::{KeySpace, Topic};
+    use protocol::{NodeStats, RobotId, TargetAssignment};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("secure-fleet");
+    let root = "sec/fleet";
+    let (lab, _router) = secure_lab(&dir, root, "tcp");
+    let keys = KeySpace::new(root).unwrap();
+    let stranger = edited_identity(&lab, "robot-1", "stranger.json5", |c| {
+        c["transport"].as_object_mut().unwrap().remove("auth");
+    });
+    assert!(lab_session(&stranger).1.is_err(), "a session without credentials joined");
+    let (ort, operator) = lab_session(&lab.join("operator.json5"));
+    let operator = operator.unwrap();
+    let (paths, _p) = record(&ort, &operator, &keys.key(Topic::RobotPath(RobotId(0))));
+    let (stats, _s) = record(&ort, &operator, &keys.key(Topic::CoordinatorStats));
+    let (telemetry_seen, _t) = record(&ort, &operator, &keys.key(Topic::Telemetry(RobotId(1))));
+    let (frt, forger) = lab_session(&lab.join("robot-1.json5"));
+    let forger = forger.unwrap();
+    const FORGED_PLAN: u32 = 0xF0F0_0001;
+    let forged = TargetAssignment {
+        robot: RobotId(0),
+        plan_id: FORGED_PLAN,
+        ..protocol::fixtures::target_assignment()
+    };
+    let forged = protocol::codec::encode(&forged).unwrap();
+    let reset = protocol::codec::encode(&protocol::Control::Reset).unwrap();
+    let telemetry = protocol::codec::encode(&protocol::fixtures::telemetry()).unwrap();
+
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args(["run", "--world", "two-rooms", "--agents", "3", "--seed", "1"]);
+    cmd.args(["--bus", "zenoh", "--processes", "--root", root, "--rerun", "off"]);
+    cmd.arg("--secure").arg(&lab).arg("--bin-dir").arg(bin_dir());
+    cmd.arg("--log-dir").arg(dir.join("logs")).arg("--report").arg(dir.join("report.json"));
+    let mut sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    let start = Instant::now();
+    let mut rounds = 0;
+    while sim.running() {
+        assert!(start.elapsed() < Duration::from_secs(300), "run did not end");
+        frt.block_on(async {
+            forger.put(keys.key(Topic::Target(RobotId(0))), forged.clone()).await.unwrap();
+            forger.put(keys.key(Topic::Control), reset.clone()).await.unwrap();
+            forger.put(keys.key(Topic::Telemetry(RobotId(1))), telemetry.clone()).await.unwrap();
+        });
+        rounds += 1;
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (ok, out) = sim.finish(Duration::from_secs(10));
+    assert!(
+        ok,
+        "{out}\n{}",
+        std::fs::read_to_string(dir.join("sim-fleet.log")).unwrap_or_default()
+    );
+    println!("{out}\nforger: {rounds} rounds of a forged target and a reset");
+    assert!(rounds > 3, "the run ended before the forger got going");
+    assert_explored(&report(&dir.join("report.json")));
+    // The forger was connected and its own messages arrived...
+    assert!(!telemetry_seen.lock().unwrap().is_empty(), "robot 1's own telemetry never arrived");
+    // ...robot 0's agent drove real plans only...
+    let plans: Vec<u32> = paths
+        .lock()
+        .unwrap()
+        .iter()
+        .filter_map(|(_, b)| protocol::codec::decode::<TargetAssignment>(b).ok())
+        .map(|a| a.plan_id)
+        .collect();
+    assert!(!plans.is_empty(), "robot 0 got no path at all");
+    assert!(!plans.contains(&FORGED_PLAN), "robot 0 was sent the forged plan");
+    // ...and the map was never reset.
+    let versions: Vec<u64> = stats
+        .lock()
+        .unwrap()
+        .iter()
+        .filter_map(|(_, b)| protocol::codec::decode::<NodeStats>(b).ok())
+        .map(|s| s.map_version)
+        .collect();
+    assert!(versions.len() > 5, "too few coordinator counters seen: {versions:?}");
+    assert!(versions.windows(2).all(|w| w[0] <= w[1]), "the map version went back: {versions:?}");
+    let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
+    assert!(!log.contains("reset: map cleared"), "the forged reset reached the coordinator");
+}
+
+/// The README's secure start, line by line: the lab folder, its router, the coordinator and
+/// agents each with their own identity, and the simulator as `simulator`.
+#[test]
+fn the_readme_secure_lab_commands_run_as_written() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("readme-secure");
+    let commands = readme_block("secure-processes");
+    assert_eq!(commands.len(), 7, "{commands:?}");
+    let out = readme_command(&commands[0], &dir).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (sim, daemons) = commands[1..].split_last().unwrap();
+    let mut started = Vec::new();
+    for (i, words) in daemons.iter().enumerate() {
+        started.push(Proc::spawn(
+            &format!("{}-{i}", words[0]),
+            &mut readme_command(words, &dir),
+            &dir,
+        ));
+        if i == 0 {
+            // The router first: the clients give up when it is not there.
+            let start = Instant::now();
+            while std::net::TcpStream::connect(("127.0.0.1", 7451)).is_err() {
+                assert!(start.elapsed() < Duration::from_secs(20), "the router never listened");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
+    let out = readme_command(sim, &dir).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("done: complete"), "{text}");
+    for p in &mut started {
+        assert!(p.running(), "{} exited during the run", p.name);
+    }
 }

@@ -1,0 +1,181 @@
+//! `fleet-deploy`: the fleet on a lab's network.
+//!
+//! ```text
+//! fleet-deploy secure --robots 0..4 --router tls/192.168.1.10:7447 --out lab/
+//! fleet-deploy router --config lab/router.json5
+//! coordinator run --zenoh-config lab/coordinator.json5
+//! agent --robot-id 0 --zenoh-config lab/agent-0.json5
+//! ```
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use deploy::lab::{LabSpec, Link, router_endpoint, write_lab};
+use protocol::keys::KeySpace;
+use protocol::{CameraId, RobotId};
+use std::path::PathBuf;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "fleet-deploy",
+    version,
+    about = "The fleet on a lab's network: a secure Zenoh configuration (TLS, user/password, access control per identity) and the router every process connects to"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Writes a lab folder: a CA, the router's TLS certificate, one user and password per
+    /// identity, the router's configuration (access control generated from the key table)
+    /// and one client configuration per process. Secrets are written with mode 0600; never
+    /// commit the folder.
+    Secure(SecureArgs),
+    /// Runs the fleet's Zenoh router from the `router.json5` that `secure` wrote.
+    Router(RouterArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct SecureArgs {
+    /// The folder to write (created; refused when it holds files unless --force).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// The robots: `0..4` (0 to 3), `0..=3` or `0,2,5`. Each gets a robot and an agent identity.
+    #[arg(long, value_name = "IDS")]
+    robots: String,
+    /// The cameras (camera-tracker identities), same forms as --robots.
+    #[arg(long, value_name = "IDS", default_value = "0")]
+    cameras: String,
+    /// Where every process reaches the router: `tls/HOST:PORT` (HOST goes into the
+    /// router's certificate), or `tcp/HOST:PORT` for user/password and access control
+    /// without encryption.
+    #[arg(long, value_name = "ENDPOINT", default_value = "tls/127.0.0.1:7447")]
+    router: String,
+    /// Where the router listens (default: the router's port on every interface).
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Option<String>,
+    /// Another host name or address the router's certificate is valid for (repeatable).
+    #[arg(long = "name", value_name = "HOST")]
+    names: Vec<String>,
+    /// Key-space root of the fleet.
+    #[arg(long, default_value = "fleet")]
+    root: String,
+    /// How long the certificates are valid, in days.
+    #[arg(long, default_value_t = 365, value_parser = clap::value_parser!(u32).range(1..=3650))]
+    valid_days: u32,
+    /// Overwrite the files of an existing folder (every identity gets new credentials).
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Debug, clap::Args)]
+struct RouterArgs {
+    /// The router configuration (`router.json5` of a lab folder).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// Stop when standard input closes (for a parent process that may die).
+    #[arg(long)]
+    exit_on_stdin_close: bool,
+}
+
+fn secure(args: &SecureArgs) -> Result<()> {
+    let keys = KeySpace::new(&args.root).context("--root")?;
+    let robots = deploy::parse_ids(&args.robots).map_err(|e| anyhow::anyhow!("--robots: {e}"))?;
+    let cameras =
+        deploy::parse_ids(&args.cameras).map_err(|e| anyhow::anyhow!("--cameras: {e}"))?;
+    let Some((link, _, port)) = router_endpoint(&args.router) else {
+        bail!(
+            "--router {}: expected tls/HOST:PORT (or tcp/HOST:PORT), e.g. tls/192.168.1.10:7447",
+            args.router
+        );
+    };
+    let proto = if link == Link::Tls { "tls" } else { "tcp" };
+    let listen = args.listen.clone().unwrap_or_else(|| format!("{proto}/0.0.0.0:{port}"));
+    if router_endpoint(&listen).is_none_or(|(l, _, _)| l != link) {
+        bail!(
+            "--listen {listen}: expected {proto}/HOST:PORT like --router, e.g. {proto}/0.0.0.0:{port}"
+        );
+    }
+    if link == Link::Tcp {
+        tracing::warn!(
+            "--router {}: plain TCP: user/password and access control hold, but anyone on the \
+             network can read the traffic (use tls/… unless docs/security.md's TLS note applies)",
+            args.router
+        );
+    }
+    let mut names = vec!["localhost".to_string(), "127.0.0.1".to_string()];
+    names.extend(args.names.iter().cloned());
+    let spec = LabSpec {
+        keys,
+        robots: robots.into_iter().map(RobotId).collect(),
+        cameras: cameras.into_iter().map(CameraId).collect(),
+        router: args.router.clone(),
+        listen,
+        names,
+        valid_days: args.valid_days,
+    };
+    let written = write_lab(&spec, &args.out, args.force)?;
+    let dir = written.dir.display();
+    tracing::info!(folder = %dir, identities = written.identities.len(), "lab folder written");
+    let mut out = std::io::stdout().lock();
+    use std::io::Write;
+    writeln!(
+        out,
+        "wrote {dir} ({} identities); keep it out of version control",
+        written.identities.len()
+    )?;
+    writeln!(out, "router:      fleet-deploy router --config {dir}/router.json5")?;
+    writeln!(out, "coordinator: coordinator run --zenoh-config {dir}/coordinator.json5")?;
+    for r in &spec.robots {
+        writeln!(out, "agent {r}:     agent --robot-id {r} --zenoh-config {dir}/agent-{r}.json5")?;
+    }
+    writeln!(out, "simulator:   sim-fleet run --bus zenoh --processes --secure {dir} ...")?;
+    Ok(())
+}
+
+async fn router(args: &RouterArgs) -> Result<()> {
+    let path = &args.config;
+    if !path.is_file() {
+        bail!("--config {}: no such file (write one with `fleet-deploy secure`)", path.display());
+    }
+    let mut config = zenoh::Config::from_file(path).map_err(|e| {
+        anyhow::anyhow!(
+            "--config {}: {}",
+            path.display(),
+            bus::without_source_locations(&e.to_string())
+        )
+    })?;
+    let mode = config.get_json("mode").unwrap_or_default();
+    if mode.trim_matches('"') != "router" {
+        bail!(
+            "--config {}: mode is {mode}, not \"router\" (is this a client's file?)",
+            path.display()
+        );
+    }
+    // Whatever the file says: nothing larger than a fleet message is reassembled.
+    config
+        .insert_json5("transport/link/rx/max_message_size", &bus::MAX_REASSEMBLED_BYTES.to_string())
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let listen = config.get_json("listen/endpoints").unwrap_or_default();
+    let acl = config.get_json("access_control/enabled").unwrap_or_default();
+    let session = zenoh::open(config).await.map_err(|e| {
+        anyhow::anyhow!("opening the router: {}", bus::without_source_locations(&e.to_string()))
+    })?;
+    tracing::info!(zid = %session.zid(), listen, access_control = acl, "router up");
+    let why = bus::shutdown_signal(args.exit_on_stdin_close).await;
+    tracing::info!("{why}: stopping the router");
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+#[tokio::main]
+async fn main() -> Result<()> {
+    bus::init_logging();
+    bus::exit_quietly_on_broken_pipe();
+    let cli = Cli::parse();
+    match &cli.command {
+        Command::Secure(args) => secure(args),
+        Command::Router(args) => router(args).await,
+    }
+}
