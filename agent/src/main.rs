@@ -105,7 +105,7 @@ async fn run(args: Args) -> Result<()> {
     while let Ok(reply) = existing.recv_async().await {
         if reply.result().is_ok() {
             bail!(
-                "robot {robot} already has an agent (liveliness token {alive} is held): refusing to start a second one"
+                "robot {robot} already has an agent (liveliness token {alive} is held): refusing to start a second one (an agent that died without closing its session holds it until its lease ends, 10 s by default)"
             );
         }
     }

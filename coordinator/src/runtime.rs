@@ -1219,7 +1219,9 @@ async fn claim_the_root(
         if since.elapsed() > Duration::from_secs(3) {
             anyhow::bail!(
                 "root `{}` already has a coordinator (liveliness token {alive} is held): \
-                 refusing to start a second one; stop it, or use another --root",
+                 refusing to start a second one; stop it, or use another --root (a coordinator \
+                 that died without closing its session holds it until its lease ends, 10 s by \
+                 default)",
                 keys.root()
             );
         }

@@ -4,8 +4,8 @@
 //!
 //! | file | what | who needs it |
 //! |---|---|---|
-//! | `ca.pem` | the lab's certificate authority (self-signed; TLS labs) | every process (verifies the router) |
-//! | `router.pem`, `router.key` | the router's TLS certificate (signed by the CA) and key (TLS labs) | the router only |
+//! | `ca.pem` | the lab's certificate authority (self-signed; QUIC and TLS labs) | every process (verifies the router) |
+//! | `router.pem`, `router.key` | the router's certificate (signed by the CA) and key (QUIC and TLS labs) | the router only |
 //! | `users.txt` | every identity's `user:password` | the router only |
 //! | `router.json5` | the router's Zenoh configuration: TLS listener, user/password, access control | the router |
 //! | `<identity>.json5` | one client configuration per identity (`robot-3`, `agent-3`, `coordinator`, …): TLS to the router, its own user and password | that process (`--zenoh-config`) |
@@ -41,7 +41,7 @@ pub struct LabSpec {
     pub robots: Vec<RobotId>,
     /// The cameras (each gets a camera-tracker identity).
     pub cameras: Vec<CameraId>,
-    /// The endpoint clients connect to, `tls/HOST:PORT` (or `tcp/HOST:PORT`).
+    /// The endpoint clients connect to, `quic/HOST:PORT`, `tls/HOST:PORT` or `tcp/HOST:PORT`.
     pub router: String,
     /// The endpoint the router listens on (default: the router endpoint's port on every
     /// interface).
@@ -57,7 +57,7 @@ pub struct LabSpec {
 #[derive(Debug, thiserror::Error)]
 pub enum LabError {
     /// A bad router endpoint.
-    #[error("--router {0}: expected tls/HOST:PORT (or tcp/HOST:PORT), e.g. tls/192.168.1.10:7447")]
+    #[error("--router {0}: expected quic/HOST:PORT (or tls/…, tcp/…), e.g. quic/192.168.1.10:7447")]
     Router(String),
     /// The folder exists and is not empty.
     #[error(
@@ -86,27 +86,33 @@ pub enum LabError {
 /// How the processes reach the router.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Link {
-    /// TLS: the router proves who it is with the lab's certificate, and the traffic is
-    /// encrypted.
+    /// TLS over TCP: the router proves who it is with the lab's certificate, and the
+    /// traffic is encrypted (Zenoh 1.10's TLS link drops now and then under load: see
+    /// `docs/security.md`).
     Tls,
+    /// QUIC (TLS 1.3 over UDP), with the same certificates: the default.
+    Quic,
     /// Plain TCP: user/password and access control still hold, the traffic is readable on
     /// the network (see the note on Zenoh's TLS link in `docs/security.md`).
     Tcp,
 }
 
-/// The link, host and port of a `tls/HOST:PORT` or `tcp/HOST:PORT` endpoint.
+/// The link, host and port of a `quic/`, `tls/` or `tcp/HOST:PORT` endpoint.
 ///
 /// ```
 /// use deploy::lab::{Link, router_endpoint};
 /// assert_eq!(router_endpoint("tls/127.0.0.1:7447"), Some((Link::Tls, "127.0.0.1", 7447)));
 /// assert_eq!(router_endpoint("tls/[::1]:7447"), Some((Link::Tls, "::1", 7447)));
 /// assert_eq!(router_endpoint("tcp/lab-pc:7447"), Some((Link::Tcp, "lab-pc", 7447)));
+/// assert_eq!(router_endpoint("quic/lab-pc:7447"), Some((Link::Quic, "lab-pc", 7447)));
 /// assert_eq!(router_endpoint("udp/127.0.0.1:7447"), None);
 /// assert_eq!(router_endpoint("tls/127.0.0.1:0"), None);
 /// ```
 pub fn router_endpoint(endpoint: &str) -> Option<(Link, &str, u16)> {
     let (link, addr) = if let Some(a) = endpoint.strip_prefix("tls/") {
         (Link::Tls, a)
+    } else if let Some(a) = endpoint.strip_prefix("quic/") {
+        (Link::Quic, a)
     } else {
         (Link::Tcp, endpoint.strip_prefix("tcp/")?)
     };
@@ -137,7 +143,7 @@ impl LabSpec {
     pub fn router_config(&self, dir: &Path) -> Value {
         let file = |name: &str| dir.join(name).display().to_string();
         let mut link = json!({ "rx": { "max_message_size": MAX_MESSAGE_BYTES } });
-        if self.link() == Link::Tls {
+        if self.link() != Link::Tcp {
             link["tls"] = json!({
                 "listen_private_key": file("router.key"),
                 "listen_certificate": file("router.pem"),
@@ -160,7 +166,7 @@ impl LabSpec {
     /// The Zenoh configuration of one identity: a client of the router.
     pub fn client_config(&self, dir: &Path, role: Role, password: &str) -> Value {
         let mut link = json!({ "rx": { "max_message_size": MAX_MESSAGE_BYTES } });
-        if self.link() == Link::Tls {
+        if self.link() != Link::Tcp {
             link["tls"] =
                 json!({ "root_ca_certificate": dir.join("ca.pem").display().to_string() });
         }
@@ -261,7 +267,7 @@ pub fn write_lab(spec: &LabSpec, dir: &Path, force: bool) -> Result<Written, Lab
     }
     std::fs::create_dir_all(dir).map_err(io)?;
     let dir = std::fs::canonicalize(dir).map_err(io)?;
-    if link == Link::Tls {
+    if link != Link::Tcp {
         let (ca, router_cert, router_key) = certificates(spec, host)?;
         write(&dir.join("ca.pem"), &ca, false)?;
         write(&dir.join("router.pem"), &router_cert, false)?;

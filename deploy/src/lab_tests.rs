@@ -35,11 +35,11 @@ fn example(name: &str) -> PathBuf {
 }
 
 /// The examples in `deploy/zenoh/` are what `secure` writes for robots 0–1 and camera 0
-/// with the router at `tls/192.168.1.10:7447` and the folder at `/path/to/lab` (passwords
+/// with the router at `quic/192.168.1.10:7447` and the folder at `/path/to/lab` (passwords
 /// shown as `<generated>`), and Zenoh takes both as they are.
 #[test]
 fn the_committed_examples_are_what_secure_writes_and_zenoh_takes_them() {
-    let spec = spec("tls/192.168.1.10:7447");
+    let spec = spec("quic/192.168.1.10:7447");
     let dir = Path::new("/path/to/lab");
     if std::env::var_os("FLEET_BLESS").is_some() {
         let note = "Example only: two robots, one camera, the router at 192.168.1.10, a placeholder\n\
@@ -74,7 +74,7 @@ fn the_committed_examples_are_what_secure_writes_and_zenoh_takes_them() {
 #[test]
 fn a_lab_folder_holds_one_identity_per_process_with_its_secrets_private() {
     let dir = scratch("folder");
-    let written = write_lab(&spec("tls/127.0.0.1:7447"), &dir, false).unwrap();
+    let written = write_lab(&spec("quic/127.0.0.1:7447"), &dir, false).unwrap();
     let users: Vec<String> = written.identities.iter().map(|(r, _)| r.username()).collect();
     assert_eq!(
         users,
@@ -115,9 +115,9 @@ fn a_lab_folder_holds_one_identity_per_process_with_its_secrets_private() {
         assert!(std::fs::read_to_string(dir.join(pem)).unwrap().starts_with("-----BEGIN"), "{pem}");
     }
     // A second lab in the same folder is refused; --force writes new credentials.
-    let again = write_lab(&spec("tls/127.0.0.1:7447"), &dir, false).unwrap_err();
+    let again = write_lab(&spec("quic/127.0.0.1:7447"), &dir, false).unwrap_err();
     assert!(again.to_string().contains("not empty"), "{again}");
-    write_lab(&spec("tls/127.0.0.1:7447"), &dir, true).unwrap();
+    write_lab(&spec("quic/127.0.0.1:7447"), &dir, true).unwrap();
     assert_ne!(std::fs::read_to_string(dir.join("users.txt")).unwrap(), dictionary);
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -135,7 +135,7 @@ fn a_tcp_lab_has_no_certificates_and_bad_routers_are_named() {
         let e = write_lab(&spec(bad), &scratch("bad"), false).unwrap_err();
         assert!(e.to_string().contains(bad), "{e}");
     }
-    let mut none = spec("tls/127.0.0.1:7447");
+    let mut none = spec("quic/127.0.0.1:7447");
     none.robots.clear();
     assert!(
         write_lab(&none, &scratch("none"), false).unwrap_err().to_string().contains("--robots")

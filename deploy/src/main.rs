@@ -1,7 +1,7 @@
 //! `fleet-deploy`: the fleet on a lab's network.
 //!
 //! ```text
-//! fleet-deploy secure --robots 0..4 --router tls/192.168.1.10:7447 --out lab/
+//! fleet-deploy secure --robots 0..4 --router quic/192.168.1.10:7447 --out lab/
 //! fleet-deploy router --config lab/router.json5
 //! coordinator run --zenoh-config lab/coordinator.json5
 //! agent --robot-id 0 --zenoh-config lab/agent-0.json5
@@ -47,10 +47,11 @@ struct SecureArgs {
     /// The cameras (camera-tracker identities), same forms as --robots.
     #[arg(long, value_name = "IDS", default_value = "0")]
     cameras: String,
-    /// Where every process reaches the router: `tls/HOST:PORT` (HOST goes into the
-    /// router's certificate), or `tcp/HOST:PORT` for user/password and access control
-    /// without encryption.
-    #[arg(long, value_name = "ENDPOINT", default_value = "tls/127.0.0.1:7447")]
+    /// Where every process reaches the router: `quic/HOST:PORT` (TLS 1.3 over UDP; HOST
+    /// goes into the router's certificate), `tls/HOST:PORT` (TLS over TCP; see
+    /// docs/security.md on Zenoh 1.10's TLS link), or `tcp/HOST:PORT` for user/password and
+    /// access control without encryption.
+    #[arg(long, value_name = "ENDPOINT", default_value = "quic/127.0.0.1:7447")]
     router: String,
     /// Where the router listens (default: the router's port on every interface).
     #[arg(long, value_name = "ENDPOINT")]
@@ -86,21 +87,32 @@ fn secure(args: &SecureArgs) -> Result<()> {
         deploy::parse_ids(&args.cameras).map_err(|e| anyhow::anyhow!("--cameras: {e}"))?;
     let Some((link, _, port)) = router_endpoint(&args.router) else {
         bail!(
-            "--router {}: expected tls/HOST:PORT (or tcp/HOST:PORT), e.g. tls/192.168.1.10:7447",
+            "--router {}: expected quic/HOST:PORT (or tls/…, tcp/…), e.g. quic/192.168.1.10:7447",
             args.router
         );
     };
-    let proto = if link == Link::Tls { "tls" } else { "tcp" };
+    let proto = match link {
+        Link::Tls => "tls",
+        Link::Quic => "quic",
+        Link::Tcp => "tcp",
+    };
     let listen = args.listen.clone().unwrap_or_else(|| format!("{proto}/0.0.0.0:{port}"));
     if router_endpoint(&listen).is_none_or(|(l, _, _)| l != link) {
         bail!(
             "--listen {listen}: expected {proto}/HOST:PORT like --router, e.g. {proto}/0.0.0.0:{port}"
         );
     }
+    if link == Link::Tls {
+        tracing::warn!(
+            "--router {}: Zenoh 1.10's TLS link drops now and then under load (docs/security.md); \
+             quic/… encrypts the same way without it",
+            args.router
+        );
+    }
     if link == Link::Tcp {
         tracing::warn!(
             "--router {}: plain TCP: user/password and access control hold, but anyone on the \
-             network can read the traffic (use tls/… unless docs/security.md's TLS note applies)",
+             network can read the traffic (use quic/… for encryption)",
             args.router
         );
     }

@@ -1437,7 +1437,7 @@ fn a_full_disk_costs_the_coordinator_its_snapshots_not_the_run_and_it_recovers()
 }
 
 /// A lab folder (`fleet-deploy secure`, robots 0–2, root `root`) in `dir/lab` with its
-/// router running on a free loopback port over `proto` (`tls` or `tcp`).
+/// router running on a free loopback port over `proto` (`quic`, `tls` or `tcp`).
 fn secure_lab(dir: &Path, root: &str, proto: &str) -> (PathBuf, Proc) {
     let port = free_port();
     let lab = dir.join("lab");
@@ -1452,12 +1452,18 @@ fn secure_lab(dir: &Path, root: &str, proto: &str) -> (PathBuf, Proc) {
     let mut cmd = Command::new(bin("fleet-deploy"));
     cmd.arg("router").arg("--config").arg(lab.join("router.json5"));
     let router = Proc::spawn("router", &mut cmd, dir);
+    wait_for_router(&dir.join("router.log"));
+    (lab, router)
+}
+
+/// Waits until a router's log says it is up (clients give up on a router that is not
+/// there; QUIC has no port to probe).
+fn wait_for_router(log: &Path) {
     let start = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(start.elapsed() < Duration::from_secs(20), "the router never listened");
+    while !std::fs::read_to_string(log).unwrap_or_default().contains("router up") {
+        assert!(start.elapsed() < Duration::from_secs(20), "the router never came up");
         std::thread::sleep(Duration::from_millis(50));
     }
-    (lab, router)
 }
 
 /// One identity's file of a lab, as JSON (the generated header comments cut off), with
@@ -1510,17 +1516,24 @@ fn record(
     (seen, sub)
 }
 
-/// Zenoh's TLS link with the lab's user/password: the router is reached only with the
-/// lab's CA and an identity's password, and through it an identity's messages go only
-/// where the access table lets them.
+/// Over QUIC (the default) and TLS, with the lab's user/password: the router is reached
+/// only with the lab's CA and an identity's password, and through it an identity's
+/// messages go only where the access table lets them.
 #[test]
-fn a_tls_lab_admits_only_its_identities_and_each_only_on_its_own_keys() {
+fn an_encrypted_lab_admits_only_its_identities_and_each_only_on_its_own_keys() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    for proto in ["quic", "tls"] {
+        admits_only_its_identities(proto);
+    }
+}
+
+fn admits_only_its_identities(proto: &str) {
     use protocol::RobotId;
     use protocol::keys::{KeySpace, Topic};
-    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = scratch("tls-lab");
-    let root = "tls/fleet";
-    let (lab, _router) = secure_lab(&dir, root, "tls");
+    let dir = scratch(&format!("{proto}-lab"));
+    let root = format!("{proto}/fleet");
+    let root = root.as_str();
+    let (lab, _router) = secure_lab(&dir, root, proto);
     let keys = KeySpace::new(root).unwrap();
     // Refused: no password, a wrong password, no CA to check the router with, plain TCP.
     let no_password = edited_identity(&lab, "robot-1", "no-password.json5", |c| {
@@ -1533,12 +1546,13 @@ fn a_tls_lab_admits_only_its_identities_and_each_only_on_its_own_keys() {
         c["transport"]["link"].as_object_mut().unwrap().remove("tls");
     });
     let plain_tcp = edited_identity(&lab, "robot-1", "plain-tcp.json5", |c| {
-        let e = c["connect"]["endpoints"][0].as_str().unwrap().replace("tls/", "tcp/");
+        let e =
+            c["connect"]["endpoints"][0].as_str().unwrap().replace(&format!("{proto}/"), "tcp/");
         c["connect"]["endpoints"][0] = e.into();
     });
     for refused in [&no_password, &wrong_password, &no_ca, &plain_tcp] {
         let (_rt, session) = lab_session(refused);
-        assert!(session.is_err(), "{} opened a link to the fleet", refused.display());
+        assert!(session.is_err(), "{proto}: {} opened a link to the fleet", refused.display());
     }
     // Admitted: an operator that reads everything, and robot 1.
     let (ort, operator) = lab_session(&lab.join("operator.json5"));
@@ -1573,11 +1587,9 @@ fn a_tls_lab_admits_only_its_identities_and_each_only_on_its_own_keys() {
     );
 }
 
-/// The whole fleet in a lab: every process a client of the router with its own identity.
-/// A stranger cannot join, robot 1's identity forging robot 0's targets and `control`
-/// resets changes nothing, and the run completes. (Plain TCP links: Zenoh 1.10's TLS link
-/// drops now and then under a run's load, see docs/security.md; user/password and access
-/// control are the same on both.)
+/// The whole fleet in a lab (QUIC, the default): every process a client of the router with
+/// its own identity. A stranger cannot join, robot 1's identity forging robot 0's targets
+/// and `control` resets changes nothing, and the run completes.
 #[test]
 fn a_secure_fleet_ignores_a_robot_forging_targets_and_resets_and_completes() {
     use protocol::keys::{KeySpace, Topic};
@@ -1585,7 +1597,7 @@ fn a_secure_fleet_ignores_a_robot_forging_targets_and_resets_and_completes() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch("secure-fleet");
     let root = "sec/fleet";
-    let (lab, _router) = secure_lab(&dir, root, "tcp");
+    let (lab, _router) = secure_lab(&dir, root, "quic");
     let keys = KeySpace::new(root).unwrap();
     let stranger = edited_identity(&lab, "robot-1", "stranger.json5", |c| {
         c["transport"].as_object_mut().unwrap().remove("auth");
@@ -1680,12 +1692,7 @@ fn the_readme_secure_lab_commands_run_as_written() {
             &dir,
         ));
         if i == 0 {
-            // The router first: the clients give up when it is not there.
-            let start = Instant::now();
-            while std::net::TcpStream::connect(("127.0.0.1", 7451)).is_err() {
-                assert!(start.elapsed() < Duration::from_secs(20), "the router never listened");
-                std::thread::sleep(Duration::from_millis(50));
-            }
+            wait_for_router(&dir.join(format!("{}-0.log", words[0])));
         }
     }
     let out = readme_command(sim, &dir).output().unwrap();
