@@ -91,6 +91,7 @@ async fn run(args: Args) -> Result<()> {
     check_range(cfg.sensor_range_max_m)?;
     let robot = RobotId(args.robot_id);
     let keys = args.bus.keys()?;
+    args.bus.check_identity(&protocol::access::Role::Agent(robot).username())?;
     let session = args.bus.open().await.context("opening the Zenoh session")?;
     let alive = keys.key(Topic::AgentAlive(robot));
     // One agent per robot: a second one would fight over the robot's paths. Peers found

@@ -64,6 +64,18 @@ pub enum BusError {
         /// What is wrong with it.
         reason: String,
     },
+    /// The `--zenoh-config` file is another identity's.
+    #[error(
+        "--zenoh-config {path}: it is `{user}`'s file, and this process runs as `{expected}`: give it {expected}.json5 of the lab folder"
+    )]
+    Identity {
+        /// The file given.
+        path: PathBuf,
+        /// The user name in it.
+        user: String,
+        /// The identity this process is.
+        expected: String,
+    },
     /// A `--connect` or `--listen` endpoint that cannot work.
     #[error("{option} {endpoint}: {reason}")]
     Endpoint {
@@ -188,6 +200,27 @@ impl BusArgs {
             .insert_json5("transport/link/rx/max_message_size", &MAX_REASSEMBLED_BYTES.to_string())
             .map_err(z)?;
         Ok(config)
+    }
+
+    /// The user name the `--zenoh-config` file authenticates with, if it names one.
+    pub fn username(&self) -> Result<Option<String>, BusError> {
+        if self.zenoh_config.is_none() {
+            return Ok(None);
+        }
+        let user = self.zenoh_config()?.get_json("transport/auth/usrpwd/user").unwrap_or_default();
+        let user = user.trim_matches('"');
+        Ok((!user.is_empty() && user != "null").then(|| user.to_string()))
+    }
+
+    /// Refuses another identity's file: a process started with it would be refused every
+    /// key by the router's access control and look alive while doing nothing.
+    pub fn check_identity(&self, expected: &str) -> Result<(), BusError> {
+        match (self.username()?, &self.zenoh_config) {
+            (Some(user), Some(path)) if user != expected => {
+                Err(BusError::Identity { path: path.clone(), user, expected: expected.to_string() })
+            }
+            _ => Ok(()),
+        }
     }
 
     /// Opens the session (after [`BusArgs::validate`]), logging what it listens on and
@@ -485,6 +518,30 @@ async fn put_with<M: WireMessage>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn another_identitys_config_file_is_refused_and_a_plain_one_names_nobody() {
+        let dir = std::env::temp_dir().join(format!("fleet-bus-identity-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("robot-1.json5");
+        std::fs::write(
+            &file,
+            r#"{ mode: "client", transport: { auth: { usrpwd: { user: "robot-1", password: "x" } } } }"#,
+        )
+        .unwrap();
+        let args = BusArgs { zenoh_config: Some(file.clone()), ..BusArgs::default() };
+        assert_eq!(args.username().unwrap().as_deref(), Some("robot-1"));
+        assert!(args.check_identity("robot-1").is_ok());
+        let e = args.check_identity("agent-0").unwrap_err().to_string();
+        assert!(e.contains("`robot-1`'s file") && e.contains("agent-0.json5"), "{e}");
+        let plain = dir.join("plain.json5");
+        std::fs::write(&plain, "{ scouting: { gossip: { enabled: false } } }").unwrap();
+        let args = BusArgs { zenoh_config: Some(plain), ..BusArgs::default() };
+        assert_eq!(args.username().unwrap(), None);
+        assert!(args.check_identity("agent-0").is_ok());
+        assert!(BusArgs::default().check_identity("agent-0").is_ok());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn garbage_is_counted_by_reason() {

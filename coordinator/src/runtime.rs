@@ -1272,6 +1272,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
             viz::Viewer::off()
         }),
     };
+    args.bus.check_identity(&protocol::access::Role::Coordinator.username())?;
     let session = args.bus.open().await.context("opening the Zenoh session")?;
     let _token = claim_the_root(&session, &keys).await?;
     // Only now, as the root's one coordinator: a second `--fresh` coordinator that is

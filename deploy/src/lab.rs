@@ -4,22 +4,25 @@
 //!
 //! | file | what | who needs it |
 //! |---|---|---|
-//! | `ca.pem` | the lab's certificate authority (self-signed; QUIC and TLS labs) | every process (verifies the router) |
+//! | `ca.pem` | the lab's certificate authority (self-signed; QUIC and TLS labs) | nobody else: each identity's file carries it inline |
 //! | `router.pem`, `router.key` | the router's certificate (signed by the CA) and key (QUIC and TLS labs) | the router only |
 //! | `users.txt` | every identity's `user:password` | the router only |
 //! | `router.json5` | the router's Zenoh configuration: TLS listener, user/password, access control | the router |
-//! | `<identity>.json5` | one client configuration per identity (`robot-3`, `agent-3`, `coordinator`, …): TLS to the router, its own user and password | that process (`--zenoh-config`) |
+//! | `<identity>.json5` | one client configuration per identity (`robot-3`, `agent-3`, `coordinator`, …): the router's endpoint, the CA inline, its own user and password; self-contained | that process (`--zenoh-config`) |
 //!
 //! Every process is a Zenoh *client* of the router: it links to nothing else, so the
 //! router's access control sees every message (in peer mode each process would need the
 //! whole policy, and a peer cannot tell who sent what it only relayed). Multicast and gossip
-//! scouting are off everywhere. The files holding secrets (`router.key`, `users.txt`, the
-//! identity files) are written with mode 0600. The CA's private key is not kept: to add a
-//! robot, generate the folder again (every identity gets new credentials).
+//! scouting are off everywhere. The folder is 0700, the files holding secrets (`router.key`,
+//! `users.txt`, `router.json5`, the identity files) 0600, the certificates 0644, whatever the
+//! umask; every file is written new (a planted symlink is replaced, not followed). The CA's
+//! private key is not kept: to add a robot, generate the folder again (`--force`: every
+//! identity gets new credentials, left-out identities' files are removed, and the router
+//! must be restarted).
 //!
 //! Passwords are 128 random bits from the operating system (never from a seed: they are
 //! secrets, not simulation choices); Zenoh's user/password exchange sends only an HMAC of
-//! the password over a nonce, and TLS encrypts everything on top.
+//! the password over a nonce, and QUIC or TLS encrypts everything on top.
 
 use crate::acl::access_control;
 use protocol::access::Role;
@@ -51,6 +54,9 @@ pub struct LabSpec {
     pub names: Vec<String>,
     /// How long the certificates are valid, in days.
     pub valid_days: u32,
+    /// Whether the lab has a `simulator` identity (it may publish for every robot and
+    /// camera: leave it out of a lab of real robots only).
+    pub simulator: bool,
 }
 
 /// Why a lab folder could not be written.
@@ -67,6 +73,19 @@ pub enum LabError {
     /// Nothing to deploy.
     #[error("no robots: give --robots, e.g. --robots 0..4")]
     NoRobots,
+    /// More robots than one lab takes.
+    #[error("{0} robots: a lab takes at most 1024 (--robots)")]
+    TooManyRobots(usize),
+    /// Zenoh cannot check a certificate against an IPv6 literal.
+    #[error(
+        "--router {0}: Zenoh cannot check the router's certificate against an IPv6 address; give the router a host name (e.g. quic/lab-router.local:7447, and --name if clients use others)"
+    )]
+    Ipv6Literal(String),
+    /// `--force` on a folder `secure` did not write.
+    #[error(
+        "{0} was not written by fleet-deploy secure (no .fleet-lab in it): --force replaces only a lab folder; give a new folder"
+    )]
+    NotALab(PathBuf),
     /// A file could not be written.
     #[error("{path}: {source}")]
     Io {
@@ -102,7 +121,6 @@ pub enum Link {
 /// ```
 /// use deploy::lab::{Link, router_endpoint};
 /// assert_eq!(router_endpoint("tls/127.0.0.1:7447"), Some((Link::Tls, "127.0.0.1", 7447)));
-/// assert_eq!(router_endpoint("tls/[::1]:7447"), Some((Link::Tls, "::1", 7447)));
 /// assert_eq!(router_endpoint("tcp/lab-pc:7447"), Some((Link::Tcp, "lab-pc", 7447)));
 /// assert_eq!(router_endpoint("quic/lab-pc:7447"), Some((Link::Quic, "lab-pc", 7447)));
 /// assert_eq!(router_endpoint("udp/127.0.0.1:7447"), None);
@@ -129,7 +147,9 @@ impl LabSpec {
         roles.extend(self.robots.iter().map(|&r| Role::Agent(r)));
         roles.push(Role::Coordinator);
         roles.extend(self.cameras.iter().map(|&c| Role::Camera(c)));
-        roles.push(Role::Simulator);
+        if self.simulator {
+            roles.push(Role::Simulator);
+        }
         roles.push(Role::Operator);
         roles
     }
@@ -163,12 +183,13 @@ impl LabSpec {
         })
     }
 
-    /// The Zenoh configuration of one identity: a client of the router.
-    pub fn client_config(&self, dir: &Path, role: Role, password: &str) -> Value {
+    /// The Zenoh configuration of one identity: a client of the router. The lab's CA is
+    /// inside (`ca_base64`: `ca.pem` in base64), so the file alone is all a robot's
+    /// computer needs.
+    pub fn client_config(&self, ca_base64: &str, role: Role, password: &str) -> Value {
         let mut link = json!({ "rx": { "max_message_size": MAX_MESSAGE_BYTES } });
         if self.link() != Link::Tcp {
-            link["tls"] =
-                json!({ "root_ca_certificate": dir.join("ca.pem").display().to_string() });
+            link["tls"] = json!({ "root_ca_certificate_base64": ca_base64 });
         }
         json!({
             "mode": "client",
@@ -228,23 +249,51 @@ pub struct Written {
     pub identities: Vec<(Role, PathBuf)>,
 }
 
+/// Writes a new file with an explicit mode (0600 for secrets, 0644 otherwise), whatever the
+/// umask. What was at the path before is removed first, never opened: a symlink or a file
+/// someone else planted in the folder is not written through or kept.
 fn write(path: &Path, text: &str, secret: bool) -> Result<(), LabError> {
     let io = |source| LabError::Io { path: path.to_path_buf(), source };
-    let mut options = std::fs::OpenOptions::new();
-    options.write(true).create(true).truncate(true);
-    #[cfg(unix)]
-    if secret {
-        std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(io(e)),
+        _ => {}
     }
+    let mut options = std::fs::OpenOptions::new();
+    options.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut options, if secret { 0o600 } else { 0o644 });
     let mut f = options.open(path).map_err(io)?;
     std::io::Write::write_all(&mut f, text.as_bytes()).map_err(io)?;
-    // A file that existed before (--force) keeps its mode: tighten it.
     #[cfg(unix)]
-    if secret {
+    {
         use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).map_err(io)?;
+        let mode = if secret { 0o600 } else { 0o644 };
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).map_err(io)?;
     }
     Ok(())
+}
+
+/// Standard base64 with padding (how Zenoh takes an inline certificate).
+///
+/// ```
+/// assert_eq!(deploy::lab::base64("fleet"), "ZmxlZXQ=");
+/// assert_eq!(deploy::lab::base64(""), "");
+/// ```
+pub fn base64(text: &str) -> String {
+    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::new();
+    for chunk in text.as_bytes().chunks(3) {
+        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for i in 0..4 {
+            if i <= chunk.len() {
+                out.push(char::from(ALPHABET[((n >> (18 - 6 * i)) & 63) as usize]));
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
 }
 
 /// A configuration as JSON5 text: `header` as `//` comments, then the value.
@@ -258,20 +307,44 @@ pub fn json5(header: &str, value: &Value) -> String {
 pub fn write_lab(spec: &LabSpec, dir: &Path, force: bool) -> Result<Written, LabError> {
     let (link, host, _) =
         router_endpoint(&spec.router).ok_or_else(|| LabError::Router(spec.router.clone()))?;
+    if host.contains(':') {
+        return Err(LabError::Ipv6Literal(spec.router.clone()));
+    }
     if spec.robots.is_empty() {
         return Err(LabError::NoRobots);
     }
+    if spec.robots.len() > MAX_ROBOTS {
+        return Err(LabError::TooManyRobots(spec.robots.len()));
+    }
     let io = |source| LabError::Io { path: dir.to_path_buf(), source };
-    if !force && std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some()) {
-        return Err(LabError::NotEmpty(dir.to_path_buf()));
+    if std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some()) {
+        if !force {
+            return Err(LabError::NotEmpty(dir.to_path_buf()));
+        }
+        if !dir.join(MARKER).is_file() {
+            return Err(LabError::NotALab(dir.to_path_buf()));
+        }
+        remove_lab_files(dir)?;
     }
     std::fs::create_dir_all(dir).map_err(io)?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700)).map_err(io)?;
+    }
     let dir = std::fs::canonicalize(dir).map_err(io)?;
+    write(
+        &dir.join(MARKER),
+        "written by fleet-deploy secure; --force may replace this folder\n",
+        false,
+    )?;
+    let mut ca_base64 = String::new();
     if link != Link::Tcp {
         let (ca, router_cert, router_key) = certificates(spec, host)?;
         write(&dir.join("ca.pem"), &ca, false)?;
         write(&dir.join("router.pem"), &router_cert, false)?;
         write(&dir.join("router.key"), &router_key, true)?;
+        ca_base64 = base64(&ca);
     }
     let mut users = String::new();
     let mut identities = Vec::new();
@@ -282,19 +355,45 @@ pub fn write_lab(spec: &LabSpec, dir: &Path, force: bool) -> Result<Written, Lab
         let path = dir.join(format!("{user}.json5"));
         let header = format!(
             "Zenoh client configuration of `{user}` (generated by fleet-deploy secure).\n\
-             Secret: it holds this identity's password. Give it to the one process that runs as\n\
-             {user}: `--zenoh-config {}`.",
-            path.display()
+             Secret: it holds this identity's password (and the lab's CA, so it works on its own\n\
+             on any computer). Give it to the one process that runs as {user}:\n\
+             `--zenoh-config {user}.json5`.",
         );
-        write(&path, &json5(&header, &spec.client_config(&dir, role, &pw)), true)?;
+        write(&path, &json5(&header, &spec.client_config(&ca_base64, role, &pw)), true)?;
         identities.push((role, path));
     }
     write(&dir.join("users.txt"), &users, true)?;
     let header = "Zenoh router configuration of the fleet (generated by fleet-deploy secure).\n\
-                  Run it with `fleet-deploy router --config router.json5`. Access control: every\n\
+                  Run it with `fleet-deploy router --config router.json5`. It names router.key,\n\
+                  router.pem and users.txt of this folder by absolute path. Access control: every\n\
                   identity may do what protocol::access grants it and nothing else.";
-    write(&dir.join("router.json5"), &json5(header, &spec.router_config(&dir)), false)?;
+    write(&dir.join("router.json5"), &json5(header, &spec.router_config(&dir)), true)?;
     Ok(Written { dir, identities })
+}
+
+/// The file that marks a folder as a lab folder (so `--force` never clears anything else).
+const MARKER: &str = ".fleet-lab";
+
+/// Most robots in one lab (each has two identities).
+pub const MAX_ROBOTS: usize = 1024;
+
+/// Removes what an earlier `secure` wrote: certificates, the dictionary, the router's file
+/// and every identity's file (a robot left out this time must not keep working files).
+fn remove_lab_files(dir: &Path) -> Result<(), LabError> {
+    let io = |source| LabError::Io { path: dir.to_path_buf(), source };
+    for entry in std::fs::read_dir(dir).map_err(io)? {
+        let path = entry.map_err(io)?.path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        let ours = matches!(
+            name,
+            "ca.pem" | "router.pem" | "router.key" | "users.txt" | "router.json5" | MARKER
+        ) || name.strip_suffix(".json5").and_then(Role::from_username).is_some();
+        if ours {
+            std::fs::remove_file(&path)
+                .map_err(|source| LabError::Io { path: path.clone(), source })?;
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

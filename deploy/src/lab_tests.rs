@@ -16,6 +16,7 @@ fn spec(router: &str) -> LabSpec {
         listen: router.replace("192.168.1.10", "0.0.0.0"),
         names: vec!["localhost".into(), "127.0.0.1".into()],
         valid_days: 365,
+        simulator: true,
     }
 }
 
@@ -48,7 +49,11 @@ fn the_committed_examples_are_what_secure_writes_and_zenoh_takes_them() {
         let router =
             json5(&format!("The router's Zenoh configuration.\n{note}"), &spec.router_config(dir));
         std::fs::write(example("router.example.json5"), router).unwrap();
-        let client = spec.client_config(dir, Role::Robot(RobotId(1)), "<generated>");
+        let client = spec.client_config(
+            "<generated: ca.pem in base64>",
+            Role::Robot(RobotId(1)),
+            "<generated>",
+        );
         let client =
             json5(&format!("One identity's Zenoh configuration (robot-1).\n{note}"), &client);
         std::fs::write(example("robot-1.example.json5"), client).unwrap();
@@ -62,7 +67,7 @@ fn the_committed_examples_are_what_secure_writes_and_zenoh_takes_them() {
     let client = std::fs::read_to_string(example("robot-1.example.json5")).unwrap();
     assert_eq!(
         json_of(&client),
-        spec.client_config(dir, Role::Robot(RobotId(1)), "<generated>"),
+        spec.client_config("<generated: ca.pem in base64>", Role::Robot(RobotId(1)), "<generated>"),
         "regenerate deploy/zenoh/robot-1.example.json5"
     );
     for file in ["router.example.json5", "robot-1.example.json5"] {
@@ -102,13 +107,23 @@ fn a_lab_folder_holds_one_identity_per_process_with_its_secrets_private() {
         zenoh::Config::from_file(file).unwrap();
     }
     assert_eq!(passwords.len(), written.identities.len(), "every identity has its own password");
+    // Each identity's file carries the lab's CA: copied alone to a robot's computer it works.
+    let ca = std::fs::read_to_string(dir.join("ca.pem")).unwrap();
+    let robot0 = json_of(&std::fs::read_to_string(dir.join("robot-0.json5")).unwrap());
+    assert_eq!(
+        robot0["transport"]["link"]["tls"]["root_ca_certificate_base64"],
+        super::base64(&ca).as_str()
+    );
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         let mode = |f: &str| std::fs::metadata(dir.join(f)).unwrap().permissions().mode() & 0o777;
-        for secret in ["router.key", "users.txt", "robot-0.json5", "operator.json5"] {
+        for secret in ["router.key", "users.txt", "robot-0.json5", "operator.json5", "router.json5"]
+        {
             assert_eq!(mode(secret), 0o600, "{secret}");
         }
+        assert_eq!(mode("ca.pem"), 0o644);
+        assert_eq!(mode(""), 0o700, "the folder");
     }
     zenoh::Config::from_file(dir.join("router.json5")).unwrap();
     for pem in ["ca.pem", "router.pem", "router.key"] {
@@ -119,7 +134,39 @@ fn a_lab_folder_holds_one_identity_per_process_with_its_secrets_private() {
     assert!(again.to_string().contains("not empty"), "{again}");
     write_lab(&spec("quic/127.0.0.1:7447"), &dir, true).unwrap();
     assert_ne!(std::fs::read_to_string(dir.join("users.txt")).unwrap(), dictionary);
+    // --force with other robots: the identities left out are gone, not left working.
+    let mut other = spec("quic/127.0.0.1:7447");
+    other.robots = vec![RobotId(5)];
+    other.simulator = false;
+    write_lab(&other, &dir, true).unwrap();
+    assert!(!dir.join("robot-0.json5").exists() && !dir.join("simulator.json5").exists());
+    assert!(dir.join("robot-5.json5").exists());
     let _ = std::fs::remove_dir_all(&dir);
+    // --force never clears a folder it did not write.
+    let foreign = scratch("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("notes.txt"), "mine").unwrap();
+    let e = write_lab(&spec("quic/127.0.0.1:7447"), &foreign, true).unwrap_err();
+    assert!(e.to_string().contains("not written by fleet-deploy"), "{e}");
+    assert!(foreign.join("notes.txt").exists());
+    let _ = std::fs::remove_dir_all(&foreign);
+}
+
+#[cfg(unix)]
+#[test]
+fn a_symlink_planted_in_a_lab_folder_is_replaced_not_written_through() {
+    let dir = scratch("symlink");
+    write_lab(&spec("quic/127.0.0.1:7447"), &dir, false).unwrap();
+    let victim = scratch("symlink-victim");
+    std::fs::create_dir_all(&victim).unwrap();
+    std::fs::write(victim.join("victim.txt"), "untouched").unwrap();
+    std::fs::remove_file(dir.join("users.txt")).unwrap();
+    std::os::unix::fs::symlink(victim.join("victim.txt"), dir.join("users.txt")).unwrap();
+    write_lab(&spec("quic/127.0.0.1:7447"), &dir, true).unwrap();
+    assert_eq!(std::fs::read_to_string(victim.join("victim.txt")).unwrap(), "untouched");
+    assert!(!std::fs::symlink_metadata(dir.join("users.txt")).unwrap().file_type().is_symlink());
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&victim);
 }
 
 #[test]
@@ -131,7 +178,9 @@ fn a_tcp_lab_has_no_certificates_and_bad_routers_are_named() {
     assert!(router["transport"]["link"].get("tls").is_none());
     assert_eq!(router["access_control"]["enabled"], true);
     let _ = std::fs::remove_dir_all(&dir);
-    for bad in ["udp/127.0.0.1:7447", "tls/127.0.0.1", "tls/:7447", "127.0.0.1:7447"] {
+    for bad in
+        ["udp/127.0.0.1:7447", "tls/127.0.0.1", "tls/:7447", "127.0.0.1:7447", "quic/[::1]:7447"]
+    {
         let e = write_lab(&spec(bad), &scratch("bad"), false).unwrap_err();
         assert!(e.to_string().contains(bad), "{e}");
     }

@@ -44,9 +44,13 @@ struct SecureArgs {
     /// The robots: `0..4` (0 to 3), `0..=3` or `0,2,5`. Each gets a robot and an agent identity.
     #[arg(long, value_name = "IDS")]
     robots: String,
-    /// The cameras (camera-tracker identities), same forms as --robots.
+    /// The cameras (camera-tracker identities), same forms as --robots, or `none`.
     #[arg(long, value_name = "IDS", default_value = "0")]
     cameras: String,
+    /// Leave out the `simulator` identity (it may publish for every robot and camera): for a
+    /// lab of real robots only.
+    #[arg(long)]
+    no_simulator: bool,
     /// Where every process reaches the router: `quic/HOST:PORT` (TLS 1.3 over UDP; HOST
     /// goes into the router's certificate), `tls/HOST:PORT` (TLS over TCP; see
     /// docs/security.md on Zenoh 1.10's TLS link), or `tcp/HOST:PORT` for user/password and
@@ -112,7 +116,7 @@ fn secure(args: &SecureArgs) -> Result<()> {
     if link == Link::Tcp {
         tracing::warn!(
             "--router {}: plain TCP: user/password and access control hold, but anyone on the \
-             network can read the traffic (use quic/… for encryption)",
+             network can read and change the traffic (use quic/… for encryption)",
             args.router
         );
     }
@@ -126,6 +130,7 @@ fn secure(args: &SecureArgs) -> Result<()> {
         listen,
         names,
         valid_days: args.valid_days,
+        simulator: !args.no_simulator,
     };
     let written = write_lab(&spec, &args.out, args.force)?;
     let dir = written.dir.display();
@@ -137,12 +142,24 @@ fn secure(args: &SecureArgs) -> Result<()> {
         "wrote {dir} ({} identities); keep it out of version control",
         written.identities.len()
     )?;
-    writeln!(out, "router:      fleet-deploy router --config {dir}/router.json5")?;
-    writeln!(out, "coordinator: coordinator run --zenoh-config {dir}/coordinator.json5")?;
+    writeln!(
+        out,
+        "router (restart it after --force): fleet-deploy router --config {dir}/router.json5"
+    )?;
+    writeln!(out, "by hand:")?;
+    writeln!(out, "  coordinator run --zenoh-config {dir}/coordinator.json5")?;
     for r in &spec.robots {
-        writeln!(out, "agent {r}:     agent --robot-id {r} --zenoh-config {dir}/agent-{r}.json5")?;
+        writeln!(out, "  agent --robot-id {r} --zenoh-config {dir}/agent-{r}.json5")?;
     }
-    writeln!(out, "simulator:   sim-fleet run --bus zenoh --processes --secure {dir} ...")?;
+    if spec.simulator {
+        writeln!(out, "  sim-fleet run --bus zenoh --agents {} --secure {dir}", spec.robots.len())?;
+        writeln!(out, "or the simulator starting coordinator and agents itself:")?;
+        writeln!(
+            out,
+            "  sim-fleet run --bus zenoh --processes --agents {} --secure {dir}",
+            spec.robots.len()
+        )?;
+    }
     Ok(())
 }
 
@@ -171,6 +188,22 @@ async fn router(args: &RouterArgs) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let listen = config.get_json("listen/endpoints").unwrap_or_default();
     let acl = config.get_json("access_control/enabled").unwrap_or_default();
+    // This command runs the secure router: say so loudly when the file is not secure.
+    let get = |key: &str| config.get_json(key).unwrap_or_default();
+    if acl != "true" {
+        tracing::warn!("access control is off: every client may publish and subscribe anything");
+    } else if get("access_control/default_permission").trim_matches('"') != "deny" {
+        tracing::warn!("access control allows by default: what no rule names is allowed");
+    }
+    if get("transport/auth/usrpwd/dictionary_file") == "null" {
+        tracing::warn!("no user/password dictionary: clients are not authenticated");
+    }
+    if listen.contains("tcp/") {
+        tracing::warn!(
+            listen,
+            "a plain TCP listener: the traffic can be read and changed on the network"
+        );
+    }
     let session = zenoh::open(config).await.map_err(|e| {
         anyhow::anyhow!("opening the router: {}", bus::without_source_locations(&e.to_string()))
     })?;
