@@ -218,7 +218,22 @@ impl Children {
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for c in self.agents.values_mut().chain(self.coordinator.as_mut()) {
+        // Asked first (their stdin closes: `--exit-on-stdin-close`), so they close their
+        // sessions and release their liveliness tokens at once: killed, a client of a QUIC
+        // router holds its token there until its lease ends, and the next run on that
+        // router is refused as a second coordinator. Killed after 3 s.
+        let mut children: Vec<&mut Child> =
+            self.agents.values_mut().chain(self.coordinator.as_mut()).collect();
+        for c in &mut children {
+            drop(c.stdin.take());
+        }
+        let asked = Instant::now();
+        while asked.elapsed() < Duration::from_secs(3)
+            && children.iter_mut().any(|c| matches!(c.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        for c in children {
             let _ = c.kill();
             let _ = c.wait();
         }
