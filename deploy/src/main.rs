@@ -18,7 +18,7 @@ use std::path::PathBuf;
 #[command(
     name = "fleet-deploy",
     version,
-    about = "The fleet on a lab's network: a secure Zenoh configuration (TLS, user/password, access control per identity) and the router every process connects to"
+    about = "The fleet on a lab's network: a secure Zenoh configuration (QUIC or TLS, user/password, access control per identity) and the router every process connects to"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -27,7 +27,7 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Writes a lab folder: a CA, the router's TLS certificate, one user and password per
+    /// Writes a lab folder: a CA, the router's certificate, one user and password per
     /// identity, the router's configuration (access control generated from the key table)
     /// and one client configuration per process. Secrets are written with mode 0600; never
     /// commit the folder.
@@ -87,8 +87,11 @@ struct RouterArgs {
 fn secure(args: &SecureArgs) -> Result<()> {
     let keys = KeySpace::new(&args.root).context("--root")?;
     let robots = deploy::parse_ids(&args.robots).map_err(|e| anyhow::anyhow!("--robots: {e}"))?;
-    let cameras =
-        deploy::parse_ids(&args.cameras).map_err(|e| anyhow::anyhow!("--cameras: {e}"))?;
+    let cameras = if args.cameras == "none" {
+        Vec::new()
+    } else {
+        deploy::parse_ids(&args.cameras).map_err(|e| anyhow::anyhow!("--cameras: {e}"))?
+    };
     let Some((link, _, port)) = router_endpoint(&args.router) else {
         bail!(
             "--router {}: expected quic/HOST:PORT (or tls/…, tcp/…), e.g. quic/192.168.1.10:7447",
