@@ -243,6 +243,14 @@ impl BusArgs {
     /// A one-line description of where the session looks for peers, for messages about
     /// peers that do not show up.
     pub fn describe_peers(&self) -> String {
+        if let (Some(file), true) = (&self.zenoh_config, self.connect.is_empty()) {
+            return format!(
+                "the network of --zenoh-config {} (for a lab's identity file: is its router up, \
+                 and is --root the root the lab was written for? its access control grants \
+                 nothing under any other)",
+                file.display()
+            );
+        }
         let scouting =
             if self.no_multicast { "multicast scouting off" } else { "multicast scouting" };
         if self.connect.is_empty() {

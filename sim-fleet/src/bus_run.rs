@@ -1313,12 +1313,15 @@ async fn await_coordinator(
             }
         }
         if since.elapsed() > limit {
-            let peers = session.info().peers_zid().await.count();
+            // A client of a lab's router links to the router only: count it too.
+            let peers = session.info().peers_zid().await.count()
+                + session.info().routers_zid().await.count();
             let reached = if peers == 0 {
-                "no Zenoh peer reached".to_string()
+                "no Zenoh peer or router reached".to_string()
             } else {
                 format!(
-                    "{peers} Zenoh peer{} reached, none a coordinator on this root",
+                    "{peers} Zenoh peer{} or router{} reached, none a coordinator on this root",
+                    if peers == 1 { "" } else { "s" },
                     if peers == 1 { "" } else { "s" }
                 )
             };

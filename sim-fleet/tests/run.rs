@@ -706,7 +706,7 @@ fn options_that_cannot_work_fail_before_the_run_naming_the_fix() {
     assert!(!ok && !out.contains("done:"), "{out}");
     assert!(
         err.contains("no coordinator on root `fleet` after 2 s")
-            && err.contains("no Zenoh peer reached")
+            && err.contains("no Zenoh peer or router reached")
             && err.contains(&dead),
         "{err}"
     );

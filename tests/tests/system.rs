@@ -1585,6 +1585,21 @@ fn admits_only_its_identities(proto: &str) {
         vec![own],
         "only robot 1's own key got through"
     );
+    // The simulator with the lab's file but another root: it reaches the router, finds no
+    // coordinator (the access control grants nothing under that root) and says where to look.
+    let out = Command::new(bin("sim-fleet"))
+        .args(["run", "--bus", "zenoh", "--root", "elsewhere/fleet", "--startup-wait-s", "2"])
+        .arg("--secure")
+        .arg(&lab)
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{proto}: {err}");
+    assert!(
+        err.contains("1 Zenoh peer or router reached") && err.contains("is --root the root"),
+        "{proto}: {err}"
+    );
 }
 
 /// The whole fleet in a lab (QUIC, the default): every process a client of the router with
