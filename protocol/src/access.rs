@@ -126,13 +126,7 @@ pub fn grants(keys: &KeySpace, role: Role) -> Grants {
     let all = |t: RobotTopic| keys.all_robots(t);
     match role {
         Role::Robot(r) => Grants {
-            publish: vec![
-                k(Topic::Scan(r)),
-                k(Topic::RobotPose(r)),
-                k(Topic::RobotStatus(r)),
-                k(Topic::Telemetry(r)),
-                k(Topic::RobotInfo(r)),
-            ],
+            publish: ROBOT_OUTPUTS.iter().map(|&t| k(t.with(r))).collect(),
             subscribe: vec![k(Topic::RobotPath(r)), k(Topic::Control)],
             ..Grants::default()
         },

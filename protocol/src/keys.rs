@@ -229,7 +229,8 @@ impl RobotTopic {
         Self::AgentInfo,
     ];
 
-    fn with(self, robot: RobotId) -> Topic {
+    /// This family's topic for one robot.
+    pub(crate) fn with(self, robot: RobotId) -> Topic {
         match self {
             Self::Scan => Topic::Scan(robot),
             Self::RobotPose => Topic::RobotPose(robot),

@@ -1653,13 +1653,8 @@ fn a_secure_fleet_ignores_a_robot_forging_targets_and_resets_and_completes() {
         rounds += 1;
         std::thread::sleep(Duration::from_millis(50));
     }
-    let (ok, out) = sim.finish(Duration::from_secs(10));
-    assert!(
-        ok,
-        "{out}\n{}",
-        std::fs::read_to_string(dir.join("sim-fleet.log")).unwrap_or_default()
-    );
-    println!("{out}\nforger: {rounds} rounds of a forged target and a reset");
+    finish_sim(sim, &dir);
+    println!("forger: {rounds} rounds of a forged target and a reset");
     assert!(rounds > 3, "the run ended before the forger got going");
     assert_explored(&report(&dir.join("report.json")));
     // The forger was connected and its own messages arrived...
