@@ -580,7 +580,8 @@ impl<'a> Sim<'a> {
             }
             _ => None,
         };
-        let out = r.core.step(&Inputs { now, pose: pose_to_wire(seen), range });
+        let out =
+            r.core.step(&Inputs { now, pose: pose_to_wire(seen), range, battery_adc_mv: None });
         if out.request_sample && r.pending.is_none() {
             r.pending = Some(self.t + cfg.timing_budget_s);
         }

@@ -8,13 +8,25 @@
 //! | module | concept |
 //! |---|---|
 //! | [`kinematics`] | 3-wheel omni drive: body velocity ⇄ wheel speeds, saturation |
+//! | [`motor`] | wheel PID on an inverse lookup table, anti-windup under common saturation |
+//! | [`kalman`] | Kalman filters: heading (gyro + magnetometer + camera), position (accelerometer + camera) |
+//! | [`calibration`] | gyro/accelerometer bias and noise at rest, magnetometer hard/soft iron (ellipse fit) |
+//! | [`battery`] | the divider's reading filtered, a latched low-battery state |
 //! | [`follower`] | P path follower with waypoint switching |
-//! | [`robot`] | the state machine: init → scan → wait for path → follow → scan |
+//! | [`robot`] | the state machine: init → scan → wait for path → follow → scan, failed |
+//!
+//! On the ESP32 one control tick reads the sensors, runs the filters for the pose, steps
+//! the [`robot::Robot`] for wheel set-points, and the [`motor::DriveController`] turns
+//! them into duties; the simulator steps the same `Robot` against an ideal body.
 #![no_std]
 
 extern crate alloc;
 
+pub mod battery;
+pub mod calibration;
 pub mod follower;
+pub mod kalman;
 pub mod kinematics;
+pub mod motor;
 pub mod robot;
 mod trig;

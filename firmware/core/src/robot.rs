@@ -4,6 +4,8 @@
 //! Init ──start──▶ Scanning ──all bearings sampled──▶ WaitingForPath ──path──▶ Following
 //!                    ▲                                                          │
 //!                    └───────────────────────── arrived ────────────────────────┘
+//!
+//! any state ──low battery, or fail()──▶ Failed (motors off, reported, until reboot)
 //! ```
 //!
 //! *Scanning* turns on the spot to each bearing in turn (position control off while
@@ -14,8 +16,11 @@
 //! any state; resume continues where it stopped.
 //!
 //! [`Robot::step`] is a pure function of the state and the inputs of one control tick:
-//! the time step, the pose estimate and at most one new range sample.
+//! the time, the pose estimate, at most one new range sample and the battery reading
+//! (fed to a [`BatteryMonitor`]; a low pack stops the robot for good and its status says
+//! [`FailureReason::LowBattery`]).
 
+use crate::battery::{BatteryConfig, BatteryMonitor, BatteryState};
 use crate::follower::{FollowCommand, FollowerConfig, PathFollower};
 use crate::kinematics::{
     BodyVelocity, OmniGeometry, WheelSpeeds, body_to_wheels, command, saturate,
@@ -24,8 +29,8 @@ use crate::trig::wrap;
 use alloc::vec::Vec;
 use core::f32::consts::TAU;
 use protocol::{
-    BearingSamples, PathProgress, Pose2, RangeSample, RobotId, RobotState, RobotStatus, Scan,
-    SensorParams, TargetAssignment, Timestamp,
+    BearingSamples, FailureReason, PathProgress, Pose2, RangeSample, RobotId, RobotState,
+    RobotStatus, Scan, SensorParams, TargetAssignment, Timestamp,
 };
 
 /// Robot parameters.
@@ -47,6 +52,8 @@ pub struct RobotConfig {
     pub geometry: OmniGeometry,
     /// The ranger's limits (copied into every scan).
     pub sensor: SensorParams,
+    /// Battery monitoring.
+    pub battery: BatteryConfig,
 }
 
 impl Default for RobotConfig {
@@ -60,6 +67,7 @@ impl Default for RobotConfig {
             follower: FollowerConfig::default(),
             geometry: OmniGeometry::default(),
             sensor: SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
+            battery: BatteryConfig::default(),
         }
     }
 }
@@ -73,6 +81,9 @@ pub struct Inputs {
     pub pose: Pose2,
     /// A range sample that arrived since the last tick (answering `request_sample`).
     pub range: Option<RangeSample>,
+    /// The battery divider's ADC reading, millivolts, when one was taken this tick (the
+    /// simulator has no battery and passes `None`).
+    pub battery_adc_mv: Option<u16>,
 }
 
 /// One control tick's outputs.
@@ -92,6 +103,7 @@ enum Phase {
     Scanning { bearing: u16, samples: Vec<RangeSample> },
     WaitingForPath,
     Following(PathFollower),
+    Failed(FailureReason),
 }
 
 /// The robot.
@@ -106,6 +118,8 @@ pub struct Robot {
     scan_start: (Timestamp, Pose2),
     bearings: Vec<BearingSamples>,
     plan_id: Option<u32>,
+    battery: BatteryMonitor,
+    last_tick: Option<Timestamp>,
 }
 
 impl Robot {
@@ -121,6 +135,8 @@ impl Robot {
             scan_start: (Timestamp::default(), Pose2::default()),
             bearings: Vec::new(),
             plan_id: None,
+            battery: BatteryMonitor::new(cfg.battery),
+            last_tick: None,
         }
     }
 
@@ -139,6 +155,9 @@ impl Robot {
 
     /// The state as the protocol names it.
     pub fn state(&self) -> RobotState {
+        if matches!(self.phase, Phase::Failed(_)) {
+            return RobotState::Failed;
+        }
         if self.paused {
             return RobotState::Paused;
         }
@@ -147,6 +166,7 @@ impl Robot {
             Phase::Scanning { .. } => RobotState::Scanning,
             Phase::WaitingForPath => RobotState::WaitingForPath,
             Phase::Following(_) => RobotState::Following,
+            Phase::Failed(_) => RobotState::Failed,
         }
     }
 
@@ -168,6 +188,19 @@ impl Robot {
         self.paused = false;
     }
 
+    /// Stops for good (motors off, paths refused) and reports `reason` in every status
+    /// from now on. The first failure is kept.
+    pub fn fail(&mut self, reason: FailureReason) {
+        if !matches!(self.phase, Phase::Failed(_)) {
+            self.phase = Phase::Failed(reason);
+        }
+    }
+
+    /// The battery monitor (voltage, state, implausible readings).
+    pub fn battery(&self) -> &BatteryMonitor {
+        &self.battery
+    }
+
     /// Takes a path. Accepted when it is for this robot, has a new plan id and the robot is
     /// waiting for a path (or following an older plan). Returns whether it was accepted.
     pub fn on_path(&mut self, t: &TargetAssignment) -> bool {
@@ -181,6 +214,7 @@ impl Robot {
     }
 
     /// A status message for `now`.
+    /// `battery_v` is reported when the monitor has no reading yet (the simulator's robots).
     pub fn status(&self, now: Timestamp, pose: &Pose2, battery_v: f32) -> RobotStatus {
         let progress = match &self.phase {
             Phase::Following(f) => PathProgress {
@@ -193,10 +227,17 @@ impl Robot {
             robot: self.id,
             stamp: now,
             state: self.state(),
-            battery_v,
+            battery_v: if self.battery.voltage_v().is_finite() {
+                self.battery.voltage_v()
+            } else {
+                battery_v
+            },
             plan_id: self.plan_id,
             progress,
-            failure: None,
+            failure: match &self.phase {
+                Phase::Failed(reason) => Some(reason.clone()),
+                _ => None,
+            },
         }
     }
 
@@ -206,12 +247,20 @@ impl Robot {
 
     /// One control tick.
     pub fn step(&mut self, inp: &Inputs) -> Outputs {
+        let dt_s =
+            self.last_tick.map_or(0.0, |t| inp.now.micros.saturating_sub(t.micros) as f32 * 1e-6);
+        self.last_tick = Some(inp.now);
+        if let Some(mv) = inp.battery_adc_mv
+            && self.battery.update_adc_mv(mv, dt_s) == BatteryState::Low
+        {
+            self.fail(FailureReason::LowBattery);
+        }
         if self.paused {
             return Self::still();
         }
         let cfg = self.cfg;
         match &mut self.phase {
-            Phase::Init | Phase::WaitingForPath => Self::still(),
+            Phase::Init | Phase::WaitingForPath | Phase::Failed(_) => Self::still(),
             Phase::Following(follower) => match follower.step(&inp.pose, &cfg.follower) {
                 FollowCommand::Move { vx_m_s, vy_m_s } => Outputs {
                     wheels: command(&cfg.geometry, vx_m_s, vy_m_s, 0.0, inp.pose.heading_rad),

@@ -109,6 +109,7 @@ fn tick(
         now: Timestamp { micros: *now_us },
         pose: *pose,
         range: pending.take(),
+        battery_adc_mv: None,
     });
     if out.request_sample {
         *pending = Some(RangeSample::Mm(1000 + (*now_us / 1000 % 7) as u16));
