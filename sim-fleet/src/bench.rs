@@ -1,9 +1,10 @@
-//! `sim-fleet bench`: the exploration grid (worlds × agents × strategies × seeds) on every
-//! core, with the files every later claim is quoted from.
+//! `sim-fleet bench`: the exploration grid (worlds × agents × strategies × scan modes ×
+//! seeds) on every core, with the files every later claim is quoted from.
 //!
 //! * `results.json` — `{ meta, reports: [Report…] }`, all runs in grid order;
-//! * `summary.csv` — one row per world × agents × strategy: runs, completions, and median
-//!   with min/max of coverage, t99, scans, path length, planning p95, plus worst false-free
+//! * `summary.csv` — one row per world × agents × configuration (the strategy, with
+//!   `+continuous` for continuous scans): runs, completions, and median with min/max of
+//!   coverage, t99, scans, scan time, path length, planning p95, plus worst false-free
 //!   area and total collisions;
 //! * `coverage_<world>.png` — median coverage vs simulated time per agents × strategy;
 //! * `speedup.png` — t99(1 agent) / t99(N agents) per world and strategy.
@@ -11,7 +12,7 @@
 //! Runs are independent and deterministic, so the order the workers take them in does not
 //! change any result.
 
-use crate::fleet::{Report, RunConfig, Strategy, run};
+use crate::fleet::{Report, RunConfig, ScanKind, Strategy, run};
 use crate::worlds::WorldSpec;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -32,6 +33,8 @@ pub struct BenchSpec {
     pub seeds: Vec<u64>,
     /// Strategies.
     pub strategies: Vec<Strategy>,
+    /// Scan modes.
+    pub scan_modes: Vec<ScanKind>,
     /// Worker threads.
     pub jobs: usize,
     /// Simulated-time limit per run, seconds.
@@ -72,8 +75,18 @@ pub struct BenchResults {
 /// A run's report and wall seconds, or why it could not start.
 type RunResult = Result<(Report, f64), String>;
 
-/// (world, agents, strategy).
+/// (world, agents, configuration label: see [`config_label`]).
 type ConfigKey = (String, usize, String);
+
+/// A run's configuration as the summary names it: the strategy, with `+continuous` when
+/// the robots scanned continuously.
+pub fn config_label(r: &Report) -> String {
+    if r.scan_mode == ScanKind::Stop.name() {
+        r.strategy.clone()
+    } else {
+        format!("{}+{}", r.strategy, r.scan_mode)
+    }
+}
 
 /// A plot line: label, world index, whether NBV, points.
 type Line = (String, usize, bool, Vec<(f64, f64)>);
@@ -82,6 +95,7 @@ struct Job {
     world: usize,
     agents: usize,
     strategy: Strategy,
+    scan: ScanKind,
     seed: u64,
 }
 
@@ -91,8 +105,10 @@ pub fn run_bench(spec: &BenchSpec) -> BenchResults {
     for (w, _) in spec.worlds.iter().enumerate() {
         for &agents in &spec.agents {
             for &strategy in &spec.strategies {
-                for &seed in &spec.seeds {
-                    jobs.push(Job { world: w, agents, strategy, seed });
+                for &scan in &spec.scan_modes {
+                    for &seed in &spec.seeds {
+                        jobs.push(Job { world: w, agents, strategy, scan, seed });
+                    }
                 }
             }
         }
@@ -120,6 +136,7 @@ pub fn run_bench(spec: &BenchSpec) -> BenchResults {
                         agents: job.agents,
                         seed: job.seed,
                         strategy: job.strategy,
+                        scan: job.scan,
                         max_sim_time_s: spec.max_sim_time_s,
                         ..RunConfig::default()
                     };
@@ -128,10 +145,11 @@ pub fn run_bench(spec: &BenchSpec) -> BenchResults {
                         .map(|o| (o.report, t0.elapsed().as_secs_f64()))
                         .map_err(|e| {
                             format!(
-                                "{} · {} agents · {} · seed {}: {e}",
+                                "{} · {} agents · {} · {} scan · seed {}: {e}",
                                 spec.worlds[job.world].name,
                                 job.agents,
                                 job.strategy.name(),
+                                job.scan.name(),
                                 job.seed
                             )
                         });
@@ -220,7 +238,7 @@ pub fn spread(values: &mut [f64]) -> Option<(f64, f64, f64)> {
 fn groups(reports: &[Report]) -> Vec<(ConfigKey, Vec<&Report>)> {
     let mut out: Vec<(ConfigKey, Vec<&Report>)> = Vec::new();
     for r in reports {
-        let key = (r.world.clone(), r.agents, r.strategy.clone());
+        let key = (r.world.clone(), r.agents, config_label(r));
         match out.iter_mut().find(|(k, _)| *k == key) {
             Some((_, v)) => v.push(r),
             None => out.push((key, vec![r])),
@@ -236,6 +254,7 @@ pub fn summary_csv(reports: &[Report]) -> String {
          coverage_median,coverage_min,coverage_max,\
          t99_s_median,t99_s_min,t99_s_max,t99_reached,\
          scans_median,scans_min,scans_max,\
+         scan_time_s_median,scan_time_s_min,scan_time_s_max,\
          path_m_median,path_m_min,path_m_max,\
          planning_p95_ms_median,planning_p95_ms_min,planning_p95_ms_max,\
          overlap_median,overlap_min,overlap_max,\
@@ -254,17 +273,72 @@ pub fn summary_csv(reports: &[Report]) -> String {
         let robot: usize = runs.iter().map(|r| r.collisions.robot).sum();
         let _ = writeln!(
             csv,
-            "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{},{ff:.4},{erased},{wall},{robot}",
+            "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{},{},{ff:.4},{erased},{wall},{robot}",
             runs.len(),
             col(&|r| Some(r.coverage)),
             col(&|r| r.t99_s),
             col(&|r| Some(r.scans as f64)),
+            col(&|r| r.scan_time_s),
             col(&|r| Some(r.path_length_m)),
             col(&|r| Some(r.planning_ms.p95)),
             col(&|r| Some(r.overlap_ratio)),
         );
     }
     csv
+}
+
+/// Continuous against stop-and-sample scans, per world × agents × strategy that ran both:
+/// the ratios of the medians of scan time and of t99 (below 1: continuous is faster), and
+/// both configurations' completions, median coverage and worst false-free area, so a
+/// faster scan that maps worse shows. Empty when the bench ran one scan mode.
+pub fn scan_mode_ratios(reports: &[Report]) -> String {
+    let median = |runs: &[&Report], f: &dyn Fn(&Report) -> Option<f64>| {
+        let mut v: Vec<f64> = runs.iter().filter_map(|r| f(r)).collect();
+        spread(&mut v).map(|s| s.0)
+    };
+    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) if b > 0.0 => format!("{:.3}", a / b),
+        _ => "—".to_string(),
+    };
+    let mut out = String::new();
+    let groups = groups(reports);
+    for ((world, agents, label), stop) in &groups {
+        if label.contains('+') {
+            continue;
+        }
+        let want = format!("{label}+{}", ScanKind::Continuous.name());
+        let Some((_, cont)) =
+            groups.iter().find(|((w, a, l), _)| w == world && a == agents && *l == want)
+        else {
+            continue;
+        };
+        if out.is_empty() {
+            out.push_str(
+                "scan modes (continuous / stop): world,agents,strategy,scan_time_ratio,t99_ratio,\
+                 complete_stop,complete_continuous,coverage_stop,coverage_continuous,\
+                 false_free_m2_max_stop,false_free_m2_max_continuous\n",
+            );
+        }
+        let complete = |runs: &[&Report]| {
+            let done = runs.iter().filter(|r| r.done_reason == "complete").count();
+            format!("{done}/{}", runs.len())
+        };
+        let ff = |runs: &[&Report]| runs.iter().map(|r| r.false_free_m2).fold(0.0, f64::max);
+        let cov = |runs: &[&Report]| median(runs, &|r| Some(r.coverage)).unwrap_or(0.0);
+        let _ = writeln!(
+            out,
+            "{world},{agents},{label},{},{},{},{},{:.4},{:.4},{:.4},{:.4}",
+            ratio(median(cont, &|r| r.scan_time_s), median(stop, &|r| r.scan_time_s)),
+            ratio(median(cont, &|r| r.t99_s), median(stop, &|r| r.t99_s)),
+            complete(stop),
+            complete(cont),
+            cov(stop),
+            cov(cont),
+            ff(stop),
+            ff(cont),
+        );
+    }
+    out
 }
 
 /// Coverage of a run at time `t` (step function of its curve).
@@ -370,7 +444,7 @@ fn coverage_plot(reports: &[Report], world: &str, path: &Path) -> Result<(), Dyn
         .draw()?;
     for (i, ((_, agents, strategy), runs)) in configs.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
-        let style = if strategy == "nbv" {
+        let style = if strategy.starts_with("nbv") {
             ShapeStyle::from(&colour).stroke_width(3)
         } else {
             ShapeStyle::from(&colour).stroke_width(1)
@@ -403,7 +477,7 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
     let median_t99 = |world: &str, agents: usize, strategy: &str| {
         let mut v: Vec<f64> = reports
             .iter()
-            .filter(|r| r.world == world && r.agents == agents && r.strategy == strategy)
+            .filter(|r| r.world == world && r.agents == agents && config_label(r) == strategy)
             .filter_map(|r| r.t99_s)
             .collect();
         spread(&mut v).map(|s| s.0)
@@ -411,7 +485,7 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
     let mut agents: Vec<usize> = reports.iter().map(|r| r.agents).collect();
     agents.sort_unstable();
     agents.dedup();
-    let mut strategies: Vec<&str> = reports.iter().map(|r| r.strategy.as_str()).collect();
+    let mut strategies: Vec<String> = reports.iter().map(config_label).collect();
     strategies.sort_unstable();
     strategies.dedup();
     let mut lines: Vec<Line> = Vec::new();
@@ -422,7 +496,7 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
                 .iter()
                 .filter_map(|&n| median_t99(world, n, strategy).map(|t| (n as f64, base / t)))
                 .collect();
-            lines.push((format!("{world} {strategy}"), wi, *strategy == "nbv", pts));
+            lines.push((format!("{world} {strategy}"), wi, strategy.starts_with("nbv"), pts));
         }
     }
     let n_max = agents.last().copied().unwrap_or(1).max(2) as f64;

@@ -3,7 +3,8 @@
 //! Each *virtual robot* is `firmware_core::Robot` (the code the ESP32 runs) on an ideal
 //! omni body: wheel speeds are integrated every `dt`. Its ranger is a simulated VL53L0X
 //! (ray cast on the true world, σ from the datasheet table, whole millimetres, dropout past
-//! the incidence limit, out of range beyond the limit, one sample per timing budget), its
+//! the incidence limit, out of range beyond the limit, one sample per timing budget, cast
+//! at the heading halfway through the measurement: a turning robot measures mid-arc), its
 //! pose comes from a simulated ceiling camera (true pose + Gaussian noise). Wall and
 //! robot–robot contacts are counted and the move that caused them is undone: never
 //! passed through silently.
@@ -18,7 +19,7 @@
 use agent::{Agent, AgentConfig};
 use coordinator::{Coordinator, CoordinatorConfig, Driver};
 use firmware_core::kinematics::{WheelSpeeds, body_to_global, wheels_to_body};
-use firmware_core::robot::{Inputs, Robot, RobotConfig};
+use firmware_core::robot::{ContinuousScan, Inputs, Robot, RobotConfig, ScanMode};
 use map_wire::pose_to_wire;
 use protocol::{FailureReason, RangeSample, RobotId, RobotStatus, Scan, SensorParams, Timestamp};
 use rand::SeedableRng;
@@ -84,6 +85,46 @@ pub struct RunConfig {
     pub wheel_limit_rad_s: f64,
     /// Exploration strategy.
     pub strategy: Strategy,
+    /// How the robots scan.
+    pub scan: ScanKind,
+}
+
+/// How the virtual robots take a scan (`firmware_core::scan`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ScanKind {
+    /// Turn to each bearing, stop, sample (the seed's scan).
+    #[default]
+    Stop,
+    /// Turn continuously with the ranger running; repeat bearings whose readings disagree.
+    Continuous,
+}
+
+impl ScanKind {
+    /// Name in reports and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Stop => "stop",
+            Self::Continuous => "continuous",
+        }
+    }
+
+    fn mode(self) -> ScanMode {
+        match self {
+            Self::Stop => ScanMode::StopAndSample,
+            Self::Continuous => ScanMode::Continuous(ContinuousScan::default()),
+        }
+    }
+}
+
+impl std::str::FromStr for ScanKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "stop" => Ok(Self::Stop),
+            "continuous" => Ok(Self::Continuous),
+            other => Err(format!("unknown scan mode `{other}` (stop or continuous)")),
+        }
+    }
 }
 
 impl Default for RunConfig {
@@ -107,6 +148,7 @@ impl Default for RunConfig {
             wheel_noise_frac: 0.03,
             wheel_limit_rad_s: 12.0,
             strategy: Strategy::Nbv,
+            scan: ScanKind::Stop,
         }
     }
 }
@@ -154,6 +196,8 @@ pub struct Report {
     pub seed: u64,
     /// Exploration strategy.
     pub strategy: String,
+    /// How the robots scanned: `stop` or `continuous`.
+    pub scan_mode: String,
     /// Why the run ended: `complete`, `nothing_reachable`, or `time_limit`.
     pub done_reason: String,
     /// Free-edge length left, metres.
@@ -175,6 +219,9 @@ pub struct Report {
     pub t99_s: Option<f64>,
     /// Scans taken by all robots.
     pub scans: usize,
+    /// Simulated time one scan took (start of the turn to the scan sent), median over all
+    /// scans, seconds (`None` before the first).
+    pub scan_time_s: Option<f64>,
     /// Distance driven by all robots, metres.
     pub path_length_m: f64,
     /// Per robot.
@@ -216,7 +263,8 @@ pub struct CurvePoint {
 pub(crate) struct VirtualRobot {
     pub(crate) core: Robot,
     pub(crate) pose: Pose2,
-    pending: Option<f64>,
+    /// The reading in flight: when it is due and the (true) heading it was asked at.
+    pending: Option<(f64, f64)>,
     in_contact: bool,
     pub(crate) stuck_s: f64,
     pub(crate) scans: usize,
@@ -431,6 +479,8 @@ pub(crate) struct Sim<'a> {
     seen: crate::overlap::SeenRaster,
     t90: Option<f64>,
     t99: Option<f64>,
+    /// Simulated seconds each scan took.
+    scan_times_s: Vec<f64>,
 }
 
 /// What one robot did in one tick.
@@ -496,6 +546,9 @@ impl<'a> Sim<'a> {
         let robot_cfg = RobotConfig {
             bearings: cfg.bearings,
             samples_per_bearing: cfg.samples_per_bearing,
+            scan_mode: cfg.scan.mode(),
+            #[expect(clippy::cast_possible_truncation, reason = "a timing budget in seconds")]
+            ranger_period_s: cfg.timing_budget_s as f32,
             sensor,
             ..RobotConfig::default()
         };
@@ -532,6 +585,7 @@ impl<'a> Sim<'a> {
             seen: crate::overlap::SeenRaster::new(&spec.world, cfg.agents),
             t90: None,
             t99: None,
+            scan_times_s: Vec::new(),
         };
         Ok((sim, coord))
     }
@@ -574,16 +628,19 @@ impl<'a> Sim<'a> {
             self.trails[i].push(r.pose.position);
         }
         let range = match r.pending {
-            Some(due) if due <= self.t => {
+            // The tick's own rounding must not make a 100 ms reading take 120 ms.
+            Some((due, asked_heading_rad)) if due <= self.t + 1e-9 => {
                 r.pending = None;
-                Some(range_sample(&self.walls, r.pose, self.range_max_m, cfg, rng))
+                let mid =
+                    Pose2 { heading_rad: 0.5 * (asked_heading_rad + r.pose.heading_rad), ..r.pose };
+                Some(range_sample(&self.walls, mid, self.range_max_m, cfg, rng))
             }
             _ => None,
         };
         let out =
             r.core.step(&Inputs { now, pose: pose_to_wire(seen), range, battery_adc_mv: None });
         if out.request_sample && r.pending.is_none() {
-            r.pending = Some(self.t + cfg.timing_budget_s);
+            r.pending = Some((self.t + cfg.timing_budget_s, r.pose.heading_rad));
         }
         #[expect(
             clippy::cast_possible_truncation,
@@ -635,6 +692,7 @@ impl<'a> Sim<'a> {
         }
         if let Some(scan) = &out.scan {
             r.scans += 1;
+            self.scan_times_s.push(self.t - scan.stamp.as_secs_f64());
             // What this robot saw, for the overlap ratio: the scan's own local region.
             if let Ok(local) = shared_map::local_region(&scan_input(scan), &ScanConfig::default()) {
                 self.seen.mark(i, &local.region);
@@ -693,6 +751,7 @@ impl<'a> Sim<'a> {
             agents: self.cfg.agents,
             seed: self.cfg.seed,
             strategy: self.cfg.strategy.name().to_string(),
+            scan_mode: self.cfg.scan.name().to_string(),
             done_reason: done_reason.to_string(),
             free_edge_m,
             sim_time_s: self.t,
@@ -703,6 +762,7 @@ impl<'a> Sim<'a> {
             t90_s: self.t90,
             t99_s: self.t99,
             scans: self.robots.iter().map(|r| r.scans).sum(),
+            scan_time_s: crate::bench::spread(&mut self.scan_times_s.clone()).map(|s| s.0),
             path_length_m: self.robots.iter().map(|r| r.path_m).sum(),
             per_robot: self
                 .robots

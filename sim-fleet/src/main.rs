@@ -3,7 +3,7 @@
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
-use sim_fleet::fleet::{RunConfig, Strategy, run_with_view};
+use sim_fleet::fleet::{RunConfig, ScanKind, Strategy, run_with_view};
 use sim_fleet::worlds;
 
 #[derive(Debug, Parser)]
@@ -125,6 +125,11 @@ struct RunArgs {
     /// (nearest frontier on an occupancy grid, the explore_lite-style baseline).
     #[arg(long, default_value = "nbv")]
     strategy: Strategy,
+    /// How the robots scan: `stop` (turn to each bearing, stop, sample: the seed's scan) or
+    /// `continuous` (turn at a constant rate with the ranger running, then re-take the
+    /// bearings whose readings disagree).
+    #[arg(long, default_value = "stop")]
+    scan_mode: ScanKind,
     /// Wheel-speed noise of the simulated motors (σ as a fraction of the command).
     #[arg(long, default_value_t = 0.03)]
     wheel_noise: f64,
@@ -185,32 +190,40 @@ enum Command {
     Run(Box<RunArgs>),
     /// Run the grid worlds × agents × strategies × seeds on every core; write
     /// results.json, summary.csv and PNG plots to --out.
-    Bench {
-        /// Comma-separated built-in worlds, or `all`.
-        #[arg(long, default_value = "all")]
-        worlds: String,
-        /// Comma-separated robot counts.
-        #[arg(long, default_value = "1,2,4", value_delimiter = ',')]
-        agents: Vec<usize>,
-        /// Number of seeds per configuration (seeds 1..=K).
-        #[arg(long, default_value_t = 5)]
-        seeds: u64,
-        /// Comma-separated strategies (`nbv`, `frontier`).
-        #[arg(long, default_value = "nbv,frontier", value_delimiter = ',')]
-        strategy: Vec<Strategy>,
-        /// Output directory (created).
-        #[arg(long, default_value = "bench-out")]
-        out: std::path::PathBuf,
-        /// Worker threads (default: every core).
-        #[arg(long)]
-        jobs: Option<usize>,
-        /// Simulated-time limit per run, seconds.
-        #[arg(long, default_value_t = 86_400.0)]
-        max_sim_time: f64,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Bench(BenchArgs),
+}
+
+/// `sim-fleet bench` options.
+#[derive(Debug, clap::Args)]
+struct BenchArgs {
+    /// Comma-separated built-in worlds, or `all`.
+    #[arg(long, default_value = "all")]
+    worlds: String,
+    /// Comma-separated robot counts.
+    #[arg(long, default_value = "1,2,4", value_delimiter = ',')]
+    agents: Vec<usize>,
+    /// Number of seeds per configuration (seeds 1..=K).
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// Comma-separated strategies (`nbv`, `frontier`).
+    #[arg(long, default_value = "nbv,frontier", value_delimiter = ',')]
+    strategy: Vec<Strategy>,
+    /// Comma-separated scan modes (`stop`, `continuous`); with both, the summary ends
+    /// with the continuous/stop ratios of scan time and t99.
+    #[arg(long, default_value = "stop", value_delimiter = ',')]
+    scan_modes: Vec<ScanKind>,
+    /// Output directory (created).
+    #[arg(long, default_value = "bench-out")]
+    out: std::path::PathBuf,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Simulated-time limit per run, seconds.
+    #[arg(long, default_value_t = 86_400.0)]
+    max_sim_time: f64,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -239,9 +252,7 @@ fn run_cli() -> anyhow::Result<std::process::ExitCode> {
                 println!("{:18} {:6.2} m²  {}", w.name, w.world.free_area(), w.description);
             }
         }
-        Command::Bench { worlds, agents, seeds, strategy, out, jobs, max_sim_time, quiet } => {
-            bench(&worlds, agents, seeds, strategy, &out, jobs, max_sim_time, quiet)?;
-        }
+        Command::Bench(a) => bench(a)?,
         Command::ExportWorld { name } => {
             let Some(spec) = worlds::by_name(&name) else { bail!("unknown world {name:?}") };
             print!("{}", sim_fleet::world_file::export(&spec));
@@ -546,6 +557,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
         robot_radius_m: a.robot_radius_m.or(file_radius),
         range_max_m: a.range_max_m,
         strategy: a.strategy,
+        scan: a.scan_mode,
         wheel_noise_frac: a.wheel_noise,
         ..RunConfig::default()
     };
@@ -730,17 +742,19 @@ fn print_summary(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn bench(
-    worlds: &str,
-    agents: Vec<usize>,
-    seeds: u64,
-    strategies: Vec<Strategy>,
-    out: &std::path::Path,
-    jobs: Option<usize>,
-    max_sim_time: f64,
-    quiet: bool,
-) -> anyhow::Result<()> {
+fn bench(a: BenchArgs) -> anyhow::Result<()> {
+    let BenchArgs {
+        worlds,
+        agents,
+        seeds,
+        strategy: strategies,
+        scan_modes,
+        out,
+        jobs,
+        max_sim_time,
+        quiet,
+    } = a;
+    let (worlds, out) = (worlds.as_str(), out.as_path());
     let all = worlds::builtin();
     let worlds: Vec<_> = if worlds == "all" {
         all
@@ -758,8 +772,8 @@ fn bench(
     if let Some(&bad) = agents.iter().find(|&&n| n == 0 || n > 32) {
         bail!("--agents values must be between 1 and 32, got {bad}");
     }
-    if seeds == 0 || strategies.is_empty() || agents.is_empty() {
-        bail!("--seeds, --agents and --strategy must each give at least one value");
+    if seeds == 0 || strategies.is_empty() || agents.is_empty() || scan_modes.is_empty() {
+        bail!("--seeds, --agents, --strategy and --scan-modes must each give at least one value");
     }
     if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
         bail!("--max-sim-time must be a positive number of seconds");
@@ -775,6 +789,7 @@ fn bench(
         agents,
         seeds: (1..=seeds).collect(),
         strategies,
+        scan_modes,
         jobs,
         max_sim_time_s: max_sim_time,
         progress: !quiet,
@@ -792,6 +807,7 @@ fn bench(
         m.runs, m.jobs, m.wall_s, m.sim_s, m.sim_speed_per_core, m.peak_rss_mib
     );
     print!("{}", sim_fleet::bench::summary_csv(&results.reports));
+    print!("{}", sim_fleet::bench::scan_mode_ratios(&results.reports));
     println!("written: {}/{{results.json, summary.csv, *.png}}", out.display());
     if !m.errors.is_empty() {
         bail!("{} runs could not start", m.errors.len());

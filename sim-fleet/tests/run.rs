@@ -3,8 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 use shared_map::Pose2;
-use sim_fleet::bench::{BenchSpec, run_bench, write_outputs};
-use sim_fleet::fleet::{Report, RunConfig, RunError, Strategy, run, scan_input};
+use sim_fleet::bench::{BenchSpec, run_bench, scan_mode_ratios, write_outputs};
+use sim_fleet::fleet::{Report, RunConfig, RunError, ScanKind, Strategy, run, scan_input};
 use sim_fleet::worlds;
 use std::process::Command;
 
@@ -62,21 +62,44 @@ fn check_complete(r: &Report) {
 
 #[test]
 fn every_built_in_world_is_explored_completely_and_safely_by_one_and_three_robots() {
-    // The bench runner, so both cores share the grid (worlds × {1, 3} robots, seed 1).
+    // The bench runner, so both cores share the grid (worlds × {1, 3} robots × both scan
+    // modes, seed 1).
     let spec = BenchSpec {
         worlds: worlds::builtin(),
         agents: vec![1, 3],
         seeds: vec![1],
         strategies: vec![Strategy::Nbv],
+        scan_modes: vec![ScanKind::Stop, ScanKind::Continuous],
         jobs: 2,
         max_sim_time_s: 86_400.0,
         progress: false,
     };
     let results = run_bench(&spec);
     assert!(results.meta.errors.is_empty(), "{:?}", results.meta.errors);
-    assert_eq!(results.reports.len(), 2 * worlds::builtin().len());
+    assert_eq!(results.reports.len(), 2 * 2 * worlds::builtin().len());
     for r in &results.reports {
         check_complete(r);
+        let scan_s = r.scan_time_s.unwrap();
+        // The seed's scan: 180 bearings × 5 readings at 100 ms (90 s), plus turning and
+        // settling at every bearing. A continuous one needs the 90 s at most (far walls),
+        // 36 s at least (every wall near).
+        let (lo, hi) = if r.scan_mode == "stop" { (180.0, 300.0) } else { (36.0, 125.0) };
+        assert!(
+            (lo..=hi).contains(&scan_s),
+            "{} x{} {}: {scan_s} s",
+            r.world,
+            r.agents,
+            r.scan_mode
+        );
+    }
+    // Both modes ran everywhere: the ratio table has a row per world × robot count, and a
+    // continuous scan takes at most half the time on each.
+    let ratios = scan_mode_ratios(&results.reports);
+    let rows: Vec<&str> = ratios.lines().skip(1).collect();
+    assert_eq!(rows.len(), 2 * worlds::builtin().len(), "{ratios}");
+    for row in rows {
+        let scan_ratio: f64 = row.split(',').nth(3).unwrap().parse().unwrap();
+        assert!(scan_ratio < 0.5, "{row}");
     }
 }
 
@@ -109,6 +132,7 @@ fn the_bench_writes_results_summary_and_plots() {
         agents: vec![1, 2],
         seeds: vec![1, 2],
         strategies: vec![Strategy::Nbv, Strategy::Frontier],
+        scan_modes: vec![ScanKind::Stop],
         jobs: 2,
         max_sim_time_s: 86_400.0,
         progress: false,
@@ -129,6 +153,7 @@ fn the_bench_writes_results_summary_and_plots() {
         "coverage_median",
         "t99_s_median",
         "scans_median",
+        "scan_time_s_median",
         "path_m_median",
         "planning_p95_ms_median",
     ] {
@@ -880,7 +905,8 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 
 /// Reference runs pinned field by field (through the digest): a refactor that claims to
 /// change no behaviour must leave these exactly as they are. A change that means to alter
-/// exploration updates them and says so in its commit.
+/// exploration updates them and says so in its commit (last: the simulated ranger answers
+/// after exactly its timing budget, and the follower switches waypoints 2 cm out, not 5).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -896,18 +922,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 28 path 57.507145 coverage 0.993828122 \
-         t 2609.50 vertices 616 digest 7b73996c1484aa7a",
-        "furnished x2 seed 3 nbv: complete scans 18 path 33.810742 coverage 0.992388655 \
-         t 3395.22 vertices 560 digest b9dba1cc10aa8944",
-        "arena x4 seed 2 nbv: complete scans 5 path 0.359175 coverage 0.977996719 t 497.92 \
-         vertices 148 digest f0e5303c339bf50f",
-        "seed-multi-step x2 seed 7 frontier: complete scans 12 path 12.236016 coverage \
-         0.931675628 t 1752.16 vertices 272 digest 60cd6a16c00ea316",
-        "seed-islands x4 seed 2 nbv: complete scans 20 path 37.969816 coverage 0.994584232 \
-         t 1387.68 vertices 444 digest 9eb26a8f8d364499",
-        "maze x3 seed 1 nbv: complete scans 56 path 153.148795 coverage 0.991663100 \
-         t 5028.86 vertices 1383 digest 3e762d41359b4b52",
+        "two-rooms x3 seed 1 nbv: complete scans 25 path 47.244386 coverage 0.993407931 \
+         t 2258.62 vertices 602 digest ebe509186696b79e",
+        "furnished x2 seed 3 nbv: complete scans 15 path 31.890472 coverage 0.991943599 \
+         t 2014.42 vertices 559 digest 3e870ec824bb13a7",
+        "arena x4 seed 2 nbv: complete scans 4 path 0.053882 coverage 0.979023359 \
+         t 236.74 vertices 147 digest 64ecec276469b7e5",
+        "seed-multi-step x2 seed 7 frontier: complete scans 11 path 12.360288 coverage 0.909050179 \
+         t 1465.10 vertices 272 digest 7bc27d0c3fc89790",
+        "seed-islands x4 seed 2 nbv: complete scans 21 path 33.913329 coverage 0.990562009 \
+         t 1461.14 vertices 417 digest 0b1c80cbdcf5675e",
+        "maze x3 seed 1 nbv: complete scans 52 path 99.249381 coverage 0.990584086 \
+         t 4478.06 vertices 1336 digest 1d8fa3c4621a239b",
     ];
     assert_eq!(got, want);
 }

@@ -8,7 +8,9 @@ use crate::trig::sqrt;
 use alloc::vec::Vec;
 use protocol::{Point2, Pose2};
 
-/// Follower gains and radii.
+/// Follower gains and radii. Keep `switch_radius_m` below the planner's wall margin
+/// (`NbvConfig::wall_margin_m`, 4 cm): a robot that switches to the next waypoint early
+/// leaves the planned polyline by up to that much at a corner.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FollowerConfig {
     /// Speed per metre of remaining distance, 1/s.
@@ -23,7 +25,10 @@ pub struct FollowerConfig {
 
 impl Default for FollowerConfig {
     fn default() -> Self {
-        Self { gain_per_s: 1.5, max_speed_m_s: 0.15, switch_radius_m: 0.05, arrive_radius_m: 0.02 }
+        // Switching early cuts the corner by up to `switch_radius_m`; the planner keeps
+        // 4 cm of clearance beyond the robot's radius, so the cut must stay well inside it
+        // (at 5 cm robots touched the obstacles they were routed around).
+        Self { gain_per_s: 1.5, max_speed_m_s: 0.15, switch_radius_m: 0.02, arrive_radius_m: 0.02 }
     }
 }
 

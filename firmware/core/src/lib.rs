@@ -13,6 +13,7 @@
 //! | [`calibration`] | gyro/accelerometer bias and noise at rest, magnetometer hard/soft iron (ellipse fit) |
 //! | [`battery`] | the divider's reading filtered, a latched low-battery state |
 //! | [`follower`] | P path follower with waypoint switching |
+//! | [`scan`] | one 360° scan: stop-and-sample, or a continuous turn that repeats what disagrees |
 //! | [`robot`] | the state machine: init → scan → wait for path → follow → scan, failed |
 //!
 //! On the ESP32 one control tick reads the sensors, runs the filters for the pose, steps
@@ -29,4 +30,5 @@ pub mod kalman;
 pub mod kinematics;
 pub mod motor;
 pub mod robot;
+pub mod scan;
 mod trig;

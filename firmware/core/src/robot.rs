@@ -8,9 +8,9 @@
 //! any state ──low battery, or fail()──▶ Failed (motors off, reported, until reboot)
 //! ```
 //!
-//! *Scanning* turns on the spot to each bearing in turn (position control off while
-//! turning: only ω is commanded), holds still, asks the ranger for `samples_per_bearing`
-//! readings, and moves on; after the last bearing it emits one [`Scan`]. *Following* runs
+//! *Scanning* turns on the spot (position control off while turning: only ω is
+//! commanded) and samples every bearing, stop-and-sample as the seed did or in one
+//! continuous turn ([`ScanMode`], see [`crate::scan`]); then it emits one [`Scan`]. *Following* runs
 //! the [`PathFollower`]. Paths are idempotent per plan id (the MQTT link re-sends the latest
 //! command until acknowledged), so a repeated path changes nothing. Pause holds still in
 //! any state; resume continues where it stopped.
@@ -22,15 +22,12 @@
 
 use crate::battery::{BatteryConfig, BatteryMonitor, BatteryState};
 use crate::follower::{FollowCommand, FollowerConfig, PathFollower};
-use crate::kinematics::{
-    BodyVelocity, OmniGeometry, WheelSpeeds, body_to_wheels, command, saturate,
-};
-use crate::trig::wrap;
-use alloc::vec::Vec;
-use core::f32::consts::TAU;
+use crate::kinematics::{OmniGeometry, WheelSpeeds, command};
+pub use crate::scan::{ContinuousScan, ScanMode};
+use crate::scan::{ScanInProgress, ScanStep};
 use protocol::{
-    BearingSamples, FailureReason, PathProgress, Pose2, RangeSample, RobotId, RobotState,
-    RobotStatus, Scan, SensorParams, TargetAssignment, Timestamp,
+    FailureReason, PathProgress, Pose2, RangeSample, RobotId, RobotState, RobotStatus, Scan,
+    SensorParams, TargetAssignment, Timestamp,
 };
 
 /// Robot parameters.
@@ -38,8 +35,13 @@ use protocol::{
 pub struct RobotConfig {
     /// Bearings per scan (evenly spaced).
     pub bearings: u16,
-    /// Samples per bearing (the seed averages 5).
+    /// Samples per bearing when stopped (the seed averages 5).
     pub samples_per_bearing: u8,
+    /// Stop-and-sample or one continuous turn.
+    pub scan_mode: ScanMode,
+    /// The ranger's time per reading (its timing budget plus overhead), seconds: the
+    /// continuous turn's rate starts from it and follows what is measured.
+    pub ranger_period_s: f32,
     /// Turn rate per radian of heading error, 1/s.
     pub turn_gain_per_s: f32,
     /// Largest turn rate, rad/s.
@@ -61,6 +63,8 @@ impl Default for RobotConfig {
         Self {
             bearings: 180,
             samples_per_bearing: 5,
+            scan_mode: ScanMode::StopAndSample,
+            ranger_period_s: 0.1,
             turn_gain_per_s: 3.0,
             max_turn_rad_s: 1.5,
             heading_tolerance_rad: 0.005,
@@ -100,7 +104,7 @@ pub struct Outputs {
 #[derive(Debug, Clone, PartialEq)]
 enum Phase {
     Init,
-    Scanning { bearing: u16, samples: Vec<RangeSample> },
+    Scanning(ScanInProgress),
     WaitingForPath,
     Following(PathFollower),
     Failed(FailureReason),
@@ -115,8 +119,6 @@ pub struct Robot {
     paused: bool,
     scan_seq: u32,
     boot: u32,
-    scan_start: (Timestamp, Pose2),
-    bearings: Vec<BearingSamples>,
     plan_id: Option<u32>,
     battery: BatteryMonitor,
     last_tick: Option<Timestamp>,
@@ -132,8 +134,6 @@ impl Robot {
             paused: false,
             scan_seq: 0,
             boot: 0,
-            scan_start: (Timestamp::default(), Pose2::default()),
-            bearings: Vec::new(),
             plan_id: None,
             battery: BatteryMonitor::new(cfg.battery),
             last_tick: None,
@@ -163,7 +163,7 @@ impl Robot {
         }
         match self.phase {
             Phase::Init => RobotState::Init,
-            Phase::Scanning { .. } => RobotState::Scanning,
+            Phase::Scanning(_) => RobotState::Scanning,
             Phase::WaitingForPath => RobotState::WaitingForPath,
             Phase::Following(_) => RobotState::Following,
             Phase::Failed(_) => RobotState::Failed,
@@ -173,8 +173,7 @@ impl Robot {
     /// Leaves `Init` and starts the first scan (after calibration on hardware).
     pub fn start(&mut self) {
         if self.phase == Phase::Init {
-            self.phase = Phase::Scanning { bearing: 0, samples: Vec::new() };
-            self.bearings.clear();
+            self.phase = Phase::Scanning(ScanInProgress::new(&self.cfg));
         }
     }
 
@@ -268,67 +267,33 @@ impl Robot {
                     scan: None,
                 },
                 FollowCommand::Arrived => {
-                    self.phase = Phase::Scanning { bearing: 0, samples: Vec::new() };
-                    self.bearings.clear();
+                    self.phase = Phase::Scanning(ScanInProgress::new(&cfg));
                     Self::still()
                 }
             },
-            Phase::Scanning { bearing, samples } => {
-                if *bearing == 0
-                    && samples.is_empty()
-                    && self.bearings.is_empty()
-                    && inp.range.is_none()
-                {
-                    self.scan_start = (inp.now, inp.pose);
+            Phase::Scanning(scan) => match scan.step(&cfg, inp) {
+                ScanStep::Drive { wheels, request_sample } => {
+                    Outputs { wheels, request_sample, scan: None }
                 }
-                let step = TAU / f32::from(cfg.bearings.max(1));
-                let target = self.scan_start.1.heading_rad + f32::from(*bearing) * step;
-                let error = wrap(target - inp.pose.heading_rad);
-                if error.abs() > cfg.heading_tolerance_rad {
-                    // Turning on the spot: position control is off, only ω.
-                    let omega = (cfg.turn_gain_per_s * error)
-                        .clamp(-cfg.max_turn_rad_s, cfg.max_turn_rad_s);
-                    let w = body_to_wheels(
-                        &cfg.geometry,
-                        BodyVelocity { omega_rad_s: omega, ..BodyVelocity::default() },
-                    );
-                    return Outputs {
-                        wheels: saturate(w, cfg.geometry.max_wheel_speed_rad_s).0,
-                        request_sample: false,
-                        scan: None,
+                ScanStep::Done { stamp, pose, bearings } => {
+                    let scan = Scan {
+                        robot: self.id,
+                        seq: self.scan_seq,
+                        boot: self.boot,
+                        stamp,
+                        pose,
+                        sensor: cfg.sensor,
+                        bearings,
                     };
-                }
-                if let Some(s) = inp.range {
-                    samples.push(s);
-                }
-                if samples.len() < usize::from(cfg.samples_per_bearing) {
-                    return Outputs {
+                    self.scan_seq += 1;
+                    self.phase = Phase::WaitingForPath;
+                    Outputs {
                         wheels: WheelSpeeds::default(),
-                        request_sample: true,
-                        scan: None,
-                    };
+                        request_sample: false,
+                        scan: Some(scan),
+                    }
                 }
-                self.bearings.push(BearingSamples {
-                    bearing_rad: f32::from(*bearing) * step,
-                    samples: core::mem::take(samples),
-                });
-                *bearing += 1;
-                if *bearing < cfg.bearings {
-                    return Self::still();
-                }
-                let scan = Scan {
-                    robot: self.id,
-                    seq: self.scan_seq,
-                    boot: self.boot,
-                    stamp: self.scan_start.0,
-                    pose: self.scan_start.1,
-                    sensor: cfg.sensor,
-                    bearings: core::mem::take(&mut self.bearings),
-                };
-                self.scan_seq += 1;
-                self.phase = Phase::WaitingForPath;
-                Outputs { wheels: WheelSpeeds::default(), request_sample: false, scan: Some(scan) }
-            }
+            },
         }
     }
 }

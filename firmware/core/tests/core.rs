@@ -1,10 +1,15 @@
 //! firmware-core on the host: kinematics, saturation, path following and the full
 //! scan → wait → follow → scan cycle against an ideal body.
-#![allow(clippy::unwrap_used, clippy::float_cmp)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::float_cmp,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss
+)]
 
 use firmware_core::follower::{FollowCommand, FollowerConfig, PathFollower};
 use firmware_core::kinematics::*;
-use firmware_core::robot::{Inputs, Robot, RobotConfig};
+use firmware_core::robot::{ContinuousScan, Inputs, Robot, RobotConfig, ScanMode};
 use protocol::{Point2, Pose2, RangeSample, RobotId, RobotState, TargetAssignment, Timestamp};
 
 fn close(a: f32, b: f32, tol: f32) -> bool {
@@ -211,4 +216,200 @@ fn pause_holds_still_and_resume_continues() {
         }
     }
     assert!(done);
+}
+
+/// The range to the walls of a 3 × 2 m room centred on the origin, from (0.3, −0.2), with
+/// a 0.5 m deep alcove in the east wall between bearings 10° and 20°, all scaled by
+/// `scale`, in millimetres.
+fn room_mm(bearing_rad: f32, scale: f32) -> u16 {
+    let (c, s) = (bearing_rad.cos(), bearing_rad.sin());
+    let (ox, oy) = (0.3 * scale, -0.2 * scale);
+    let (hw, hh) = (1.5 * scale, 1.0 * scale);
+    let tx = if c > 0.0 {
+        (hw - ox) / c
+    } else if c < 0.0 {
+        (-hw - ox) / c
+    } else {
+        f32::MAX
+    };
+    let ty = if s > 0.0 {
+        (hh - oy) / s
+    } else if s < 0.0 {
+        (-hh - oy) / s
+    } else {
+        f32::MAX
+    };
+    let mut t = tx.min(ty);
+    let deg = bearing_rad.to_degrees().rem_euclid(360.0);
+    if (10.0..20.0).contains(&deg) && tx <= ty {
+        t = (hw + 0.5 * scale - ox) / c;
+    }
+    (t * 1000.0).round() as u16
+}
+
+/// A robot in the room (scaled by `scale`) with a ranger that answers 100 ms after each
+/// request, measuring at the middle of that time; returns the scan and the simulated
+/// seconds it took.
+fn scan_in_room(cfg: RobotConfig, scale: f32) -> (protocol::Scan, f32) {
+    let geo = cfg.geometry;
+    let mut robot = Robot::new(RobotId(0), cfg);
+    robot.start();
+    // 24°: the alcove's edges (10°, 20°) fall on bin centres (346°, 356° from the start).
+    let mut pose = Pose2 { x_m: 0.3 * scale, y_m: -0.2 * scale, heading_rad: 24f32.to_radians() };
+    let (dt_us, budget_us) = (10_000u64, 100_000u64);
+    let mut pending: Option<(u64, f32)> = None;
+    for tick in 0..100_000u64 {
+        let now = tick * dt_us;
+        let range = match pending {
+            Some((due, asked_heading)) if due <= now => {
+                pending = None;
+                Some(RangeSample::Mm(room_mm(0.5 * (asked_heading + pose.heading_rad), scale)))
+            }
+            _ => None,
+        };
+        let out = robot.step(&Inputs {
+            now: Timestamp { micros: now },
+            pose,
+            range,
+            battery_adc_mv: None,
+        });
+        if out.request_sample && pending.is_none() {
+            pending = Some((now + budget_us, pose.heading_rad));
+        }
+        integrate(&mut pose, &geo, out.wheels, 0.01);
+        if let Some(scan) = out.scan {
+            return (scan, now as f32 * 1e-6);
+        }
+    }
+    panic!("no scan in 1000 s");
+}
+
+/// The readings a bearing at `range_m` needs (the continuous scan's default table).
+fn needed(range_m: f32) -> usize {
+    match range_m {
+        r if r <= 0.8 => 2,
+        r if r <= 0.97 => 3,
+        r if r <= 1.1 => 4,
+        _ => 5,
+    }
+}
+
+#[test]
+fn a_continuous_scan_dwells_where_the_range_needs_it_and_places_every_reading_where_it_was_taken() {
+    let stop = RobotConfig::default();
+    let continuous =
+        RobotConfig { scan_mode: ScanMode::Continuous(ContinuousScan::default()), ..stop };
+    // A small room (walls within 0.8 m): two readings per bearing are as safe as five.
+    let (_, small_stop_s) = scan_in_room(stop, 0.45);
+    let (small, small_s) = scan_in_room(continuous, 0.45);
+    assert!(small_s <= 60.0, "continuous scan of a small room took {small_s} s");
+    assert!(small_stop_s >= 4.0 * small_s, "stop {small_stop_s} s, continuous {small_s} s");
+    // A 3 × 2 m room: far walls need all five readings, so the turn dwells there.
+    let (slow, slow_s) = scan_in_room(stop, 1.0);
+    let (fast, fast_s) = scan_in_room(continuous, 1.0);
+    assert!(slow_s >= 2.0 * fast_s, "stop-and-sample {slow_s} s vs continuous {fast_s} s");
+    assert_eq!(slow.bearings.len(), 180);
+    for (name, scan, scale) in
+        [("stop", &slow, 1.0), ("continuous", &fast, 1.0), ("continuous small", &small, 0.45)]
+    {
+        // Every 2° bin has readings; a bin whose readings disagreed has several bearings.
+        let mut per_bin = [0usize; 180];
+        for b in &scan.bearings {
+            let deg = b.bearing_rad.to_degrees();
+            let bin = (deg / 2.0).round();
+            assert!(
+                (deg - 2.0 * bin).abs() <= 1.0 + 1e-3,
+                "{name}: bearing {deg}° strays from its bin"
+            );
+            per_bin[(bin as usize) % 180] += b.samples.len();
+            // Each reading agrees with the room at the bearing it is reported at, to what
+            // the room changes within 1.2° of it (a bin is 2° wide and its bearing the
+            // mean of its readings': on an oblique wall that is centimetres, at an edge more).
+            let at =
+                |deg: f32| room_mm(scan.pose.heading_rad + b.bearing_rad + deg.to_radians(), scale);
+            let want = at(0.0);
+            let tol = (-12..=12).map(|d| at(d as f32 * 0.1).abs_diff(want)).max().unwrap() + 5;
+            for s in &b.samples {
+                let RangeSample::Mm(mm) = *s else { panic!("{name}: {s:?}") };
+                assert!(
+                    mm.abs_diff(want) <= tol,
+                    "{name}: {mm} mm at {deg}°, room says {want} ± {tol}",
+                );
+            }
+        }
+        for (bin, &n) in per_bin.iter().enumerate() {
+            let want = room_mm(scan.pose.heading_rad + (2.0 * bin as f32).to_radians(), scale);
+            // One fewer where the bin's mean range is just below a step of the table.
+            assert!(
+                n + 1 >= needed(f32::from(want) / 1000.0),
+                "{name}: bin {bin} has {n} readings at {want} mm"
+            );
+        }
+    }
+    assert_eq!(slow.bearings.len(), 180);
+    // The alcove's edges (on the centres of bins 173 and 178) straddle readings taken on
+    // the turn: those bins were stopped at, five readings of one surface at the nominal
+    // bearing, and the turn's readings keep their own bearings (none averaged across the
+    // edge, none thrown away).
+    for bin in [173usize, 178] {
+        let nominal = (2.0 * bin as f32).to_radians();
+        let in_bin: Vec<_> = fast
+            .bearings
+            .iter()
+            .filter(|b| (b.bearing_rad - nominal).abs() < 1.01f32.to_radians())
+            .collect();
+        let stopped = in_bin.iter().find(|b| (b.bearing_rad - nominal).abs() < 1e-4).unwrap();
+        let mm: Vec<u16> = stopped
+            .samples
+            .iter()
+            .map(|s| match *s {
+                RangeSample::Mm(mm) => mm,
+                _ => 0,
+            })
+            .collect();
+        let spread = mm.iter().max().unwrap() - mm.iter().min().unwrap();
+        assert!(mm.len() == 5 && spread <= 5, "bin {bin}: {mm:?}");
+        assert!(in_bin.len() >= 3, "bin {bin}: the turn's readings were dropped: {in_bin:?}");
+        assert!(in_bin.iter().filter(|b| b.samples.len() == 1).count() >= 2, "{in_bin:?}");
+    }
+}
+
+/// The planner keeps 4 cm of clearance beyond the robot's radius at a corner; the follower
+/// must not cut corners by more than that (it switches waypoints early, so it cuts some).
+#[test]
+fn the_follower_stays_within_two_centimetres_of_the_path_at_sharp_corners() {
+    let cfg = FollowerConfig::default();
+    let geo = OmniGeometry::default();
+    let path = vec![
+        Point2 { x_m: 0.6, y_m: 0.0 },
+        Point2 { x_m: 0.6, y_m: 0.5 }, // 90°
+        Point2 { x_m: 0.1, y_m: 0.1 }, // 141°
+        Point2 { x_m: 0.5, y_m: 0.12 },
+    ];
+    let segment_distance = |p: (f32, f32), a: Point2, b: Point2| {
+        let (dx, dy) = (b.x_m - a.x_m, b.y_m - a.y_m);
+        let t = (((p.0 - a.x_m) * dx + (p.1 - a.y_m) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+        ((p.0 - a.x_m - t * dx).powi(2) + (p.1 - a.y_m - t * dy).powi(2)).sqrt()
+    };
+    let mut polyline = vec![Point2 { x_m: 0.0, y_m: 0.0 }];
+    polyline.extend(path.iter().copied());
+    let mut f = PathFollower::new(path);
+    let mut pose = Pose2::default();
+    let mut worst = 0.0f32;
+    for _ in 0..50_000 {
+        match f.step(&pose, &cfg) {
+            FollowCommand::Arrived => break,
+            FollowCommand::Move { vx_m_s, vy_m_s } => {
+                let wheels = command(&geo, vx_m_s, vy_m_s, 0.0, pose.heading_rad);
+                integrate(&mut pose, &geo, wheels, 0.01);
+            }
+        }
+        let off = polyline
+            .windows(2)
+            .map(|w| segment_distance((pose.x_m, pose.y_m), w[0], w[1]))
+            .fold(f32::INFINITY, f32::min);
+        worst = worst.max(off);
+    }
+    assert_eq!(f.step(&pose, &cfg), FollowCommand::Arrived);
+    assert!(worst <= 0.025, "left the path by {worst} m at a corner");
 }
