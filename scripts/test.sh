@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The one test command (README "Run the tests"; .ci/run calls exactly this).
 # Installs what the tests need on a fresh Debian machine (as root), then runs formatting,
-# lints with warnings as errors, every test, and the no_std builds for the ESP32-C3.
+# lints with warnings as errors, every test, the no_std builds for the ESP32-C3 and the
+# ESP32-C3 firmware's release build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -58,6 +59,14 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 log "protocol and firmware-core without std, for $NO_STD_TARGET"
 cargo build -p protocol --no-default-features --target "$NO_STD_TARGET" --locked
 cargo build -p firmware-core --target "$NO_STD_TARGET" --locked
+
+log "ESP32-C3 firmware: format, lints, release build (its own workspace and lockfile)"
+(
+  cd firmware/esp32c3
+  cargo fmt -- --check
+  cargo clippy --release --locked -- -D warnings
+  cargo build --release --locked
+)
 
 log "fuzz targets compile (fuzzing itself needs nightly: see README)"
 cargo check --manifest-path protocol/fuzz/Cargo.toml --locked
