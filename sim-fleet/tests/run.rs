@@ -906,7 +906,8 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 /// Reference runs pinned field by field (through the digest): a refactor that claims to
 /// change no behaviour must leave these exactly as they are. A change that means to alter
 /// exploration updates them and says so in its commit (last: the simulated ranger answers
-/// after exactly its timing budget, and the follower switches waypoints 2 cm out, not 5).
+/// after exactly its timing budget, the follower switches waypoints 2 cm out, not 5, and a
+/// stopped bearing is reported where the robot pointed, not where it meant to).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -922,18 +923,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 25 path 47.244386 coverage 0.993407931 \
-         t 2258.62 vertices 602 digest ebe509186696b79e",
-        "furnished x2 seed 3 nbv: complete scans 15 path 31.890472 coverage 0.991943599 \
-         t 2014.42 vertices 559 digest 3e870ec824bb13a7",
-        "arena x4 seed 2 nbv: complete scans 4 path 0.053882 coverage 0.979023359 \
-         t 236.74 vertices 147 digest 64ecec276469b7e5",
-        "seed-multi-step x2 seed 7 frontier: complete scans 11 path 12.360288 coverage 0.909050179 \
-         t 1465.10 vertices 272 digest 7bc27d0c3fc89790",
-        "seed-islands x4 seed 2 nbv: complete scans 21 path 33.913329 coverage 0.990562009 \
-         t 1461.14 vertices 417 digest 0b1c80cbdcf5675e",
-        "maze x3 seed 1 nbv: complete scans 52 path 99.249381 coverage 0.990584086 \
-         t 4478.06 vertices 1336 digest 1d8fa3c4621a239b",
+        "two-rooms x3 seed 1 nbv: complete scans 28 path 41.667441 coverage 0.992368480 \
+         t 2504.48 vertices 609 digest 579c5369f86c696f",
+        "furnished x2 seed 3 nbv: complete scans 16 path 24.870996 coverage 0.992425990 \
+         t 2177.38 vertices 602 digest b8002bca8e95195c",
+        "arena x4 seed 2 nbv: complete scans 5 path 0.365099 coverage 0.979722329 \
+         t 473.54 vertices 124 digest f932945113a44846",
+        "seed-multi-step x2 seed 7 frontier: nothing_reachable scans 18 path 8.018682 coverage 0.919578854 \
+         t 2161.36 vertices 248 digest 514062c6fe1d802f",
+        "seed-islands x4 seed 2 nbv: complete scans 22 path 46.034034 coverage 0.993529821 \
+         t 1531.22 vertices 457 digest 3e3a0719073c5a29",
+        "maze x3 seed 1 nbv: complete scans 55 path 103.910082 coverage 0.992114294 \
+         t 4720.76 vertices 1358 digest 7c5b670d9aec8a82",
     ];
     assert_eq!(got, want);
 }

@@ -22,6 +22,9 @@
 //! assert_eq!(battery.update_adc_mv(1800, 0.1), BatteryState::Low); // latched
 //! ```
 
+/// The longest time one reading stands for, seconds.
+const MAX_READING_S: f32 = 0.5;
+
 /// Monitor settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BatteryConfig {
@@ -87,7 +90,9 @@ impl BatteryMonitor {
             self.implausible = self.implausible.saturating_add(1);
             return self.state;
         }
-        let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
+        // One reading stands for at most half a second: after a gap in the readings, a
+        // single sag must not latch the pack as low.
+        let dt = if dt_s.is_finite() { dt_s.clamp(0.0, MAX_READING_S) } else { 0.0 };
         let v = match self.filtered_v {
             None => pack_v,
             Some(f) => f + (pack_v - f) * dt / (self.cfg.filter_s + dt),
@@ -151,5 +156,16 @@ mod tests {
         assert_eq!(b.implausible_readings(), 50);
         assert_eq!(b.voltage_v().to_bits(), before.to_bits());
         assert_eq!(b.update_pack_v(f32::NAN, 0.1), BatteryState::Ok);
+    }
+
+    #[test]
+    fn one_sag_after_a_gap_does_not_latch() {
+        let mut b = BatteryMonitor::new(BatteryConfig::default());
+        b.update_pack_v(11.5, 0.0);
+        assert_eq!(b.update_pack_v(9.0, 2.5), BatteryState::Ok, "one reading after 2.5 s");
+        for _ in 0..3 {
+            assert_eq!(b.update_pack_v(9.0, 2.5), BatteryState::Ok);
+        }
+        assert_eq!(b.update_pack_v(9.0, 2.5), BatteryState::Low, "2 s below, in half seconds");
     }
 }

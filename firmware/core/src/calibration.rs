@@ -94,6 +94,14 @@ pub enum CalibrationError {
         /// Samples needed.
         need: u32,
     },
+    /// The rest readings are no sensor's at rest: a gyro bias or an accelerometer offset
+    /// beyond any datasheet (the robot was turning steadily, or tilted).
+    Implausible {
+        /// Gyro mean seen, rad/s.
+        gyro_bias_rad_s: f32,
+        /// Accelerometer mean seen (the larger axis), m/s².
+        accel_bias_m_s2: f32,
+    },
     /// The robot moved during the rest window (a spread above the limit).
     Moved {
         /// Gyro standard deviation seen, rad/s.
@@ -118,6 +126,11 @@ impl core::fmt::Display for CalibrationError {
                 f,
                 "the robot moved during the rest window (gyro σ {gyro_std_rad_s} rad/s, \
                  accelerometer σ {accel_std_m_s2} m/s²): keep it still and try again"
+            ),
+            Self::Implausible { gyro_bias_rad_s, accel_bias_m_s2 } => write!(
+                f,
+                "no sensor at rest reads this (gyro mean {gyro_bias_rad_s} rad/s, accelerometer \
+                 mean {accel_bias_m_s2} m/s²): the robot was turning or is not level"
             ),
             Self::NotAnEllipse => write!(f, "the magnetometer samples do not form an ellipse"),
             Self::PartialTurn { largest_gap_deg } => write!(
@@ -156,6 +169,11 @@ impl RestCalibration {
     pub const MAX_GYRO_STD_RAD_S: f32 = 0.05;
     /// An accelerometer spread above this means the robot moved, m/s².
     pub const MAX_ACCEL_STD_M_S2: f32 = 0.3;
+    /// A gyro mean above this is no bias (the MPU-9250's zero-rate offset is ±5 °/s),
+    /// rad/s.
+    pub const MAX_GYRO_BIAS_RAD_S: f32 = 0.1;
+    /// A level accelerometer's in-plane offset stays below this, m/s² (0.1 g: ~6° tilt).
+    pub const MAX_ACCEL_BIAS_M_S2: f32 = 1.0;
 
     /// Adds one reading: gyro about the vertical (rad/s), accelerometer forward and left
     /// (m/s², the plane's components only).
@@ -175,6 +193,14 @@ impl RestCalibration {
         let accel = self.accel_x.std_dev().max(self.accel_y.std_dev());
         if gyro > Self::MAX_GYRO_STD_RAD_S || accel > Self::MAX_ACCEL_STD_M_S2 {
             return Err(CalibrationError::Moved { gyro_std_rad_s: gyro, accel_std_m_s2: accel });
+        }
+        let gyro_bias = self.gyro_z.mean();
+        let accel_bias = self.accel_x.mean().abs().max(self.accel_y.mean().abs());
+        if gyro_bias.abs() > Self::MAX_GYRO_BIAS_RAD_S || accel_bias > Self::MAX_ACCEL_BIAS_M_S2 {
+            return Err(CalibrationError::Implausible {
+                gyro_bias_rad_s: gyro_bias,
+                accel_bias_m_s2: accel_bias,
+            });
         }
         Ok(ImuRest {
             gyro_bias_rad_s: self.gyro_z.mean(),

@@ -24,7 +24,10 @@
 //! away (a magnet near the robot, a marker mismatched by the camera) is refused and
 //! counted instead of dragging the estimate. After [`REGATE_AFTER`] refusals in a row the
 //! filter takes the sensor's word instead (the robot was carried, or the filter is lost):
-//! it restarts from the next valid measurement.
+//! it restarts from the next valid measurement — for the heading only from a source as
+//! precise as [`HeadingNoise::restart_max_sigma_rad`] (the camera, not a compass next to a
+//! magnet). A state that is no longer a number restarts the same way, and a missing gyro
+//! or accelerometer reading widens the covariance as a large one would.
 
 use crate::trig::{cos, positive, sin, sqrt, wrap};
 
@@ -83,14 +86,28 @@ pub struct HeadingNoise {
     pub bias_walk_rad_s_sqrt_s: f32,
     /// Refuse corrections further out than this many standard deviations.
     pub gate_sigma: f32,
+    /// Only a source at least this precise (the camera, not the compass) may restart a
+    /// lost filter, rad: a magnet parked next to the robot must not become its heading.
+    pub restart_max_sigma_rad: f32,
 }
 
 impl Default for HeadingNoise {
     /// MPU-9250-class figures at 200 Hz.
     fn default() -> Self {
-        Self { gyro_rad_s: 0.005, bias_walk_rad_s_sqrt_s: 1e-4, gate_sigma: 4.0 }
+        Self {
+            gyro_rad_s: 0.005,
+            bias_walk_rad_s_sqrt_s: 1e-4,
+            gate_sigma: 4.0,
+            restart_max_sigma_rad: 0.02,
+        }
     }
 }
+
+/// Turn rate assumed for a missing gyro reading, rad/s: its step adds `(this · dt)²` to
+/// the heading variance, so a gap makes the filter less sure, not more.
+const MISSING_GYRO_RAD_S: f32 = 1.0;
+/// Acceleration assumed for a missing accelerometer reading, m/s².
+const MISSING_ACCEL_M_S2: f32 = 1.0;
 
 /// Heading and gyro bias.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -133,13 +150,15 @@ impl HeadingFilter {
         if !positive(dt_s) {
             return;
         }
-        if gyro_rad_s.is_finite() {
+        let sigma = if gyro_rad_s.is_finite() {
             self.heading_rad = wrap(self.heading_rad + (gyro_rad_s - self.bias_rad_s) * dt_s);
+            self.noise.gyro_rad_s
         } else {
             self.refused = self.refused.saturating_add(1);
-        }
+            MISSING_GYRO_RAD_S
+        };
         let mut cov = self.cov.propagate(-dt_s);
-        let g = self.noise.gyro_rad_s * dt_s;
+        let g = sigma * dt_s;
         let walk = self.noise.bias_walk_rad_s_sqrt_s;
         cov.p00 += g * g;
         cov.p11 += walk * walk * dt_s;
@@ -154,15 +173,22 @@ impl HeadingFilter {
         }
         let innovation = wrap(heading_rad - self.heading_rad);
         let gate = self.noise.gate_sigma;
-        if innovation * innovation > gate * gate * (self.cov.p00 + var_rad2) {
-            if self.gated_in_a_row < REGATE_AFTER {
+        let sane =
+            innovation.is_finite() && self.bias_rad_s.is_finite() && self.cov.p11.is_finite();
+        let precise =
+            var_rad2 <= self.noise.restart_max_sigma_rad * self.noise.restart_max_sigma_rad;
+        if !sane || innovation * innovation > gate * gate * (self.cov.p00 + var_rad2) {
+            if sane && (self.gated_in_a_row < REGATE_AFTER || !precise) {
                 self.gated_in_a_row += 1;
                 self.refused = self.refused.saturating_add(1);
                 return Correction::Gated;
             }
-            // Lost: restart the heading from this measurement, keep the bias.
+            // Lost (or no longer a number): restart the heading from this measurement,
+            // keep the bias if it is still one.
             self.heading_rad = wrap(heading_rad);
-            self.cov = Cov2 { p00: var_rad2, p01: 0.0, p11: self.cov.p11 };
+            let (bias, p11) = if sane { (self.bias_rad_s, self.cov.p11) } else { (0.0, 0.01) };
+            self.bias_rad_s = bias;
+            self.cov = Cov2 { p00: var_rad2, p01: 0.0, p11 };
             self.gated_in_a_row = 0;
             return Correction::Applied;
         }
@@ -224,6 +250,13 @@ struct Axis {
 }
 
 impl Axis {
+    fn finite(&self) -> bool {
+        self.p.is_finite()
+            && self.v.is_finite()
+            && self.cov.p00.is_finite()
+            && self.cov.p11.is_finite()
+    }
+
     fn predict(&mut self, a: f32, dt: f32, accel_var: f32) {
         self.p += self.v * dt + 0.5 * a * dt * dt;
         self.v += a * dt;
@@ -280,14 +313,16 @@ impl PositionFilter {
             return;
         }
         let (mut ax, mut ay) = (0.0, 0.0);
+        let mut sigma = self.noise.accel_m_s2;
         if forward_m_s2.is_finite() && left_m_s2.is_finite() && heading_rad.is_finite() {
             let (s, c) = (sin(heading_rad), cos(heading_rad));
             ax = c * forward_m_s2 - s * left_m_s2;
             ay = s * forward_m_s2 + c * left_m_s2;
         } else {
             self.refused = self.refused.saturating_add(1);
+            sigma = MISSING_ACCEL_M_S2;
         }
-        let var = self.noise.accel_m_s2 * self.noise.accel_m_s2;
+        let var = sigma * sigma;
         self.x.predict(ax, dt_s, var);
         self.y.predict(ay, dt_s, var);
     }
@@ -299,8 +334,11 @@ impl PositionFilter {
             return Correction::Invalid;
         }
         let gate = self.noise.gate_sigma;
-        if !(self.x.innovation_ok(x_m, var_m2, gate) && self.y.innovation_ok(y_m, var_m2, gate)) {
-            if self.gated_in_a_row < REGATE_AFTER {
+        let sane = self.x.finite() && self.y.finite();
+        let inside =
+            self.x.innovation_ok(x_m, var_m2, gate) && self.y.innovation_ok(y_m, var_m2, gate);
+        if !(sane && inside) {
+            if sane && self.gated_in_a_row < REGATE_AFTER {
                 self.gated_in_a_row += 1;
                 self.refused = self.refused.saturating_add(1);
                 return Correction::Gated;

@@ -34,6 +34,10 @@
 //! assert!(duty[0] > 0.0 && duty[1] < 0.0);
 //! ```
 
+/// The longest control step the controller integrates over, seconds (back-calculation is
+/// stable while `kt·dt < 2`).
+pub const MAX_DT_S: f32 = 0.05;
+
 /// Points a lookup table holds at most.
 pub const LUT_POINTS: usize = 16;
 
@@ -46,6 +50,8 @@ pub enum LutError {
     Range,
     /// Duties must rise strictly; speeds must not fall and must rise once above zero.
     NotMonotone,
+    /// The table must start at standstill, `(0.0, 0.0)`.
+    NoStandstill,
     /// The table never leaves zero speed.
     NoMotion,
 }
@@ -80,6 +86,9 @@ impl InverseLut {
         }
         if points.last().is_none_or(|&(_, s)| s <= 0.0) {
             return Err(LutError::NoMotion);
+        }
+        if points[0] != (0.0, 0.0) {
+            return Err(LutError::NoStandstill);
         }
         let mut table = [(0.0, 0.0); LUT_POINTS];
         table[..points.len()].copy_from_slice(points);
@@ -167,8 +176,9 @@ pub struct PidGains {
 
 impl Default for PidGains {
     /// Tuned on a 60 ms first-order motor behind a table 5 % off the true curve, 200 Hz
-    /// (`firmware/core/tests/control.rs`): step overshoot ~1 %, settled to 3 % in ~0.1 s;
-    /// the same after a 1.5 s stall. Derivative off: encoder speed is too noisy for it.
+    /// (`firmware/core/tests/control.rs`, which holds them to ≤ 5 % overshoot and 3 %
+    /// within 0.3 s; measured: 1.2 % and 0.07 s, and 1.6 % after a 1.5 s stall).
+    /// Derivative off: encoder speed is too noisy for it.
     fn default() -> Self {
         Self { kp: 2.0, ki_per_s: 8.0, kd_s: 0.0, kt_per_s: 15.0, derivative_filter_s: 0.02 }
     }
@@ -213,10 +223,13 @@ impl DriveController {
     }
 
     /// One control tick: wheel speed set-points and encoder speeds (rad/s) in, motor duties
-    /// (−1..=1) out. A non-finite input or `dt_s ≤ 0` stops the motors and resets the state.
+    /// (−1..=1) out. A non-finite input, `dt_s ≤ 0` or a step longer than [`MAX_DT_S`] (the
+    /// loop stalled) stops the motors and resets the state. A zero set-point stops its
+    /// wheel (duty 0, integrator cleared): inside the dead zone the controller would
+    /// otherwise hold a small duty against the encoder's noise.
     pub fn step(&mut self, set_rad_s: [f32; 3], measured_rad_s: [f32; 3], dt_s: f32) -> [f32; 3] {
         let finite = set_rad_s.iter().chain(&measured_rad_s).all(|v| v.is_finite());
-        if !finite || !crate::trig::positive(dt_s) {
+        if !finite || !crate::trig::positive(dt_s) || dt_s > MAX_DT_S {
             self.reset();
             return [0.0; 3];
         }
@@ -235,8 +248,17 @@ impl DriveController {
         for (i, w) in self.wheels.iter_mut().enumerate() {
             let error = set_rad_s[i] - measured_rad_s[i];
             w.integrate(&g, error, wanted[i], applied.0[i], dt_s);
+            if set_rad_s[i] == 0.0 || !w.integral.is_finite() {
+                *w = WheelPid::default();
+            }
         }
-        applied.0.map(|u| self.lut.duty_for(u))
+        let mut duty = applied.0.map(|u| self.lut.duty_for(u));
+        for (d, &set) in duty.iter_mut().zip(&set_rad_s) {
+            if set == 0.0 {
+                *d = 0.0;
+            }
+        }
+        duty
     }
 
     /// Forgets integrators and derivative history (after a stop or a fault).
@@ -276,6 +298,7 @@ mod tests {
         assert_eq!(InverseLut::new(&[(0.0, 1.0), (0.5, 1.0)]), Err(LutError::NotMonotone));
         assert_eq!(InverseLut::new(&[(0.5, 0.0), (0.2, 3.0)]), Err(LutError::NotMonotone));
         assert_eq!(InverseLut::new(&[(0.0, 0.0), (1.0, 0.0)]), Err(LutError::NoMotion));
+        assert_eq!(InverseLut::new(&[(0.0, 2.0), (1.0, 10.0)]), Err(LutError::NoStandstill));
     }
 
     #[test]
@@ -284,5 +307,21 @@ mod tests {
         assert_ne!(drive.step([5.0; 3], [0.0; 3], 0.005), [0.0; 3]);
         assert_eq!(drive.step([f32::NAN, 0.0, 0.0], [0.0; 3], 0.005), [0.0; 3]);
         assert_eq!(drive.step([5.0; 3], [0.0; 3], 0.0), [0.0; 3]);
+        assert_eq!(drive.step([5.0; 3], [0.0; 3], 0.3), [0.0; 3], "a stalled loop");
+    }
+
+    #[test]
+    fn a_zero_set_point_stops_the_wheel_whatever_the_encoder_says() {
+        let mut drive = DriveController::new(PidGains::default(), InverseLut::ga12_n20());
+        for _ in 0..100 {
+            drive.step([4.0, 0.0, -4.0], [3.0, 0.0, -3.0], 0.005);
+        }
+        for noise in [0.01f32, -0.01, 0.02] {
+            let duty = drive.step([0.0; 3], [noise, -noise, 0.3], 0.005);
+            assert_eq!(duty, [0.0; 3]);
+        }
+        // No integrator survives the stop.
+        let after = drive.step([1.0, 0.0, 0.0], [1.0, 0.0, 0.0], 0.005);
+        assert!((after[0] - drive.lut().duty_for(1.0)).abs() < 1e-6, "{after:?}");
     }
 }

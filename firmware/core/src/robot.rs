@@ -76,6 +76,25 @@ impl Default for RobotConfig {
     }
 }
 
+impl RobotConfig {
+    /// The same settings with the ones the robot cannot work with brought into range:
+    /// 1–720 bearings, 1–20 readings per bearing, and positive, finite rates, gains,
+    /// tolerances and ranger period (the defaults' values replace the others).
+    pub fn sanitized(self) -> Self {
+        let d = Self::default();
+        let positive = |v: f32, default: f32| if crate::trig::positive(v) { v } else { default };
+        Self {
+            bearings: self.bearings.clamp(1, 720),
+            samples_per_bearing: self.samples_per_bearing.clamp(1, 20),
+            ranger_period_s: positive(self.ranger_period_s, d.ranger_period_s),
+            turn_gain_per_s: positive(self.turn_gain_per_s, d.turn_gain_per_s),
+            max_turn_rad_s: positive(self.max_turn_rad_s, d.max_turn_rad_s),
+            heading_tolerance_rad: positive(self.heading_tolerance_rad, d.heading_tolerance_rad),
+            ..self
+        }
+    }
+}
+
 /// One control tick's inputs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Inputs {
@@ -121,12 +140,16 @@ pub struct Robot {
     boot: u32,
     plan_id: Option<u32>,
     battery: BatteryMonitor,
-    last_tick: Option<Timestamp>,
+    last_battery_at: Option<Timestamp>,
 }
 
 impl Robot {
     /// A robot in `Init`.
+    ///
+    /// Settings the robot cannot work with are brought into range (see
+    /// [`RobotConfig::sanitized`]).
     pub fn new(id: RobotId, cfg: RobotConfig) -> Self {
+        let cfg = cfg.sanitized();
         Self {
             id,
             cfg,
@@ -136,7 +159,7 @@ impl Robot {
             boot: 0,
             plan_id: None,
             battery: BatteryMonitor::new(cfg.battery),
-            last_tick: None,
+            last_battery_at: None,
         }
     }
 
@@ -246,13 +269,16 @@ impl Robot {
 
     /// One control tick.
     pub fn step(&mut self, inp: &Inputs) -> Outputs {
-        let dt_s =
-            self.last_tick.map_or(0.0, |t| inp.now.micros.saturating_sub(t.micros) as f32 * 1e-6);
-        self.last_tick = Some(inp.now);
-        if let Some(mv) = inp.battery_adc_mv
-            && self.battery.update_adc_mv(mv, dt_s) == BatteryState::Low
-        {
-            self.fail(FailureReason::LowBattery);
+        // The battery's time step runs from its own last reading, not from the last tick:
+        // the ESP32 reads it every few ticks.
+        if let Some(mv) = inp.battery_adc_mv {
+            let dt_s = self
+                .last_battery_at
+                .map_or(0.0, |t| inp.now.micros.saturating_sub(t.micros) as f32 * 1e-6);
+            self.last_battery_at = Some(inp.now);
+            if self.battery.update_adc_mv(mv, dt_s) == BatteryState::Low {
+                self.fail(FailureReason::LowBattery);
+            }
         }
         if self.paused {
             return Self::still();
@@ -274,6 +300,10 @@ impl Robot {
             Phase::Scanning(scan) => match scan.step(&cfg, inp) {
                 ScanStep::Drive { wheels, request_sample } => {
                     Outputs { wheels, request_sample, scan: None }
+                }
+                ScanStep::Failed(why) => {
+                    self.fail(FailureReason::Other(why.into()));
+                    Self::still()
                 }
                 ScanStep::Done { stamp, pose, bearings } => {
                     let scan = Scan {

@@ -58,7 +58,9 @@ pub enum ScanMode {
 pub struct ContinuousScan {
     /// Readings a bearing needs, by range: `(up to this range in metres, readings)`,
     /// ranges rising; beyond the last entry, the robot's `samples_per_bearing`. The
-    /// defaults keep the VL53L0X's `3σ/√n` within the map's 5 cm tolerance up to 1.15 m.
+    /// defaults keep the VL53L0X's `3σ/√n` (σ = 3 % of the range to 1.2 m) within the
+    /// map's 5 cm tolerance, as five readings do up to 1.24 m: n readings suffice to
+    /// `0.05·√n / 0.09` m (0.786, 0.962, 1.111 m for 2, 3, 4).
     pub samples_by_range: [(f32, u8); 3],
     /// Readings an out-of-range (or too-near) bearing needs: agreeing twice confirms it.
     pub samples_open: u8,
@@ -76,7 +78,7 @@ pub struct ContinuousScan {
 impl Default for ContinuousScan {
     fn default() -> Self {
         Self {
-            samples_by_range: [(0.8, 2), (0.97, 3), (1.1, 4)],
+            samples_by_range: [(0.78, 2), (0.96, 3), (1.11, 4)],
             samples_open: 2,
             dwell_margin: 1.2,
             repeat_spread_m: 0.03,
@@ -90,14 +92,15 @@ impl Default for ContinuousScan {
 struct Bin {
     /// Readings from the turn, each with its offset from the bin's nominal bearing, radians.
     turning: Vec<(RangeSample, f32)>,
-    /// Readings taken stopped at the nominal bearing.
-    stopped: Vec<RangeSample>,
+    /// Readings taken stopped at the nominal bearing, each with the heading error it was
+    /// taken at (within the heading tolerance), radians.
+    stopped: Vec<(RangeSample, f32)>,
 }
 
 impl Bin {
     /// Every reading, stopped ones first.
     fn samples(&self) -> Vec<RangeSample> {
-        self.stopped.iter().copied().chain(self.turning.iter().map(|r| r.0)).collect()
+        self.stopped.iter().chain(&self.turning).map(|r| r.0).collect()
     }
 }
 
@@ -126,7 +129,7 @@ enum Stage {
     Visit {
         visit: Vec<u16>,
         next: usize,
-        samples: Vec<RangeSample>,
+        samples: Vec<(RangeSample, f32)>,
     },
 }
 
@@ -137,6 +140,8 @@ pub(crate) enum ScanStep {
     Drive { wheels: WheelSpeeds, request_sample: bool },
     /// The scan is complete: its start and its bearings, in bearing order.
     Done { stamp: Timestamp, pose: Pose2, bearings: Vec<BearingSamples> },
+    /// The scan cannot go on (the ranger stopped answering, or the robot does not turn).
+    Failed(&'static str),
 }
 
 /// A scan being taken.
@@ -145,15 +150,35 @@ pub(crate) struct ScanInProgress {
     start: Option<(Timestamp, Pose2)>,
     bins: Vec<Bin>,
     stage: Stage,
+    /// How disagreement is judged (the continuous settings, or their defaults).
+    settings: ContinuousScan,
+    /// The last time the scan made progress (a reading kept, a bearing done).
+    progress_at: Option<Timestamp>,
+    /// The turn is cut short after this long, seconds (three times its expected time).
+    sweep_budget_s: f32,
 }
 
 /// A reading asked for and not answered after this many ranger periods is given up.
 const LOST_AFTER_PERIODS: f32 = 10.0;
+/// A stopped bearing that gets no reading (or that the robot cannot turn to) for this
+/// long fails the scan, seconds.
+const STALLED_AFTER_S: f32 = 20.0;
+/// Readings one bin keeps from the turn (a turn that stalls would pile them up).
+const MAX_TURNING_READINGS: usize = 32;
 
 impl ScanInProgress {
     /// A scan that starts on the next tick (its pose and time are that tick's).
     pub(crate) fn new(cfg: &RobotConfig) -> Self {
         let n = cfg.bearings.max(1);
+        let settings = match cfg.scan_mode {
+            ScanMode::Continuous(c) => c,
+            ScanMode::StopAndSample => ContinuousScan::default(),
+        };
+        let sweep_budget_s = 3.0
+            * f32::from(n)
+            * f32::from(cfg.samples_per_bearing.max(1))
+            * settings.dwell_margin.max(1.0)
+            * cfg.ranger_period_s;
         let stage = match cfg.scan_mode {
             ScanMode::StopAndSample => {
                 Stage::Visit { visit: (0..n).collect(), next: 0, samples: Vec::new() }
@@ -167,7 +192,14 @@ impl ScanInProgress {
                 wanted: cfg.samples_per_bearing,
             }),
         };
-        Self { start: None, bins: vec![Bin::default(); usize::from(n)], stage }
+        Self {
+            start: None,
+            bins: vec![Bin::default(); usize::from(n)],
+            stage,
+            settings,
+            progress_at: None,
+            sweep_budget_s,
+        }
     }
 
     /// One control tick.
@@ -176,11 +208,18 @@ impl ScanInProgress {
         let n = u16::try_from(self.bins.len()).unwrap_or(u16::MAX);
         let step_rad = TAU / f32::from(n);
         let still = ScanStep::Drive { wheels: WheelSpeeds::default(), request_sample: false };
+        let since = |t: Timestamp| inp.now.micros.saturating_sub(t.micros) as f32 * 1e-6;
+        let progress_at = *self.progress_at.get_or_insert(inp.now);
         match &mut self.stage {
             Stage::Visit { visit, next, samples } => {
                 let Some(&bin) = visit.get(*next) else {
                     return self.done(stamp, pose, step_rad);
                 };
+                if since(progress_at) > STALLED_AFTER_S {
+                    return ScanStep::Failed(
+                        "scan stalled: no reading, or no turn to the bearing, for 20 s",
+                    );
+                }
                 let target = pose.heading_rad + f32::from(bin) * step_rad;
                 let error = wrap(target - inp.pose.heading_rad);
                 if error.abs() > cfg.heading_tolerance_rad {
@@ -190,7 +229,9 @@ impl ScanInProgress {
                     return ScanStep::Drive { wheels: turn(cfg, omega), request_sample: false };
                 }
                 if let Some(s) = inp.range {
-                    samples.push(s);
+                    // Where the robot actually pointed, not where it was meant to.
+                    samples.push((s, -error));
+                    self.progress_at = Some(inp.now);
                 }
                 if samples.len() < usize::from(cfg.samples_per_bearing) {
                     return ScanStep::Drive {
@@ -199,19 +240,25 @@ impl ScanInProgress {
                     };
                 }
                 self.bins[usize::from(bin)].stopped = core::mem::take(samples);
+                self.progress_at = Some(inp.now);
                 *next += 1;
                 if *next < visit.len() { still } else { self.done(stamp, pose, step_rad) }
             }
             Stage::Sweep(sweep) => {
+                // A heading estimate that is not a number says nothing about the turn.
                 let h = inp.pose.heading_rad;
-                let last = sweep.last_heading_rad.replace(h).unwrap_or(h);
-                sweep.turned_rad += wrap(h - last);
+                if h.is_finite() {
+                    let last = sweep.last_heading_rad.replace(h).unwrap_or(h);
+                    sweep.turned_rad += wrap(h - last);
+                }
                 if let Some((at_rad, at)) = sweep.requested {
                     let waited_s = inp.now.micros.saturating_sub(at.micros) as f32 * 1e-6;
                     if let Some(s) = inp.range {
                         sweep.requested = None;
                         let (bin, offset) = bin_of(0.5 * (at_rad + sweep.turned_rad), step_rad, n);
-                        self.bins[bin].turning.push((s, offset));
+                        if self.bins[bin].turning.len() < MAX_TURNING_READINGS {
+                            self.bins[bin].turning.push((s, offset));
+                        }
                         sweep.wanted = wanted_for(s, &sweep.settings, cfg);
                         if waited_s > 0.0 {
                             sweep.period_s = (0.8 * sweep.period_s + 0.2 * waited_s)
@@ -221,9 +268,12 @@ impl ScanInProgress {
                         sweep.requested = None;
                     }
                 }
-                let turned_all = sweep.turned_rad >= TAU;
+                // A turn that does not come round (wheels blocked, a motor wired backwards)
+                // ends on its time budget; the bearings it missed are then visited stopped.
+                let turned_all = sweep.turned_rad >= TAU || since(stamp) > self.sweep_budget_s;
                 if turned_all && sweep.requested.is_none() {
                     let settings = sweep.settings;
+                    self.progress_at = Some(inp.now);
                     let repeats: Vec<u16> = (0..n)
                         .filter(|&i| {
                             let samples = self.bins[usize::from(i)].samples();
@@ -252,10 +302,7 @@ impl ScanInProgress {
     }
 
     fn done(&mut self, stamp: Timestamp, pose: Pose2, step_rad: f32) -> ScanStep {
-        let disagreement = match &self.stage {
-            Stage::Sweep(sweep) => sweep.settings,
-            Stage::Visit { .. } => ContinuousScan::default(),
-        };
+        let disagreement = self.settings;
         let mut bearings: Vec<BearingSamples> = Vec::with_capacity(self.bins.len());
         for (bin, i) in core::mem::take(&mut self.bins).into_iter().zip(0u16..) {
             push_bearings(&mut bearings, &bin, f32::from(i) * step_rad, &disagreement);
@@ -265,24 +312,30 @@ impl ScanInProgress {
 }
 
 /// One bin's bearings (see the module docs): one when its readings agree, else the stopped
-/// readings at the nominal angle and each reading from the turn at its own.
+/// readings at their angle and each nearer reading from the turn at its own.
 fn push_bearings(out: &mut Vec<BearingSamples>, bin: &Bin, nominal_rad: f32, c: &ContinuousScan) {
     let all = bin.samples();
     if all.is_empty() {
         return;
     }
+    #[expect(clippy::cast_precision_loss, reason = "a handful of readings")]
+    let mean_offset =
+        |r: &[(RangeSample, f32)]| r.iter().map(|x| x.1).sum::<f32>() / r.len() as f32;
     if bin.turning.is_empty() || !disagree(&all, c) {
-        let offset_sum: f32 = bin.turning.iter().map(|r| r.1).sum();
-        #[expect(clippy::cast_precision_loss, reason = "a handful of readings")]
-        let bearing_rad = nominal_rad + offset_sum / all.len() as f32;
-        out.push(BearingSamples { bearing_rad, samples: all });
+        let every: Vec<(RangeSample, f32)> =
+            bin.stopped.iter().chain(&bin.turning).copied().collect();
+        out.push(BearingSamples { bearing_rad: nominal_rad + mean_offset(&every), samples: all });
         return;
     }
-    let mut own: Vec<(f32, RangeSample)> = Vec::new();
-    let mut at_nominal = bin.stopped.clone();
-    let stopped_mm = nearest_agreed_mm(&bin.stopped, c);
+    let stopped_offset = if bin.stopped.is_empty() { 0.0 } else { mean_offset(&bin.stopped) };
+    let stopped: Vec<RangeSample> = bin.stopped.iter().map(|r| r.0).collect();
+    let reference = nearest_agreed_mm(&stopped, c);
+    let mut parts: Vec<(f32, Vec<RangeSample>)> = Vec::new();
+    if !stopped.is_empty() {
+        parts.push((stopped_offset, stopped));
+    }
     for &(s, offset) in &bin.turning {
-        let nearer = match (s, stopped_mm) {
+        let nearer = match (s, reference) {
             (RangeSample::Fault, _) | (_, None) => true,
             (RangeSample::OutOfRange, Some(_)) => false,
             (RangeSample::Mm(mm), Some(reference)) => mm < reference,
@@ -290,23 +343,22 @@ fn push_bearings(out: &mut Vec<BearingSamples>, bin: &Bin, nominal_rad: f32, c: 
         if !nearer {
             continue;
         }
-        if offset.abs() < SAME_DIRECTION_RAD {
-            at_nominal.push(s);
+        // Never into the stopped readings' average: a direction of its own, moved off
+        // theirs by at most 0.05° if it is that close.
+        let apart = offset - stopped_offset;
+        let offset = if apart.abs() >= SAME_DIRECTION_RAD {
+            offset
         } else {
-            own.push((offset, s));
-        }
+            stopped_offset + SAME_DIRECTION_RAD.copysign(apart)
+        };
+        parts.push((offset, vec![s]));
     }
-    own.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let (before, after): (Vec<_>, Vec<_>) = own.into_iter().partition(|r| r.0 < 0.0);
-    let single = |(offset, s): (f32, RangeSample)| BearingSamples {
-        bearing_rad: nominal_rad + offset,
-        samples: vec![s],
-    };
-    out.extend(before.into_iter().map(single));
-    if !at_nominal.is_empty() {
-        out.push(BearingSamples { bearing_rad: nominal_rad, samples: at_nominal });
-    }
-    out.extend(after.into_iter().map(single));
+    parts.sort_by(|a, b| a.0.total_cmp(&b.0));
+    out.extend(
+        parts
+            .into_iter()
+            .map(|(offset, samples)| BearingSamples { bearing_rad: nominal_rad + offset, samples }),
+    );
 }
 
 /// How far the stopped readings saw, less what their noise allows, millimetres: a reading
@@ -345,10 +397,18 @@ fn merge_same_directions(mut bearings: Vec<BearingSamples>) -> Vec<BearingSample
     }
     bearings.sort_by(|a, b| a.bearing_rad.total_cmp(&b.bearing_rad));
     let mut out: Vec<BearingSamples> = Vec::with_capacity(bearings.len());
-    for b in bearings {
+    for mut b in bearings {
         match out.last_mut() {
             Some(last) if b.bearing_rad - last.bearing_rad < SAME_DIRECTION_RAD => {
-                last.samples.extend(b.samples);
+                let mut joined = last.samples.clone();
+                joined.extend(b.samples.iter().copied());
+                if disagree(&joined, &ContinuousScan::default()) {
+                    // Not one direction's readings after all: keep them apart.
+                    b.bearing_rad = last.bearing_rad + SAME_DIRECTION_RAD;
+                    out.push(b);
+                } else {
+                    last.samples = joined;
+                }
             }
             _ => out.push(b),
         }
@@ -356,6 +416,10 @@ fn merge_same_directions(mut bearings: Vec<BearingSamples>) -> Vec<BearingSample
     if out.len() > 1
         && let (Some(first), Some(last)) = (out.first(), out.last())
         && first.bearing_rad + TAU - last.bearing_rad < SAME_DIRECTION_RAD
+        && !disagree(
+            &[first.samples.as_slice(), last.samples.as_slice()].concat(),
+            &ContinuousScan::default(),
+        )
     {
         let first = out.remove(0);
         if let Some(last) = out.last_mut() {
@@ -400,7 +464,7 @@ fn wanted_at(range_m: f32, c: &ContinuousScan, cfg: &RobotConfig) -> u8 {
         .min(cfg.samples_per_bearing)
 }
 
-/// Too few readings for their range (for open space: to confirm it).
+/// Too few readings for their range (for open space or faults: to confirm them).
 fn too_few(samples: &[RangeSample], c: &ContinuousScan, cfg: &RobotConfig) -> bool {
     let ranges: Vec<u16> = samples
         .iter()
@@ -414,10 +478,11 @@ fn too_few(samples: &[RangeSample], c: &ContinuousScan, cfg: &RobotConfig) -> bo
     samples.len() < usize::from(wanted_at(mean_m, c, cfg))
 }
 
-/// Readings that cannot be one direction's: a hit and an out-of-range (or too-near), or
-/// two ranges further apart than the ranger's noise explains.
+/// Readings that cannot be one direction's: two kinds among hit, out of range and fault,
+/// or two ranges further apart than the ranger's noise explains.
 fn disagree(samples: &[RangeSample], c: &ContinuousScan) -> bool {
-    let (mut lo, mut hi, mut sum, mut ranges, mut others) = (u16::MAX, 0u16, 0u32, 0u32, 0u32);
+    let (mut lo, mut hi, mut sum) = (u16::MAX, 0u16, 0u32);
+    let (mut ranges, mut open, mut faults) = (0u32, 0u32, 0u32);
     for s in samples {
         match *s {
             RangeSample::Mm(mm) => {
@@ -426,10 +491,11 @@ fn disagree(samples: &[RangeSample], c: &ContinuousScan) -> bool {
                 sum += u32::from(mm);
                 ranges += 1;
             }
-            RangeSample::OutOfRange | RangeSample::Fault => others += 1,
+            RangeSample::OutOfRange => open += 1,
+            RangeSample::Fault => faults += 1,
         }
     }
-    if ranges > 0 && others > 0 {
+    if [ranges, open, faults].iter().filter(|&&k| k > 0).count() > 1 {
         return true;
     }
     if ranges < 2 {
@@ -473,6 +539,8 @@ mod tests {
         assert!(needs_repeat(&[mm(600), RangeSample::OutOfRange], &c, &cfg), "hit and miss");
         assert!(!needs_repeat(&[RangeSample::OutOfRange; 2], &c, &cfg), "open space agrees");
         assert!(needs_repeat(&[RangeSample::OutOfRange], &c, &cfg), "open space, once");
+        assert!(needs_repeat(&[RangeSample::OutOfRange, RangeSample::Fault], &c, &cfg));
+        assert!(needs_repeat(&[mm(600), RangeSample::Fault], &c, &cfg), "fault and hit");
         assert_eq!(wanted_at(0.5, &c, &cfg), 2);
         assert_eq!(wanted_at(1.0, &c, &cfg), 4);
         assert_eq!(wanted_at(1.9, &c, &cfg), 5);
@@ -500,7 +568,7 @@ mod bearing_tests {
                 (RangeSample::OutOfRange, 0.01),
                 (RangeSample::Fault, 0.015),
             ],
-            stopped: vec![mm(1502); 5],
+            stopped: vec![(mm(1502), 0.0); 5],
         };
         let mut out = Vec::new();
         push_bearings(&mut out, &bin, 1.0, &c);
@@ -523,9 +591,14 @@ mod bearing_tests {
     #[test]
     fn a_stalled_turn_gives_each_direction_once() {
         let b = |a: f32| BearingSamples { bearing_rad: a, samples: vec![RangeSample::Mm(900)] };
-        let out = merge_same_directions(vec![b(-0.0001), b(0.5), b(0.5002), b(TAU - 0.0003)]);
+        let out = merge_same_directions(vec![b(0.0002), b(0.5), b(0.5002), b(TAU - 0.0003)]);
         let angles: Vec<f32> = out.iter().map(|b| b.bearing_rad).collect();
-        assert_eq!(out.len(), 2, "{angles:?}");
+        assert_eq!(out.len(), 2, "{angles:?}: across the turn's end too");
         assert_eq!(out.iter().map(|b| b.samples.len()).sum::<usize>(), 4);
+        // Readings of one direction that disagree stay apart.
+        let far = BearingSamples { bearing_rad: 0.5001, samples: vec![RangeSample::Mm(1500)] };
+        let out = merge_same_directions(vec![b(0.5), far]);
+        assert_eq!(out.len(), 2, "{out:?}");
+        assert!(out[1].bearing_rad > out[0].bearing_rad);
     }
 }

@@ -96,12 +96,22 @@ pub(crate) fn sqrt_f64(x: f64) -> f64 {
     if x <= 0.0 {
         return 0.0;
     }
-    // The f32 root is a start within 1e-7; three steps reach f64 precision.
-    let mut y = f64::from(sqrt(narrow(x))).max(f64::MIN_POSITIVE);
-    for _ in 0..3 {
-        y = 0.5 * (y + x / y);
+    // Scale into f32's comfortable range by powers of four (√ scales by two), start from
+    // the f32 root (within 1e-7) and let three Newton steps reach f64 precision.
+    let (mut m, mut scale) = (x, 1.0f64);
+    while m > 1e30 {
+        m /= 1e32;
+        scale *= 1e16;
     }
-    y
+    while m < 1e-30 {
+        m *= 1e32;
+        scale /= 1e16;
+    }
+    let mut y = f64::from(sqrt(narrow(m)));
+    for _ in 0..3 {
+        y = 0.5 * (y + m / y);
+    }
+    y * scale
 }
 
 #[cfg(test)]
@@ -121,6 +131,9 @@ mod tests {
         }
         for v in [1e-6f64, 0.3, 2.0, 1.5e4] {
             assert!((sqrt_f64(v) - v.sqrt()).abs() < 1e-12 * v.max(1.0), "sqrt {v}");
+        }
+        for v in [1e-50f64, 3e-41, 5e38, 1e120] {
+            assert!((sqrt_f64(v) / v.sqrt() - 1.0).abs() < 1e-12, "sqrt {v}: {}", sqrt_f64(v));
         }
         for i in 0..720 {
             let a = (i as f32).to_radians() * 0.5 - PI + 1e-3;

@@ -1,9 +1,9 @@
 //! firmware-core's control stack on simulated sensors and motors with known noise:
 //! wheel PID and anti-windup, both Kalman filters, the IMU calibrations, low battery.
 //!
-//! Every check here also runs a deliberately wrong variant (no anti-windup, an
-//! overconfident filter, an uncorrected magnetometer) and shows that it fails the same
-//! check, so the thresholds are not ones anything passes.
+//! The PID, both filters and the ellipse fit also run a deliberately wrong variant (no
+//! anti-windup, no integrator, an overconfident filter, an uncorrected magnetometer) and
+//! show that it fails the same check, so those thresholds are not ones anything passes.
 #![allow(
     clippy::unwrap_used,
     clippy::float_cmp,
@@ -262,7 +262,20 @@ fn heading_filter_gates_a_disturbed_compass_and_recovers_when_lost() {
     let mut g =
         HeadingFilter::new(HeadingNoise::default(), (-179f32).to_radians(), 0.05, 0.0, 0.001);
     assert_eq!(g.correct(179f32.to_radians(), 0.05 * 0.05), Correction::Applied);
-    assert!(g.heading_rad().abs() > 3.1, "{}", g.heading_rad());
+    // Equal variances: the estimate lands halfway, on 180°.
+    let off_180 = wrap(g.heading_rad() - std::f32::consts::PI).abs().to_degrees();
+    assert!(off_180 < 0.5, "{}° from 180°", off_180);
+    // A compass disturbed for good never takes over the heading: only a source as precise
+    // as the camera restarts a lost filter.
+    let mut magnet = HeadingFilter::new(HeadingNoise::default(), 0.0, 0.01, 0.0, 0.001);
+    for _ in 0..100 {
+        assert_eq!(magnet.correct(1.5, 0.03 * 0.03), Correction::Gated);
+    }
+    assert!(magnet.heading_rad().abs() < 1e-6);
+    // A state that is no longer a number restarts from the next valid measurement.
+    let mut broken = HeadingFilter::new(HeadingNoise::default(), f32::NAN, 0.01, 0.0, 0.001);
+    assert_eq!(broken.correct(0.7, 0.01 * 0.01), Correction::Applied);
+    assert!((broken.heading_rad() - 0.7).abs() < 1e-6);
     // Carried by hand: the camera keeps saying 2 rad; after REGATE_AFTER refusals the
     // filter takes it.
     let mut lost = HeadingFilter::new(HeadingNoise::default(), 0.0, 0.01, 0.0, 0.001);
@@ -368,6 +381,19 @@ fn rest_calibration_measures_bias_and_noise_and_refuses_motion() {
     let err = moved.finish().unwrap_err();
     assert!(matches!(err, CalibrationError::Moved { .. }), "{err:?}");
     assert!(err.to_string().contains("keep it still"), "{err}");
+    // Turning steadily looks still to the spread, not to the mean.
+    let mut turning = RestCalibration::default();
+    for _ in 0..600 {
+        turning.push(0.5 + noise.gauss(0.004), 0.0, 0.0);
+    }
+    let err = turning.finish().unwrap_err();
+    assert!(matches!(err, CalibrationError::Implausible { .. }), "{err:?}");
+    // Just below the limits is a bias.
+    let mut biased = RestCalibration::default();
+    for _ in 0..600 {
+        biased.push(0.09 + noise.gauss(0.004), 0.9 + noise.gauss(0.04), 0.0);
+    }
+    assert!(biased.finish().is_ok());
 }
 
 /// A known distortion: hard iron (12, −7) µT, soft iron S = R(30°)·diag(1.15, 0.85)·R(−30°),
@@ -446,6 +472,16 @@ fn ellipse_fit_refuses_a_half_turn_a_line_and_too_few_samples() {
         matches!(err, CalibrationError::PartialTurn { .. } | CalibrationError::NotAnEllipse),
         "{err:?}"
     );
+    // The 45° gap limit itself: 300° of a turn leaves 60°, 340° leaves 20°.
+    let (most, _) = distorted_turn(120, 300.0, 0.2);
+    let err = MagCalibration::fit(&most).unwrap_err();
+    assert!(
+        matches!(err, CalibrationError::PartialTurn { largest_gap_deg } if largest_gap_deg > 55.0),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("full circle"), "{err}");
+    let (nearly, _) = distorted_turn(120, 340.0, 0.2);
+    assert!(MagCalibration::fit(&nearly).is_ok());
     let line: Vec<(f32, f32)> = (0..100).map(|i| (i as f32, 2.0 * i as f32)).collect();
     assert_eq!(MagCalibration::fit(&line), Err(CalibrationError::NotAnEllipse));
     let (few, _) = distorted_turn(20, 360.0, 0.2);
@@ -521,4 +557,87 @@ fn low_battery_stops_the_motors_and_is_reported() {
     assert!(!robot.on_path(&path), "a failed robot took a path");
     robot.resume();
     assert_eq!(robot.state(), RobotState::Failed);
+}
+
+/// The ESP32 reads the battery every 20 ticks (10 Hz at 200 Hz): the monitor's time runs
+/// between readings, so the 2 s trip is 2 s, not 40.
+#[test]
+fn low_battery_trips_on_time_when_read_every_twentieth_tick() {
+    let mut robot = Robot::new(RobotId(1), RobotConfig::default());
+    robot.start();
+    let mut stopped_at = None;
+    for t in 0..4000u64 {
+        let mv = if t < 200 { 2000 } else { 1600 };
+        robot.step(&Inputs {
+            now: Timestamp { micros: t * 5_000 },
+            pose: Pose2::default(),
+            range: None,
+            battery_adc_mv: t.is_multiple_of(20).then_some(mv),
+        });
+        if robot.state() == RobotState::Failed {
+            stopped_at.get_or_insert(t);
+        }
+    }
+    let after_s = (stopped_at.expect("never tripped") - 200) as f32 * 0.005;
+    assert!((2.0..=4.0).contains(&after_s), "tripped {after_s} s after the drop");
+}
+
+/// Drives a robot in continuous-scan mode with a body that turns as commanded (or not at
+/// all) and a ranger that answers (or not); returns the robot after `seconds`.
+fn scan_with(turns: bool, answers: bool, seconds: u64) -> Robot {
+    use firmware_core::robot::{ContinuousScan, ScanMode};
+    let cfg = RobotConfig {
+        scan_mode: ScanMode::Continuous(ContinuousScan::default()),
+        ..RobotConfig::default()
+    };
+    let geo = cfg.geometry;
+    let mut robot = Robot::new(RobotId(3), cfg);
+    robot.start();
+    let mut heading = 0.0f32;
+    let mut pending: Option<u64> = None;
+    for t in 0..seconds * 100 {
+        let now = t * 10_000;
+        let range = match pending {
+            Some(due) if due <= now && answers => {
+                pending = None;
+                Some(RangeSample::Mm(900))
+            }
+            _ => None,
+        };
+        // One tick's heading estimate is not a number: the scan must shrug it off.
+        let seen = if t == 50 { f32::NAN } else { heading };
+        let out = robot.step(&Inputs {
+            now: Timestamp { micros: now },
+            pose: Pose2 { heading_rad: seen, ..Pose2::default() },
+            range,
+            battery_adc_mv: None,
+        });
+        if out.request_sample && pending.is_none() {
+            pending = Some(now + 100_000);
+        }
+        if turns {
+            heading += wheels_to_body(&geo, out.wheels).omega_rad_s * 0.01;
+        }
+        if out.scan.is_some() {
+            return robot;
+        }
+    }
+    robot
+}
+
+#[test]
+fn a_scan_that_cannot_finish_fails_instead_of_turning_forever() {
+    // The healthy case first: a scan completes (the NaN tick notwithstanding).
+    let ok = scan_with(true, true, 120);
+    assert_eq!(ok.state(), RobotState::WaitingForPath);
+    // A ranger that never answers: the robot stops and says why.
+    let silent = scan_with(true, false, 600);
+    assert_eq!(silent.state(), RobotState::Failed);
+    let status = silent.status(Timestamp::default(), &Pose2::default(), 12.0);
+    let Some(FailureReason::Other(why)) = status.failure else { panic!("{status:?}") };
+    assert!(why.contains("stalled"), "{why}");
+    // Wheels that do not turn the robot: the turn ends on its budget, then the first
+    // bearing it cannot turn to fails the scan.
+    let stuck = scan_with(false, true, 3600);
+    assert_eq!(stuck.state(), RobotState::Failed);
 }

@@ -347,6 +347,40 @@ fn a_continuous_scan_dwells_where_the_range_needs_it_and_places_every_reading_wh
         }
     }
     assert_eq!(slow.bearings.len(), 180);
+    // Tagged mid-measurement: in the small room the turn covers ~0.8° per reading, so a
+    // reading tagged when it was asked for (or when it arrived) would sit 0.4° off. A bin's
+    // mean range must match the room at its reported bearing to 0.15° of the wall's slope.
+    let mut checked = 0;
+    for b in small.bearings.iter().filter(|b| b.samples.len() >= 2) {
+        let at = |deg: f32| {
+            f32::from(room_mm(small.pose.heading_rad + b.bearing_rad + deg.to_radians(), 0.45))
+        };
+        let near_edge = (-12..=12).any(|d| (at(d as f32 * 0.1) - at(0.0)).abs() > 60.0);
+        let slope_mm_per_deg = (at(0.1) - at(-0.1)).abs() / 0.2;
+        // Not at a corner either, where the range bends and a mean is not a midpoint.
+        let bent = (at(-1.2) + at(1.2) - 2.0 * at(0.0)).abs() > 4.0;
+        if near_edge || bent || slope_mm_per_deg < 5.0 {
+            continue;
+        }
+        let mean = b
+            .samples
+            .iter()
+            .map(|s| match *s {
+                RangeSample::Mm(mm) => f32::from(mm),
+                _ => f32::NAN,
+            })
+            .sum::<f32>()
+            / b.samples.len() as f32;
+        let tol = slope_mm_per_deg * 0.15 + 3.0;
+        assert!(
+            (mean - at(0.0)).abs() <= tol,
+            "bearing {}°: mean {mean} mm, room {} ± {tol}",
+            b.bearing_rad.to_degrees(),
+            at(0.0)
+        );
+        checked += 1;
+    }
+    assert!(checked > 40, "only {checked} bearings on sloped walls");
     // The alcove's edges (on the centres of bins 173 and 178) straddle readings taken on
     // the turn: those bins were stopped at, five readings of one surface at the nominal
     // bearing, and the turn's readings keep their own bearings (none averaged across the
@@ -358,7 +392,10 @@ fn a_continuous_scan_dwells_where_the_range_needs_it_and_places_every_reading_wh
             .iter()
             .filter(|b| (b.bearing_rad - nominal).abs() < 1.01f32.to_radians())
             .collect();
-        let stopped = in_bin.iter().find(|b| (b.bearing_rad - nominal).abs() < 1e-4).unwrap();
+        let stopped = in_bin
+            .iter()
+            .find(|b| b.samples.len() == 5 && (b.bearing_rad - nominal).abs() < 0.005)
+            .unwrap();
         let mm: Vec<u16> = stopped
             .samples
             .iter()
@@ -377,7 +414,7 @@ fn a_continuous_scan_dwells_where_the_range_needs_it_and_places_every_reading_wh
 /// The planner keeps 4 cm of clearance beyond the robot's radius at a corner; the follower
 /// must not cut corners by more than that (it switches waypoints early, so it cuts some).
 #[test]
-fn the_follower_stays_within_two_centimetres_of_the_path_at_sharp_corners() {
+fn the_follower_cuts_corners_by_less_than_the_planners_wall_margin() {
     let cfg = FollowerConfig::default();
     let geo = OmniGeometry::default();
     let path = vec![
