@@ -21,7 +21,8 @@
 //! solves `[[2, B], [B, 2C]]·c = −(D, E)`; with `M = [[1, B/2], [B/2, C]]` and
 //! `k = cᵀ·M·c − F`, the ellipse is `(m − c)ᵀ·(M/k)·(m − c) = 1`. The correction
 //! `W = r·√(M/k)` (the symmetric square root, `r` the geometric mean of the semi-axes)
-//! maps it back onto a circle of the field's strength: `h = W·(m − c)`, up to a rotation,
+//! maps it back onto a circle (of the ellipse's mean radius, not the field's strength):
+//! `h = W·(m − c)`, up to a rotation,
 //! which the heading's offset absorbs (the camera fixes it).
 //!
 //! ```
