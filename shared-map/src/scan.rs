@@ -239,13 +239,29 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     let r_cap = cfg.range_trust_m.map_or(scan.range_max_m, |t| t.min(scan.range_max_m));
     // How far "out of range" may be trusted: a wall just inside the limit returns a
     // majority of out-of-range samples often enough, so free curves stop short of the
-    // limit by the same margin a wall reading there would get.
-    let samples_per_bearing =
-        scan.bearings.iter().map(|b| b.samples.len()).max().unwrap_or(1).max(1);
+    // limit by the same margin a wall reading there would get — for the fewest samples
+    // any bearing that saw out of range has (a scan may sample directions unevenly: a
+    // continuous turn takes two readings of open space and five of a far wall).
+    let saw_out = |b: &BearingReadings| {
+        b.samples.iter().any(|s| match *s {
+            RangeReading::OutOfRange => true,
+            RangeReading::Range(r) => r > r_cap,
+            RangeReading::Fault => false,
+        })
+    };
+    let samples_for_free = scan
+        .bearings
+        .iter()
+        .filter(|b| saw_out(b))
+        .map(|b| b.samples.len())
+        .min()
+        .or_else(|| scan.bearings.iter().map(|b| b.samples.len()).max())
+        .unwrap_or(1)
+        .max(1);
     let ranges = Ranges {
         min_m: r_min,
         cap_m: r_cap,
-        free_m: (r_cap - margin(cfg, r_cap, samples_per_bearing)).max(r_min),
+        free_m: (r_cap - margin(cfg, r_cap, samples_for_free)).max(r_min),
     };
     let order = ccw_order(scan)?;
     let mut stats = ScanStats::default();

@@ -281,6 +281,29 @@ fn bad_scans_are_rejected_with_a_reason() {
     assert!(matches!(local_region(&ok, &cfg).unwrap_err(), ScanError::BadConfig(_)));
 }
 
+/// A continuous turn samples open space twice and far walls five times or more: "out of
+/// range" is trusted only as far as two samples allow, not as far as the best-sampled
+/// bearing of the scan would.
+#[test]
+fn out_of_range_is_trusted_as_far_as_its_own_samples_allow() {
+    let far_wall = vec![RangeReading::Range(1.5); 6];
+    let open = vec![RangeReading::OutOfRange; 2];
+    let samples: Vec<Vec<RangeReading>> =
+        (0..180).map(|i| if i < 90 { far_wall.clone() } else { open.clone() }).collect();
+    let region = local_region(&scan_of(samples), &ScanConfig::default()).unwrap().region;
+    region.validate().unwrap();
+    // Two samples at 2 m: 2 − (3·0.10/√2 − 0.05) ≈ 1.838 m; six would give 1.928 m.
+    let two = 2.0 - (3.0 * 0.10 / 2f64.sqrt() - 0.05);
+    let reach = region.polygons()[0]
+        .outer
+        .vertices()
+        .iter()
+        .map(|v| v.distance(Point2::new(0.0, 0.0)))
+        .fold(0.0, f64::max);
+    assert!(reach <= two + 1e-3, "free space reaches {reach} m, two samples trust {two} m");
+    assert!(reach > two - 0.01, "{reach}");
+}
+
 #[test]
 fn a_wall_just_inside_the_range_limit_is_not_overrun_by_noisy_out_of_range_readings() {
     // Found by the merge property test: walls 1.88 m away with a 2 m limit. At that range
