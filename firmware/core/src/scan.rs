@@ -307,7 +307,7 @@ impl ScanInProgress {
         for (bin, i) in core::mem::take(&mut self.bins).into_iter().zip(0u16..) {
             push_bearings(&mut bearings, &bin, f32::from(i) * step_rad, &disagreement);
         }
-        ScanStep::Done { stamp, pose, bearings: merge_same_directions(bearings) }
+        ScanStep::Done { stamp, pose, bearings: merge_same_directions(bearings, &disagreement) }
     }
 }
 
@@ -389,7 +389,10 @@ fn nearest_agreed_mm(stopped: &[RangeSample], c: &ContinuousScan) -> Option<u16>
 /// Bearings in counter-clockwise order with those closer than [`SAME_DIRECTION_RAD`]
 /// (around the turn too) joined: a turn that stalled measured one direction several times,
 /// and the map takes each direction once.
-fn merge_same_directions(mut bearings: Vec<BearingSamples>) -> Vec<BearingSamples> {
+fn merge_same_directions(
+    mut bearings: Vec<BearingSamples>,
+    c: &ContinuousScan,
+) -> Vec<BearingSamples> {
     for b in &mut bearings {
         if b.bearing_rad < 0.0 {
             b.bearing_rad += TAU;
@@ -402,7 +405,7 @@ fn merge_same_directions(mut bearings: Vec<BearingSamples>) -> Vec<BearingSample
             Some(last) if b.bearing_rad - last.bearing_rad < SAME_DIRECTION_RAD => {
                 let mut joined = last.samples.clone();
                 joined.extend(b.samples.iter().copied());
-                if disagree(&joined, &ContinuousScan::default()) {
+                if disagree(&joined, c) {
                     // Not one direction's readings after all: keep them apart.
                     b.bearing_rad = last.bearing_rad + SAME_DIRECTION_RAD;
                     out.push(b);
@@ -416,10 +419,7 @@ fn merge_same_directions(mut bearings: Vec<BearingSamples>) -> Vec<BearingSample
     if out.len() > 1
         && let (Some(first), Some(last)) = (out.first(), out.last())
         && first.bearing_rad + TAU - last.bearing_rad < SAME_DIRECTION_RAD
-        && !disagree(
-            &[first.samples.as_slice(), last.samples.as_slice()].concat(),
-            &ContinuousScan::default(),
-        )
+        && !disagree(&[first.samples.as_slice(), last.samples.as_slice()].concat(), c)
     {
         let first = out.remove(0);
         if let Some(last) = out.last_mut() {
@@ -591,13 +591,16 @@ mod bearing_tests {
     #[test]
     fn a_stalled_turn_gives_each_direction_once() {
         let b = |a: f32| BearingSamples { bearing_rad: a, samples: vec![RangeSample::Mm(900)] };
-        let out = merge_same_directions(vec![b(0.0002), b(0.5), b(0.5002), b(TAU - 0.0003)]);
+        let out = merge_same_directions(
+            vec![b(0.0002), b(0.5), b(0.5002), b(TAU - 0.0003)],
+            &ContinuousScan::default(),
+        );
         let angles: Vec<f32> = out.iter().map(|b| b.bearing_rad).collect();
         assert_eq!(out.len(), 2, "{angles:?}: across the turn's end too");
         assert_eq!(out.iter().map(|b| b.samples.len()).sum::<usize>(), 4);
         // Readings of one direction that disagree stay apart.
         let far = BearingSamples { bearing_rad: 0.5001, samples: vec![RangeSample::Mm(1500)] };
-        let out = merge_same_directions(vec![b(0.5), far]);
+        let out = merge_same_directions(vec![b(0.5), far], &ContinuousScan::default());
         assert_eq!(out.len(), 2, "{out:?}");
         assert!(out[1].bearing_rad > out[0].bearing_rad);
     }
