@@ -188,7 +188,7 @@ enum Command {
     // Negative numbers are values (`--start -1,2,0` on a ROS map with a negative origin).
     #[command(allow_negative_numbers = true, after_help = SUMMARY_TERMS)]
     Run(Box<RunArgs>),
-    /// Run the grid worlds × agents × strategies × seeds on every core; write
+    /// Run the grid worlds × agents × strategies × scan modes × seeds on every core; write
     /// results.json, summary.csv and PNG plots to --out.
     Bench(BenchArgs),
 }
