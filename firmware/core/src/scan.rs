@@ -314,16 +314,15 @@ impl ScanInProgress {
 /// One bin's bearings (see the module docs): one when its readings agree, else the stopped
 /// readings at their angle and each nearer reading from the turn at its own.
 fn push_bearings(out: &mut Vec<BearingSamples>, bin: &Bin, nominal_rad: f32, c: &ContinuousScan) {
-    let all = bin.samples();
-    if all.is_empty() {
+    let every: Vec<(RangeSample, f32)> = bin.stopped.iter().chain(&bin.turning).copied().collect();
+    if every.is_empty() {
         return;
     }
+    let all: Vec<RangeSample> = every.iter().map(|r| r.0).collect();
     #[expect(clippy::cast_precision_loss, reason = "a handful of readings")]
     let mean_offset =
         |r: &[(RangeSample, f32)]| r.iter().map(|x| x.1).sum::<f32>() / r.len() as f32;
     if bin.turning.is_empty() || !disagree(&all, c) {
-        let every: Vec<(RangeSample, f32)> =
-            bin.stopped.iter().chain(&bin.turning).copied().collect();
         out.push(BearingSamples { bearing_rad: nominal_rad + mean_offset(&every), samples: all });
         return;
     }

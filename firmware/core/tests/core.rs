@@ -225,20 +225,11 @@ fn room_mm(bearing_rad: f32, scale: f32) -> u16 {
     let (c, s) = (bearing_rad.cos(), bearing_rad.sin());
     let (ox, oy) = (0.3 * scale, -0.2 * scale);
     let (hw, hh) = (1.5 * scale, 1.0 * scale);
-    let tx = if c > 0.0 {
-        (hw - ox) / c
-    } else if c < 0.0 {
-        (-hw - ox) / c
-    } else {
-        f32::MAX
+    // Distance along one axis to the wall at ±half, from o, moving at rate d.
+    let to_wall = |d: f32, half: f32, o: f32| {
+        if d == 0.0 { f32::MAX } else { (half.copysign(d) - o) / d }
     };
-    let ty = if s > 0.0 {
-        (hh - oy) / s
-    } else if s < 0.0 {
-        (-hh - oy) / s
-    } else {
-        f32::MAX
-    };
+    let (tx, ty) = (to_wall(c, hw, ox), to_wall(s, hh, oy));
     let mut t = tx.min(ty);
     let deg = bearing_rad.to_degrees().rem_euclid(360.0);
     if (10.0..20.0).contains(&deg) && tx <= ty {
