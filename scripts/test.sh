@@ -9,10 +9,12 @@ cd "$(dirname "$0")/.."
 log() { printf '\n==> %s\n' "$*"; }
 
 # --- system packages ---------------------------------------------------------------
-# Debian packages the tests need (later: opencv, mosquitto-clients, ...).
+# Debian packages the tests need (later: mosquitto-clients, ...).
 # fonts-dejavu-core: the TrueType font `sim-fleet bench` draws its PNG plots with.
 # python3-venv: a venv for rerun-sdk, which reads recordings back in the tests.
-DEBS=(fonts-dejavu-core python3-venv)
+# clang libclang-dev libopencv-dev libopencv-contrib-dev: the camera tracker's OpenCV 4.6
+# (ArUco is in contrib there); the `opencv` crate generates its bindings with libclang.
+DEBS=(fonts-dejavu-core python3-venv clang libclang-dev libopencv-dev libopencv-contrib-dev)
 missing=()
 for pkg in "${DEBS[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
@@ -21,7 +23,7 @@ if ((${#missing[@]})); then
   log "installing Debian packages: ${missing[*]}"
   if [[ $(id -u) -ne 0 ]]; then echo "need root to apt-get install ${missing[*]}" >&2; exit 1; fi
   apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"
 fi
 
 # --- rust components -----------------------------------------------------------------

@@ -126,6 +126,9 @@ struct Shell {
     snapshot_version: (u64, u32, bool),
     latest_map: Arc<Mutex<Vec<u8>>>,
     view: viz::Viewer,
+    /// The latest camera sighting per (camera, marker), for the view only (bounded: any
+    /// number of forged ids cannot grow it).
+    sightings: BTreeMap<(protocol::CameraId, protocol::MarkerId), Pose2>,
     /// The input just handled is one a simulator may be waiting on.
     ack_due: bool,
     /// World, sensor and robot size this coordinator runs with (announced on
@@ -167,6 +170,8 @@ fn order_rejection(e: OutOfOrder) -> Rejected {
 
 /// Wait this long for a target to arrive before sending it again, wall clock.
 const RESEND_AFTER: Duration = Duration::from_secs(2);
+/// Camera sightings the view keeps (one per camera and marker).
+const MAX_VIEWED_SIGHTINGS: usize = 256;
 
 impl Shell {
     fn record(&mut self, d: Disposition, key: &str, payload: &[u8]) {
@@ -459,8 +464,19 @@ impl Shell {
                 }
                 Ok(Some(Disposition::Received))
             }
-            Topic::MarkerPose(..) => {
-                decode::<protocol::MarkerPose>(payload)?;
+            Topic::MarkerPose(camera, marker) => {
+                let m: protocol::MarkerPose = decode(payload)?;
+                if self.view.is_enabled()
+                    && m.camera == camera
+                    && m.marker == marker
+                    && (self.sightings.len() < MAX_VIEWED_SIGHTINGS
+                        || self.sightings.contains_key(&(camera, marker)))
+                {
+                    self.sightings.insert((camera, marker), map_wire::pose_from_wire(m.pose));
+                    let shown: Vec<(u16, Pose2)> =
+                        self.sightings.iter().map(|((_, id), p)| (id.0, *p)).collect();
+                    self.view.markers(&shown);
+                }
                 Ok(Some(Disposition::Received))
             }
             Topic::Telemetry(_) => {
@@ -1341,6 +1357,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         run_name: None,
         latest_map: latest_map.clone(),
         view,
+        sightings: BTreeMap::new(),
         ack_due: false,
         settings,
         run_id: bus::new_run_id(),

@@ -32,6 +32,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         ],
     ),
     ("fleet-deploy", &["protocol", "fleet-bus"]),
+    ("camera-tracker", &["protocol", "shared-map", "map-wire", "fleet-bus", "fleet-viz"]),
     ("system-tests", &[]),
 ];
 
@@ -129,11 +130,11 @@ fn a_breach_is_named() {
     let mut members = members();
     members.get_mut("coordinator").unwrap().0.push("agent".into());
     members.get_mut("shared-map").unwrap().0.push("zenoh".into());
-    members.insert("camera-tracker".into(), (vec![], "camera-tracker".into()));
+    members.insert("new-crate".into(), (vec![], "new-crate".into()));
     assert_eq!(
         breaches(&members),
         [
-            "`camera-tracker` is not in the layering table of tests/tests/layering.rs",
+            "`new-crate` is not in the layering table of tests/tests/layering.rs",
             "shared-map: `shared-map` is pure and may not depend on `zenoh`",
             "coordinator: `coordinator` may not depend on `agent`",
         ]

@@ -1713,3 +1713,136 @@ fn the_readme_secure_lab_commands_run_as_written() {
         assert!(p.running(), "{} exited during the run", p.name);
     }
 }
+
+/// The camera path: `camera-tracker track --images` on a generated folder publishes each
+/// robot's pose on `camera/<camera>/marker/<marker>`, the poses match the truth the
+/// frames were drawn from, robot 0's agent (wearing marker 3) takes its marker's poses
+/// (counted as accepted, none refused) and refuses a forged one that jumps, and the
+/// coordinator's Rerun recording shows the camera's poses next to the map.
+#[test]
+fn camera_tracker_poses_arrive_by_marker_id_and_the_agent_takes_them() {
+    use protocol::keys::{KeySpace, Topic};
+    use protocol::{CameraId, MarkerId};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch("camera");
+    let frames = dir.join("frames");
+    let synth = Command::new(bin("camera-tracker"))
+        .args([
+            "synth",
+            "--frames",
+            "45",
+            "--robots",
+            "2",
+            "--first-marker",
+            "3",
+            "--tilt-deg",
+            "8",
+            "--out",
+        ])
+        .arg(&frames)
+        .output()
+        .unwrap();
+    assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let root = "camera/fleet";
+    let keys = KeySpace::new(root).unwrap();
+    let _agent = Proc::spawn(
+        "agent",
+        Command::new(bin("agent"))
+            .args(["--robot-id", "0", "--marker-id", "3", "--range-max-m", "2"])
+            .args(["--listen", &endpoint, "--no-multicast", "--root", root]),
+        &dir,
+    );
+    let rrd = dir.join("coordinator.rrd");
+    let mut coordinator = Proc::spawn(
+        "coordinator",
+        Command::new(bin("coordinator"))
+            .args(["run", "--connect", &endpoint, "--no-multicast", "--root", root])
+            .args(["--range-max-m", "2", "--robot-radius-m", "0.08", "--no-record"])
+            .arg(format!("--rerun=save={}", rrd.display())),
+        &dir,
+    );
+    let (rt, session) = test_session(&endpoint, root);
+    let (poses, _sub) = record(&rt, &session, &keys.all_marker_poses());
+    let (stats, _stats_sub) =
+        record(&rt, &session, &keys.key(Topic::AgentStats(protocol::RobotId(0))));
+    std::thread::sleep(Duration::from_secs(2));
+    let track = Command::new(bin("camera-tracker"))
+        .args(["track", "--images"])
+        .arg(&frames)
+        .arg("--calibration")
+        .arg(frames.join("calibration.yaml"))
+        .args(["--camera-id", "2", "--connect", &endpoint, "--no-multicast", "--root", root])
+        .arg("--out")
+        .arg(dir.join("poses.jsonl"))
+        .output()
+        .unwrap();
+    assert!(track.status.success(), "{}", String::from_utf8_lossy(&track.stderr));
+    std::thread::sleep(Duration::from_secs(1));
+    // Every pose on the right key, decoded, and within 5 mm of the truth.
+    let truth: Vec<serde_json::Value> = std::fs::read_to_string(frames.join("truth.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let seen = poses.lock().unwrap().clone();
+    assert_eq!(seen.len(), 90, "2 robots × 45 frames");
+    let mut per_marker = std::collections::BTreeMap::new();
+    for (key, bytes) in &seen {
+        let m: protocol::MarkerPose = protocol::codec::decode(bytes).unwrap();
+        assert_eq!(keys.parse(key), Some(Topic::MarkerPose(CameraId(2), m.marker)), "{key}");
+        let n = per_marker.entry(m.marker.0).or_insert(0usize);
+        let t = truth.iter().filter(|t| t["marker"] == m.marker.0).nth(*n).unwrap();
+        *n += 1;
+        let dx = f64::from(m.pose.x_m) - t["x_m"].as_f64().unwrap();
+        let dy = f64::from(m.pose.y_m) - t["y_m"].as_f64().unwrap();
+        assert!(dx.hypot(dy) < 0.005, "{m:?} vs {t}");
+        assert!(m.reprojection_error_px < 1.0 && m.covariance.0[0] > 0.0, "{m:?}");
+    }
+    assert_eq!(per_marker.keys().copied().collect::<Vec<_>>(), vec![3, 4]);
+    // The agent took marker 3's 45 poses (marker 4 is not its robot's: never delivered).
+    let accepted = || {
+        stats
+            .lock()
+            .unwrap()
+            .last()
+            .map(|(_, b)| protocol::codec::decode::<protocol::NodeStats>(b).unwrap())
+    };
+    let before = accepted().expect("agent stats");
+    assert_eq!(before.accepted, 45, "{before:?}");
+    assert!(before.rejected.is_empty(), "{before:?}");
+    // A forged sighting 5 m away a moment later is refused as a jump.
+    let last = seen.iter().rev().find(|(k, _)| k.ends_with("/marker/3")).unwrap();
+    let mut forged: protocol::MarkerPose = protocol::codec::decode(&last.1).unwrap();
+    forged.pose.x_m += 5.0;
+    forged.stamp.micros += 100_000;
+    let key = keys.key(Topic::MarkerPose(CameraId(2), MarkerId(3)));
+    rt.block_on(async { session.put(key, protocol::codec::encode(&forged).unwrap()).await })
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    let after = accepted().unwrap();
+    assert_eq!(after.accepted, 45, "{after:?}");
+    assert_eq!(
+        after.rejected.iter().map(|r| (r.reason, r.count)).collect::<Vec<_>>(),
+        vec![(protocol::RejectReason::PoseJump, 1)],
+        "{after:?}"
+    );
+    // The coordinator, stopped cleanly, recorded the sightings beside its map.
+    let log = || std::fs::read_to_string(dir.join("coordinator.log")).unwrap();
+    assert!(coordinator.running(), "the coordinator died: {}", log());
+    signal(coordinator.child.id(), "INT");
+    let (ok, _) = coordinator.finish(Duration::from_secs(20));
+    assert!(ok, "{}", log());
+    let python = std::env::var_os("FLEET_PYTHON").map_or_else(
+        || PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/fleet/venv/bin/python"),
+        PathBuf::from,
+    );
+    let script = "import sys\nfrom rerun.experimental import RrdReader\n\
+        rows = sum(c.num_rows for c in RrdReader(sys.argv[1]).stream()\n\
+        if c.entity_path.lstrip('/') == 'world/camera/markers' and not c.is_static)\nprint(rows)\n";
+    let out = Command::new(&python).args(["-c", script]).arg(&rrd).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rows: u64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
+    assert!(rows >= 80, "{rows} rows of camera markers in the coordinator's recording");
+}
