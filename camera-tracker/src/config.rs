@@ -29,6 +29,17 @@ pub struct MarkerConfig {
     pub max_side_error: f64,
     /// Largest reprojection error of a detection, pixels.
     pub max_reprojection_px: f64,
+    /// Largest distance of a robot marker's own centre from the plane, metres.
+    pub max_plane_offset_m: f64,
+    /// Printed side of the `--origin-marker`'s black square, metres (0: `length_m`).
+    pub origin_length_m: f64,
+}
+
+impl MarkerConfig {
+    /// The origin marker's side, metres.
+    pub fn origin_side_m(&self) -> f64 {
+        if self.origin_length_m > 0.0 { self.origin_length_m } else { self.length_m }
+    }
 }
 
 impl Default for MarkerConfig {
@@ -38,6 +49,8 @@ impl Default for MarkerConfig {
             length_m: 0.1,
             max_side_error: 0.15,
             max_reprojection_px: 4.0,
+            max_plane_offset_m: 0.04,
+            origin_length_m: 0.0,
         }
     }
 }
@@ -92,11 +105,19 @@ pub struct CameraConfig {
     pub retry_attempts: u32,
     /// Frame rate assumed for image folders.
     pub images_fps: f64,
+    /// The camera's grey-level encoding exponent (2.2: sRGB webcams; 1.0: linear).
+    pub gamma: f64,
 }
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        Self { retry_initial_s: 0.5, retry_max_s: 8.0, retry_attempts: 0, images_fps: 30.0 }
+        Self {
+            retry_initial_s: 0.5,
+            retry_max_s: 8.0,
+            retry_attempts: 0,
+            images_fps: 30.0,
+            gamma: 2.2,
+        }
     }
 }
 
@@ -132,9 +153,15 @@ impl TrackerConfig {
         if !(m.max_reprojection_px.is_finite() && m.max_reprojection_px > 0.0) {
             return bad("markers.max_reprojection_px must be positive");
         }
+        if !(m.max_plane_offset_m.is_finite() && m.max_plane_offset_m > 0.0) {
+            return bad("markers.max_plane_offset_m must be positive");
+        }
+        if !(m.origin_length_m.is_finite() && (0.0..=2.0).contains(&m.origin_length_m)) {
+            return bad("markers.origin_length_m must be in [0, 2] metres (0: length_m)");
+        }
         let p = &self.plane;
-        if p.window < 3 || p.window > 100_000 {
-            return bad("plane.window must be in 3..=100000");
+        if p.window < 3 || p.window > 4096 {
+            return bad("plane.window must be in 3..=4096");
         }
         if !(p.min_spread_m.is_finite() && p.min_spread_m >= 0.0) {
             return bad("plane.min_spread_m must be zero or positive");
@@ -153,12 +180,19 @@ impl TrackerConfig {
         let retry_ok = c.retry_initial_s.is_finite()
             && c.retry_initial_s > 0.0
             && c.retry_max_s.is_finite()
-            && c.retry_max_s >= c.retry_initial_s;
+            && c.retry_max_s >= c.retry_initial_s
+            && c.retry_max_s <= 3600.0;
         if !retry_ok {
-            return bad("camera.retry_initial_s must be positive and at most camera.retry_max_s");
+            return bad(
+                "camera.retry_initial_s must be positive and at most camera.retry_max_s, which \
+                 must be at most 3600 s",
+            );
         }
         if !(c.images_fps.is_finite() && c.images_fps > 0.0 && c.images_fps <= 10_000.0) {
             return bad("camera.images_fps must be in (0, 10000]");
+        }
+        if !(c.gamma.is_finite() && (0.5..=3.0).contains(&c.gamma)) {
+            return bad("camera.gamma must be in [0.5, 3]");
         }
         Ok(())
     }

@@ -231,6 +231,12 @@ impl CustomDictionary {
             return Err(DictionaryError::Count { count: 0, size: dict.marker_size });
         }
         let true_distance = min_distance(&bits, dict.marker_size);
+        if true_distance == 0 {
+            return Err(DictionaryError::Format(
+                "two markers are the same (or one is its own rotation): ids would be ambiguous"
+                    .into(),
+            ));
+        }
         if true_distance != dict.min_distance
             || dict.max_correction_bits > true_distance.saturating_sub(1) / 2
         {

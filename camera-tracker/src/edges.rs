@@ -3,21 +3,26 @@
 //! OpenCV's sub-pixel corner refinement works on the corner's small neighbourhood, and on
 //! a blurred image it pulls a black square's corners inwards: the square looks smaller,
 //! so every marker looks farther away, and the marker plane (and with it every position)
-//! is scaled by up to 1 % (measured on synthetic frames: +0.45 % at 1.5 m with a 0.8 px
-//! blur, +0.97 % at 2 m with 1.5 px). A straight edge blurred by a symmetric lens is still
-//! found without bias where the grey level crosses halfway between the black border and
+//! is scaled by up to 1 % (measured on synthetic frames with linear grey levels: +0.45 % at
+//! 1.5 m with a 0.8 px blur, +0.97 % at 2 m with 1.5 px; with a webcam's gamma 2.2 it is
+//! several percent). A straight edge blurred by a symmetric lens is still
+//! found without bias where the light crosses halfway between the black border and
 //! the white margin. So each edge is sampled along its normal at many points between its
 //! corners, the halfway crossings are fitted by a line (total least squares), and the
-//! corners become the intersections of neighbouring lines.
+//! corners become the intersections of neighbouring lines. "Halfway" is in light, not in
+//! grey levels: a camera encodes light with an exponent (sRGB-like, 2.2, for most
+//! webcams), and halfway in encoded grey lies inside the black square (0.35 px at a 0.8 px
+//! blur), so the grey levels are read back through [`linear_levels`] first.
 //!
 //! ```
-//! use camera_tracker::edges::{GreyImage, refine_corners};
+//! use camera_tracker::edges::{GreyImage, linear_levels, refine_corners};
 //! // A 40 × 40 image, black square from (10, 10) to (30, 30), as pixel areas.
 //! let (w, h) = (40usize, 40usize);
 //! let data: Vec<u8> = (0..w * h)
 //!     .map(|i| if (10..30).contains(&(i % w)) && (10..30).contains(&(i / w)) { 0 } else { 255 })
 //!     .collect();
-//! let image = GreyImage { width: w, height: h, stride: w, data: &data };
+//! let levels = linear_levels(1.0);
+//! let image = GreyImage { width: w, height: h, stride: w, data: &data, levels: &levels };
 //! // Rough corners, one pixel off; the pixel-centre coordinates of the square's corners
 //! // are (9.5, 9.5) ... (29.5, 29.5).
 //! let rough = [[10.5, 9.0], [29.0, 10.5], [30.0, 29.0], [9.0, 30.0]];
@@ -27,7 +32,19 @@
 //! }
 //! ```
 
-/// A borrowed 8-bit grey image.
+/// Light (linear) for each 8-bit grey level of a camera whose encoding exponent is
+/// `gamma` (2.2 for sRGB-like webcams, 1.0 for linear output), on the same 0–255 scale.
+pub fn linear_levels(gamma: f64) -> [f64; 256] {
+    let mut out = [0.0; 256];
+    for (v, l) in out.iter_mut().enumerate() {
+        #[expect(clippy::cast_precision_loss, reason = "0..=255")]
+        let g = v as f64 / 255.0;
+        *l = 255.0 * g.powf(gamma);
+    }
+    out
+}
+
+/// A borrowed 8-bit grey image, read back as light.
 #[derive(Debug, Clone, Copy)]
 pub struct GreyImage<'a> {
     /// Columns.
@@ -38,6 +55,8 @@ pub struct GreyImage<'a> {
     pub stride: usize,
     /// Pixels, row by row.
     pub data: &'a [u8],
+    /// Light of each grey level ([`linear_levels`]): edges are found halfway in light.
+    pub levels: &'a [f64; 256],
 }
 
 impl GreyImage<'_> {
@@ -51,7 +70,9 @@ impl GreyImage<'_> {
         if x0 + 1 >= self.width || y0 + 1 >= self.height {
             return None;
         }
-        let at = |c: usize, r: usize| self.data.get(r * self.stride + c).map(|&v| f64::from(v));
+        let at = |c: usize, r: usize| {
+            self.data.get(r * self.stride + c).map(|&v| self.levels[usize::from(v)])
+        };
         let (fx, fy) = (x - x.floor(), y - y.floor());
         let top = at(x0, y0)? * (1.0 - fx) + at(x0 + 1, y0)? * fx;
         let bottom = at(x0, y0 + 1)? * (1.0 - fx) + at(x0 + 1, y0 + 1)? * fx;
@@ -75,6 +96,9 @@ pub fn refine_corners(
     rough: &[[f64; 2]; 4],
     reach_px: f64,
 ) -> Option<[[f64; 2]; 4]> {
+    if !(0.75..=16.0).contains(&reach_px) || rough.iter().flatten().any(|v| !v.is_finite()) {
+        return None;
+    }
     let center = rough.iter().fold([0.0, 0.0], |c, p| [c[0] + p[0] / 4.0, c[1] + p[1] / 4.0]);
     let mut lines = [([0.0; 2], [0.0; 2]); 4];
     for (i, line) in lines.iter_mut().enumerate() {
@@ -225,7 +249,13 @@ mod tests {
     fn a_rotated_square_is_found_to_a_small_fraction_of_a_pixel() {
         let truth = [[12.3, 8.7], [41.1, 14.2], [35.6, 43.0], [6.8, 37.5]];
         let data = blurred_square(56, truth);
-        let image = GreyImage { width: 56, height: 56, stride: 56, data: &data };
+        let image = GreyImage {
+            width: 56,
+            height: 56,
+            stride: 56,
+            data: &data,
+            levels: &linear_levels(1.0),
+        };
         let rough = truth.map(|c| [c[0] + 0.6, c[1] - 0.4]);
         let fine = refine_corners(&image, &rough, 3.0).unwrap();
         for (f, t) in fine.iter().zip(truth) {
@@ -236,12 +266,24 @@ mod tests {
     #[test]
     fn no_contrast_or_no_room_means_no_refinement() {
         let flat = vec![128u8; 40 * 40];
-        let image = GreyImage { width: 40, height: 40, stride: 40, data: &flat };
+        let image = GreyImage {
+            width: 40,
+            height: 40,
+            stride: 40,
+            data: &flat,
+            levels: &linear_levels(1.0),
+        };
         let rough = [[10.0, 10.0], [30.0, 10.0], [30.0, 30.0], [10.0, 30.0]];
         assert!(refine_corners(&image, &rough, 3.0).is_none());
         // A marker running off the image.
         let data = blurred_square(40, [[-5.0, 5.0], [20.0, 5.0], [20.0, 30.0], [-5.0, 30.0]]);
-        let image = GreyImage { width: 40, height: 40, stride: 40, data: &data };
+        let image = GreyImage {
+            width: 40,
+            height: 40,
+            stride: 40,
+            data: &data,
+            levels: &linear_levels(1.0),
+        };
         let off = [[-5.0, 5.0], [20.0, 5.0], [20.0, 30.0], [-5.0, 30.0]];
         assert!(refine_corners(&image, &off, 3.0).is_none());
         assert!(image.sample(-0.1, 3.0).is_none() && image.sample(39.5, 3.0).is_none());

@@ -144,11 +144,18 @@ pub struct PlaneEstimator {
     min_spread_m: f64,
     current: Option<Plane>,
     refused: u64,
+    refused_in_a_row: u32,
+    resets: u64,
 }
 
 impl PlaneEstimator {
     /// A sample whose normal is further than this from the current plane's is left out.
     pub const MAX_NORMAL_DEVIATION_RAD: f64 = 0.5;
+    /// Samples needed before new ones are checked against the plane (one bad first
+    /// sample must not decide which later ones count).
+    pub const GATE_AFTER: usize = 8;
+    /// Refusals in a row after which the estimate starts over (the camera was moved).
+    pub const RESET_AFTER: u32 = 30;
     /// Marker centres further than this from the fit are left out of a second fit, metres.
     pub const MAX_OFFSET_M: f64 = 0.03;
     /// A fit by points further than this from the markers' mean normal is not trusted.
@@ -164,27 +171,46 @@ impl PlaneEstimator {
             min_spread_m,
             current: None,
             refused: 0,
+            refused_in_a_row: 0,
+            resets: 0,
         }
     }
 
     /// Adds one marker's pose; returns `false` (and counts it) when it was left out.
+    /// [`Self::RESET_AFTER`] refusals in a row mean the plane itself changed (the camera
+    /// was moved): the window starts over from this sample.
     pub fn add(&mut self, sample: PlaneSample) -> bool {
-        let usable = sample.center.iter().chain(sample.normal.iter()).all(|v| v.is_finite())
-            && sample.center.z > 0.0
-            && Plane::new(sample.normal, sample.center).is_some_and(|own| {
-                self.current
-                    .is_none_or(|plane| own.angle_to(&plane) <= Self::MAX_NORMAL_DEVIATION_RAD)
-            });
-        if !usable {
+        let finite = sample.center.iter().chain(sample.normal.iter()).all(|v| v.is_finite());
+        let Some(own) =
+            Plane::new(sample.normal, sample.center).filter(|_| finite && sample.center.z > 0.0)
+        else {
             self.refused += 1;
             return false;
+        };
+        let gated = self.window.len() >= Self::GATE_AFTER;
+        let agrees =
+            self.current.is_none_or(|plane| own.angle_to(&plane) <= Self::MAX_NORMAL_DEVIATION_RAD);
+        if gated && !agrees {
+            self.refused += 1;
+            self.refused_in_a_row += 1;
+            if self.refused_in_a_row < Self::RESET_AFTER {
+                return false;
+            }
+            self.window.clear();
+            self.resets += 1;
         }
+        self.refused_in_a_row = 0;
         if self.window.len() == self.capacity {
             self.window.pop_front();
         }
         self.window.push_back(sample);
         self.current = self.estimate();
         true
+    }
+
+    /// Times the estimate started over.
+    pub fn resets(&self) -> u64 {
+        self.resets
     }
 
     /// The current estimate (`None` until a marker has been seen).
@@ -334,6 +360,44 @@ mod tests {
         assert_eq!(est.refused(), 1);
         assert!(!est.add(PlaneSample { center: Vector3::new(0.0, 0.0, -1.0), normal: off }));
         assert_eq!(est.refused(), 2);
+    }
+
+    #[test]
+    fn a_bad_first_sample_does_not_decide_and_a_moved_camera_starts_over() {
+        let truth = tilted(5.0);
+        let n = -truth.normal.into_inner();
+        let e1 = Vector3::new(1.0, 0.0, 0.0);
+        let e2 = truth.normal.cross(&e1);
+        let at = |i: i32| {
+            truth.point + e1 * (f64::from(i % 4) * 0.2) + e2 * (f64::from(i / 4 % 4) * 0.2)
+        };
+        // The first sample is a wrong solution, 40° off; the true ones after it are taken
+        // and outvote it.
+        let mut est = PlaneEstimator::new(16, 0.05);
+        assert!(
+            est.add(PlaneSample { center: truth.point, normal: -tilted(45.0).normal.into_inner() })
+        );
+        for i in 0..16 {
+            assert!(est.add(PlaneSample { center: at(i), normal: n }), "sample {i}");
+        }
+        assert!(est.plane().unwrap().angle_to(&truth) < 1e-9);
+        // The camera is re-aimed by 35°: refused until RESET_AFTER in a row, then followed.
+        let moved = tilted(40.0);
+        let m = -moved.normal.into_inner();
+        let (f1, f2) =
+            (Vector3::new(1.0, 0.0, 0.0), moved.normal.cross(&Vector3::new(1.0, 0.0, 0.0)));
+        let on_moved = |i: u32| {
+            moved.point + f1 * (f64::from(i % 4) * 0.2) + f2 * (f64::from(i / 4 % 4) * 0.2)
+        };
+        for i in 0..PlaneEstimator::RESET_AFTER - 1 {
+            assert!(!est.add(PlaneSample { center: on_moved(i), normal: m }));
+        }
+        assert!(est.add(PlaneSample { center: on_moved(0), normal: m }));
+        assert_eq!(est.resets(), 1);
+        for i in 1..16 {
+            assert!(est.add(PlaneSample { center: on_moved(i), normal: m }));
+        }
+        assert!(est.plane().unwrap().angle_to(&moved) < 1e-9);
     }
 
     #[test]

@@ -94,6 +94,9 @@ pub struct Scene {
     pub blur_px: f64,
     /// Gaussian noise, grey levels (0 = none).
     pub noise_px: f64,
+    /// The camera's encoding exponent: light is drawn and blurred linearly, then written
+    /// as grey `255 (light / 255)^(1 / gamma)` (2.2: a webcam; 1.0: linear).
+    pub gamma: f64,
     /// Grey rectangles drawn over the image, pixels (x, y, width, height): occlusions.
     pub occluders: Vec<[i32; 4]>,
 }
@@ -157,14 +160,22 @@ fn paint(
 }
 
 /// Supersampled blank canvas → final frame: averaged down, blurred, noised.
+/// How a rendered frame is finished.
+#[derive(Debug, Clone, Copy)]
+struct Finish {
+    blur_px: f64,
+    noise_px: f64,
+    gamma: f64,
+    seed: u64,
+}
+
 fn finish(
     canvas: &Mat,
     k: &Intrinsics,
-    blur_px: f64,
-    noise_px: f64,
+    look: Finish,
     occluders: &[[i32; 4]],
-    seed: u64,
 ) -> Result<Mat, VisionError> {
+    let Finish { blur_px, noise_px, gamma, seed } = look;
     let ctx = |source| VisionError::OpenCv { context: "render", source };
     let size = Size::new(
         i32::try_from(k.image_width).unwrap_or(1),
@@ -196,6 +207,22 @@ fn finish(
         .map_err(ctx)?;
     } else {
         out = small;
+    }
+    if (gamma - 1.0).abs() > 1e-9 {
+        let table: Vec<u8> = (0..=255u8)
+            .map(|v| {
+                #[expect(
+                    clippy::cast_possible_truncation,
+                    clippy::cast_sign_loss,
+                    reason = "0..=255"
+                )]
+                let g = (255.0 * (f64::from(v) / 255.0).powf(1.0 / gamma)).round() as u8;
+                g
+            })
+            .collect();
+        for v in out.data_bytes_mut().map_err(ctx)? {
+            *v = table[usize::from(*v)];
+        }
     }
     if noise_px > 0.0 {
         let mut rng = StdRng::seed_from_u64(seed);
@@ -249,7 +276,9 @@ pub fn render(scene: &Scene, dict: &MarkerDictionary, seed: u64) -> Result<Mat, 
             k,
         )?;
     }
-    finish(&canvas, &scene.intrinsics, scene.blur_px, scene.noise_px, &scene.occluders, seed)
+    let look =
+        Finish { blur_px: scene.blur_px, noise_px: scene.noise_px, gamma: scene.gamma, seed };
+    finish(&canvas, &scene.intrinsics, look, &scene.occluders)
 }
 
 /// A chessboard of `cols × rows` inner corners and `square_m` squares, its corner (0, 0) at
@@ -297,5 +326,5 @@ pub fn render_chessboard(
     let (w, h) = (f64::from(sx + 2), f64::from(sy + 2));
     let mut canvas = blank(k, 128.0)?;
     paint(&mut canvas, &board, [at(0.0, 0.0), at(w, 0.0), at(w, h), at(0.0, h)], supersampled(k))?;
-    finish(&canvas, k, 0.7, 2.0, &[], seed)
+    finish(&canvas, k, Finish { blur_px: 0.7, noise_px: 2.0, gamma: 2.2, seed }, &[])
 }

@@ -10,11 +10,16 @@
 //!    averaged; until it has been seen nothing is published);
 //! 5. each robot marker's pose comes from its corner rays in the plane
 //!    ([`PlanarFrame::marker_pose`]); one whose square in the plane is off by more than
-//!    `max_side_error` is dropped (it is not at the robots' height, or not a marker).
+//!    `max_side_error`, or whose own 3-D centre lies more than `max_plane_offset_m` from
+//!    the plane, is dropped (it is not at the robots' height, or not a marker).
 //!
 //! The covariance is a pinhole estimate: a corner error of `σ_px` pixels (the detection's
-//! reprojection error, at least [`MIN_CORNER_SIGMA_PX`]) at range `r` is `σ_px · r / f`
-//! metres in the plane; the heading is two edge midpoints `L` apart, so `σ_θ ≈ 2σ / L`.
+//! reprojection error, at least [`MIN_CORNER_SIGMA_PX`]) at range `r`, on a plane seen at
+//! incidence `i`, is `σ = σ_px · r / (f cos i)` metres in the plane. The centre is the mean
+//! of four corners (`σ / 2` per axis); the heading is the difference of two edge midpoints
+//! `L` apart (`σ / L`), voted by both axes (`σ / (L √2)`). It leaves out the plane's own
+//! scale error, which all markers share (the test checks it is not overconfident against
+//! the spread of repeated noisy frames).
 
 use crate::config::{PlaneMode, TrackerConfig};
 use crate::frame::{PlanarFrame, PlanarPose};
@@ -199,15 +204,13 @@ impl Tracker {
             Origin::OpticalAxis => None,
         };
         let mut robots = Vec::new();
+        let mut origin_seen = Vec::new();
         for d in detections {
             let within = d.reprojection_px <= self.cfg.markers.max_reprojection_px;
             if !within {
                 out.dropped.push((d.marker, Dropped::Reprojection));
             } else if Some(d.marker) == origin_marker {
-                if self.origin_sightings.len() == ORIGIN_SIGHTINGS {
-                    self.origin_sightings.pop_front();
-                }
-                self.origin_sightings.push_back((d.center, d.x_axis));
+                origin_seen.push(d);
             } else if let Some(robot) = self.cfg.robot_of(d.marker) {
                 if let PlaneSource::Fit(est) = &mut self.plane {
                     est.add(PlaneSample { center: d.center, normal: d.normal });
@@ -219,6 +222,9 @@ impl Tracker {
                 }
                 out.dropped.push((d.marker, Dropped::UnknownMarker));
             }
+        }
+        if let (Some(plane), Some(d)) = (self.plane(), origin_seen.first()) {
+            self.add_origin_sighting(&plane, d);
         }
         let (plane, frame) = match (self.plane(), self.frame()) {
             (Some(p), Some(f)) => (p, f),
@@ -234,29 +240,70 @@ impl Tracker {
                 out.dropped.push((d.marker, Dropped::Geometry));
                 continue;
             };
-            if (pose.side_ratio - 1.0).abs() > self.cfg.markers.max_side_error {
+            let off_plane_m = plane.signed_distance_m(&d.center).abs();
+            let near_plane = off_plane_m <= self.cfg.markers.max_plane_offset_m;
+            if (pose.side_ratio - 1.0).abs() > self.cfg.markers.max_side_error || !near_plane {
                 out.dropped.push((d.marker, Dropped::OffPlane));
                 continue;
             }
-            let sigma_m = d.reprojection_px.max(MIN_CORNER_SIGMA_PX) * pose.range_m / self.focal_px;
-            let sigma_rad = 2.0 * sigma_m / side_m;
             out.tracked.push(TrackedMarker {
                 marker: d.marker,
                 robot,
                 pose,
                 reprojection_px: d.reprojection_px,
-                covariance: [
-                    sigma_m * sigma_m,
-                    0.0,
-                    0.0,
-                    sigma_m * sigma_m,
-                    0.0,
-                    sigma_rad * sigma_rad,
-                ],
+                covariance: self.covariance(&plane, d, &pose),
             });
         }
         self.count(&out.dropped);
         out
+    }
+
+    /// The origin marker's centre and X axis in the marker plane, from its corner rays:
+    /// they meet the marker plane in a square `side_ratio` times its printed side, so the
+    /// floor marker itself lies on the parallel plane `1 / side_ratio` times as far from
+    /// the camera; its centre there, moved along the normal into the marker plane, is
+    /// the origin (no use of the marker's own depth estimate).
+    fn add_origin_sighting(&mut self, plane: &Plane, d: &Detection) {
+        let Some(frame) = PlanarFrame::optical_axis(plane) else { return };
+        let Some(pose) = frame.marker_pose(plane, &d.corner_rays, self.cfg.markers.origin_side_m())
+        else {
+            return;
+        };
+        if !(pose.side_ratio.is_finite() && pose.side_ratio > 0.1) {
+            return;
+        }
+        let on_plane = frame.origin
+            + frame.x_axis.into_inner() * pose.x_m
+            + frame.y_axis.into_inner() * pose.y_m;
+        let center = plane.project(&(on_plane / pose.side_ratio));
+        let x_axis = frame.x_axis.into_inner() * pose.heading_rad.cos()
+            + frame.y_axis.into_inner() * pose.heading_rad.sin();
+        if self.origin_sightings.len() == ORIGIN_SIGHTINGS {
+            self.origin_sightings.pop_front();
+        }
+        self.origin_sightings.push_back((center, x_axis));
+    }
+
+    /// The pinhole covariance of one pose (see the module documentation).
+    fn covariance(&self, plane: &Plane, d: &Detection, pose: &PlanarPose) -> [f64; 6] {
+        let ray = d.center.normalize();
+        // A plane seen obliquely stretches a pixel's footprint by 1 / cos(incidence).
+        let cos_incidence = plane.normal.dot(&ray).abs().max(0.2);
+        let corner_m = d.reprojection_px.max(MIN_CORNER_SIGMA_PX) * pose.range_m
+            / self.focal_px
+            / cos_incidence;
+        let center_m = corner_m / 2.0;
+        let heading_rad = corner_m / (self.cfg.markers.length_m * std::f64::consts::SQRT_2);
+        let (xx, hh) = (center_m * center_m, heading_rad * heading_rad);
+        [xx, 0.0, 0.0, xx, 0.0, hh]
+    }
+
+    /// Times the plane fit started over (the camera was moved).
+    pub fn plane_resets(&self) -> u64 {
+        match &self.plane {
+            PlaneSource::Fit(est) => est.resets(),
+            PlaneSource::Fixed(_) => 0,
+        }
     }
 
     fn count(&mut self, dropped: &[(u16, Dropped)]) {
@@ -319,9 +366,24 @@ mod tests {
         assert!(out.dropped.is_empty());
         let first = out.tracked[0];
         assert!(first.pose.x_m.abs() < 1e-9 && (first.pose.y_m - 0.4).abs() < 1e-9, "{first:?}");
-        let sigma = 0.3 * first.pose.range_m / 900.0;
-        assert!((first.covariance[0] - sigma * sigma).abs() < 1e-15);
-        assert!((first.covariance[5] - (2.0 * sigma / 0.1).powi(2)).abs() < 1e-12);
+        // Symmetric in x and y, no cross terms, and growing the way a pixel's footprint does:
+        // with the corner error, and with the distance and obliquity of the view.
+        let c = first.covariance;
+        assert!(c[0] > 0.0 && (c[0] - c[3]).abs() < 1e-18 && c[1] == 0.0 && c[5] > 0.0);
+        let mut worse = spread(&[0]);
+        worse[0].reprojection_px = 0.6;
+        let doubled = t.process(&worse).tracked[0].covariance;
+        assert!((doubled[0] / c[0] - 4.0).abs() < 1e-9, "σ doubles with the corner error");
+        let centre = t.process(&[detection(0, 0.0, 0.0, 0.0, 0.1, 0.0)]).tracked[0].covariance;
+        let edge = t.process(&[detection(0, 0.9, 0.0, 0.0, 0.1, 0.0)]).tracked[0].covariance;
+        assert!(edge[0] > 1.3 * centre[0], "{edge:?} vs {centre:?}");
+        // Below the floor of corner noise a perfect detection is not trusted more.
+        let mut perfect = spread(&[0]);
+        perfect[0].reprojection_px = 0.0;
+        assert!(
+            (t.process(&perfect).tracked[0].covariance[0] - c[0] * (0.25f64 / 0.3).powi(2)).abs()
+                < 1e-15
+        );
     }
 
     #[test]
@@ -347,7 +409,8 @@ mod tests {
 
     #[test]
     fn an_origin_marker_pins_the_frame_and_nothing_is_published_before_it() {
-        let mut t = Tracker::new(TrackerConfig::default(), Origin::Marker(40), 900.0);
+        let cfg = TrackerConfig::from_toml("[markers]\norigin_length_m = 0.15\n").unwrap();
+        let mut t = Tracker::new(cfg, Origin::Marker(40), 900.0);
         let robots = spread(&[0, 1, 2]);
         let before = t.process(&robots);
         assert!(before.tracked.is_empty());

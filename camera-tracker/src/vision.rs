@@ -8,7 +8,7 @@
 
 use crate::calibration::Intrinsics;
 use crate::dictionary::{self, CustomDictionary};
-use crate::edges::{self, GreyImage};
+use crate::edges::{self, GreyImage, linear_levels};
 use crate::tracker::Detection;
 use nalgebra::Vector3;
 use opencv::core::{self, Mat, Point2f, Point3f, Ptr, Vector};
@@ -175,6 +175,7 @@ pub struct Detector {
     gray: Mat,
     /// Refine corners from the marker's edges (on by default; off only to measure it).
     pub refine_edges: bool,
+    levels: Box<[f64; 256]>,
 }
 
 /// Replaces `quad`'s corners by the edge-refined ones when the edges are found.
@@ -198,11 +199,13 @@ fn refine_quad(image: &GreyImage<'_>, quad: &mut Vector<Point2f>, modules: f64) 
 }
 
 impl Detector {
-    /// A detector for markers of side `marker_length_m` seen by a camera `intrinsics`.
+    /// A detector for markers of side `marker_length_m` seen by a camera `intrinsics`
+    /// whose grey levels encode light with exponent `gamma` (`[camera] gamma`).
     pub fn new(
         dict: &MarkerDictionary,
         intrinsics: &Intrinsics,
         marker_length_m: f64,
+        gamma: f64,
     ) -> Result<Self, VisionError> {
         let mut params = aruco::DetectorParameters::create().ctx("detector parameters")?;
         // Sub-pixel corners: the planar pose is only as good as the corners.
@@ -225,6 +228,7 @@ impl Detector {
             object_points,
             gray: Mat::default(),
             refine_edges: true,
+            levels: Box::new(linear_levels(gamma)),
         })
     }
 
@@ -255,6 +259,7 @@ impl Detector {
             height: usize::try_from(gray.rows()).unwrap_or(0),
             stride,
             data: gray.data_bytes().ctx("image data")?,
+            levels: &self.levels,
         };
         let modules = f64::from(self.dictionary.marker_size() + 2);
         let mut out = Vec::with_capacity(ids.len());

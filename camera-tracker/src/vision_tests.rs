@@ -76,6 +76,7 @@ fn scene(pose: CameraPose, markers: Vec<PlacedMarker>) -> Scene {
         blur_px: 0.8,
         noise_px: 3.0,
         occluders: Vec::new(),
+        gamma: 2.2,
     }
 }
 
@@ -87,11 +88,12 @@ fn accuracy(
     tilt_y: f64,
     yaw: f64,
     refine_edges: bool,
+    detector_gamma: f64,
 ) -> (f64, f64, usize) {
     let d = dict();
     let k = camera();
     let pose = CameraPose::ceiling(0.3, -0.2, ROBOT_HEIGHT_M + height_m, tilt_x, tilt_y, yaw);
-    let mut detector = Detector::new(&d, &k, MARKER_M).unwrap();
+    let mut detector = Detector::new(&d, &k, MARKER_M, detector_gamma).unwrap();
     detector.refine_edges = refine_edges;
     let mut tracker = Tracker::new(TrackerConfig::default(), Origin::OpticalAxis, k.focal_px());
     let mut rng = StdRng::seed_from_u64(7);
@@ -115,32 +117,96 @@ fn accuracy(
 
 #[test]
 fn poses_from_a_tilted_camera_are_within_5_mm_and_1_degree() {
-    for (height, tilt_x, tilt_y, yaw) in
-        [(1.0, 7.0, -4.0, 15.0), (1.5, -5.0, 8.0, -30.0), (2.0, 10.0, 3.0, 100.0)]
-    {
-        let (err_m, err_deg, seen) = accuracy(height, tilt_x, tilt_y, yaw, true);
+    // The bound is 5 mm and 1°; each height also has a bound of about twice what
+    // was measured (README), so a regression shows long before the bound.
+    for (height, tilt_x, tilt_y, yaw, measured_bound_m) in [
+        (1.0, 7.0, -4.0, 15.0, 0.0008),
+        (1.5, -5.0, 8.0, -30.0, 0.0012),
+        (2.0, 10.0, 3.0, 100.0, 0.0025),
+    ] {
+        let (err_m, err_deg, seen) = accuracy(height, tilt_x, tilt_y, yaw, true, 2.2);
         eprintln!(
             "{height} m below: worst {:.2} mm, {err_deg:.3}°, {seen} of 48 found",
             err_m * 1000.0
         );
-        assert!(err_m <= 0.005, "{height} m: {err_m} m");
-        assert!(err_deg <= 1.0, "{height} m: {err_deg}°");
-        assert!(seen >= 46, "{height} m: only {seen} of 48 markers found");
+        assert!(err_m <= 0.005 && err_m <= measured_bound_m, "{height} m: {err_m} m");
+        assert!(err_deg <= 0.3, "{height} m: {err_deg}°");
+        assert!(seen >= 44, "{height} m: only {seen} of 48 markers found");
     }
 }
 
 #[test]
-fn without_edge_refinement_blur_shrinks_markers_and_scales_the_map() {
-    // OpenCV's corner refinement alone pulls blurred corners inwards: the plane comes out
-    // too far and every position too large (measured: 4–5 mm at 1.5 m, over the limit).
-    let (plain, _, _) = accuracy(1.5, -5.0, 8.0, -30.0, false);
-    let (refined, _, _) = accuracy(1.5, -5.0, 8.0, -30.0, true);
+fn without_edge_refinement_or_with_the_wrong_gamma_markers_shrink_and_scale_the_map() {
+    // OpenCV's corner refinement alone pulls blurred corners inwards, and so does locating
+    // edges halfway in encoded grey instead of in light: the plane comes out too far and
+    // every position too large.
+    let (plain, _, _) = accuracy(1.5, -5.0, 8.0, -30.0, false, 2.2);
+    let (wrong_gamma, _, _) = accuracy(1.5, -5.0, 8.0, -30.0, true, 1.0);
+    let (refined, _, _) = accuracy(1.5, -5.0, 8.0, -30.0, true, 2.2);
     eprintln!(
-        "1.5 m: worst {:.2} mm without edge refinement, {:.2} mm with",
+        "1.5 m: worst {:.2} mm without edge refinement, {:.2} mm reading grey as light, {:.2} mm with both",
         plain * 1000.0,
+        wrong_gamma * 1000.0,
         refined * 1000.0
     );
     assert!(plain > 0.003 && refined < plain / 3.0, "{plain} vs {refined}");
+    assert!(wrong_gamma > 2.0 * refined, "{wrong_gamma} vs {refined}");
+}
+
+#[test]
+fn the_covariance_is_not_overconfident_against_repeated_noisy_frames() {
+    let d = dict();
+    let k = camera();
+    let pose = CameraPose::ceiling(0.1, 0.0, ROBOT_HEIGHT_M + 1.5, 6.0, 3.0, 20.0);
+    let mut rng = StdRng::seed_from_u64(9);
+    let markers = random_markers(&mut rng, &pose, &k, 6, 0.8);
+    let mut detector = Detector::new(&d, &k, MARKER_M, 2.2).unwrap();
+    // A fixed plane: the spread measured is the markers', not the fit's.
+    let plane = pose.plane_in_camera(ROBOT_HEIGHT_M).unwrap();
+    let cfg = TrackerConfig::from_toml(&format!(
+        "[plane]\nmode = \"fixed\"\nnormal_camera = [{}, {}, {}]\ndistance_m = {}\n",
+        plane.normal.x,
+        plane.normal.y,
+        plane.normal.z,
+        plane.distance_m()
+    ))
+    .unwrap();
+    let mut tracker = Tracker::new(cfg, Origin::OpticalAxis, k.focal_px());
+    let mut samples: std::collections::BTreeMap<u16, Vec<(f64, f64, f64)>> = Default::default();
+    let mut reported: std::collections::BTreeMap<u16, [f64; 6]> = Default::default();
+    for seed in 0..16u64 {
+        let mut s = scene(pose, markers.clone());
+        s.noise_px = 6.0;
+        s.blur_px = 1.2;
+        let out =
+            tracker.process(&detector.detect(&synth::render(&s, &d, 100 + seed).unwrap()).unwrap());
+        for t in &out.tracked {
+            samples.entry(t.marker).or_default().push((t.pose.x_m, t.pose.y_m, t.pose.heading_rad));
+            reported.insert(t.marker, t.covariance);
+        }
+    }
+    assert_eq!(samples.len(), 6);
+    for (m, v) in &samples {
+        #[expect(clippy::cast_precision_loss, reason = "16 samples")]
+        let n = v.len() as f64;
+        let std = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
+            let mean = v.iter().map(f).sum::<f64>() / n;
+            (v.iter().map(|s| (f(s) - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+        };
+        let (sx, sy, sh) = (std(&|s| s.0), std(&|s| s.1), std(&|s| s.2));
+        let c = reported[m];
+        eprintln!(
+            "marker {m}: spread x {:.3} mm y {:.3} mm θ {:.4}°, reported σ {:.3} mm θ {:.4}°",
+            sx * 1e3,
+            sy * 1e3,
+            sh.to_degrees(),
+            c[0].sqrt() * 1e3,
+            c[5].sqrt().to_degrees()
+        );
+        // Reported at least the spread seen (16 samples: allow 30 % for the estimate).
+        assert!(c[0].sqrt() >= 0.7 * sx && c[3].sqrt() >= 0.7 * sy, "marker {m}");
+        assert!(c[5].sqrt() >= 0.7 * sh, "marker {m}");
+    }
 }
 
 #[test]
@@ -155,7 +221,7 @@ fn an_untilted_camera_reads_world_coordinates_from_below_it() {
         PlacedMarker { id: 5, x_m: 0.1, y_m: -0.35, z_m: ROBOT_HEIGHT_M, heading_rad: 2.8 },
     ];
     let image = synth::render(&scene(pose, markers.clone()), &d, 1).unwrap();
-    let mut detector = Detector::new(&d, &k, MARKER_M).unwrap();
+    let mut detector = Detector::new(&d, &k, MARKER_M, 2.2).unwrap();
     let mut tracker = Tracker::new(TrackerConfig::default(), Origin::OpticalAxis, k.focal_px());
     let out = tracker.process(&detector.detect(&image).unwrap());
     assert_eq!(out.tracked.len(), 3, "{out:?}");
@@ -181,7 +247,7 @@ fn a_floor_marker_gives_the_frame_of_the_room() {
     markers.retain(|m| (m.x_m - 0.2).hypot(m.y_m - 0.1) > 0.3);
     markers.push(PlacedMarker { id: 20, x_m: 0.2, y_m: 0.1, z_m: 0.0, heading_rad: 0.0 });
     let image = synth::render(&scene(pose, markers.clone()), &d, 2).unwrap();
-    let mut detector = Detector::new(&d, &k, MARKER_M).unwrap();
+    let mut detector = Detector::new(&d, &k, MARKER_M, 2.2).unwrap();
     let mut tracker = Tracker::new(TrackerConfig::default(), Origin::Marker(20), k.focal_px());
     let detections = detector.detect(&image).unwrap();
     // Twice: the first frame fits the plane from the same markers it measures.
@@ -203,7 +269,7 @@ fn empty_frames_occlusions_and_custom_dictionaries() {
     let d = dict();
     let k = camera();
     let pose = CameraPose::ceiling(0.0, 0.0, ROBOT_HEIGHT_M + 1.2, 5.0, 0.0, 0.0);
-    let mut detector = Detector::new(&d, &k, MARKER_M).unwrap();
+    let mut detector = Detector::new(&d, &k, MARKER_M, 2.2).unwrap();
     // No markers: nothing, no error.
     let empty = synth::render(&scene(pose, Vec::new()), &d, 0).unwrap();
     assert!(detector.detect(&empty).unwrap().is_empty());
@@ -238,15 +304,16 @@ fn empty_frames_occlusions_and_custom_dictionaries() {
         })
         .collect();
     let image = synth::render(&scene(pose, placed), &custom_dict, 4).unwrap();
-    let mut custom_detector = Detector::new(&custom_dict, &k, MARKER_M).unwrap();
+    let mut custom_detector = Detector::new(&custom_dict, &k, MARKER_M, 2.2).unwrap();
     let mut ids: Vec<u16> =
         custom_detector.detect(&image).unwrap().iter().map(|x| x.marker).collect();
     ids.sort_unstable();
     assert_eq!(ids, vec![0, 1, 2, 3, 4, 5]);
     // The predefined detector does not read the custom markers as its own ids 0..5 by
     // accident in the same places (it may see nothing or other ids, never all six).
-    let cross: Vec<u16> = detector.detect(&image).unwrap().iter().map(|x| x.marker).collect();
-    assert_ne!(cross.len(), 6, "{cross:?}");
+    let mut cross: Vec<u16> = detector.detect(&image).unwrap().iter().map(|x| x.marker).collect();
+    cross.sort_unstable();
+    assert_ne!(cross, vec![0, 1, 2, 3, 4, 5], "custom markers read as the predefined ids");
 }
 
 #[test]

@@ -237,6 +237,34 @@ fn a_camera_that_is_not_there_is_retried_then_given_up_when_told_to() {
 }
 
 #[test]
+fn an_interrupted_track_stops_cleanly() {
+    // A camera that never comes: `track` retries until SIGINT, then stops without a panic,
+    // and a run that read no frame is not reported as a success.
+    let dir = scratch("sigint");
+    let frames = synth_frames(&dir, &[]);
+    let cfg = dir.join("tracker.toml");
+    std::fs::write(&cfg, "[camera]\nretry_initial_s = 0.1\nretry_max_s = 0.2\n").unwrap();
+    let child = bin()
+        .args(["track", "--no-publish", "--camera", "96"])
+        .arg("--calibration")
+        .arg(frames.join("calibration.yaml"))
+        .arg("--config")
+        .arg(&cfg)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let sent = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(sent.success());
+    let out = child.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(text.contains("interrupted") && text.contains("no frame could be read"), "{text}");
+    assert!(!text.contains("panicked"), "{text}");
+}
+
+#[test]
 fn printed_markers_and_custom_dictionaries_are_read_back() {
     let dir = scratch("markers");
     let out = dir.join("markers");
@@ -260,7 +288,7 @@ fn printed_markers_and_custom_dictionaries_are_read_back() {
             opencv::core::Scalar::all(128.0),
         )
         .unwrap();
-        let mut det = Detector::new(&dict, &k, 0.1).unwrap();
+        let mut det = Detector::new(&dict, &k, 0.1, 2.2).unwrap();
         let found: Vec<u16> = det.detect(&canvas).unwrap().iter().map(|d| d.marker).collect();
         assert_eq!(found, vec![id]);
     }

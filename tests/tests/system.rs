@@ -1745,7 +1745,7 @@ fn camera_tracker_poses_arrive_by_marker_id_and_the_agent_takes_them() {
     assert!(synth.status.success(), "{}", String::from_utf8_lossy(&synth.stderr));
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let root = "camera/fleet";
+    let root = "camera-test";
     let keys = KeySpace::new(root).unwrap();
     let _agent = Proc::spawn(
         "agent",
@@ -1838,10 +1838,9 @@ fn camera_tracker_poses_arrive_by_marker_id_and_the_agent_takes_them() {
         || PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/fleet/venv/bin/python"),
         PathBuf::from,
     );
-    let script = "import sys\nfrom rerun.experimental import RrdReader\n\
-        rows = sum(c.num_rows for c in RrdReader(sys.argv[1]).stream()\n\
-        if c.entity_path.lstrip('/') == 'world/camera/markers' and not c.is_static)\nprint(rows)\n";
-    let out = Command::new(&python).args(["-c", script]).arg(&rrd).output().unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../viz/scripts/rrd_rows.py");
+    let out =
+        Command::new(&python).arg(script).arg(&rrd).arg(viz::entities::MARKERS).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rows: u64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
     assert!(rows >= 80, "{rows} rows of camera markers in the coordinator's recording");

@@ -203,55 +203,45 @@ impl FrameSource {
 
     fn next_from_camera(&mut self) -> Result<Next> {
         loop {
-            let (retry_max_s, attempts) = (self.cfg.retry_max_s, self.cfg.retry_attempts);
+            let (retry_initial_s, retry_max_s, attempts) =
+                (self.cfg.retry_initial_s, self.cfg.retry_max_s, self.cfg.retry_attempts);
             let Kind::Camera { device, cap, failures, delay_s } = &mut self.kind else {
                 return Ok(Next::End);
             };
             let device = *device;
             if cap.is_none() {
-                let opened = videoio::VideoCapture::new(device, videoio::CAP_ANY)
+                *cap = videoio::VideoCapture::new(device, videoio::CAP_ANY)
                     .ok()
                     .filter(|c| c.is_opened().unwrap_or(false));
-                match opened {
-                    Some(c) => {
+            }
+            let why = match cap.as_mut() {
+                None => "camera not available",
+                Some(c) => {
+                    let mut image = Mat::default();
+                    if c.read(&mut image).unwrap_or(false) && !image.empty() {
+                        // Only a delivered frame ends a run of failures: a device that opens
+                        // but never delivers (a UVC metadata node) is retried with back-off.
                         if *failures > 0 {
-                            tracing::info!(camera = device, "camera open again");
+                            tracing::info!(camera = device, "the camera delivers frames again");
                         }
-                        *cap = Some(c);
                         *failures = 0;
-                        *delay_s = self.cfg.retry_initial_s;
+                        *delay_s = retry_initial_s;
+                        return Ok(self.frame(image, now_s(), format!("camera {device}")));
                     }
-                    None => {
-                        *failures += 1;
-                        if attempts > 0 && *failures >= attempts {
-                            bail!(
-                                "--camera {device}: cannot be opened ({failures} attempts in a row)"
-                            );
-                        }
-                        let wait = *delay_s;
-                        *delay_s = (*delay_s * 2.0).min(retry_max_s);
-                        tracing::warn!(
-                            camera = device,
-                            attempt = *failures,
-                            "camera not available; retrying in {wait:.1} s"
-                        );
-                        if !self.pause(wait) {
-                            return Ok(Next::End);
-                        }
-                        continue;
-                    }
+                    *cap = None;
+                    "the camera opened but delivered no frame"
                 }
+            };
+            *failures += 1;
+            if attempts > 0 && *failures >= attempts {
+                bail!("--camera {device}: cannot be opened ({failures} attempts in a row): {why}");
             }
-            let mut image = Mat::default();
-            let ok = cap.as_mut().is_some_and(|c| c.read(&mut image).unwrap_or(false));
-            if ok && !image.empty() {
-                return Ok(self.frame(image, now_s(), format!("camera {device}")));
+            let wait = *delay_s;
+            *delay_s = (*delay_s * 2.0).min(retry_max_s);
+            tracing::warn!(camera = device, attempt = *failures, "{why}; retrying in {wait:.1} s");
+            if !self.pause(wait) {
+                return Ok(Next::End);
             }
-            tracing::warn!(
-                camera = device,
-                "the camera stopped delivering frames; opening it again"
-            );
-            *cap = None;
         }
     }
 }

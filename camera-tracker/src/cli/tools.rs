@@ -437,6 +437,7 @@ pub fn synth(args: &SynthArgs) -> Result<()> {
             blur_px: 0.8,
             noise_px: 3.0,
             occluders: Vec::new(),
+            gamma: 2.2,
         };
         let image = synth::render(
             &scene,
@@ -477,8 +478,9 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 /// `camera-tracker bench`.
 pub fn bench(args: &BenchArgs) -> Result<()> {
-    if args.frames == 0 || args.markers == 0 || args.markers > 50 || args.threads < 1 {
-        bail!("--frames and --threads must be positive and --markers in 1..=50");
+    // 0.25 m apart, at most about 16 markers fit in the view of the bench's camera.
+    if args.frames == 0 || args.markers == 0 || args.markers > 16 || args.threads < 1 {
+        bail!("--frames and --threads must be positive and --markers in 1..=16");
     }
     core::set_num_threads(args.threads)?;
     let dict = vision::load_dictionary("DICT_4X4_50", Path::new("."))?;
@@ -515,6 +517,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
             blur_px: 0.8,
             noise_px: 3.0,
             occluders: Vec::new(),
+            gamma: 2.2,
         };
         scenes.push(synth::render(&scene, &dict, s)?);
     }
@@ -523,7 +526,7 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
         args.width, args.height, args.markers, args.threads, args.frames
     ))?;
     for refine in [true, false] {
-        let mut detector = Detector::new(&dict, &k, 0.1)?;
+        let mut detector = Detector::new(&dict, &k, 0.1, 2.2)?;
         detector.refine_edges = refine;
         let mut tracker = Tracker::new(TrackerConfig::default(), Origin::OpticalAxis, k.focal_px());
         let mut times_ms = Vec::new();

@@ -172,7 +172,8 @@ pub async fn run(args: TrackArgs) -> Result<()> {
         "tracking"
     );
     let origin = args.origin_marker.map_or(Origin::OpticalAxis, Origin::Marker);
-    let mut detector = Detector::new(&dictionary, &intrinsics, cfg.markers.length_m)?;
+    let mut detector =
+        Detector::new(&dictionary, &intrinsics, cfg.markers.length_m, cfg.camera.gamma)?;
     let mut tracker = Tracker::new(cfg, origin, intrinsics.focal_px());
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Event>(16);
     let max_frames = args.max_frames;
@@ -219,13 +220,17 @@ pub async fn run(args: TrackArgs) -> Result<()> {
     let mut totals = Totals::default();
     let mut latest: BTreeMap<u16, shared_map::Pose2> = BTreeMap::new();
     let mut shutdown = std::pin::pin!(bus::shutdown_signal(false));
+    let mut stopping = false;
     let started = Instant::now();
     loop {
+        // After a signal the vision thread is told to stop and what it already sent is
+        // still published; the finished signal future is not polled again.
         let event = tokio::select! {
             e = rx.recv() => match e { Some(e) => e, None => break },
-            why = &mut shutdown => {
+            why = &mut shutdown, if !stopping => {
                 tracing::info!("{why}: stopping");
                 stop.store(true, Ordering::Relaxed);
+                stopping = true;
                 continue;
             }
         };
