@@ -96,6 +96,17 @@ impl Intrinsics {
         {
             return bad("camera_matrix must be [fx 0 cx; 0 fy cy; 0 0 1]".into());
         }
+        let size = w.max(h);
+        if !(0.05 * size..=50.0 * size).contains(&k[0]) || !(0.5..=2.0).contains(&(k[4] / k[0])) {
+            return bad(format!(
+                "the focal lengths fx = {}, fy = {} are not a camera's for a {}x{} image \
+                 (expected 0.05–50 × the image size, fy/fx within 0.5–2)",
+                k[0], k[4], self.image_width, self.image_height
+            ));
+        }
+        if let Some(d) = self.distortion.iter().find(|d| d.abs() > 1000.0) {
+            return bad(format!("a distortion coefficient of {d} is not a lens's"));
+        }
         if ![0, 4, 5, 8, 12, 14].contains(&self.distortion.len()) {
             return bad(format!(
                 "distortion_coefficients has {} values; OpenCV uses 4, 5, 8, 12 or 14",
@@ -148,8 +159,16 @@ mod tests {
         let mut k = good.clone();
         k.camera_matrix[8] = f64::NAN;
         assert!(k.validate().is_err());
-        let mut k = good;
+        let mut k = good.clone();
         k.image_width = 0;
+        assert!(k.validate().is_err());
+        for (fx, fy) in [(1e300, 1e300), (1e-300, 1e-300), (500.0, 5000.0)] {
+            let mut k = good.clone();
+            (k.camera_matrix[0], k.camera_matrix[4]) = (fx, fy);
+            assert!(k.validate().is_err(), "{fx} {fy}");
+        }
+        let mut k = good;
+        k.distortion = vec![1e30, 0.0, 0.0, 0.0, 0.0];
         assert!(k.validate().is_err());
     }
 }

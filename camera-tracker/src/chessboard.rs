@@ -28,9 +28,10 @@ impl Board {
         let (c, r) = spec.split_once(['x', 'X']).ok_or_else(|| {
             format!("--board {spec:?}: expected COLSxROWS of inner corners, e.g. 9x6")
         })?;
-        let parse = |s: &str| s.trim().parse::<u32>().ok().filter(|v| (2..=100).contains(v));
+        // OpenCV's corner finder needs more than two corners each way.
+        let parse = |s: &str| s.trim().parse::<u32>().ok().filter(|v| (3..=100).contains(v));
         let (Some(cols), Some(rows)) = (parse(c), parse(r)) else {
-            return Err(format!("--board {spec:?}: both counts must be whole numbers in 2..=100"));
+            return Err(format!("--board {spec:?}: both counts must be whole numbers in 3..=100"));
         };
         if cols == rows {
             return Err(format!(

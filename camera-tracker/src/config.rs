@@ -172,6 +172,13 @@ impl TrackerConfig {
             if !(len.is_finite() && len > 1e-9) {
                 return bad("plane.normal_camera must be a non-zero vector");
             }
+            // The optical axis has to meet the plane in front of the camera.
+            if n[2].abs() < 0.5 * len {
+                return bad(
+                    "plane.normal_camera must be within 60° of the optical axis (z): the camera \
+                     looks at the plane it tracks",
+                );
+            }
             if !(p.distance_m.is_finite() && p.distance_m > 0.0) {
                 return bad("plane.distance_m must be positive");
             }
@@ -188,8 +195,8 @@ impl TrackerConfig {
                  must be at most 3600 s",
             );
         }
-        if !(c.images_fps.is_finite() && c.images_fps > 0.0 && c.images_fps <= 10_000.0) {
-            return bad("camera.images_fps must be in (0, 10000]");
+        if !(c.images_fps.is_finite() && (0.01..=10_000.0).contains(&c.images_fps)) {
+            return bad("camera.images_fps must be in 0.01..=10000");
         }
         if !(c.gamma.is_finite() && (0.5..=3.0).contains(&c.gamma)) {
             return bad("camera.gamma must be in [0.5, 3]");

@@ -86,8 +86,12 @@ pub enum DictionaryError {
     Format(String),
 }
 
+/// Most markers a custom dictionary may have (OpenCV's largest predefined has 1000).
+pub const MAX_MARKERS: usize = 1000;
+
 /// A custom dictionary.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CustomDictionary {
     /// Always [`FORMAT`].
     pub format: String,
@@ -157,7 +161,10 @@ pub fn generate(
     }
     // A grid has 2^(size²) patterns, a quarter of them up to rotation.
     let distinct = 1u128 << (size * size).min(100);
-    if count == 0 || u128::try_from(count).unwrap_or(u128::MAX) > distinct / 4 {
+    if count == 0
+        || count > MAX_MARKERS
+        || u128::try_from(count).unwrap_or(u128::MAX) > distinct / 4
+    {
         return Err(DictionaryError::Count { count, size });
     }
     let mut rng = StdRng::seed_from_u64(seed);
@@ -210,8 +217,15 @@ impl CustomDictionary {
     /// distance is the true one (a hand-edited file cannot claim more correction than its
     /// markers allow).
     pub fn from_json(text: &str) -> Result<Self, DictionaryError> {
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let dict: Self =
             serde_json::from_str(text).map_err(|e| DictionaryError::Format(e.to_string()))?;
+        if dict.markers.len() > MAX_MARKERS {
+            return Err(DictionaryError::Count {
+                count: dict.markers.len(),
+                size: dict.marker_size,
+            });
+        }
         if dict.format != FORMAT || dict.version != FORMAT_VERSION {
             return Err(DictionaryError::Format(format!(
                 "format {:?} version {}, expected {FORMAT:?} version {FORMAT_VERSION}",

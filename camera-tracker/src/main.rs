@@ -3,6 +3,7 @@
 //! dictionaries, synthetic test frames and a benchmark. See `camera-tracker --help`.
 
 mod cli {
+    pub mod args;
     pub mod source;
     pub mod tools;
     pub mod track;

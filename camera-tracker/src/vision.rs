@@ -176,6 +176,7 @@ pub struct Detector {
     /// Refine corners from the marker's edges (on by default; off only to measure it).
     pub refine_edges: bool,
     levels: Box<[f64; 256]>,
+    pose_failures: u64,
 }
 
 /// Replaces `quad`'s corners by the edge-refined ones when the edges are found.
@@ -229,7 +230,13 @@ impl Detector {
             gray: Mat::default(),
             refine_edges: true,
             levels: Box::new(linear_levels(gamma)),
+            pose_failures: 0,
         })
+    }
+
+    /// Detections whose 3-D pose could not be solved (or came out non-finite) so far.
+    pub fn pose_failures(&self) -> u64 {
+        self.pose_failures
     }
 
     /// Markers in `image` (grey or BGR).
@@ -271,8 +278,9 @@ impl Detector {
             if self.refine_edges {
                 refine_quad(&image, &mut quad, modules);
             }
-            if let Some(d) = self.measure(marker, &quad)? {
-                out.push(d);
+            match self.measure(marker, &quad)? {
+                Some(d) => out.push(d),
+                None => self.pose_failures += 1,
             }
         }
         Ok(out)
@@ -339,11 +347,18 @@ impl Detector {
             corners_px[i] = [f64::from(p.x), f64::from(p.y)];
             corner_rays[i] = Vector3::new(f64::from(u.x), f64::from(u.y), 1.0);
         }
+        let center = Vector3::new(t(0), t(1), t(2));
+        let finite = center.iter().all(|v| v.is_finite())
+            && reprojection_px.is_finite()
+            && corner_rays.iter().flat_map(|r| r.iter()).all(|v| v.is_finite());
+        if !finite {
+            return Ok(None);
+        }
         Ok(Some(Detection {
             marker,
             corners_px,
             corner_rays,
-            center: Vector3::new(t(0), t(1), t(2)),
+            center,
             x_axis: Vector3::new(r(0, 0), r(1, 0), r(2, 0)),
             normal: Vector3::new(r(0, 2), r(1, 2), r(2, 2)),
             reprojection_px,
@@ -358,6 +373,9 @@ pub fn load_calibration(path: &Path) -> Result<Intrinsics, VisionError> {
         |reason: String| VisionError::Calibration { path: path.display().to_string(), reason };
     if !path.is_file() {
         return Err(err("no such file".into()));
+    }
+    if std::fs::metadata(path).map(|m| m.len()).unwrap_or(0) == 0 {
+        return Err(err("the file is empty".into()));
     }
     let fs = core::FileStorage::new(path, core::FileStorage_READ, "")
         .map_err(|e| err(format!("not an OpenCV FileStorage file: {}", e.message)))?;

@@ -141,12 +141,15 @@ fn corrupt_files_are_skipped_and_a_folder_of_nothing_is_an_error() {
     std::fs::create_dir_all(&bad).unwrap();
     std::fs::copy(frames.join("calibration.yaml"), bad.join("calibration.yaml")).unwrap();
     std::fs::write(bad.join("a.png"), b"not an image").unwrap();
-    refused(&mut track(&bad), "no frame could be read");
+    refused(track(&bad).arg("--out").arg(dir.join("out.jsonl")), "no frame could be read");
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
     refused(
         bin()
-            .args(["track", "--no-publish", "--images"])
+            .arg("track")
+            .arg("--out")
+            .arg(dir.join("out.jsonl"))
+            .args(["--no-publish", "--images"])
             .arg(&empty)
             .arg("--calibration")
             .arg(frames.join("calibration.yaml")),
@@ -162,7 +165,10 @@ fn a_calibration_for_another_resolution_or_no_calibration_is_refused() {
     vision::save_calibration(&other, &Intrinsics::pinhole(640, 480, 500.0), 10).unwrap();
     let text = refused(
         bin()
-            .args(["track", "--no-publish", "--images"])
+            .arg("track")
+            .arg("--out")
+            .arg(dir.join("out.jsonl"))
+            .args(["--no-publish", "--images"])
             .arg(&frames)
             .arg("--calibration")
             .arg(&other),
@@ -171,7 +177,10 @@ fn a_calibration_for_another_resolution_or_no_calibration_is_refused() {
     assert!(text.contains("1280x720"), "{text}");
     refused(
         bin()
-            .args(["track", "--no-publish", "--images"])
+            .arg("track")
+            .arg("--out")
+            .arg(dir.join("out.jsonl"))
+            .args(["--no-publish", "--images"])
             .arg(&frames)
             .args(["--calibration", "/nonexistent.yaml"]),
         "no such file",
@@ -180,7 +189,10 @@ fn a_calibration_for_another_resolution_or_no_calibration_is_refused() {
     std::fs::write(&garbage, "%YAML:1.0\n---\nimage_width: 1280\nimage_height: 720\n").unwrap();
     refused(
         bin()
-            .args(["track", "--no-publish", "--images"])
+            .arg("track")
+            .arg("--out")
+            .arg(dir.join("out.jsonl"))
+            .args(["--no-publish", "--images"])
             .arg(&frames)
             .arg("--calibration")
             .arg(&garbage),
@@ -230,10 +242,125 @@ fn a_camera_that_is_not_there_is_retried_then_given_up_when_told_to() {
             .arg("--calibration")
             .arg(frames.join("calibration.yaml"))
             .arg("--config")
-            .arg(&cfg),
+            .arg(&cfg)
+            .arg("--out")
+            .arg(dir.join("out.jsonl")),
         "cannot be opened (3 attempts in a row)",
     );
     assert_eq!(text.matches("retrying in").count(), 2, "{text}");
+}
+
+#[test]
+fn outputs_never_clobber_inputs_and_a_failed_run_leaves_an_earlier_file() {
+    let dir = scratch("clobber");
+    let frames = synth_frames(&dir, &[]);
+    refused(track(&frames).arg("--out").arg(frames.join("frame-00000.png")), "image file name");
+    refused(track(&frames).arg("--out").arg(frames.join("calibration.yaml")), "input files");
+    refused(track(&frames).arg("--out").arg(&frames), "is a folder");
+    assert!(
+        std::fs::read_to_string(frames.join("calibration.yaml")).unwrap().contains("camera_matrix")
+    );
+    // A run that fails before any pose leaves an earlier --out as it was.
+    let out = dir.join("poses.jsonl");
+    std::fs::write(&out, "earlier\n").unwrap();
+    refused(track(&frames).args(["--origin-marker", "40"]).arg("--out").arg(&out), "never seen");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "earlier\n");
+    // Nothing to do with the poses is a usage mistake, not a silent success.
+    refused(&mut track(&frames), "nothing would be done");
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".partial"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn frames_of_another_size_are_skipped_wherever_they_sort_and_numbers_follow_the_files() {
+    let dir = scratch("sizes");
+    let frames = synth_frames(&dir, &[]);
+    // A stray small image that sorts first.
+    let small = opencv::core::Mat::new_rows_cols_with_default(
+        480,
+        640,
+        opencv::core::CV_8UC1,
+        opencv::core::Scalar::all(90.0),
+    )
+    .unwrap();
+    opencv::imgcodecs::imwrite(
+        frames.join("a-stray.png").to_str().unwrap(),
+        &small,
+        &opencv::core::Vector::new(),
+    )
+    .unwrap();
+    let out = dir.join("poses.jsonl");
+    let text = ok(track(&frames).arg("--out").arg(&out));
+    assert!(text.contains("a-stray.png") && text.contains("640x480"), "{text}");
+    let got = lines(&out);
+    assert_eq!(got.len(), 12);
+    // frame-00000.png is the second file: its poses are frame 1, as in the folder.
+    assert!(got.iter().all(|l| (1..=6).contains(&l["frame"].as_u64().unwrap())), "{got:?}");
+}
+
+#[test]
+fn numbers_out_of_range_are_usage_errors_naming_the_option() {
+    let dir = scratch("ranges");
+    let frames = synth_frames(&dir, &[]);
+    for (args, needle) in [
+        (vec!["synth", "--marker-length-m", "0", "--out", "x"], "--marker-length-m"),
+        (vec!["synth", "--frames", "4000000000", "--out", "x"], "--frames"),
+        (vec!["bench", "--width", "0"], "--width"),
+        (vec!["bench", "--markers", "40"], "--markers"),
+        (vec!["dictionary", "--candidates", "0", "--out", "x.json"], "--candidates"),
+        (vec!["markers", "--side-px", "49", "--out", "x"], "--side-px"),
+    ] {
+        let (out, text) = run(bin().args(&args));
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {text}");
+        assert!(text.contains(needle), "{args:?}: {text}");
+    }
+    for (flag, value) in [("--settle-s", "nan"), ("--max-frames", "0")] {
+        let (out, text) =
+            run(track(&frames).arg(flag).arg(value).arg("--out").arg(dir.join("p.jsonl")));
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}: {text}");
+    }
+    // Huge id ranges are refused before any list is built.
+    let start = std::time::Instant::now();
+    refused(
+        bin().args(["markers", "--ids", "0..4000000000"]).arg("--out").arg(dir.join("m")),
+        "not in DICT_4X4_50",
+    );
+    assert!(start.elapsed() < std::time::Duration::from_secs(10));
+    let text = ok(bin()
+        .args(["markers", "--ids", "3,3,3", "--side-px", "100"])
+        .arg("--out")
+        .arg(dir.join("m")));
+    assert!(text.contains("wrote 1 markers"), "{text}");
+    // A config naming a marker the dictionary does not have, or an absurd camera.
+    let cfg = dir.join("tracker.toml");
+    std::fs::write(&cfg, "[robots]\n100 = 0\n").unwrap();
+    refused(
+        track(&frames).arg("--config").arg(&cfg).arg("--out").arg(dir.join("p.jsonl")),
+        "marker 100 is not in",
+    );
+    let cal = dir.join("absurd.yaml");
+    let text = std::fs::read_to_string(frames.join("calibration.yaml")).unwrap();
+    assert!(text.contains("[ 900., 0., 640., 0., 900.,"), "{text}");
+    let absurd = text.replace("[ 900., 0., 640., 0., 900.,", "[ 1.0e+300, 0., 640., 0., 1.0e+300,");
+    std::fs::write(&cal, absurd).unwrap();
+    let mut k = Intrinsics::pinhole(1280, 720, 900.0);
+    (k.camera_matrix[0], k.camera_matrix[4]) = (1e300, 1e300);
+    refused(
+        bin()
+            .arg("track")
+            .arg("--out")
+            .arg(dir.join("out.jsonl"))
+            .args(["--no-publish", "--images"])
+            .arg(&frames)
+            .arg("--calibration")
+            .arg(&cal),
+        "focal lengths",
+    );
+    assert!(k.validate().is_err());
 }
 
 #[test]
@@ -245,7 +372,8 @@ fn an_interrupted_track_stops_cleanly() {
     let cfg = dir.join("tracker.toml");
     std::fs::write(&cfg, "[camera]\nretry_initial_s = 0.1\nretry_max_s = 0.2\n").unwrap();
     let child = bin()
-        .args(["track", "--no-publish", "--camera", "96"])
+        .args(["track", "--no-publish", "--camera", "96", "--rerun", "off", "--out"])
+        .arg(dir.join("poses.jsonl"))
         .arg("--calibration")
         .arg(frames.join("calibration.yaml"))
         .arg("--config")
@@ -294,7 +422,7 @@ fn printed_markers_and_custom_dictionaries_are_read_back() {
     }
     refused(
         bin().args(["markers", "--ids", "0..60"]).arg("--out").arg(&out),
-        "marker 50 is not in",
+        "marker 60 is not in",
     );
     refused(bin().args(["markers", "--ids", "7..2"]).arg("--out").arg(&out), "--ids");
     // A custom dictionary: generated, drawn by synth, tracked.
@@ -317,7 +445,7 @@ fn printed_markers_and_custom_dictionaries_are_read_back() {
     refused(track(&frames).arg("--dictionary").arg(&dict_file), "fleet-aruco-dictionary");
     refused(
         bin().args(["dictionary", "--markers", "6", "--bits", "2"]).arg("--out").arg(&dict_file),
-        "marker size 2",
+        "--bits",
     );
     // synth refuses to write into a folder that holds files.
     refused(bin().args(["synth", "--frames", "1"]).arg("--out").arg(&frames), "not empty");

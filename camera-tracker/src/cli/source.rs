@@ -18,7 +18,7 @@ const IMAGE_EXTENSIONS: [&str; 10] =
 /// One frame.
 #[derive(Debug)]
 pub struct Frame {
-    /// Frame number, from 0 (skipped files are not numbered).
+    /// Frame number: an image's position in its folder (from 0), else frames delivered.
     pub index: u64,
     /// The image.
     pub image: Mat,
@@ -60,17 +60,19 @@ fn now_s() -> f64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
+/// Whether `path`'s name ends like an image `--images` would read.
+pub fn is_image_file(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
 /// The image files of `dir` in name order.
 pub fn image_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let entries = std::fs::read_dir(dir).with_context(|| format!("--images {}", dir.display()))?;
     let mut files: Vec<PathBuf> = entries
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_file()
-                && p.extension()
-                    .and_then(|e| e.to_str())
-                    .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
-        })
+        .filter(|p| p.is_file() && is_image_file(p))
         .collect();
     files.sort();
     if files.is_empty() {
@@ -148,8 +150,9 @@ impl FrameSource {
         }
     }
 
-    fn frame(&mut self, image: Mat, stamp_s: f64, name: String) -> Next {
-        let index = self.index;
+    /// A delivered frame; `index` is its number in the source (an image's position in the
+    /// folder, so the numbers match the files whatever was skipped).
+    fn frame(&mut self, index: u64, image: Mat, stamp_s: f64, name: String) -> Next {
         self.index += 1;
         Next::Frame(Frame { index, image, stamp_s, name })
     }
@@ -174,15 +177,16 @@ impl FrameSource {
         match &mut self.kind {
             Kind::Images { files, next, fps } => {
                 let Some(path) = files.get(*next).cloned() else { return Ok(Next::End) };
+                let file_index = u64::try_from(*next).unwrap_or(u64::MAX);
                 *next += 1;
                 #[expect(clippy::cast_precision_loss, reason = "frame counts")]
-                let stamp_s = self.start_s + self.index as f64 / *fps;
+                let stamp_s = self.start_s + file_index as f64 / *fps;
                 match read_grey(&path) {
                     Ok(image) => {
                         let name = path
                             .file_name()
                             .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-                        Ok(self.frame(image, stamp_s, name))
+                        Ok(self.frame(file_index, image, stamp_s, name))
                     }
                     Err(why) => Ok(Next::Skipped(why)),
                 }
@@ -195,7 +199,7 @@ impl FrameSource {
                 let pos_ms = cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
                 let name = name.clone();
                 let stamp_s = self.start_s + pos_ms / 1000.0;
-                Ok(self.frame(image, stamp_s, name))
+                Ok(self.frame(self.index, image, stamp_s, name))
             }
             Kind::Camera { .. } => self.next_from_camera(),
         }
@@ -226,7 +230,12 @@ impl FrameSource {
                         }
                         *failures = 0;
                         *delay_s = retry_initial_s;
-                        return Ok(self.frame(image, now_s(), format!("camera {device}")));
+                        return Ok(self.frame(
+                            self.index,
+                            image,
+                            now_s(),
+                            format!("camera {device}"),
+                        ));
                     }
                     *cap = None;
                     "the camera opened but delivered no frame"

@@ -1,5 +1,6 @@
 //! The tools around tracking: `calibrate`, `markers`, `dictionary`, `synth`, `bench`.
 
+use super::args::{above, number};
 use super::source::{image_files, read_grey};
 use anyhow::{Context, Result, bail};
 use camera_tracker::calibration::Intrinsics;
@@ -16,6 +17,7 @@ use opencv::core::{self, Mat, Vector};
 use opencv::prelude::*;
 use opencv::{imgcodecs, imgproc};
 use rand::{Rng, SeedableRng, rngs::StdRng};
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -31,7 +33,7 @@ pub struct CalibrateArgs {
     #[arg(long, value_name = "COLSxROWS")]
     board: String,
     /// Side of one square, metres.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = above(0.0, 0.5))]
     square_m: f64,
     /// Where to write the calibration (OpenCV FileStorage YAML).
     #[arg(long, value_name = "FILE")]
@@ -49,7 +51,7 @@ pub struct MarkersArgs {
     ids: String,
     /// Pixels of the black square in each image (print it at the config's
     /// `markers.length_m`).
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = 600, value_parser = clap::value_parser!(i32).range(100..=5000))]
     side_px: i32,
     /// Folder to write `marker-<id>.png` into.
     #[arg(long, value_name = "DIR")]
@@ -59,18 +61,18 @@ pub struct MarkersArgs {
 /// `dictionary` options.
 #[derive(Debug, clap::Args)]
 pub struct DictionaryArgs {
-    /// Markers in the dictionary (one per robot, plus floor markers).
-    #[arg(long, default_value_t = 8)]
-    markers: usize,
+    /// Markers in the dictionary (one per robot, plus floor markers; at most 1000).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    markers: u16,
     /// Bits per side (3–8; 4 is detected from farthest).
-    #[arg(long, default_value_t = 4)]
-    bits: usize,
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(3..=8))]
+    bits: u8,
     /// Seed of the search (same seed, same dictionary).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Random candidates tried per marker (more: larger distance, slower).
-    #[arg(long, default_value_t = 2000)]
-    candidates: usize,
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    candidates: u32,
     /// Where to write the dictionary (JSON).
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
@@ -83,29 +85,29 @@ pub struct SynthArgs {
     /// must be empty).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Frames.
-    #[arg(long, default_value_t = 60)]
+    /// Frames (at most 100 000).
+    #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     frames: u32,
     /// Robots (markers `first-marker..`), each driving a circle.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=16))]
     robots: u16,
     /// Id of the first robot's marker.
     #[arg(long, default_value_t = 0)]
     first_marker: u16,
     /// Camera height above the robots' markers, metres.
-    #[arg(long, default_value_t = 1.5)]
+    #[arg(long, default_value_t = 1.5, value_parser = number(0.3, 10.0))]
     height_m: f64,
     /// Camera tilt from vertical, degrees.
-    #[arg(long, default_value_t = 7.0)]
+    #[arg(long, default_value_t = 7.0, value_parser = number(0.0, 30.0))]
     tilt_deg: f64,
     /// Robot speed, m/s.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = 0.2, value_parser = number(0.0, 2.0))]
     speed_m_s: f64,
     /// Frames per second.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = above(0.0, 1000.0))]
     fps: f64,
     /// Side of the markers' black square, metres.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = number(0.01, 1.0))]
     marker_length_m: f64,
     /// Dictionary.
     #[arg(long, default_value = "DICT_4X4_50")]
@@ -119,19 +121,19 @@ pub struct SynthArgs {
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// Frames to time.
-    #[arg(long, default_value_t = 120)]
+    #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     frames: u32,
-    /// Markers per frame.
-    #[arg(long, default_value_t = 8)]
+    /// Markers per frame (0.25 m apart: at most 16 fit in the bench camera's view).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u16).range(1..=16))]
     markers: u16,
     /// Frame width, pixels.
-    #[arg(long, default_value_t = 1280)]
+    #[arg(long, default_value_t = 1280, value_parser = clap::value_parser!(u32).range(320..=7680))]
     width: u32,
     /// Frame height, pixels.
-    #[arg(long, default_value_t = 720)]
+    #[arg(long, default_value_t = 720, value_parser = clap::value_parser!(u32).range(240..=4320))]
     height: u32,
     /// OpenCV worker threads (1 = one core).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..=64))]
     threads: i32,
     /// Seed of the scenes.
     #[arg(long, default_value_t = 1)]
@@ -168,9 +170,12 @@ fn write_png(path: &Path, image: &Mat) -> Result<()> {
 /// `camera-tracker calibrate`.
 pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
     let board = Board::parse(&args.board, args.square_m).map_err(anyhow::Error::msg)?;
+    check_calibration_out(&args.out)?;
     let files = image_files(&args.images)?;
-    let mut size: Option<(u32, u32)> = None;
-    let mut views = Vec::new();
+    // Corners per image size: the size most boards were found at is the camera's (a stray
+    // image of another size does not decide, wherever it sorts).
+    let mut by_size: BTreeMap<(u32, u32), Vec<BoardView>> = BTreeMap::new();
+    let mut readable = 0;
     for path in &files {
         let image = match read_grey(path) {
             Ok(m) => m,
@@ -179,27 +184,13 @@ pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
                 continue;
             }
         };
-        let this =
+        readable += 1;
+        let size =
             (u32::try_from(image.cols()).unwrap_or(0), u32::try_from(image.rows()).unwrap_or(0));
-        match size {
-            None => size = Some(this),
-            Some(s) if s != this => {
-                tracing::warn!(
-                    "skipping {}: {}x{} but the first image is {}x{} (one calibration per resolution)",
-                    path.display(),
-                    this.0,
-                    this.1,
-                    s.0,
-                    s.1
-                );
-                continue;
-            }
-            Some(_) => {}
-        }
         match chessboard::find_corners(&image, &board)? {
             Some(corners) => {
                 tracing::info!("{}: board found", path.display());
-                views.push(corners);
+                by_size.entry(size).or_default().push((path.clone(), corners));
             }
             None => tracing::warn!(
                 "{}: the {} board is not (wholly) in the image",
@@ -208,10 +199,44 @@ pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
             ),
         }
     }
-    let Some((w, h)) = size else { bail!("--images {}: no readable image", args.images.display()) };
-    let k = chessboard::calibrate(&views, files.len(), &board, w, h)?;
+    if readable == 0 {
+        bail!("--images {}: no readable image", args.images.display());
+    }
+    let Some(((w, h), found)) = by_size.iter().max_by_key(|(_, v)| v.len()) else {
+        return Err(chessboard::CalibrateError::TooFew { found: 0, total: files.len() }.into());
+    };
+    for (size, v) in &by_size {
+        if *size != (*w, *h) {
+            tracing::warn!(
+                "{} image(s) of {}x{} left out: the calibration is for {w}x{h}, where most boards were found",
+                v.len(),
+                size.0,
+                size.1
+            );
+        }
+    }
+    // The same view twice adds no information but would count towards the minimum.
+    let mut views: Vec<Vector<core::Point2f>> = Vec::new();
+    let mut kept: Vec<&Path> = Vec::new();
+    for (path, corners) in found {
+        if let Some(same) = views.iter().position(|v| mean_corner_distance(v, corners) < 2.0) {
+            tracing::warn!(
+                "{}: the same view as {} (the board has to move between images): left out",
+                path.display(),
+                kept[same].display()
+            );
+            continue;
+        }
+        views.push(corners.clone());
+        kept.push(path);
+    }
+    let k = chessboard::calibrate(&views, files.len(), &board, *w, *h)?;
     k.validate().map_err(|e| anyhow::anyhow!("the calibration came out unusable: {e}"))?;
-    vision::save_calibration(&args.out, &k, views.len())?;
+    // Written next to the target and renamed: a failed write never leaves half a file.
+    let partial = partial_path(&args.out);
+    vision::save_calibration(&partial, &k, views.len())?;
+    std::fs::rename(&partial, &args.out)
+        .with_context(|| format!("--out {}", args.out.display()))?;
     let m = &k.camera_matrix;
     stdout_line(&format!(
         "calibrated {w}x{h} from {} of {} images: RMS reprojection error {:.3} px, fx {:.1} fy {:.1} cx {:.1} cy {:.1}; written to {}",
@@ -226,31 +251,90 @@ pub fn calibrate(args: &CalibrateArgs) -> Result<()> {
     ))
 }
 
-/// Parses `A..B`, `A..=B` (both included) or `0,3,5`.
-fn parse_ids(spec: &str) -> Result<Vec<usize>> {
+/// An image's file and the board corners found in it.
+type BoardView = (PathBuf, Vector<core::Point2f>);
+
+/// Mean distance between the corresponding corners of two views, pixels.
+fn mean_corner_distance(a: &Vector<core::Point2f>, b: &Vector<core::Point2f>) -> f64 {
+    if a.len() != b.len() || a.is_empty() {
+        return f64::INFINITY;
+    }
+    let total: f64 =
+        a.iter().zip(b.iter()).map(|(p, q)| f64::from((p.x - q.x).hypot(p.y - q.y))).sum();
+    #[expect(clippy::cast_precision_loss, reason = "corner counts")]
+    let n = a.len() as f64;
+    total / n
+}
+
+/// A calibration file OpenCV can write: `.yaml`, `.yml`, `.xml` or `.json` (optionally
+/// `.gz`), in a folder that exists.
+fn check_calibration_out(out: &Path) -> Result<()> {
+    let name =
+        out.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+    let name = name.strip_suffix(".gz").unwrap_or(&name);
+    if out.is_dir() {
+        bail!("--out {}: is a folder; give a file name such as camera.yaml", out.display());
+    }
+    if ![".yaml", ".yml", ".xml", ".json"].iter().any(|e| name.ends_with(e)) {
+        bail!(
+            "--out {}: the file must end in .yaml, .yml, .xml or .json (OpenCV FileStorage)",
+            out.display()
+        );
+    }
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !parent.is_dir() {
+        bail!("--out {}: the folder {} does not exist", out.display(), parent.display());
+    }
+    Ok(())
+}
+
+/// `dir/.name.partial` for a file written then renamed into place (for FileStorage the
+/// extension is kept: it chooses the format).
+pub fn partial_path(out: &Path) -> PathBuf {
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    out.with_file_name(format!(".partial-{}-{name}", std::process::id()))
+}
+
+/// Parses `A..B`, `A..=B` (both included) or `0,3,5` into sorted, distinct ids below
+/// `count` (checked before any list is built: `0..4000000000` is refused, not allocated).
+fn parse_ids(spec: &str, count: usize, dict_name: &str) -> Result<Vec<usize>> {
     let bad =
         || anyhow::anyhow!("--ids {spec:?}: expected A..B (both included), A..=B or a list 0,3,5");
     let num = |s: &str| s.trim().parse::<usize>().map_err(|_| bad());
-    if let Some((a, b)) = spec.split_once("..") {
+    let outside = |id: usize| {
+        anyhow::anyhow!(
+            "--ids: marker {id} is not in {dict_name} (it has 0..={})",
+            count.saturating_sub(1)
+        )
+    };
+    let mut ids = if let Some((a, b)) = spec.split_once("..") {
         let b = b.strip_prefix('=').unwrap_or(b);
         let (a, b) = (num(a)?, num(b)?);
         if a > b {
             return Err(bad());
         }
-        return Ok((a..=b).collect());
-    }
-    spec.split(',').map(num).collect()
+        if b >= count {
+            return Err(outside(b));
+        }
+        (a..=b).collect::<Vec<_>>()
+    } else {
+        let ids = spec.split(',').map(num).collect::<Result<Vec<_>>>()?;
+        if let Some(&id) = ids.iter().find(|&&id| id >= count) {
+            return Err(outside(id));
+        }
+        ids
+    };
+    ids.sort_unstable();
+    ids.dedup();
+    Ok(ids)
 }
 
 /// `camera-tracker markers`.
 pub fn markers(args: &MarkersArgs) -> Result<()> {
     let dict = vision::load_dictionary(&args.dictionary, Path::new("."))?;
-    let ids = parse_ids(&args.ids)?;
-    if let Some(bad) = ids.iter().find(|&&id| id >= dict.count) {
-        bail!("--ids: marker {bad} is not in {} (it has 0..{})", dict.name, dict.count - 1);
-    }
-    if !(50..=5000).contains(&args.side_px) {
-        bail!("--side-px {}: must be in 50..=5000", args.side_px);
+    let ids = parse_ids(&args.ids, dict.count, &dict.name)?;
+    if args.out.exists() && !args.out.is_dir() {
+        bail!("--out {}: exists and is not a folder", args.out.display());
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     for &id in &ids {
@@ -284,12 +368,17 @@ fn marker_image_with_label(dict: &MarkerDictionary, id: usize, side_px: i32) -> 
     let name = Path::new(&dict.name)
         .file_name()
         .map_or(dict.name.clone(), |n| n.to_string_lossy().into_owned());
+    let text = format!("{name}  id {id}");
+    // As large as fits the image's width.
+    let mut baseline = 0;
+    let unit = imgproc::get_text_size(&text, imgproc::FONT_HERSHEY_SIMPLEX, 1.0, 1, &mut baseline)?;
+    let fit = f64::from(marker.cols() - label_h) / f64::from(unit.width.max(1));
     imgproc::put_text(
         &mut out,
-        &format!("{name}  id {id}"),
+        &text,
         core::Point::new(label_h / 2, marker.rows() + label_h * 2 / 3),
         imgproc::FONT_HERSHEY_SIMPLEX,
-        f64::from(label_h) / 45.0,
+        (f64::from(label_h) / 45.0).min(fit),
         core::Scalar::all(0.0),
         (label_h / 20).max(1),
         imgproc::LINE_AA,
@@ -300,7 +389,12 @@ fn marker_image_with_label(dict: &MarkerDictionary, id: usize, side_px: i32) -> 
 
 /// `camera-tracker dictionary`.
 pub fn custom_dictionary(args: &DictionaryArgs) -> Result<()> {
-    let dict = dictionary::generate(args.markers, args.bits, args.seed, args.candidates)?;
+    let dict = dictionary::generate(
+        usize::from(args.markers),
+        usize::from(args.bits),
+        args.seed,
+        usize::try_from(args.candidates).unwrap_or(usize::MAX),
+    )?;
     // Proves OpenCV takes it before the file is written.
     vision::custom_to_opencv(&dict)?;
     std::fs::write(&args.out, dict.to_json())
@@ -357,15 +451,6 @@ fn truth_line(frame_no: u64, stamp_s: f64, pose: &CameraPose, m: &PlacedMarker) 
 
 /// `camera-tracker synth`.
 pub fn synth(args: &SynthArgs) -> Result<()> {
-    if args.robots == 0 || args.robots > 16 {
-        bail!("--robots {}: must be in 1..=16", args.robots);
-    }
-    if !(0.3..=10.0).contains(&args.height_m) || !(0.0..=30.0).contains(&args.tilt_deg) {
-        bail!("--height-m must be in 0.3..=10 and --tilt-deg in 0..=30");
-    }
-    if !(args.fps > 0.0 && args.fps <= 1000.0 && (0.0..=2.0).contains(&args.speed_m_s)) {
-        bail!("--fps must be in (0, 1000] and --speed-m-s in 0..=2");
-    }
     let dict = vision::load_dictionary(&args.dictionary, Path::new("."))?;
     let last = usize::from(args.first_marker) + usize::from(args.robots);
     if last > dict.count {
@@ -403,6 +488,15 @@ pub fn synth(args: &SynthArgs) -> Result<()> {
         .enumerate()
         .flat_map(|(i, a)| centres[i + 1..].iter().map(move |b| (a - b).xy().norm()))
         .fold(f64::INFINITY, f64::min);
+    if spacing.is_finite() && spacing < 2.0 * args.marker_length_m + 0.1 {
+        bail!(
+            "{} robots with {} m markers do not fit apart in the view from {} m: use fewer \
+             robots, smaller markers or a higher camera",
+            args.robots,
+            args.marker_length_m,
+            args.height_m
+        );
+    }
     let radius = if spacing.is_finite() {
         ((spacing - 2.0 * args.marker_length_m) / 2.0).clamp(0.02, 0.3)
     } else {
@@ -478,10 +572,6 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 /// `camera-tracker bench`.
 pub fn bench(args: &BenchArgs) -> Result<()> {
-    // 0.25 m apart, at most about 16 markers fit in the view of the bench's camera.
-    if args.frames == 0 || args.markers == 0 || args.markers > 16 || args.threads < 1 {
-        bail!("--frames and --threads must be positive and --markers in 1..=16");
-    }
     core::set_num_threads(args.threads)?;
     let dict = vision::load_dictionary("DICT_4X4_50", Path::new("."))?;
     let k = Intrinsics::pinhole(args.width, args.height, 0.7 * f64::from(args.width));
@@ -491,7 +581,15 @@ pub fn bench(args: &BenchArgs) -> Result<()> {
     let mut scenes = Vec::new();
     for s in 0..8u64 {
         let mut markers: Vec<PlacedMarker> = Vec::new();
+        let mut tries = 0;
         while markers.len() < usize::from(args.markers) {
+            tries += 1;
+            if tries > 100_000 {
+                bail!(
+                    "{} markers 0.25 m apart do not fit in the bench camera's view",
+                    args.markers
+                );
+            }
             let (u, v) = (
                 rng.random_range(0.1..0.9) * f64::from(args.width),
                 rng.random_range(0.1..0.9) * f64::from(args.height),

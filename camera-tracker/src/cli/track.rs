@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use bus::{BusArgs, Counters, Delivery};
 use camera_tracker::config::TrackerConfig;
 use camera_tracker::output::PoseLine;
-use camera_tracker::tracker::{FrameOutcome, Origin, Tracker};
+use camera_tracker::tracker::{Dropped, FrameOutcome, Origin, Tracker};
 use camera_tracker::vision::{self, Detector};
 use opencv::prelude::*;
 use protocol::keys::Topic;
@@ -63,11 +63,11 @@ pub struct TrackArgs {
     #[arg(long)]
     no_publish: bool,
     /// Stop after this many frames.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     max_frames: Option<u64>,
     /// Wait this long after joining the network before the first pose, seconds (peers
     /// need a moment to link up; poses published before are lost).
-    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = super::args::number(0.0, 60.0))]
     settle_s: f64,
     /// Rerun view of the camera's poses: spawn | connect[=URL] | save=FILE.rrd | off.
     #[arg(long, default_value = "off")]
@@ -90,10 +90,84 @@ struct Totals {
     skipped: u64,
     published: u64,
     lines: u64,
-    behind: u64,
     dropped: BTreeMap<&'static str, u64>,
 }
 
+/// What the vision thread counted.
+#[derive(Debug, Default)]
+struct ThreadTotals {
+    /// Frames whose poses were dropped because the channel was full.
+    behind: u64,
+    /// Frames of another size than the calibration's.
+    wrong_size: u64,
+    first_wrong_size: Option<String>,
+    /// Detections whose 3-D pose OpenCV could not solve.
+    pose_failures: u64,
+    plane_resets: u64,
+}
+
+/// `--out`: written next to the target and renamed into place at the end.
+#[derive(Debug)]
+struct PosesFile {
+    path: PathBuf,
+    partial: PathBuf,
+    writer: std::io::BufWriter<std::fs::File>,
+    renamed: bool,
+}
+
+impl PosesFile {
+    /// Refuses a target that is one of the run's inputs or looks like a frame.
+    fn create(path: &std::path::Path, inputs: &[&std::path::Path]) -> Result<Self> {
+        let same = |a: &std::path::Path| {
+            std::fs::canonicalize(a)
+                .ok()
+                .is_some_and(|a| std::fs::canonicalize(path).ok() == Some(a))
+        };
+        if inputs.iter().any(|i| same(i)) {
+            bail!("--out {}: is one of the run's input files", path.display());
+        }
+        if path.is_dir() {
+            bail!("--out {}: is a folder; give a file such as poses.jsonl", path.display());
+        }
+        if super::source::is_image_file(path) {
+            bail!("--out {}: an image file name; give a file such as poses.jsonl", path.display());
+        }
+        let partial = super::tools::partial_path(path);
+        let file =
+            std::fs::File::create(&partial).with_context(|| format!("--out {}", path.display()))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            partial,
+            writer: std::io::BufWriter::new(file),
+            renamed: false,
+        })
+    }
+
+    fn line(&mut self, text: &str) -> Result<()> {
+        writeln!(self.writer, "{text}").with_context(|| format!("--out {}", self.path.display()))
+    }
+
+    /// Flushes and renames into place (`keep`), or removes the partial file.
+    fn finish(mut self, keep: bool) -> Result<()> {
+        let flushed = self.writer.flush().and_then(|()| self.writer.get_ref().sync_all());
+        if keep {
+            flushed.with_context(|| format!("--out {}", self.path.display()))?;
+            std::fs::rename(&self.partial, &self.path)
+                .with_context(|| format!("--out {}", self.path.display()))?;
+            self.renamed = true;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for PosesFile {
+    /// A run that ended early (an error before the end) leaves no partial file behind.
+    fn drop(&mut self) {
+        if !self.renamed {
+            let _ = std::fs::remove_file(&self.partial);
+        }
+    }
+}
 fn load_config(args: &TrackArgs) -> Result<(TrackerConfig, PathBuf)> {
     let (mut cfg, base) = match &args.config {
         Some(path) => {
@@ -118,9 +192,6 @@ fn load_config(args: &TrackArgs) -> Result<(TrackerConfig, PathBuf)> {
             "the config"
         })
     })?;
-    if !(args.settle_s.is_finite() && (0.0..=60.0).contains(&args.settle_s)) {
-        bail!("--settle-s {}: must be in 0..=60 seconds", args.settle_s);
-    }
     Ok((cfg, base))
 }
 
@@ -133,11 +204,27 @@ pub async fn run(args: TrackArgs) -> Result<()> {
     } else {
         vision::load_dictionary(&cfg.markers.dictionary, &base)?
     };
+    let last_id = dictionary.count.saturating_sub(1);
     if let Some(o) = args.origin_marker
         && usize::from(o) >= dictionary.count
     {
-        bail!("--origin-marker {o}: {} has markers 0..{} only", dictionary.name, dictionary.count);
+        bail!("--origin-marker {o}: {} has markers 0..={last_id} only", dictionary.name);
     }
+    if let Some((&m, _)) = cfg.robots.iter().find(|(m, _)| usize::from(**m) >= dictionary.count) {
+        bail!(
+            "the config's [robots]: marker {m} is not in {} (it has 0..={last_id})",
+            dictionary.name
+        );
+    }
+    let mut robots_seen = std::collections::BTreeSet::new();
+    for (m, r) in &cfg.robots {
+        if !robots_seen.insert(*r) {
+            tracing::warn!(
+                "the config's [robots]: robot {r} wears more than one marker (marker {m} too)"
+            );
+        }
+    }
+
     let stop = Arc::new(AtomicBool::new(false));
     let mut source = match (&args.camera, &args.video, &args.images) {
         (Some(n), _, _) => FrameSource::camera(*n, cfg.camera.clone(), stop.clone()),
@@ -145,15 +232,19 @@ pub async fn run(args: TrackArgs) -> Result<()> {
         (_, _, Some(dir)) => FrameSource::images(dir, cfg.camera.clone(), stop.clone())?,
         _ => bail!("give one of --camera, --video or --images"),
     };
+    let keys = args.bus.keys()?;
+    if args.no_publish && args.out.is_none() && args.rerun == viz::RerunSink::Off {
+        bail!("--no-publish without --out or --rerun: nothing would be done with the poses");
+    }
+    let inputs: Vec<&std::path::Path> =
+        std::iter::once(args.calibration.as_path()).chain(args.config.as_deref()).collect();
     let mut out = match &args.out {
-        Some(path) => Some(std::io::BufWriter::new(
-            std::fs::File::create(path).with_context(|| format!("--out {}", path.display()))?,
-        )),
+        Some(path) => Some(PosesFile::create(path, &inputs)?),
         None => None,
     };
     let view = viz::Viewer::open("fleet-camera-tracker", &args.rerun).context("--rerun")?;
     let camera = CameraId(args.camera_id);
-    let keys = args.bus.keys()?;
+
     let session = if args.no_publish {
         None
     } else {
@@ -179,9 +270,11 @@ pub async fn run(args: TrackArgs) -> Result<()> {
     let max_frames = args.max_frames;
     let thread_stop = stop.clone();
     // OpenCV blocks: the frames are read and measured on their own thread.
-    let vision_thread = std::thread::spawn(move || -> Result<u64> {
-        let mut behind = 0;
-        let mut first = true;
+    let live = args.camera.is_some() || args.video.is_some();
+    let calibration_file = args.calibration.clone();
+    let vision_thread = std::thread::spawn(move || -> Result<ThreadTotals> {
+        let mut t = ThreadTotals::default();
+        let mut matched = false;
         while max_frames.is_none_or(|m| source.frames_read() < m) {
             let event = match source.next()? {
                 Next::End => break,
@@ -190,12 +283,16 @@ pub async fn run(args: TrackArgs) -> Result<()> {
                     let (w, h) = (frame.image.cols(), frame.image.rows());
                     let (w, h) = (u32::try_from(w).unwrap_or(0), u32::try_from(h).unwrap_or(0));
                     if let Err(e) = intrinsics.check_frame_size(w, h) {
-                        if first {
-                            bail!("{e} (--calibration {})", args.calibration.display());
+                        t.wrong_size += 1;
+                        let why = format!("{e} (--calibration {})", calibration_file.display());
+                        // A camera that delivers another size than calibrated never will.
+                        if live && !matched && t.wrong_size >= 30 {
+                            bail!("{why}");
                         }
-                        Event::Skipped(format!("{}: {e}", frame.name))
+                        t.first_wrong_size.get_or_insert(why.clone());
+                        Event::Skipped(format!("{}: {why}", frame.name))
                     } else {
-                        first = false;
+                        matched = true;
                         let detections = detector.detect(&frame.image)?;
                         Event::Frame {
                             index: frame.index,
@@ -207,14 +304,16 @@ pub async fn run(args: TrackArgs) -> Result<()> {
             };
             match tx.try_send(event) {
                 Ok(()) => {}
-                Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => behind += 1,
+                Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => t.behind += 1,
                 Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => break,
             }
             if thread_stop.load(Ordering::Relaxed) {
                 break;
             }
         }
-        Ok(behind)
+        t.pose_failures = detector.pose_failures();
+        t.plane_resets = tracker.plane_resets();
+        Ok(t)
     });
     let counters = Counters::default();
     let mut totals = Totals::default();
@@ -250,6 +349,14 @@ pub async fn run(args: TrackArgs) -> Result<()> {
                 for (_, why) in &outcome.dropped {
                     *totals.dropped.entry(why.name()).or_default() += 1;
                 }
+                if totals.frames == 30
+                    && totals.lines + totals.published == 0
+                    && let Some(o) = args.origin_marker
+                {
+                    tracing::warn!(
+                        "the origin marker {o} has not been seen in 30 frames: nothing is published until it is"
+                    );
+                }
                 for m in &outcome.tracked {
                     let msg = marker_pose(camera, stamp_s, m);
                     if let Some(s) = &session {
@@ -259,8 +366,7 @@ pub async fn run(args: TrackArgs) -> Result<()> {
                         }
                     }
                     if let Some(w) = &mut out {
-                        writeln!(w, "{}", PoseLine::new(index, stamp_s, m).to_json())
-                            .context("--out")?;
+                        w.line(&PoseLine::new(index, stamp_s, m).to_json())?;
                         totals.lines += 1;
                     }
                     latest.insert(m.marker, map_wire::pose_from_wire(msg.pose));
@@ -272,23 +378,23 @@ pub async fn run(args: TrackArgs) -> Result<()> {
             }
         }
     }
-    if let Some(w) = &mut out {
-        w.flush().context("--out")?;
-    }
-    totals.behind = match vision_thread.join() {
-        Ok(r) => r?,
-        Err(_) => bail!("the vision thread panicked"),
+    let thread = match vision_thread.join() {
+        Ok(r) => r,
+        Err(_) => Err(anyhow::anyhow!("the vision thread panicked")),
     };
     view.flush();
     let fps = f64::from(u32::try_from(totals.frames).unwrap_or(u32::MAX))
         / started.elapsed().as_secs_f64().max(1e-9);
+    let t = thread.as_ref().ok();
     tracing::info!(
         frames = totals.frames,
         skipped = totals.skipped,
         published = totals.published,
         lines = totals.lines,
         publish_failures = counters.publish_failures(),
-        behind = totals.behind,
+        behind = t.map_or(0, |t| t.behind),
+        pose_failures = t.map_or(0, |t| t.pose_failures),
+        plane_resets = t.map_or(0, |t| t.plane_resets),
         dropped = ?totals.dropped,
         fps = format!("{fps:.1}"),
         "done"
@@ -296,10 +402,42 @@ pub async fn run(args: TrackArgs) -> Result<()> {
     if let Some(s) = session {
         let _ = s.close().await;
     }
+    let verdict = verdict(&totals, thread, &counters, args.origin_marker);
+    if let Some(file) = out {
+        // What was tracked is kept even when the run failed; a run that tracked nothing
+        // and failed leaves an earlier file as it was.
+        file.finish(verdict.is_ok() || totals.lines > 0)?;
+    }
+    verdict
+}
+
+/// Whether a finished run worked: frames were read at the calibration's size, poses came
+/// out when markers were there, and publishing worked.
+fn verdict(
+    totals: &Totals,
+    thread: Result<ThreadTotals>,
+    counters: &Counters,
+    origin: Option<u16>,
+) -> Result<()> {
+    let thread = thread?;
     if totals.frames == 0 {
+        if let Some(why) = thread.first_wrong_size {
+            bail!("no frame had the calibration's size: {why}");
+        }
         bail!("no frame could be read ({} skipped)", totals.skipped);
     }
-    if session_failed(&counters, totals.published) {
+    let no_frame = totals.dropped.get(Dropped::NoFrame.name()).copied().unwrap_or(0);
+    if totals.lines == 0 && totals.published == 0 && no_frame > 0 {
+        match origin {
+            Some(o) => bail!(
+                "the origin marker {o} was never seen: no pose could be given ({no_frame} detections dropped)"
+            ),
+            None => bail!(
+                "no marker plane could be found: no pose could be given ({no_frame} detections dropped)"
+            ),
+        }
+    }
+    if session_failed(counters, totals.published) {
         bail!("every publication failed ({} failures)", counters.publish_failures());
     }
     Ok(())
