@@ -62,6 +62,17 @@ impl CameraPose {
     }
 }
 
+/// Where a placed marker is in the optical-axis frame of its own (horizontal) plane: the
+/// pose `track` should report for it, `(x_m, y_m, heading_rad)`; `None` when the camera
+/// does not look at that plane.
+pub fn planar_truth(camera: &CameraPose, m: &PlacedMarker) -> Option<(f64, f64, f64)> {
+    let plane = camera.plane_in_camera(m.z_m)?;
+    let frame = crate::frame::PlanarFrame::optical_axis(&plane)?;
+    let (x, y) = frame.coordinates(&camera.to_camera(&Vector3::new(m.x_m, m.y_m, m.z_m)));
+    let heading = camera.rotation * Vector3::new(m.heading_rad.cos(), m.heading_rad.sin(), 0.0);
+    Some((x, y, frame.heading(&heading)))
+}
+
 /// A marker lying flat at a known pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlacedMarker {

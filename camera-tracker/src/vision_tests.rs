@@ -4,7 +4,6 @@ use crate::calibration::Intrinsics;
 use crate::chessboard::{self, Board};
 use crate::config::TrackerConfig;
 use crate::dictionary;
-use crate::frame::PlanarFrame;
 use crate::synth::{self, CameraPose, PlacedMarker, Scene};
 use crate::tracker::{Origin, Tracker};
 use crate::vision::{self, Detector, MarkerDictionary};
@@ -59,11 +58,7 @@ fn random_markers(
 
 /// The truth of a placed marker in the optical-axis frame of its plane.
 fn truth(pose: &CameraPose, m: &PlacedMarker) -> (f64, f64, f64) {
-    let plane = pose.plane_in_camera(m.z_m).unwrap();
-    let frame = PlanarFrame::optical_axis(&plane).unwrap();
-    let (x, y) = frame.coordinates(&pose.to_camera(&Vector3::new(m.x_m, m.y_m, m.z_m)));
-    let dir = pose.rotation * Vector3::new(m.heading_rad.cos(), m.heading_rad.sin(), 0.0);
-    (x, y, frame.heading(&dir))
+    synth::planar_truth(pose, m).unwrap()
 }
 
 fn scene(pose: CameraPose, markers: Vec<PlacedMarker>) -> Scene {

@@ -119,10 +119,72 @@ fn tracking_a_folder_writes_one_line_per_marker_per_frame_matching_the_truth() {
         let d = (g["x_m"].as_f64().unwrap() - t["x_m"].as_f64().unwrap())
             .hypot(g["y_m"].as_f64().unwrap() - t["y_m"].as_f64().unwrap());
         assert!(d < 0.005, "{g} vs {t}");
+        let dh = (g["theta_rad"].as_f64().unwrap() - t["theta_rad"].as_f64().unwrap()
+            + std::f64::consts::PI)
+            .rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        assert!(dh.abs() < 1f64.to_radians(), "{g} vs {t}");
     }
     // --max-frames stops early.
     ok(track(&frames).args(["--max-frames", "2"]).arg("--out").arg(&out));
     assert_eq!(lines(&out).len(), 4);
+}
+
+#[test]
+fn a_video_file_is_tracked_like_a_folder() {
+    use opencv::prelude::*;
+    let dir = scratch("video");
+    let frames = synth_frames(&dir, &[]);
+    // The synthetic frames as an MJPG video (OpenCV's own encoder, always built in).
+    let video = dir.join("run.avi");
+    let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let size = opencv::core::Size::new(1280, 720);
+    let mut writer =
+        opencv::videoio::VideoWriter::new(video.to_str().unwrap(), fourcc, 30.0, size, true)
+            .unwrap();
+    assert!(writer.is_opened().unwrap(), "no MJPG writer");
+    for f in 0..6 {
+        let grey = opencv::imgcodecs::imread(
+            frames.join(format!("frame-{f:05}.png")).to_str().unwrap(),
+            0,
+        )
+        .unwrap();
+        let mut bgr = Mat::default();
+        opencv::imgproc::cvt_color(&grey, &mut bgr, opencv::imgproc::COLOR_GRAY2BGR, 0).unwrap();
+        writer.write(&bgr).unwrap();
+    }
+    writer.release().unwrap();
+    let out = dir.join("poses.jsonl");
+    ok(bin()
+        .args(["track", "--no-publish", "--video"])
+        .arg(&video)
+        .arg("--calibration")
+        .arg(frames.join("calibration.yaml"))
+        .arg("--out")
+        .arg(&out));
+    let got = lines(&out);
+    let truth = lines(&frames.join("truth.jsonl"));
+    assert_eq!(got.len(), 12, "{got:?}");
+    for g in &got {
+        let t =
+            truth.iter().find(|t| t["frame"] == g["frame"] && t["marker"] == g["marker"]).unwrap();
+        let d = (g["x_m"].as_f64().unwrap() - t["x_m"].as_f64().unwrap())
+            .hypot(g["y_m"].as_f64().unwrap() - t["y_m"].as_f64().unwrap());
+        // JPEG blocks cost some accuracy.
+        assert!(d < 0.005, "{g} vs {t}");
+    }
+    // A file that is not a video.
+    std::fs::write(dir.join("junk.avi"), b"not a video at all").unwrap();
+    refused(
+        bin()
+            .args(["track", "--no-publish", "--video"])
+            .arg(dir.join("junk.avi"))
+            .arg("--calibration")
+            .arg(frames.join("calibration.yaml"))
+            .arg("--out")
+            .arg(&out),
+        "junk.avi",
+    );
 }
 
 #[test]
@@ -371,23 +433,34 @@ fn an_interrupted_track_stops_cleanly() {
     let frames = synth_frames(&dir, &[]);
     let cfg = dir.join("tracker.toml");
     std::fs::write(&cfg, "[camera]\nretry_initial_s = 0.1\nretry_max_s = 0.2\n").unwrap();
-    let child = bin()
+    let mut child = bin()
         .args(["track", "--no-publish", "--camera", "96", "--rerun", "off", "--out"])
         .arg(dir.join("poses.jsonl"))
         .arg("--calibration")
         .arg(frames.join("calibration.yaml"))
         .arg("--config")
         .arg(&cfg)
-        .stdout(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(1500));
+    // Signal only once it is running its retry loop (the handler is installed by then; a
+    // signal during start-up would end it the default way, as any program).
+    use std::io::BufRead;
+    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut text = String::new();
+    while text.matches("retrying in").count() < 3 {
+        let mut line = String::new();
+        assert!(stderr.read_line(&mut line).unwrap() > 0, "ended early: {text}");
+        text.push_str(&line);
+    }
     let sent = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
     assert!(sent.success());
-    let out = child.wait_with_output().unwrap();
-    let text = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{text}");
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    text.push_str(&rest);
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(1), "{text}");
     assert!(text.contains("interrupted") && text.contains("no frame could be read"), "{text}");
     assert!(!text.contains("panicked"), "{text}");
 }

@@ -7,7 +7,6 @@ use camera_tracker::calibration::Intrinsics;
 use camera_tracker::chessboard::{self, Board};
 use camera_tracker::config::TrackerConfig;
 use camera_tracker::dictionary;
-use camera_tracker::frame::PlanarFrame;
 use camera_tracker::output::PoseLine;
 use camera_tracker::synth::{self, CameraPose, PlacedMarker, Scene};
 use camera_tracker::tracker::{Origin, Tracker};
@@ -420,23 +419,9 @@ fn cast(pose: &CameraPose, k: &Intrinsics, u: f64, v: f64, z_m: f64) -> Vector3<
     pose.center + ray * ((z_m - pose.center.z) / ray.z)
 }
 
-/// A marker's truth in the optical-axis frame of its plane.
+/// A marker's truth line (`synth::planar_truth`), NaN where the camera misses its plane.
 fn truth_line(frame_no: u64, stamp_s: f64, pose: &CameraPose, m: &PlacedMarker) -> PoseLine {
-    let plane = pose.plane_in_camera(m.z_m);
-    let frame = plane.as_ref().and_then(PlanarFrame::optical_axis);
-    let (x, y, h) = match frame {
-        Some(f) => {
-            let (x, y) = f.coordinates(&pose.to_camera(&Vector3::new(m.x_m, m.y_m, m.z_m)));
-            (
-                x,
-                y,
-                f.heading(
-                    &(pose.rotation * Vector3::new(m.heading_rad.cos(), m.heading_rad.sin(), 0.0)),
-                ),
-            )
-        }
-        None => (f64::NAN, f64::NAN, f64::NAN),
-    };
+    let (x, y, h) = synth::planar_truth(pose, m).unwrap_or((f64::NAN, f64::NAN, f64::NAN));
     PoseLine {
         frame: frame_no,
         marker: m.id,

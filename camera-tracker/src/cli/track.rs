@@ -204,29 +204,10 @@ pub async fn run(args: TrackArgs) -> Result<()> {
     } else {
         vision::load_dictionary(&cfg.markers.dictionary, &base)?
     };
-    let last_id = dictionary.count.saturating_sub(1);
-    if let Some(o) = args.origin_marker
-        && usize::from(o) >= dictionary.count
-    {
-        bail!("--origin-marker {o}: {} has markers 0..={last_id} only", dictionary.name);
-    }
-    if let Some((&m, _)) = cfg.robots.iter().find(|(m, _)| usize::from(**m) >= dictionary.count) {
-        bail!(
-            "the config's [robots]: marker {m} is not in {} (it has 0..={last_id})",
-            dictionary.name
-        );
-    }
-    let mut robots_seen = std::collections::BTreeSet::new();
-    for (m, r) in &cfg.robots {
-        if !robots_seen.insert(*r) {
-            tracing::warn!(
-                "the config's [robots]: robot {r} wears more than one marker (marker {m} too)"
-            );
-        }
-    }
+    check_markers(&cfg, args.origin_marker, &dictionary)?;
 
     let stop = Arc::new(AtomicBool::new(false));
-    let mut source = match (&args.camera, &args.video, &args.images) {
+    let source = match (&args.camera, &args.video, &args.images) {
         (Some(n), _, _) => FrameSource::camera(*n, cfg.camera.clone(), stop.clone()),
         (_, Some(v), _) => FrameSource::video(v, cfg.camera.clone(), stop.clone())?,
         (_, _, Some(dir)) => FrameSource::images(dir, cfg.camera.clone(), stop.clone())?,
@@ -238,7 +219,7 @@ pub async fn run(args: TrackArgs) -> Result<()> {
     }
     let inputs: Vec<&std::path::Path> =
         std::iter::once(args.calibration.as_path()).chain(args.config.as_deref()).collect();
-    let mut out = match &args.out {
+    let out = match &args.out {
         Some(path) => Some(PosesFile::create(path, &inputs)?),
         None => None,
     };
@@ -263,61 +244,32 @@ pub async fn run(args: TrackArgs) -> Result<()> {
         "tracking"
     );
     let origin = args.origin_marker.map_or(Origin::OpticalAxis, Origin::Marker);
-    let mut detector =
-        Detector::new(&dictionary, &intrinsics, cfg.markers.length_m, cfg.camera.gamma)?;
-    let mut tracker = Tracker::new(cfg, origin, intrinsics.focal_px());
+    let detector = Detector::new(&dictionary, &intrinsics, cfg.markers.length_m, cfg.camera.gamma)?;
+    let tracker = Tracker::new(cfg, origin, intrinsics.focal_px());
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Event>(16);
-    let max_frames = args.max_frames;
-    let thread_stop = stop.clone();
+    let vision = Vision {
+        source,
+        detector,
+        tracker,
+        intrinsics,
+        calibration_file: args.calibration.clone(),
+        live: args.camera.is_some() || args.video.is_some(),
+        max_frames: args.max_frames,
+        stop: stop.clone(),
+    };
     // OpenCV blocks: the frames are read and measured on their own thread.
-    let live = args.camera.is_some() || args.video.is_some();
-    let calibration_file = args.calibration.clone();
-    let vision_thread = std::thread::spawn(move || -> Result<ThreadTotals> {
-        let mut t = ThreadTotals::default();
-        let mut matched = false;
-        while max_frames.is_none_or(|m| source.frames_read() < m) {
-            let event = match source.next()? {
-                Next::End => break,
-                Next::Skipped(why) => Event::Skipped(why),
-                Next::Frame(frame) => {
-                    let (w, h) = (frame.image.cols(), frame.image.rows());
-                    let (w, h) = (u32::try_from(w).unwrap_or(0), u32::try_from(h).unwrap_or(0));
-                    if let Err(e) = intrinsics.check_frame_size(w, h) {
-                        t.wrong_size += 1;
-                        let why = format!("{e} (--calibration {})", calibration_file.display());
-                        // A camera that delivers another size than calibrated never will.
-                        if live && !matched && t.wrong_size >= 30 {
-                            bail!("{why}");
-                        }
-                        t.first_wrong_size.get_or_insert(why.clone());
-                        Event::Skipped(format!("{}: {why}", frame.name))
-                    } else {
-                        matched = true;
-                        let detections = detector.detect(&frame.image)?;
-                        Event::Frame {
-                            index: frame.index,
-                            stamp_s: frame.stamp_s,
-                            outcome: tracker.process(&detections),
-                        }
-                    }
-                }
-            };
-            match tx.try_send(event) {
-                Ok(()) => {}
-                Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => t.behind += 1,
-                Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => break,
-            }
-            if thread_stop.load(Ordering::Relaxed) {
-                break;
-            }
-        }
-        t.pose_failures = detector.pose_failures();
-        t.plane_resets = tracker.plane_resets();
-        Ok(t)
-    });
-    let counters = Counters::default();
-    let mut totals = Totals::default();
-    let mut latest: BTreeMap<u16, shared_map::Pose2> = BTreeMap::new();
+    let vision_thread = std::thread::spawn(move || vision.run(&tx));
+    let mut outputs = Outputs {
+        session,
+        keys,
+        camera,
+        out,
+        view,
+        counters: Counters::default(),
+        totals: Totals::default(),
+        latest: BTreeMap::new(),
+        origin_marker: args.origin_marker,
+    };
     let mut shutdown = std::pin::pin!(bus::shutdown_signal(false));
     let mut stopping = false;
     let started = Instant::now();
@@ -335,46 +287,11 @@ pub async fn run(args: TrackArgs) -> Result<()> {
         };
         match event {
             Event::Skipped(why) => {
-                totals.skipped += 1;
+                outputs.totals.skipped += 1;
                 tracing::warn!("skipping {why}");
             }
             Event::Frame { index, stamp_s, outcome } => {
-                totals.frames += 1;
-                for id in &outcome.new_unknown {
-                    tracing::warn!(
-                        marker = id,
-                        "marker {id} is not one of the fleet's (config [robots]): ignored"
-                    );
-                }
-                for (_, why) in &outcome.dropped {
-                    *totals.dropped.entry(why.name()).or_default() += 1;
-                }
-                if totals.frames == 30
-                    && totals.lines + totals.published == 0
-                    && let Some(o) = args.origin_marker
-                {
-                    tracing::warn!(
-                        "the origin marker {o} has not been seen in 30 frames: nothing is published until it is"
-                    );
-                }
-                for m in &outcome.tracked {
-                    let msg = marker_pose(camera, stamp_s, m);
-                    if let Some(s) = &session {
-                        let key = keys.key(Topic::MarkerPose(camera, MarkerId(m.marker)));
-                        if bus::publish(s, &key, &msg, &counters, Delivery::Droppable).await {
-                            totals.published += 1;
-                        }
-                    }
-                    if let Some(w) = &mut out {
-                        w.line(&PoseLine::new(index, stamp_s, m).to_json())?;
-                        totals.lines += 1;
-                    }
-                    latest.insert(m.marker, map_wire::pose_from_wire(msg.pose));
-                }
-                if view.is_enabled() {
-                    view.set_wall_time_now();
-                    view.markers(&latest.iter().map(|(k, p)| (*k, *p)).collect::<Vec<_>>());
-                }
+                outputs.frame(index, stamp_s, &outcome).await?
             }
         }
     }
@@ -382,6 +299,7 @@ pub async fn run(args: TrackArgs) -> Result<()> {
         Ok(r) => r,
         Err(_) => Err(anyhow::anyhow!("the vision thread panicked")),
     };
+    let Outputs { session, out, view, counters, totals, .. } = outputs;
     view.flush();
     let fps = f64::from(u32::try_from(totals.frames).unwrap_or(u32::MAX))
         / started.elapsed().as_secs_f64().max(1e-9);
@@ -409,6 +327,162 @@ pub async fn run(args: TrackArgs) -> Result<()> {
         file.finish(verdict.is_ok() || totals.lines > 0)?;
     }
     verdict
+}
+
+/// Where the poses go: Zenoh, `--out`, the Rerun view; and what was counted.
+#[derive(Debug)]
+struct Outputs {
+    session: Option<zenoh::Session>,
+    keys: protocol::keys::KeySpace,
+    camera: CameraId,
+    out: Option<PosesFile>,
+    view: viz::Viewer,
+    counters: Counters,
+    totals: Totals,
+    /// The latest pose per marker, for the view.
+    latest: BTreeMap<u16, shared_map::Pose2>,
+    origin_marker: Option<u16>,
+}
+
+impl Outputs {
+    /// One frame's outcome: warnings, counts, and every pose published and written.
+    async fn frame(&mut self, index: u64, stamp_s: f64, outcome: &FrameOutcome) -> Result<()> {
+        let totals = &mut self.totals;
+        totals.frames += 1;
+        for id in &outcome.new_unknown {
+            tracing::warn!(
+                marker = id,
+                "marker {id} is not one of the fleet's (config [robots]): ignored"
+            );
+        }
+        for (_, why) in &outcome.dropped {
+            *totals.dropped.entry(why.name()).or_default() += 1;
+        }
+        if totals.frames == 30
+            && totals.lines + totals.published == 0
+            && let Some(o) = self.origin_marker
+        {
+            tracing::warn!(
+                "the origin marker {o} has not been seen in 30 frames: nothing is published until it is"
+            );
+        }
+        for m in &outcome.tracked {
+            let msg = marker_pose(self.camera, stamp_s, m);
+            if let Some(s) = &self.session {
+                let key = self.keys.key(Topic::MarkerPose(self.camera, MarkerId(m.marker)));
+                if bus::publish(s, &key, &msg, &self.counters, Delivery::Droppable).await {
+                    totals.published += 1;
+                }
+            }
+            if let Some(w) = &mut self.out {
+                w.line(&PoseLine::new(index, stamp_s, m).to_json())?;
+                totals.lines += 1;
+            }
+            self.latest.insert(m.marker, map_wire::pose_from_wire(msg.pose));
+        }
+        if self.view.is_enabled() {
+            self.view.set_wall_time_now();
+            self.view.markers(&self.latest.iter().map(|(k, p)| (*k, *p)).collect::<Vec<_>>());
+        }
+        Ok(())
+    }
+}
+
+/// The marker ids the run is told about exist in its dictionary.
+fn check_markers(
+    cfg: &TrackerConfig,
+    origin: Option<u16>,
+    dictionary: &vision::MarkerDictionary,
+) -> Result<()> {
+    let last_id = dictionary.count.saturating_sub(1);
+    if let Some(o) = origin
+        && usize::from(o) >= dictionary.count
+    {
+        bail!("--origin-marker {o}: {} has markers 0..={last_id} only", dictionary.name);
+    }
+    if let Some((&m, _)) = cfg.robots.iter().find(|(m, _)| usize::from(**m) >= dictionary.count) {
+        bail!(
+            "the config's [robots]: marker {m} is not in {} (it has 0..={last_id})",
+            dictionary.name
+        );
+    }
+    let mut robots_seen = std::collections::BTreeSet::new();
+    for (m, r) in &cfg.robots {
+        if !robots_seen.insert(*r) {
+            tracing::warn!(
+                "the config's [robots]: robot {r} wears more than one marker (marker {m} too)"
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The vision thread's state: frames in, one [`Event`] per frame out.
+struct Vision {
+    source: FrameSource,
+    detector: Detector,
+    tracker: Tracker,
+    intrinsics: camera_tracker::calibration::Intrinsics,
+    calibration_file: PathBuf,
+    /// A camera or video (a folder may hold a stray image of another size).
+    live: bool,
+    max_frames: Option<u64>,
+    stop: Arc<AtomicBool>,
+}
+
+impl std::fmt::Debug for Vision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Vision").field("live", &self.live).finish_non_exhaustive()
+    }
+}
+
+impl Vision {
+    /// Reads, checks and measures frames until the source ends, the consumer is gone or
+    /// a stop is asked for. A full channel drops the frame's poses (counted).
+    fn run(mut self, tx: &tokio::sync::mpsc::Sender<Event>) -> Result<ThreadTotals> {
+        let mut t = ThreadTotals::default();
+        let mut matched = false;
+        while self.max_frames.is_none_or(|m| self.source.frames_read() < m) {
+            let event = match self.source.next()? {
+                Next::End => break,
+                Next::Skipped(why) => Event::Skipped(why),
+                Next::Frame(frame) => {
+                    let (w, h) = (frame.image.cols(), frame.image.rows());
+                    let (w, h) = (u32::try_from(w).unwrap_or(0), u32::try_from(h).unwrap_or(0));
+                    if let Err(e) = self.intrinsics.check_frame_size(w, h) {
+                        t.wrong_size += 1;
+                        let why =
+                            format!("{e} (--calibration {})", self.calibration_file.display());
+                        // A camera that delivers another size than calibrated never will.
+                        if self.live && !matched && t.wrong_size >= 30 {
+                            bail!("{why}");
+                        }
+                        t.first_wrong_size.get_or_insert(why.clone());
+                        Event::Skipped(format!("{}: {why}", frame.name))
+                    } else {
+                        matched = true;
+                        let detections = self.detector.detect(&frame.image)?;
+                        Event::Frame {
+                            index: frame.index,
+                            stamp_s: frame.stamp_s,
+                            outcome: self.tracker.process(&detections),
+                        }
+                    }
+                }
+            };
+            match tx.try_send(event) {
+                Ok(()) => {}
+                Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => t.behind += 1,
+                Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => break,
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                break;
+            }
+        }
+        t.pose_failures = self.detector.pose_failures();
+        t.plane_resets = self.tracker.plane_resets();
+        Ok(t)
+    }
 }
 
 /// Whether a finished run worked: frames were read at the calibration's size, poses came
