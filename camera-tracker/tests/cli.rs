@@ -64,6 +64,14 @@ fn track(frames: &Path) -> Command {
     c
 }
 
+/// `track --no-publish` of `frames` with another calibration, writing `out`.
+fn track_with(frames: &Path, calibration: &Path, out: &Path) -> Command {
+    let mut c = bin();
+    c.args(["track", "--no-publish", "--images"]).arg(frames).arg("--calibration").arg(calibration);
+    c.arg("--out").arg(out);
+    c
+}
+
 fn lines(path: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(path)
         .unwrap()
@@ -225,17 +233,7 @@ fn a_calibration_for_another_resolution_or_no_calibration_is_refused() {
     let frames = synth_frames(&dir, &[]);
     let other = dir.join("other.yaml");
     vision::save_calibration(&other, &Intrinsics::pinhole(640, 480, 500.0), 10).unwrap();
-    let text = refused(
-        bin()
-            .arg("track")
-            .arg("--out")
-            .arg(dir.join("out.jsonl"))
-            .args(["--no-publish", "--images"])
-            .arg(&frames)
-            .arg("--calibration")
-            .arg(&other),
-        "640x480",
-    );
+    let text = refused(&mut track_with(&frames, &other, &dir.join("out.jsonl")), "640x480");
     assert!(text.contains("1280x720"), "{text}");
     refused(
         bin()
@@ -249,17 +247,7 @@ fn a_calibration_for_another_resolution_or_no_calibration_is_refused() {
     );
     let garbage = dir.join("garbage.yaml");
     std::fs::write(&garbage, "%YAML:1.0\n---\nimage_width: 1280\nimage_height: 720\n").unwrap();
-    refused(
-        bin()
-            .arg("track")
-            .arg("--out")
-            .arg(dir.join("out.jsonl"))
-            .args(["--no-publish", "--images"])
-            .arg(&frames)
-            .arg("--calibration")
-            .arg(&garbage),
-        "camera_matrix",
-    );
+    refused(&mut track_with(&frames, &garbage, &dir.join("out.jsonl")), "camera_matrix");
 }
 
 #[test]
@@ -411,17 +399,7 @@ fn numbers_out_of_range_are_usage_errors_naming_the_option() {
     std::fs::write(&cal, absurd).unwrap();
     let mut k = Intrinsics::pinhole(1280, 720, 900.0);
     (k.camera_matrix[0], k.camera_matrix[4]) = (1e300, 1e300);
-    refused(
-        bin()
-            .arg("track")
-            .arg("--out")
-            .arg(dir.join("out.jsonl"))
-            .args(["--no-publish", "--images"])
-            .arg(&frames)
-            .arg("--calibration")
-            .arg(&cal),
-        "focal lengths",
-    );
+    refused(&mut track_with(&frames, &cal, &dir.join("out.jsonl")), "focal lengths");
     assert!(k.validate().is_err());
 }
 
