@@ -9,12 +9,14 @@ cd "$(dirname "$0")/.."
 log() { printf '\n==> %s\n' "$*"; }
 
 # --- system packages ---------------------------------------------------------------
-# Debian packages the tests need (later: mosquitto-clients, ...).
+# Debian packages the tests need.
 # fonts-dejavu-core: the TrueType font `sim-fleet bench` draws its PNG plots with.
 # python3-venv: a venv for rerun-sdk, which reads recordings back in the tests.
 # clang libclang-dev libopencv-dev libopencv-contrib-dev: the camera tracker's OpenCV 4.6
 # (ArUco is in contrib there); the `opencv` crate generates its bindings with libclang.
-DEBS=(fonts-dejavu-core python3-venv clang libclang-dev libopencv-dev libopencv-contrib-dev)
+# mosquitto-clients: mosquitto_sub and mosquitto_pub, the outside MQTT clients of the
+# bridge's system tests.
+DEBS=(fonts-dejavu-core python3-venv clang libclang-dev libopencv-dev libopencv-contrib-dev mosquitto-clients)
 missing=()
 for pkg in "${DEBS[@]}"; do
   dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")

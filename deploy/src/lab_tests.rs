@@ -91,7 +91,8 @@ fn a_lab_folder_holds_one_identity_per_process_with_its_secrets_private() {
             "coordinator",
             "camera-0",
             "simulator",
-            "operator"
+            "operator",
+            "bridge"
         ]
     );
     let dictionary = std::fs::read_to_string(dir.join("users.txt")).unwrap();
@@ -118,8 +119,15 @@ fn a_lab_folder_holds_one_identity_per_process_with_its_secrets_private() {
     {
         use std::os::unix::fs::PermissionsExt;
         let mode = |f: &str| std::fs::metadata(dir.join(f)).unwrap().permissions().mode() & 0o777;
-        for secret in ["router.key", "users.txt", "robot-0.json5", "operator.json5", "router.json5"]
-        {
+        for secret in [
+            "router.key",
+            "users.txt",
+            "robot-0.json5",
+            "operator.json5",
+            "router.json5",
+            "bridge.json5",
+            super::MQTT_USERS,
+        ] {
             assert_eq!(mode(secret), 0o600, "{secret}");
         }
         assert_eq!(mode("ca.pem"), 0o644);

@@ -8,10 +8,17 @@
 //!   TLS certificate, one user and password per identity, the router's configuration and
 //!   one client configuration per process.
 //!
-//! The `fleet-deploy` binary writes that folder (`secure`) and runs the router (`router`).
+//! * [`mqtt`], [`bridge`], [`bridge_config`]: `fleet-bridge`, the robots' MQTT on the
+//!   fleet's Zenoh network, with one MQTT identity per robot.
+//!
+//! The `fleet-deploy` binary writes that folder (`secure`) and runs the router (`router`);
+//! `fleet-bridge` runs the MQTT bridge.
 
 pub mod acl;
+pub mod bridge;
+pub mod bridge_config;
 pub mod lab;
+pub mod mqtt;
 
 /// Parses a list of ids: `0..4` (0 to 3), `0..=3`, `2` or `0,2,5` (sorted, no repeats).
 ///

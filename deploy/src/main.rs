@@ -149,6 +149,12 @@ fn secure(args: &SecureArgs) -> Result<()> {
         out,
         "router (restart it after --force): fleet-deploy router --config {dir}/router.json5"
     )?;
+    writeln!(
+        out,
+        "MQTT robots: fleet-bridge --zenoh-config {dir}/bridge.json5 --users {dir}/{} --robots {}",
+        deploy::lab::MQTT_USERS,
+        args.robots
+    )?;
     writeln!(out, "by hand:")?;
     writeln!(out, "  coordinator run --zenoh-config {dir}/coordinator.json5")?;
     for r in &spec.robots {

@@ -114,3 +114,91 @@ fn router_refuses_a_missing_or_client_config() {
 fn path(p: &Path) -> &str {
     p.to_str().unwrap()
 }
+
+fn fleet_bridge(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fleet-bridge"))
+        .args(args)
+        .env("RUST_BACKTRACE", "0")
+        .env_remove("RUST_LOG")
+        .output()
+        .unwrap()
+}
+
+/// Fails (exit 1 or 2) with a message containing every one of `expected`; no panic.
+fn bridge_refused(args: &[&str], expected: &[&str]) {
+    let out = fleet_bridge(args);
+    let all = text(&out);
+    assert!(matches!(out.status.code(), Some(1 | 2)), "{args:?} ended {:?}: {all}", out.status);
+    for e in expected {
+        assert!(all.contains(e), "{args:?}: no `{e}` in: {all}");
+    }
+    assert!(!all.contains("panicked") && !all.contains("RUST_BACKTRACE"), "{args:?}: {all}");
+}
+
+#[test]
+fn the_bridge_prints_its_documented_config_and_starts_from_it() {
+    let out = fleet_bridge(&["--print-config"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let printed = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(printed, deploy::bridge_config::DEFAULT_FILE);
+    let help = text(&fleet_bridge(&["--help"]));
+    for flag in ["--config", "--users", "--mqtt-listen", "--robots", "--zenoh-config", "--tls-key"]
+    {
+        assert!(help.contains(flag), "{flag}: {help}");
+    }
+}
+
+#[test]
+fn the_bridge_refuses_bad_files_and_values_naming_them() {
+    let dir = scratch("bridge");
+    std::fs::create_dir_all(&dir).unwrap();
+    let missing = dir.join("nope.txt");
+    bridge_refused(&["--users", path(&missing)], &["users file", "nope.txt", "cannot read"]);
+    let bad_users = dir.join("bad-users.txt");
+    std::fs::write(&bad_users, "robot-0:pw\nrobot-1\n").unwrap();
+    bridge_refused(&["--users", path(&bad_users)], &["bad-users.txt", "line 2", "user:password"]);
+    let empty = dir.join("empty.txt");
+    std::fs::write(&empty, "# nobody\n").unwrap();
+    bridge_refused(&["--users", path(&empty)], &["no users"]);
+    let cfg = dir.join("bridge.toml");
+    std::fs::write(&cfg, "[mqtt]\nport = 1883\n").unwrap();
+    bridge_refused(&["--config", path(&cfg)], &["bridge.toml", "port"]);
+    std::fs::write(&cfg, "[mqtt]\nqueue_per_client = 0\n").unwrap();
+    bridge_refused(&["--config", path(&cfg)], &["mqtt.queue_per_client"]);
+    bridge_refused(&["--config", path(&missing)], &["nope.txt"]);
+    let users = dir.join("users.txt");
+    std::fs::write(&users, "robot-0:pw\n").unwrap();
+    bridge_refused(&["--users", path(&users), "--robots", "3..1"], &["fleet.robots", "3..1"]);
+    bridge_refused(&["--users", path(&users), "--root", "a//b"], &["fleet.root"]);
+    bridge_refused(
+        &["--users", path(&users), "--connect", "tcp/127.0.0.1"],
+        &["--connect", "port"],
+    );
+    bridge_refused(&["--users", path(&users), "--tls-certificate", "c.pem"], &["--tls-key"]);
+    let no_cert = ["--users", path(&users), "--tls-certificate", "none.pem", "--tls-key", "k.pem"];
+    bridge_refused(&no_cert, &["mqtt.tls.certificate", "none.pem"]);
+    // The MQTT port taken (by a listener of this test).
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = format!("127.0.0.1:{}", taken.local_addr().unwrap().port());
+    bridge_refused(&["--users", path(&users), "--mqtt-listen", &port], &["mqtt.listen", &port]);
+    // A lab's file of another identity.
+    let lab = scratch("bridge-lab");
+    let out = fleet_deploy(&[
+        "secure",
+        "--robots",
+        "0..1",
+        "--router",
+        "tcp/127.0.0.1:7447",
+        "--out",
+        path(&lab),
+    ]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("fleet-bridge --zenoh-config"), "{}", text(&out));
+    let mqtt_users = lab.join(deploy::lab::MQTT_USERS);
+    let logins = std::fs::read_to_string(&mqtt_users).unwrap();
+    assert!(logins.contains("robot-0:") && logins.contains("viewer:"), "{logins}");
+    let robot_file = lab.join("robot-0.json5");
+    let wrong = ["--users", path(&mqtt_users), "--zenoh-config", path(&robot_file)];
+    bridge_refused(&wrong, &["robot-0", "bridge"]);
+    assert!(lab.join("bridge.json5").is_file());
+}

@@ -52,6 +52,10 @@ pub enum Role {
     Simulator,
     /// An operator tool or viewer: sends `control`, reads everything.
     Operator,
+    /// `fleet-bridge`: the MQTT robots' Zenoh side. It publishes what every robot
+    /// publishes and reads their paths and `control` (which robot may say what over MQTT
+    /// is the bridge's own check, per MQTT login).
+    Bridge,
 }
 
 /// What one identity may do: each entry is a key expression.
@@ -81,6 +85,7 @@ impl Role {
             Role::Camera(c) => format!("camera-{c}"),
             Role::Simulator => String::from("simulator"),
             Role::Operator => String::from("operator"),
+            Role::Bridge => String::from("bridge"),
         }
     }
 
@@ -98,6 +103,7 @@ impl Role {
             "coordinator" => Some(Role::Coordinator),
             "simulator" => Some(Role::Simulator),
             "operator" => Some(Role::Operator),
+            "bridge" => Some(Role::Bridge),
             _ => {
                 let (kind, n) = name.split_once('-')?;
                 match kind {
@@ -200,6 +206,16 @@ pub fn grants(keys: &KeySpace, role: Role) -> Grants {
             query: vec![k(Topic::GlobalMap)],
             ..Grants::default()
         },
+        Role::Bridge => Grants {
+            publish: ROBOT_OUTPUTS.iter().map(|&t| all(t)).collect(),
+            // Paths and control for the robots; the robots' own topics for MQTT viewers.
+            subscribe: ROBOT_OUTPUTS
+                .iter()
+                .map(|&t| all(t))
+                .chain([all(RobotTopic::RobotPath), k(Topic::Control)])
+                .collect(),
+            ..Grants::default()
+        },
         Role::Operator => Grants {
             publish: vec![k(Topic::Control)],
             subscribe: vec![keys.everything()],
@@ -263,6 +279,7 @@ mod tests {
             Role::Camera(CameraId(2)),
             Role::Simulator,
             Role::Operator,
+            Role::Bridge,
         ]
     }
 
@@ -286,7 +303,7 @@ mod tests {
                 | Topic::RobotPose(_)
                 | Topic::RobotStatus(_)
                 | Topic::Telemetry(_)
-                | Topic::RobotInfo(_) => vec![Role::Robot(r), Role::Simulator],
+                | Topic::RobotInfo(_) => vec![Role::Robot(r), Role::Simulator, Role::Bridge],
                 Topic::RobotPath(_)
                 | Topic::LocalMap(_)
                 | Topic::AgentStatus(_)
@@ -331,7 +348,7 @@ mod tests {
         let path = keys.key(Topic::RobotPath(r));
         assert_eq!(
             who(&keys, &path, |g| &g.subscribe),
-            vec![Role::Robot(r), Role::Coordinator, Role::Simulator, Role::Operator]
+            vec![Role::Robot(r), Role::Coordinator, Role::Simulator, Role::Operator, Role::Bridge]
         );
         let target = keys.key(Topic::Target(r));
         assert_eq!(who(&keys, &target, |g| &g.subscribe), vec![Role::Agent(r), Role::Operator]);

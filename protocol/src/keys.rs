@@ -153,6 +153,36 @@ impl Topic {
         ]
     }
 
+    /// The robot a per-robot topic belongs to (`None` for the fleet-wide ones).
+    ///
+    /// ```
+    /// use protocol::{keys::Topic, RobotId};
+    /// assert_eq!(Topic::RobotPath(RobotId(2)).robot(), Some(RobotId(2)));
+    /// assert_eq!(Topic::Control.robot(), None);
+    /// ```
+    pub fn robot(&self) -> Option<RobotId> {
+        match *self {
+            Topic::Scan(r)
+            | Topic::RobotPose(r)
+            | Topic::RobotStatus(r)
+            | Topic::Telemetry(r)
+            | Topic::RobotPath(r)
+            | Topic::LocalMap(r)
+            | Topic::Target(r)
+            | Topic::AgentAlive(r)
+            | Topic::AgentStatus(r)
+            | Topic::AgentStats(r)
+            | Topic::RobotInfo(r)
+            | Topic::AgentInfo(r) => Some(r),
+            Topic::CoordinatorStats
+            | Topic::CoordinatorAlive
+            | Topic::CoordinatorInfo
+            | Topic::GlobalMap
+            | Topic::MarkerPose(..)
+            | Topic::Control => None,
+        }
+    }
+
     /// Whether it is one topic for the whole fleet (not one of a per-robot family).
     pub fn is_fleet_wide(&self) -> bool {
         matches!(

@@ -34,6 +34,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::mqtt_robots::{MqttRobots, MqttTarget};
 use crate::worlds::WorldSpec;
 
 /// Options of a run over Zenoh.
@@ -77,6 +78,24 @@ pub struct BusOptions {
     /// A lab folder (`fleet-deploy secure`): every process is a client of the lab's router,
     /// each with its own identity's file.
     pub secure: Option<PathBuf>,
+    /// `--bus mqtt`: the robots talk MQTT to a `fleet-bridge` instead of Zenoh.
+    pub mqtt: Option<MqttRun>,
+    /// Test hook: kill the bridge this run started (`kill -9`) at this simulated time and
+    /// start it again on the same port.
+    pub restart_bridge_at: Option<f64>,
+}
+
+/// How the robots reach MQTT (`--bus mqtt`).
+#[derive(Debug, Clone, Default)]
+pub struct MqttRun {
+    /// An external bridge, `HOST:PORT` (needs `users`); `None`: the run starts
+    /// `fleet-bridge` itself on `listen`.
+    pub bridge: Option<String>,
+    /// Where the bridge this run starts listens, `HOST:PORT` (port 0: a free one).
+    pub listen: String,
+    /// The users file the robots log in with (`None`: a new one in the log folder, with a
+    /// fresh password per robot and one `viewer`).
+    pub users: Option<PathBuf>,
 }
 
 /// The file of one identity in a lab folder, or an error naming what to do.
@@ -146,6 +165,15 @@ pub struct BusFigures {
     pub log_dir: Option<PathBuf>,
     /// Wall time, seconds.
     pub wall_s: f64,
+    /// `--bus mqtt`: MQTT connections the robots made (first ones included) and lost.
+    pub mqtt_connects: u64,
+    /// See `mqtt_connects`.
+    pub mqtt_disconnects: u64,
+    /// `--bus mqtt`: ticks on which the robots' QoS 1 publications were not all
+    /// acknowledged within the synchronisation timeout (the bridge down, say).
+    pub mqtt_settle_timeouts: u64,
+    /// `--bus mqtt`: where the bridge listened and the users file (for tests and operators).
+    pub mqtt_bridge: Option<String>,
 }
 
 /// A run over Zenoh: the usual outcome plus bus figures.
@@ -162,6 +190,9 @@ pub struct BusOutcome {
 /// (SIGKILL, abort), the pipes close and the children leave on their own.
 struct Children {
     coordinator: Option<Child>,
+    /// `fleet-bridge` (`--bus mqtt` without an external `--bridge`).
+    bridge: Option<Child>,
+    bridge_cmd: Option<Command>,
     agents: BTreeMap<RobotId, Child>,
     coordinator_cmd: Option<Command>,
     /// Whether the next coordinator start is the first one (`--fresh` applies to it only).
@@ -212,6 +243,11 @@ impl Children {
                 out.push(format!("agent {id} exited: {status}"));
             }
         }
+        if let Some(c) = self.bridge.as_mut()
+            && let Ok(Some(status)) = c.try_wait()
+        {
+            out.push(format!("fleet-bridge exited: {status}"));
+        }
         out
     }
 }
@@ -222,8 +258,12 @@ impl Drop for Children {
         // sessions and release their liveliness tokens at once: killed, a client of a QUIC
         // router holds its token there until its lease ends, and the next run on that
         // router is refused as a second coordinator. Killed after 3 s.
-        let mut children: Vec<&mut Child> =
-            self.agents.values_mut().chain(self.coordinator.as_mut()).collect();
+        let mut children: Vec<&mut Child> = self
+            .agents
+            .values_mut()
+            .chain(self.coordinator.as_mut())
+            .chain(self.bridge.as_mut())
+            .collect();
         for c in &mut children {
             drop(c.stdin.take());
         }
@@ -380,14 +420,23 @@ struct Inputs {
 }
 
 impl Inputs {
-    async fn subscribe(session: &zenoh::Session, keys: &KeySpace) -> Result<Self> {
+    /// `mqtt_paths`: with `--bus mqtt`, paths come from the robots' MQTT connections, not
+    /// from a Zenoh subscription.
+    async fn subscribe(
+        session: &zenoh::Session,
+        keys: &KeySpace,
+        mqtt_paths: Option<std::sync::mpsc::Receiver<bus::Inbound>>,
+    ) -> Result<Self> {
         let mut subscribers = Vec::new();
         let mut one = async |key: String| -> Result<Mailbox> {
             let (mailbox, sub) = mailbox(session, &key).await?;
             subscribers.push(sub);
             Ok(mailbox)
         };
-        let paths = one(keys.all_robots(RobotTopic::RobotPath)).await?;
+        let paths = match mqtt_paths {
+            Some(rx) => Mailbox(rx),
+            None => one(keys.all_robots(RobotTopic::RobotPath)).await?,
+        };
         let coord_stats = one(keys.key(Topic::CoordinatorStats)).await?;
         let agent_stats = one(keys.all_robots(RobotTopic::AgentStats)).await?;
         let maps = one(keys.key(Topic::GlobalMap)).await?;
@@ -422,6 +471,8 @@ struct Lockstep<'a> {
     counters: Counters,
     inputs: Inputs,
     announcer: Announcer,
+    /// `--bus mqtt`: the robots' MQTT connections.
+    mqtt: Option<std::sync::Arc<MqttRobots>>,
     coordinators: CoordinatorWatch,
     /// The coordinator's newest counters (lock-step: `processed_until`, `last_plans`).
     stats_latest: Option<NodeStats>,
@@ -439,6 +490,9 @@ struct Lockstep<'a> {
     done: Option<DoneReason>,
     killed_agent: bool,
     restarted: bool,
+    restarted_bridge: bool,
+    /// `--bus mqtt`: since when some robot has had no connection.
+    mqtt_down_since: Option<Instant>,
     /// Longest wait for the coordinator's word.
     timeout: Duration,
     next_view_s: f64,
@@ -467,8 +521,10 @@ impl<'a> Lockstep<'a> {
         let session = bus_args.open().await.context("opening the simulator's Zenoh session")?;
         watch_signals();
         let counters = Counters::default();
-        let inputs = Inputs::subscribe(&session, &keys).await?;
-        let announcer = Announcer::new(&sim, spec, &keys);
+        let (mqtt_tx, mqtt_rx) = std::sync::mpsc::channel();
+        let inputs =
+            Inputs::subscribe(&session, &keys, opts.mqtt.is_some().then_some(mqtt_rx)).await?;
+        let mut announcer = Announcer::new(&sim, spec, &keys);
         // A new boot epoch per run, as a robot draws one at power-up: agents still running
         // from an earlier run take `seq = 0` as a restart, not as a stale scan.
         #[expect(
@@ -486,6 +542,8 @@ impl<'a> Lockstep<'a> {
         };
         let mut children = Children {
             coordinator: None,
+            bridge: None,
+            bridge_cmd: None,
             agents: BTreeMap::new(),
             coordinator_cmd: None,
             coordinator_fresh: opts.fresh,
@@ -501,6 +559,38 @@ impl<'a> Lockstep<'a> {
             children.remove_logs = children.coordinator.is_none() && children.agents.is_empty();
             return Err(e);
         }
+        let mut mqtt_bridge = None;
+        let mqtt = match &opts.mqtt {
+            None => None,
+            Some(m) => {
+                let target = match start_bridge(&mut children, m, opts, &endpoint, &keys, &sim) {
+                    Ok(t) => t,
+                    Err(e) => {
+                        children.remove_logs =
+                            children.coordinator.is_none() && children.agents.is_empty();
+                        return Err(e);
+                    }
+                };
+                mqtt_bridge = Some(target.1.clone());
+                let ids: Vec<RobotId> = sim.robots.iter().map(|r| r.id()).collect();
+                let robots = MqttRobots::start(&target.0, &ids, &keys, &mqtt_tx)?;
+                let since = Instant::now();
+                while !robots.all_connected() {
+                    if since.elapsed() > Duration::from_secs(opts.startup_wait_s.max(1)) {
+                        bail!(
+                            "the robots could not log in to the bridge at {} within {} s (see its log in {})",
+                            target.1,
+                            opts.startup_wait_s.max(1),
+                            children.log_dir.display()
+                        );
+                    }
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+                let robots = std::sync::Arc::new(robots);
+                announcer.mqtt = Some(robots.clone());
+                Some(robots)
+            }
+        };
         let mut coordinators = CoordinatorWatch::default();
         let startup =
             Duration::from_secs(if opts.startup_wait_s == 0 { 30 } else { opts.startup_wait_s });
@@ -554,7 +644,9 @@ impl<'a> Lockstep<'a> {
         view.set_sim_time(0.0);
         view.ground_truth(&spec.world);
         let robots = sim.robots.len();
+        let figures = BusFigures { mqtt_bridge, ..BusFigures::default() };
         Ok(Self {
+            mqtt,
             cfg,
             opts,
             view,
@@ -569,7 +661,7 @@ impl<'a> Lockstep<'a> {
             stats_latest,
             agents_latest: BTreeMap::new(),
             drop_rng: StdRng::seed_from_u64(cfg.seed ^ 0x00d5_0b5e_55ed),
-            figures: BusFigures::default(),
+            figures,
             map: SafeRegion::empty(),
             map_version: 0,
             arrived: BTreeSet::new(),
@@ -579,6 +671,8 @@ impl<'a> Lockstep<'a> {
             done: None,
             killed_agent: false,
             restarted: false,
+            restarted_bridge: false,
+            mqtt_down_since: None,
             timeout: Duration::from_millis(if opts.sync_timeout_ms == 0 {
                 3000
             } else {
@@ -594,6 +688,9 @@ impl<'a> Lockstep<'a> {
         let t = self.sim.t;
         self.announcer.announce(&self.session, &self.counters).await;
         self.fault_hooks(t).await?;
+        if self.hold_for_mqtt().await? {
+            return Ok(());
+        }
         self.watch_nodes(t)?;
         self.take_paths();
         let draw = self.view.is_enabled() && t >= self.next_view_s;
@@ -651,6 +748,18 @@ impl<'a> Lockstep<'a> {
             }
             tracing::warn!(t_s = t, "coordinator killed (test hook): restarting it");
             self.restart_coordinator().await?;
+        }
+        if let Some(at) = self.opts.restart_bridge_at
+            && !self.restarted_bridge
+            && t >= at
+        {
+            self.restarted_bridge = true;
+            if let Some(mut c) = self.children.bridge.take() {
+                let _ = c.kill();
+                let _ = c.wait();
+                tracing::warn!(t_s = t, "fleet-bridge killed (test hook): starting it again");
+                spawn_bridge(&mut self.children)?;
+            }
         }
         if self.opts.crash_coordinator_at.is_some()
             && !self.restarted
@@ -738,6 +847,49 @@ impl<'a> Lockstep<'a> {
     /// Returns whether the clock must wait for the coordinator: after a scan, when a robot
     /// starts waiting or is stuck, and every 5 s while one waits (the coordinator re-plans
     /// every 30 s for a waiting robot; a robot whose agent is gone waits for good).
+    /// `--bus mqtt`: holds the clock while a robot has no connection to the bridge (it
+    /// reconnects within about a second of the bridge coming back; simulated time running
+    /// on meanwhile would put its next stamps minutes ahead, which the coordinator's clock
+    /// takes as a skewed robot). Returns whether the tick is held; an error once the robots
+    /// have been cut off for a minute.
+    async fn hold_for_mqtt(&mut self) -> Result<bool> {
+        let Some(m) = &self.mqtt else { return Ok(false) };
+        if m.all_connected() {
+            self.mqtt_down_since = None;
+            return Ok(false);
+        }
+        let since = *self.mqtt_down_since.get_or_insert_with(Instant::now);
+        if since.elapsed() > Duration::from_secs(60) {
+            bail!(
+                "the robots have had no MQTT connection to the bridge for 60 s{}",
+                self.figures.mqtt_bridge.as_ref().map_or(String::new(), |b| format!(" ({b})"))
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        Ok(true)
+    }
+
+    /// Publishes robot `index`'s message on its topic: over Zenoh, or over the robot's
+    /// MQTT connection (`--bus mqtt`).
+    async fn robot_put<M: protocol::codec::WireMessage>(
+        &self,
+        index: usize,
+        topic: Topic,
+        msg: &M,
+    ) -> Result<()> {
+        match &self.mqtt {
+            Some(m) => {
+                let bytes = protocol::codec::encode(msg).map_err(|e| anyhow!("{topic:?}: {e}"))?;
+                self.counters.published(bytes.len());
+                m.publish(index, topic, bytes).await
+            }
+            None => {
+                bus::put(&self.session, &self.keys.key(topic), msg, &self.counters).await?;
+                Ok(())
+            }
+        }
+    }
+
     async fn publish_robots(&mut self, t: f64, draw: bool) -> Result<bool> {
         let mut sync = false;
         let someone_waits = self.last_state.contains(&Some(RobotState::WaitingForPath));
@@ -762,8 +914,7 @@ impl<'a> Lockstep<'a> {
                 {
                     self.figures.dropped_scans += 1;
                 } else {
-                    let key = self.keys.key(Topic::Scan(id));
-                    bus::put(&self.session, &key, &scan, &self.counters).await?;
+                    self.robot_put(i, Topic::Scan(id), &scan).await?;
                 }
             }
             let r = &self.sim.robots[i];
@@ -782,12 +933,15 @@ impl<'a> Lockstep<'a> {
                     covariance: PoseCovariance([4e-6, 0.0, 0.0, 4e-6, 0.0, 1e-5]),
                     source: PoseSource::Camera,
                 };
-                let key = self.keys.key(Topic::RobotPose(id));
-                bus::put(&self.session, &key, &pose, &self.counters).await?;
+                self.robot_put(i, Topic::RobotPose(id), &pose).await?;
                 let status = self.sim.status(i, tick.seen);
-                let key = self.keys.key(Topic::RobotStatus(id));
-                bus::put(&self.session, &key, &status, &self.counters).await?;
+                self.robot_put(i, Topic::RobotStatus(id), &status).await?;
             }
+        }
+        if let Some(m) = &self.mqtt
+            && !m.settle(self.timeout).await
+        {
+            self.figures.mqtt_settle_timeouts += 1;
         }
         Ok(sync)
     }
@@ -944,6 +1098,11 @@ impl<'a> Lockstep<'a> {
                 (figures.sim_bytes + figures.coordinator_bytes + figures.agent_bytes) as f64 / area;
         }
         figures.wall_s = started.elapsed().as_secs_f64();
+        if let Some(m) = &self.mqtt {
+            figures.mqtt_connects = m.figures.connects.load(std::sync::atomic::Ordering::Relaxed);
+            figures.mqtt_disconnects =
+                m.figures.disconnects.load(std::sync::atomic::Ordering::Relaxed);
+        }
         let mut report = self.sim.report(
             &self.map,
             self.done,
@@ -963,7 +1122,10 @@ impl<'a> Lockstep<'a> {
         if self.opts.processes && !(children.temporary && children.remove_logs) {
             figures.log_dir = Some(children.log_dir.clone());
         }
-        let Lockstep { children, session, figures, map, view, .. } = self;
+        let Lockstep { children, session, figures, map, view, mqtt, announcer, .. } = self;
+        // The robots hang up first: the bridge going away under them is no news.
+        drop(announcer);
+        drop(mqtt);
         drop(children);
         let _ = session.close().await;
         view.flush();
@@ -1167,6 +1329,101 @@ fn spawn_children(
     Ok(())
 }
 
+/// `--bus mqtt`: the bridge the robots connect to. Without an external `--bridge`, starts
+/// `fleet-bridge` (a peer on the simulator's endpoint) with a users file of its own, and
+/// waits until it listens. Returns the target and where it listens (for the figures).
+fn start_bridge(
+    children: &mut Children,
+    m: &MqttRun,
+    opts: &BusOptions,
+    endpoint: &str,
+    keys: &KeySpace,
+    sim: &Sim<'_>,
+) -> Result<(MqttTarget, String)> {
+    if let Some(address) = &m.bridge {
+        let Some(users) = &m.users else {
+            bail!("--bridge {address}: give the robots' logins with --mqtt-users FILE");
+        };
+        return Ok((MqttTarget::new(address, users)?, address.clone()));
+    }
+    if opts.secure.is_some() {
+        bail!(
+            "--bus mqtt --secure: start the lab's bridge yourself (fleet-bridge --zenoh-config \
+             LAB/bridge.json5 --users LAB/mqtt-users.txt) and give --bridge HOST:PORT --mqtt-users"
+        );
+    }
+    std::fs::create_dir_all(&children.log_dir)
+        .with_context(|| format!("creating the log folder {}", children.log_dir.display()))?;
+    let dir = match &opts.bin_dir {
+        Some(d) => d.clone(),
+        None => std::env::current_exe()?.parent().map(Path::to_path_buf).unwrap_or_default(),
+    };
+    let bridge_bin = bin(&dir, "fleet-bridge")?;
+    let (host, port) = m
+        .listen
+        .rsplit_once(':')
+        .and_then(|(h, p)| Some((h.to_string(), p.parse::<u16>().ok()?)))
+        .with_context(|| format!("--bridge-listen {}: expected HOST:PORT", m.listen))?;
+    let port = if port == 0 { free_loopback_port()? } else { port };
+    let address = format!("{host}:{port}");
+    let users = match &m.users {
+        Some(u) => u.clone(),
+        None => {
+            let path = children.log_dir.join("mqtt-users.txt");
+            let mut text =
+                String::from("# MQTT logins of this run's robots (fleet-bridge --users)\n");
+            for r in &sim.robots {
+                text.push_str(&format!("robot-{}:{}\n", r.id(), deploy::lab::new_password()?));
+            }
+            text.push_str(&format!("viewer:{}\n", deploy::lab::new_password()?));
+            deploy::lab::write_secret(&path, &text)?;
+            path
+        }
+    };
+    let mut cmd = Command::new(&bridge_bin);
+    cmd.args(["--mqtt-listen", &address]).arg("--users").arg(&users);
+    let ids: Vec<String> = sim.robots.iter().map(|r| r.id().to_string()).collect();
+    cmd.args(["--robots", &ids.join(",")]);
+    child_bus_args(
+        &mut cmd,
+        ChildNet::Peer { endpoint, also: &opts.bus.connect },
+        Role::Simulator,
+        keys.root(),
+    )?;
+    children.bridge_cmd = Some(cmd);
+    spawn_bridge(children)?;
+    // Up when it accepts connections (the robots would retry anyway; this makes a bridge
+    // that cannot start an error with its log, not a silent wait).
+    let since = Instant::now();
+    while std::net::TcpStream::connect(&address).is_err() {
+        if let Some(c) = children.bridge.as_mut()
+            && let Ok(Some(status)) = c.try_wait()
+        {
+            bail!(
+                "fleet-bridge exited ({status}); the end of its log ({}):\n{}",
+                children.log_dir.join("fleet-bridge.log").display(),
+                children.log_tail("fleet-bridge", 12)
+            );
+        }
+        if since.elapsed() > Duration::from_secs(30) {
+            bail!("fleet-bridge did not listen on {address} within 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    tracing::info!(mqtt = address, users = %users.display(), "fleet-bridge started");
+    Ok((MqttTarget::new(&address, &users)?, address))
+}
+
+fn spawn_bridge(children: &mut Children) -> Result<()> {
+    let Some(base) = children.bridge_cmd.as_ref() else { return Ok(()) };
+    let mut cmd = Command::new(base.get_program());
+    cmd.args(base.get_args());
+    cmd.stdin(Stdio::piped()).stdout(Stdio::null());
+    cmd.stderr(log_file(&children.log_dir, "fleet-bridge")?);
+    children.bridge = Some(cmd.spawn().context("starting fleet-bridge")?);
+    Ok(())
+}
+
 /// The run was stopped by a signal before it could finish.
 #[derive(Debug)]
 pub struct Interrupted(pub &'static str);
@@ -1187,6 +1444,8 @@ type Speaker<'a> = (&'a Announcer, &'a zenoh::Session, &'a Counters);
 /// once a second so nodes that join late hear them.
 struct Announcer {
     infos: Vec<(String, NodeInfo)>,
+    /// `--bus mqtt`: the robots announce themselves on their MQTT connections.
+    mqtt: Option<std::sync::Arc<MqttRobots>>,
     last: std::cell::Cell<Option<Instant>>,
     root: String,
     coordinator_key: String,
@@ -1219,6 +1478,7 @@ impl Announcer {
             .collect();
         Self {
             infos,
+            mqtt: None,
             last: std::cell::Cell::new(None),
             root: keys.root().to_string(),
             coordinator_key: keys.key(Topic::CoordinatorInfo),
@@ -1248,8 +1508,20 @@ impl Announcer {
             return;
         }
         self.last.set(Some(Instant::now()));
-        for (key, info) in &self.infos {
-            bus::publish(session, key, info, counters, bus::Delivery::Droppable).await;
+        for (i, (key, info)) in self.infos.iter().enumerate() {
+            match (&self.mqtt, info.node) {
+                (Some(m), NodeRole::Robot(r)) => {
+                    if let Ok(bytes) = protocol::codec::encode(info) {
+                        counters.published(bytes.len());
+                        if let Err(e) = m.publish(i, Topic::RobotInfo(r), bytes).await {
+                            tracing::warn!("{e}");
+                        }
+                    }
+                }
+                _ => {
+                    bus::publish(session, key, info, counters, bus::Delivery::Droppable).await;
+                }
+            }
         }
     }
 }

@@ -8,6 +8,7 @@ pub mod bench;
 pub mod bus_run;
 pub mod fleet;
 pub mod geojson;
+pub mod mqtt_robots;
 mod overlap;
 pub mod raster;
 pub mod ros_map;

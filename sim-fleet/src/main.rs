@@ -21,6 +21,7 @@ struct Cli {
 enum BusMode {
     Inproc,
     Zenoh,
+    Mqtt,
 }
 
 /// Options of `--bus zenoh` runs.
@@ -78,6 +79,27 @@ struct ZenohRun {
     /// The router must be running (`fleet-deploy router --config DIR/router.json5`).
     #[arg(long, value_name = "DIR")]
     secure: Option<std::path::PathBuf>,
+    /// With `--bus mqtt`: an external `fleet-bridge` the robots connect to, HOST:PORT
+    /// (needs --mqtt-users). Without it, the run starts its own bridge on --bridge-listen.
+    #[arg(long, value_name = "HOST:PORT")]
+    bridge: Option<String>,
+    /// With `--bus mqtt` and no --bridge: where the bridge this run starts listens for
+    /// MQTT (port 0: a free one).
+    #[arg(
+        long,
+        value_name = "HOST:PORT",
+        default_value = "127.0.0.1:0",
+        conflicts_with = "bridge"
+    )]
+    bridge_listen: String,
+    /// With `--bus mqtt`: the users file (`robot-<n>:<password>` lines) the robots log in
+    /// with; by default the run writes a new one (mode 0600) into its log folder.
+    #[arg(long, value_name = "FILE")]
+    mqtt_users: Option<std::path::PathBuf>,
+    /// Test hook (`--bus mqtt`, the run's own bridge): kill the bridge at simulated time T
+    /// and start it again; the robots reconnect.
+    #[arg(long, value_name = "T", conflicts_with = "bridge")]
+    restart_bridge_at: Option<f64>,
 }
 
 /// `sim-fleet run` options.
@@ -138,8 +160,9 @@ struct RunArgs {
     #[arg(long, default_value = "off")]
     rerun: viz::RerunSink,
     /// How robots reach the exploration logic: `inproc` (agent and coordinator logic in
-    /// this process) or `zenoh` (robots publish on the fleet's Zenoh keys; agents and a
-    /// coordinator must be running, or use `--processes`).
+    /// this process), `zenoh` (robots publish on the fleet's Zenoh keys; agents and a
+    /// coordinator must be running, or use `--processes`) or `mqtt` (as `zenoh`, but each
+    /// robot talks MQTT to a `fleet-bridge`, as the ESP32 does).
     #[arg(long, default_value = "inproc")]
     bus: BusMode,
     /// With `--bus zenoh`: start the coordinator and one agent per robot as child
@@ -278,6 +301,22 @@ fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
         ("--root", z.bus.root != "fleet"),
         ("--startup-wait-s", z.startup_wait_s != 30),
     ];
+    let mqtt_only = [
+        ("--bridge", z.bridge.is_some()),
+        ("--bridge-listen", z.bridge_listen != "127.0.0.1:0"),
+        ("--mqtt-users", z.mqtt_users.is_some()),
+        ("--restart-bridge-at", z.restart_bridge_at.is_some()),
+    ];
+    if a.bus != BusMode::Mqtt
+        && let Some((flag, _)) = mqtt_only.iter().find(|(_, set)| *set)
+    {
+        bail!("{flag} applies to --bus mqtt only: add --bus mqtt, or leave {flag} out");
+    }
+    if let Some(t) = z.restart_bridge_at
+        && !(t.is_finite() && t >= 0.0)
+    {
+        bail!("--restart-bridge-at {t}: expected a simulated time in seconds, ≥ 0");
+    }
     if a.bus == BusMode::Inproc
         && let Some((flag, _)) = zenoh_only.iter().find(|(_, set)| *set)
     {
@@ -319,7 +358,7 @@ fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
              is and who each process is"
         );
     }
-    if a.strategy != Strategy::Nbv && a.bus == BusMode::Zenoh {
+    if a.strategy != Strategy::Nbv && a.bus != BusMode::Inproc {
         bail!("--bus zenoh runs the NBV strategy only (the frontier baseline runs in process)");
     }
     Ok(())
@@ -394,7 +433,7 @@ fn validate(a: &RunArgs) -> anyhow::Result<()> {
     if let viz::RerunSink::Save(p) = &a.rerun {
         check_output_file(p, "--rerun save=")?;
     }
-    if a.bus == BusMode::Zenoh {
+    if a.bus != BusMode::Inproc {
         a.zenoh.bus.validate()?;
     }
     let z = &a.zenoh;
@@ -572,6 +611,9 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
             (BusMode::Inproc, _) => "in process",
             (BusMode::Zenoh, false) => "over Zenoh",
             (BusMode::Zenoh, true) => "over Zenoh, coordinator and agents as child processes",
+            (BusMode::Mqtt, false) => "robots over MQTT",
+            (BusMode::Mqtt, true) =>
+                "robots over MQTT, bridge, coordinator and agents as child processes",
         }
     );
     let started = std::time::Instant::now();
@@ -580,9 +622,14 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
     let mut bus_figures = None;
     let outcome = match a.bus {
         BusMode::Inproc => run_with_view(&spec, &cfg, &view)?,
-        BusMode::Zenoh => {
+        BusMode::Zenoh | BusMode::Mqtt => {
             bus::init_logging();
             let z = a.zenoh;
+            let mqtt = (a.bus == BusMode::Mqtt).then(|| sim_fleet::bus_run::MqttRun {
+                bridge: z.bridge.clone(),
+                listen: z.bridge_listen.clone(),
+                users: z.mqtt_users.clone(),
+            });
             let opts = sim_fleet::bus_run::BusOptions {
                 bus: z.bus,
                 processes: a.processes,
@@ -600,6 +647,8 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
                 keep_logs: z.keep_logs,
                 fresh: z.fresh,
                 secure: z.secure,
+                mqtt,
+                restart_bridge_at: z.restart_bridge_at,
             };
             let out = sim_fleet::bus_run::run_on_bus(&spec, &cfg, &opts, &view)?;
             bus_figures = Some(out.figures);

@@ -29,6 +29,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "fleet-bus",
             "agent",
             "coordinator",
+            "fleet-deploy",
         ],
     ),
     ("fleet-deploy", &["protocol", "fleet-bus"]),

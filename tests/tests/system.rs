@@ -14,6 +14,9 @@ use std::time::{Duration, Instant};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
+#[path = "system/mqtt.rs"]
+mod mqtt;
+
 fn bin_dir() -> PathBuf {
     // target/<profile>/deps/system-<hash> → target/<profile>
     let exe = std::env::current_exe().unwrap();

@@ -1,0 +1,254 @@
+//! Robots over MQTT: `fleet-bridge` between virtual robots (`sim-fleet --bus mqtt`, one
+//! MQTT connection per robot, as the ESP32 keeps) and the Zenoh fleet; Debian's
+//! `mosquitto_sub` and `mosquitto_pub` as the outside MQTT clients.
+
+use super::*;
+use protocol::codec;
+use protocol::keys::{KeySpace, Topic};
+use protocol::{Control, RobotId, Scan};
+use std::collections::BTreeMap;
+
+/// The fleet's MQTT tools from Debian's `mosquitto-clients` (the test command installs it).
+fn mosquitto(tool: &str) -> Command {
+    let found = Command::new(tool).arg("--help").output().is_ok();
+    assert!(found, "{tool} not found: apt-get install mosquitto-clients (scripts/test.sh does)");
+    Command::new(tool)
+}
+
+/// A bridge started by the test: its MQTT port, Zenoh endpoint, users and process.
+struct Bridge {
+    mqtt_port: u16,
+    zenoh: String,
+    users: PathBuf,
+    proc: Proc,
+}
+
+fn start_bridge(dir: &Path, root: &str, robots: &str) -> Bridge {
+    let users = dir.join("mqtt-users.txt");
+    std::fs::write(&users, "robot-0:pw-zero\nrobot-1:pw-one\nviewer:pw-view\n").unwrap();
+    let (mqtt_port, zenoh_port) = (free_port(), free_port());
+    let zenoh = format!("tcp/127.0.0.1:{zenoh_port}");
+    let mut cmd = Command::new(bin("fleet-bridge"));
+    cmd.args(["--mqtt-listen", &format!("127.0.0.1:{mqtt_port}"), "--robots", robots]);
+    cmd.arg("--users").arg(&users);
+    cmd.args(["--listen", &zenoh, "--no-multicast", "--root", root]);
+    let proc = Proc::spawn("fleet-bridge", &mut cmd, dir);
+    let since = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", mqtt_port)).is_err() {
+        assert!(since.elapsed() < Duration::from_secs(30), "fleet-bridge did not come up");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Bridge { mqtt_port, zenoh, users, proc }
+}
+
+/// Stops the bridge (SIGINT) and returns its last counters line as name → value.
+fn stop_bridge(b: Bridge, dir: &Path) -> BTreeMap<String, u64> {
+    signal(b.proc.child.id(), "INT");
+    let (ok, _) = b.proc.finish(Duration::from_secs(20));
+    let log = std::fs::read_to_string(dir.join("fleet-bridge.log")).unwrap();
+    assert!(ok, "fleet-bridge did not stop cleanly:\n{log}");
+    counters_of(&log)
+}
+
+fn counters_of(log: &str) -> BTreeMap<String, u64> {
+    let line = log.lines().rev().find(|l| l.contains("bridge counters:")).unwrap_or_default();
+    let pairs = line.split("bridge counters:").nth(1).unwrap_or_default();
+    pairs
+        .split_whitespace()
+        .filter_map(|kv| kv.split_once('='))
+        .filter_map(|(k, v)| Some((k.to_string(), v.parse().ok()?)))
+        .collect()
+}
+
+/// `sim-fleet run --bus mqtt --processes` against an external bridge.
+fn mqtt_sim(world: &str, root: &str, b: &Bridge, dir: &Path) -> Command {
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args(["run", "--world", world, "--agents", "2", "--seed", "1"]);
+    cmd.args(["--bus", "mqtt", "--processes", "--no-multicast", "--root", root]);
+    cmd.args(["--bridge", &format!("127.0.0.1:{}", b.mqtt_port)]);
+    cmd.arg("--mqtt-users").arg(&b.users);
+    cmd.args(["--connect", &b.zenoh, "--listen", &format!("tcp/127.0.0.1:{}", free_port())]);
+    cmd.args(["--max-sim-time", "40000", "--rerun", "off"]);
+    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
+    cmd.arg("--report").arg(dir.join("report.json"));
+    cmd
+}
+
+/// The documented framing, read back from `mosquitto_sub -F '%t %x'` lines: topic
+/// `robot/<n>/scan`, payload the fleet codec's frame of a `Scan` of robot n.
+fn scans_seen(out: &str, keys: &KeySpace) -> BTreeMap<RobotId, usize> {
+    let mut seen = BTreeMap::new();
+    for line in out.lines().filter(|l| !l.trim().is_empty()) {
+        let (topic, hex) = line.split_once(' ').unwrap_or_else(|| panic!("line {line:?}"));
+        let bytes: Vec<u8> = (0..hex.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
+            .collect();
+        let scan: Scan = codec::decode(&bytes).unwrap_or_else(|e| panic!("{topic}: {e}"));
+        assert_eq!(keys.mqtt_topic(Topic::Scan(scan.robot)).as_deref(), Some(topic), "{line}");
+        *seen.entry(scan.robot).or_insert(0) += 1;
+    }
+    seen
+}
+
+/// Two virtual robots explore arena and then two-rooms to completion over MQTT through
+/// one `fleet-bridge`; `mosquitto_sub`, logged in as the viewer, sees every robot's scans
+/// on `robot/<n>/scan`, each payload a whole `Scan` frame of that robot.
+#[test]
+fn virtual_robots_over_mqtt_explore_arena_and_two_rooms_and_mosquitto_sub_sees_their_scans() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = scratch("mqtt-explore");
+    let root = "mqtt-explore/fleet";
+    let keys = KeySpace::new(root).unwrap();
+    let b = start_bridge(&dir, root, "0..2");
+    let mut sub = mosquitto("mosquitto_sub");
+    sub.args(["-h", "127.0.0.1", "-p", &b.mqtt_port.to_string(), "-u", "viewer", "-P", "pw-view"]);
+    let every_scan = keys.mqtt_topic(Topic::Scan(RobotId(0))).unwrap().replace("/0/", "/+/");
+    sub.args(["-t", &every_scan, "-F", "%t %x", "-q", "1"]);
+    // Its output to a file: a pipe nobody reads until the end would fill and stall it.
+    let out_file = dir.join("mosquitto_sub.out");
+    sub.stdout(std::fs::File::create(&out_file).unwrap()).stderr(Stdio::null());
+    let viewer = Proc { name: "mosquitto_sub".into(), child: sub.spawn().unwrap() };
+    std::thread::sleep(Duration::from_millis(500));
+    let mut total_scans = 0;
+    for world in ["arena", "two-rooms"] {
+        let run = dir.join(world);
+        std::fs::create_dir_all(&run).unwrap();
+        let sim = Proc::spawn("sim-fleet", &mut mqtt_sim(world, root, &b, &run), &run);
+        finish_sim(sim, &run);
+        let r = report(&run.join("report.json"));
+        assert_explored(&r);
+        assert_eq!(r["bus"]["mqtt_connects"], 2, "{:#}", r["bus"]);
+        assert_eq!(r["bus"]["mqtt_disconnects"], 0, "{:#}", r["bus"]);
+        total_scans += r["scans"].as_u64().unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    signal(viewer.child.id(), "INT");
+    viewer.finish(Duration::from_secs(10));
+    let out = std::fs::read_to_string(&out_file).unwrap();
+    let seen = scans_seen(&out, &keys);
+    assert_eq!(seen.keys().copied().collect::<Vec<_>>(), vec![RobotId(0), RobotId(1)], "{out}");
+    // Every scan of both runs, and the re-sent ones of none (no reconnect happened).
+    assert_eq!(seen.values().sum::<usize>() as u64, total_scans, "{seen:?}");
+    let counters = stop_bridge(b, &dir);
+    assert!(counters["forwarded"] > total_scans, "{counters:?}");
+    assert!(counters["delivered"] >= total_scans, "{counters:?}");
+    let refused: Vec<_> = counters.keys().filter(|k| k.starts_with("refused.")).collect();
+    assert!(refused.is_empty(), "{counters:?}");
+}
+
+/// During a run: a client without the password, robot 1's login publishing a path for
+/// robot 0 and a `control` Reset (a valid one), and a malformed scan. Each is refused and
+/// counted by reason; nothing of it reaches Zenoh; the fleet completes.
+#[test]
+fn the_bridge_refuses_strangers_and_a_robot_speaking_for_another_and_the_fleet_goes_on() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = scratch("mqtt-hostile");
+    let root = "mqtt-hostile/fleet";
+    let keys = KeySpace::new(root).unwrap();
+    let b = start_bridge(&dir, root, "0..2");
+    // A Zenoh observer: no Reset and no path from the attacker may appear.
+    let (rt, session) = test_session(&b.zenoh, root);
+    let resets = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let forged_paths = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let _control = {
+        let resets = resets.clone();
+        rt.block_on(bus::subscribe(&session, &keys.key(Topic::Control), move |m| {
+            if let Ok(Control::Reset) = codec::decode::<Control>(&m.payload) {
+                resets.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        }))
+        .unwrap()
+    };
+    let _paths = {
+        let forged = forged_paths.clone();
+        rt.block_on(bus::subscribe(&session, &keys.key(Topic::RobotPath(RobotId(0))), move |m| {
+            if m.payload == b"forged" {
+                forged.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        }))
+        .unwrap()
+    };
+    let run = dir.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let sim = Proc::spawn("sim-fleet", &mut mqtt_sim("two-rooms", root, &b, &run), &run);
+    // Once the robots are connected and exploring.
+    let since = Instant::now();
+    loop {
+        let log = std::fs::read_to_string(dir.join("fleet-bridge.log")).unwrap_or_default();
+        if log.matches("MQTT client connected").count() >= 2 {
+            break;
+        }
+        assert!(since.elapsed() < Duration::from_secs(60), "robots did not connect:\n{log}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let reset = dir.join("reset.bin");
+    std::fs::write(&reset, codec::encode(&Control::Reset).unwrap()).unwrap();
+    let port = b.mqtt_port.to_string();
+    let publish = |user: &str, password: &str, topic: &str, payload: &[&str]| {
+        let mut cmd = mosquitto("mosquitto_pub");
+        cmd.args(["-h", "127.0.0.1", "-p", &port, "-u", user, "-P", password, "-q", "1"]);
+        cmd.args(["-i", "attacker", "-t", topic]).args(payload);
+        cmd.output().unwrap()
+    };
+    let scan1 = keys.mqtt_topic(Topic::Scan(RobotId(1))).unwrap();
+    let stranger = publish("robot-1", "guess", &scan1, &["-m", "x"]);
+    assert!(!stranger.status.success(), "a wrong password was let in");
+    let nobody = mosquitto("mosquitto_pub")
+        .args(["-h", "127.0.0.1", "-p", &port, "-t", "control", "-m", "x"])
+        .output()
+        .unwrap();
+    assert!(!nobody.status.success(), "a client without a login was let in");
+    let path0 = keys.mqtt_topic(Topic::RobotPath(RobotId(0))).unwrap();
+    let control = keys.mqtt_topic(Topic::Control).unwrap();
+    for _ in 0..3 {
+        publish("robot-1", "pw-one", &path0, &["-m", "forged"]);
+        publish("robot-1", "pw-one", &control, &["-f", reset.to_str().unwrap()]);
+        publish("robot-1", "pw-one", &scan1, &["-m", "not a scan"]);
+    }
+    finish_sim(sim, &run);
+    let r = report(&run.join("report.json"));
+    assert_explored(&r);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(resets.load(std::sync::atomic::Ordering::Relaxed), 0, "a Reset got through");
+    assert_eq!(
+        forged_paths.load(std::sync::atomic::Ordering::Relaxed),
+        0,
+        "a forged path got through"
+    );
+    let counters = stop_bridge(b, &dir);
+    assert_eq!(counters.get("refused.login").copied(), Some(2), "{counters:?}");
+    assert_eq!(counters.get("refused.publish_other_robot").copied(), Some(3), "{counters:?}");
+    assert_eq!(counters.get("refused.publish_not_allowed").copied(), Some(3), "{counters:?}");
+    assert_eq!(counters.get("refused.malformed_payload").copied(), Some(3), "{counters:?}");
+    // The attacker's logins as robot 1 pushed the virtual robot 1 off; it came back.
+    assert!(r["bus"]["mqtt_connects"].as_u64().unwrap() >= 3, "{:#}", r["bus"]);
+}
+
+/// The bridge is killed (`kill -9`) and started again mid-run: both virtual robots
+/// reconnect, re-send their newest scan and status, and the run completes.
+#[test]
+fn the_bridge_restarts_mid_run_and_both_robots_reconnect_and_finish() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = scratch("mqtt-restart");
+    let mut cmd = Command::new(bin("sim-fleet"));
+    cmd.args(["run", "--world", "two-rooms", "--agents", "2", "--seed", "2"]);
+    cmd.args(["--bus", "mqtt", "--processes", "--no-multicast", "--root", "mqtt-restart/fleet"]);
+    cmd.args(["--listen", &format!("tcp/127.0.0.1:{}", free_port())]);
+    cmd.args(["--restart-bridge-at", "800", "--max-sim-time", "40000", "--rerun", "off"]);
+    cmd.arg("--bin-dir").arg(bin_dir()).arg("--log-dir").arg(dir.join("logs"));
+    cmd.arg("--report").arg(dir.join("report.json"));
+    let sim = Proc::spawn("sim-fleet", &mut cmd, &dir);
+    finish_sim(sim, &dir);
+    let r = report(&dir.join("report.json"));
+    assert_explored(&r);
+    assert_eq!(r["bus"]["mqtt_disconnects"], 2, "{:#}", r["bus"]);
+    assert_eq!(r["bus"]["mqtt_connects"], 4, "{:#}", r["bus"]);
+    let log = std::fs::read_to_string(dir.join("logs").join("fleet-bridge.log")).unwrap();
+    assert_eq!(log.matches("fleet-bridge up").count(), 2, "{log}");
+    // The restarted bridge served both robots and forwarded their traffic.
+    let after = log.rsplit("fleet-bridge up").next().unwrap();
+    assert_eq!(after.matches("MQTT client connected").count(), 2, "{after}");
+    assert!(counters_of(after)["forwarded"] > 0, "{after}");
+}
