@@ -252,3 +252,140 @@ fn the_bridge_restarts_mid_run_and_both_robots_reconnect_and_finish() {
     assert_eq!(after.matches("MQTT client connected").count(), 2, "{after}");
     assert!(counters_of(after)["forwarded"] > 0, "{after}");
 }
+
+/// `deploy/systemd/`'s units start our binaries with options those binaries have (a unit
+/// naming a flag that was renamed fails only on the lab's machine, at boot).
+#[test]
+fn the_systemd_units_name_options_the_binaries_have() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/systemd");
+    let mut units = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let exec = text
+            .lines()
+            .find_map(|l| l.strip_prefix("ExecStart="))
+            .unwrap_or_else(|| panic!("{}: no ExecStart", path.display()));
+        let words: Vec<&str> = exec.split_whitespace().collect();
+        let name = Path::new(words[0]).file_name().unwrap().to_str().unwrap();
+        let mut help = Command::new(bin(name));
+        // A subcommand (`coordinator run`, `fleet-deploy router`) has its own options.
+        if let Some(sub) = words.get(1).filter(|w| !w.starts_with('-')) {
+            help.arg(sub);
+        }
+        let out = help.arg("--help").output().unwrap();
+        assert!(out.status.success(), "{}: {name} --help failed", path.display());
+        let help = String::from_utf8_lossy(&out.stdout).to_string();
+        for flag in words.iter().filter(|w| w.starts_with("--")) {
+            assert!(
+                help.contains(&format!("{flag} ")) || help.contains(&format!("{flag}\n")),
+                "{}: {name} has no {flag}",
+                path.display()
+            );
+        }
+        units += 1;
+    }
+    assert_eq!(units, 4, "router, bridge, coordinator, agent@");
+}
+
+/// MQTT over TLS with the lab's certificates: a robot's scan goes in over TLS and a
+/// viewer reads it back over TLS, both trusting only the lab's CA; a plain MQTT client on
+/// the TLS port gets nowhere (counted).
+#[test]
+fn mqtt_over_tls_with_the_labs_certificate_carries_a_scan() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = scratch("mqtt-tls");
+    let lab = dir.join("lab");
+    let out = Command::new(bin("fleet-deploy"))
+        .args(["secure", "--robots", "0..1", "--router", "quic/127.0.0.1:7449", "--out"])
+        .arg(&lab)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let logins = std::fs::read_to_string(lab.join("mqtt-users.txt")).unwrap();
+    let password = |user: &str| {
+        logins
+            .lines()
+            .find_map(|l| l.strip_prefix(&format!("{user}:")))
+            .unwrap_or_else(|| panic!("no {user} in {logins}"))
+            .to_string()
+    };
+    let port = free_port();
+    let mut cmd = Command::new(bin("fleet-bridge"));
+    cmd.args(["--mqtt-listen", &format!("127.0.0.1:{port}"), "--robots", "0"]);
+    cmd.arg("--users").arg(lab.join("mqtt-users.txt"));
+    cmd.arg("--tls-certificate").arg(lab.join("router.pem"));
+    cmd.arg("--tls-key").arg(lab.join("router.key"));
+    cmd.args(["--no-multicast", "--root", "mqtt-tls/fleet"]);
+    let bridge = Proc::spawn("fleet-bridge", &mut cmd, &dir);
+    let since = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(since.elapsed() < Duration::from_secs(30), "fleet-bridge did not come up");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let keys = KeySpace::new("mqtt-tls/fleet").unwrap();
+    let topic = keys.mqtt_topic(Topic::Scan(RobotId(0))).unwrap();
+    let tls = |cmd: &mut Command, user: &str| {
+        cmd.args(["-h", "localhost", "-p", &port.to_string(), "--cafile"]).arg(lab.join("ca.pem"));
+        cmd.args(["-u", user, "-P", &password(user), "-q", "1", "-t", &topic]);
+    };
+    let mut sub = mosquitto("mosquitto_sub");
+    tls(&mut sub, "viewer");
+    sub.args(["-C", "1", "-W", "20", "-F", "%x"]);
+    let viewer = Proc::spawn("mosquitto_sub", &mut sub, &dir);
+    std::thread::sleep(Duration::from_millis(700));
+    let scan = Scan {
+        robot: RobotId(0),
+        seq: 0,
+        boot: 1,
+        stamp: protocol::Timestamp { micros: 1_000_000 },
+        pose: protocol::Pose2 { x_m: 1.0, y_m: 1.0, heading_rad: 0.0 },
+        sensor: protocol::SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
+        bearings: vec![protocol::BearingSamples {
+            bearing_rad: 0.0,
+            samples: vec![protocol::RangeSample::Mm(500)],
+        }],
+    };
+    let file = dir.join("scan.bin");
+    std::fs::write(&file, codec::encode(&scan).unwrap()).unwrap();
+    let mut publish = mosquitto("mosquitto_pub");
+    tls(&mut publish, "robot-0");
+    let sent = publish.arg("-f").arg(&file).output().unwrap();
+    assert!(sent.status.success(), "{}", String::from_utf8_lossy(&sent.stderr));
+    let (ok, out) = viewer.finish(Duration::from_secs(30));
+    assert!(ok, "mosquitto_sub saw nothing over TLS: {out}");
+    let got: Vec<u8> = (0..out.trim().len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&out.trim()[i..i + 2], 16).unwrap())
+        .collect();
+    assert_eq!(codec::decode::<Scan>(&got).unwrap(), scan);
+    // Plain MQTT on the TLS port: no session.
+    let plain = mosquitto("mosquitto_pub")
+        .args([
+            "-h",
+            "127.0.0.1",
+            "-p",
+            &port.to_string(),
+            "-u",
+            "robot-0",
+            "-P",
+            "x",
+            "-t",
+            &topic,
+            "-m",
+            "x",
+        ])
+        .output()
+        .unwrap();
+    assert!(!plain.status.success(), "plain MQTT was served on the TLS port");
+    let b = Bridge {
+        mqtt_port: port,
+        zenoh: String::new(),
+        users: lab.join("mqtt-users.txt"),
+        proc: bridge,
+    };
+    let counters = stop_bridge(b, &dir);
+    assert_eq!(counters.get("forwarded").copied(), Some(1), "{counters:?}");
+    // The plain client, and this test's readiness probe (a bare TCP connection).
+    assert_eq!(counters.get("refused.tls_handshake").copied(), Some(2), "{counters:?}");
+}
