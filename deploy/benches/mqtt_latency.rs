@@ -85,6 +85,7 @@ async fn run(robots: u16) -> (Vec<f64>, usize) {
         connect_timeout: Duration::from_secs(5),
         max_keep_alive: Duration::from_secs(60),
         queue_per_client: 32,
+        queue_bytes_per_client: 4 * 1024 * 1024,
     };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let mqtt_port = listener.local_addr().unwrap().port();

@@ -36,8 +36,30 @@ use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::{oneshot, watch};
 
-/// Most subscriptions one client holds (a robot needs two).
+/// Most subscriptions one client holds (a robot needs two); also the most filters one
+/// SUBSCRIBE may carry.
 pub const MAX_SUBSCRIPTIONS_PER_CLIENT: usize = 16;
+
+/// Longest filter granted (the fleet's topics are a few dozen bytes).
+pub const MAX_FILTER_BYTES: usize = 256;
+
+/// Largest CONNECT read before the login is checked: a robot's is well under 1 KiB, and a
+/// stranger must not make the bridge hold megabytes per connection.
+pub const MAX_CONNECT_BYTES: usize = 16 * 1024;
+
+/// Connections not logged in yet, in all and from one address: a stranger opening
+/// connections and sending nothing cannot take the places of robots that log in (they
+/// come from other addresses, and log in within milliseconds).
+pub const MAX_PENDING: usize = 64;
+/// See [`MAX_PENDING`].
+pub const MAX_PENDING_PER_ADDRESS: usize = 8;
+
+/// Viewer connections at once (robots have one each; the viewer login is shared, and
+/// must not take the robots' places).
+pub const MAX_VIEWERS: usize = 16;
+
+/// QoS 2 packet ids awaiting their PUBREL per connection (more: the oldest is forgotten).
+const MAX_QOS2_IN_FLIGHT: usize = 64;
 
 /// What the server needs to know.
 #[derive(Debug)]
@@ -58,6 +80,8 @@ pub struct BridgeSettings {
     pub max_keep_alive: Duration,
     /// Deliveries queued per client.
     pub queue_per_client: usize,
+    /// Payload bytes queued per client.
+    pub queue_bytes_per_client: usize,
 }
 
 /// The bridge's counters: what it forwarded and everything it refused, by reason.
@@ -139,8 +163,72 @@ struct Ctx {
     /// Connected robots: connection number and the sender that closes it.
     robots: Mutex<HashMap<RobotId, (u64, oneshot::Sender<()>)>>,
     next_conn: AtomicU64,
+    /// Logged-in clients, and the viewers among them.
     active: AtomicUsize,
+    viewers: AtomicUsize,
+    /// Connections not logged in yet, by address.
+    pending: Mutex<HashMap<std::net::IpAddr, usize>>,
     bus: bus::Counters,
+}
+
+/// A place among the connections not logged in yet, given back when dropped.
+struct PendingSlot {
+    ctx: Arc<Ctx>,
+    ip: std::net::IpAddr,
+}
+
+impl PendingSlot {
+    fn take(ctx: &Arc<Ctx>, ip: std::net::IpAddr) -> Option<Self> {
+        let mut p = ctx.pending.lock().ok()?;
+        let total: usize = p.values().sum();
+        let here = p.get(&ip).copied().unwrap_or(0);
+        if total >= MAX_PENDING || here >= MAX_PENDING_PER_ADDRESS {
+            return None;
+        }
+        p.insert(ip, here + 1);
+        Some(Self { ctx: ctx.clone(), ip })
+    }
+}
+
+impl Drop for PendingSlot {
+    fn drop(&mut self) {
+        if let Ok(mut p) = self.ctx.pending.lock()
+            && let Some(n) = p.get_mut(&self.ip)
+        {
+            *n -= 1;
+            if *n == 0 {
+                p.remove(&self.ip);
+            }
+        }
+    }
+}
+
+/// A logged-in client's place, given back when dropped.
+struct ActiveSlot(Arc<Ctx>, bool);
+
+impl ActiveSlot {
+    fn take(ctx: &Arc<Ctx>, viewer: bool) -> Option<Self> {
+        let before = ctx.active.fetch_add(1, Ordering::Relaxed);
+        if before >= ctx.settings.max_clients {
+            ctx.active.fetch_sub(1, Ordering::Relaxed);
+            return None;
+        }
+        if viewer && ctx.viewers.fetch_add(1, Ordering::Relaxed) >= MAX_VIEWERS {
+            ctx.viewers.fetch_sub(1, Ordering::Relaxed);
+            ctx.active.fetch_sub(1, Ordering::Relaxed);
+            return None;
+        }
+        Some(Self(ctx.clone(), viewer))
+    }
+}
+
+impl Drop for ActiveSlot {
+    fn drop(&mut self) {
+        self.0.active.fetch_sub(1, Ordering::Relaxed);
+        if self.1 {
+            self.0.viewers.fetch_sub(1, Ordering::Relaxed);
+        }
+    }
 }
 
 /// Serves MQTT clients from `listener` until `stop` turns true; `tls` wraps every
@@ -160,6 +248,8 @@ pub async fn serve(
         robots: Mutex::new(HashMap::new()),
         next_conn: AtomicU64::new(1),
         active: AtomicUsize::new(0),
+        viewers: AtomicUsize::new(0),
+        pending: Mutex::new(HashMap::new()),
         bus: bus::Counters::default(),
     });
     let mut tick = tokio::time::interval(Duration::from_secs(30));
@@ -185,21 +275,20 @@ pub async fn serve(
                         continue;
                     }
                 };
-                if ctx.active.load(Ordering::Relaxed) >= ctx.settings.max_clients {
-                    let n = ctx.counters.refuse("too_many_clients");
-                    log_refusal(n, "too_many_clients", peer, "-", "the bridge serves max_clients already");
+                let Some(slot) = PendingSlot::take(&ctx, peer.ip()) else {
+                    let n = ctx.counters.refuse("too_many_pending");
+                    log_refusal(n, "too_many_pending", peer, "-", "too many connections that have not logged in (from this address, or in all)");
                     drop(stream);
                     continue;
-                }
+                };
                 let _ = stream.set_nodelay(true);
-                ctx.active.fetch_add(1, Ordering::Relaxed);
                 let (ctx, tls, stop) = (ctx.clone(), tls.clone(), stop.clone());
                 tokio::spawn(async move {
                     match tls {
-                        None => client(stream, peer, &ctx, stop).await,
+                        None => client(stream, peer, &ctx, stop, slot).await,
                         Some(acceptor) => {
                             match tokio::time::timeout(ctx.settings.connect_timeout, acceptor.accept(stream)).await {
-                                Ok(Ok(s)) => client(s, peer, &ctx, stop).await,
+                                Ok(Ok(s)) => client(s, peer, &ctx, stop, slot).await,
                                 Ok(Err(e)) => {
                                     let n = ctx.counters.refuse("tls_handshake");
                                     log_refusal(n, "tls_handshake", peer, "-", &e.to_string());
@@ -211,7 +300,6 @@ pub async fn serve(
                             }
                         }
                     }
-                    ctx.active.fetch_sub(1, Ordering::Relaxed);
                 });
             }
         }
@@ -305,6 +393,48 @@ async fn send<W: AsyncWrite + Unpin>(wr: &mut W, packet: &Packet) -> std::io::Re
     wr.flush().await
 }
 
+/// [`send`], giving up after `limit`: a client that takes nothing from its socket for as
+/// long as it may stay silent is as gone as one that sends nothing (and must not hold its
+/// connection, its subscriptions and a takeover up).
+async fn send_within<W: AsyncWrite + Unpin>(
+    wr: &mut W,
+    packet: &Packet,
+    limit: Duration,
+) -> std::io::Result<()> {
+    tokio::time::timeout(limit, send(wr, packet))
+        .await
+        .unwrap_or_else(|_| Err(std::io::Error::new(std::io::ErrorKind::TimedOut, "write stalled")))
+}
+
+/// A packet's type, for logs (never its contents: a CONNECT carries a password).
+fn packet_name(p: &Packet) -> &'static str {
+    match p {
+        Packet::Connect(_) => "CONNECT",
+        Packet::ConnAck(_) => "CONNACK",
+        Packet::Publish(_) => "PUBLISH",
+        Packet::PubAck(_) => "PUBACK",
+        Packet::PubRec(_) => "PUBREC",
+        Packet::PubRel(_) => "PUBREL",
+        Packet::PubComp(_) => "PUBCOMP",
+        Packet::Subscribe(_) => "SUBSCRIBE",
+        Packet::SubAck(_) => "SUBACK",
+        Packet::Unsubscribe(_) => "UNSUBSCRIBE",
+        Packet::UnsubAck(_) => "UNSUBACK",
+        Packet::PingReq => "PINGREQ",
+        Packet::PingResp => "PINGRESP",
+        Packet::Disconnect => "DISCONNECT",
+    }
+}
+
+/// At most 64 characters of a client-chosen string, for logs.
+fn short(s: &str) -> String {
+    if s.chars().count() <= 64 {
+        s.to_string()
+    } else {
+        format!("{}…", s.chars().take(64).collect::<String>())
+    }
+}
+
 /// One queued delivery to a client.
 #[derive(Debug)]
 struct Delivery {
@@ -320,45 +450,63 @@ struct Delivery {
 /// A client's deliveries waiting to be written, bounded.
 #[derive(Debug)]
 struct Outbox {
-    items: Mutex<std::collections::VecDeque<Delivery>>,
+    items: Mutex<(std::collections::VecDeque<Delivery>, usize)>,
     ready: tokio::sync::Notify,
     capacity: usize,
+    capacity_bytes: usize,
 }
 
 impl Outbox {
-    fn new(capacity: usize) -> Self {
+    fn new(capacity: usize, capacity_bytes: usize) -> Self {
         Self {
             items: Mutex::default(),
             ready: tokio::sync::Notify::new(),
             capacity: capacity.max(1),
+            capacity_bytes: capacity_bytes.max(1),
         }
     }
 
-    /// Queues `d`; `false` when the queue is full and `d` was dropped.
+    /// Queues `d`; `false` when the queue is full (in deliveries or payload bytes) and `d`
+    /// was dropped.
     fn push(&self, d: Delivery) -> bool {
-        let Ok(mut items) = self.items.lock() else { return false };
+        let Ok(mut guard) = self.items.lock() else { return false };
+        let (items, bytes) = &mut *guard;
+        let n = d.payload.len();
         if d.latest_wins
             && let Some(waiting) = items.iter_mut().find(|w| w.latest_wins && w.topic == d.topic)
         {
+            let after = *bytes - waiting.payload.len() + n;
+            if after > self.capacity_bytes {
+                return false;
+            }
+            *bytes = after;
             *waiting = d;
-        } else if items.len() >= self.capacity {
+        } else if items.len() >= self.capacity || *bytes + n > self.capacity_bytes {
             return false;
         } else {
+            *bytes += n;
             items.push_back(d);
         }
-        drop(items);
+        drop(guard);
         self.ready.notify_one();
         true
     }
 
     fn take(&self) -> Vec<Delivery> {
-        self.items.lock().map(|mut q| q.drain(..).collect()).unwrap_or_default()
+        self.items
+            .lock()
+            .map(|mut g| {
+                g.1 = 0;
+                g.0.drain(..).collect()
+            })
+            .unwrap_or_default()
     }
 }
 
 /// A granted subscription: its filter and the Zenoh subscriber behind it.
 struct Subscription {
     filter: String,
+    qos: QoS,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
@@ -367,6 +515,7 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
     peer: SocketAddr,
     ctx: &Arc<Ctx>,
     mut stop: watch::Receiver<bool>,
+    pending: PendingSlot,
 ) {
     let (mut rd, mut wr) = tokio::io::split(stream);
     let mut buf = BytesMut::with_capacity(1024);
@@ -377,9 +526,11 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
         log_refusal(n, reason, peer, who, detail);
     };
 
-    let first =
-        tokio::time::timeout(ctx.settings.connect_timeout, read_next(&mut rd, &mut buf, max, true))
-            .await;
+    let first = tokio::time::timeout(
+        ctx.settings.connect_timeout,
+        read_next(&mut rd, &mut buf, max.min(MAX_CONNECT_BYTES), true),
+    )
+    .await;
     let connect = match first {
         Err(_) => return refuse("connect_timeout", "-", "no CONNECT in time"),
         Ok(Err(ReadEnd::Protocol(rumqttc::Error::InvalidProtocolLevel(level)))) => {
@@ -406,7 +557,11 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
         }
         Ok(Ok(Packet::Connect(c))) => c,
         Ok(Ok(other)) => {
-            return refuse("malformed", "-", &format!("first packet is not CONNECT: {other:?}"));
+            return refuse(
+                "malformed",
+                "-",
+                &format!("first packet is {}, not CONNECT", packet_name(&other)),
+            );
         }
     };
     let login = connect.login.as_ref().map(|l| (l.username.as_str(), l.password.as_str()));
@@ -419,8 +574,18 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
                 _ => ConnectReturnCode::NotAuthorized,
             };
             let _ = send(&mut wr, &Packet::ConnAck(ConnAck::new(code, false))).await;
-            return refuse("login", &connect.client_id, &why.to_string());
+            return refuse("login", &short(&connect.client_id), &why.to_string());
         }
+    };
+    drop(pending);
+    let Some(_active) = ActiveSlot::take(ctx, identity == MqttIdentity::Viewer) else {
+        let busy = ConnAck::new(ConnectReturnCode::ServiceUnavailable, false);
+        let _ = send(&mut wr, &Packet::ConnAck(busy)).await;
+        return refuse(
+            "too_many_clients",
+            &identity.to_string(),
+            "the bridge serves max_clients (or 16 viewers) already",
+        );
     };
     let who = identity.to_string();
     let conn = ctx.next_conn.fetch_add(1, Ordering::Relaxed);
@@ -446,12 +611,14 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
     };
     // MQTT: the server may close a connection silent for one and a half keep-alives.
     let idle = keep_alive + keep_alive / 2;
-    tracing::info!(%peer, client = who, client_id = connect.client_id, keep_alive_s = keep_alive.as_secs(), "MQTT client connected");
+    tracing::info!(%peer, client = who, client_id = short(&connect.client_id), keep_alive_s = keep_alive.as_secs(), "MQTT client connected");
     if connect.last_will.is_some() {
         tracing::info!(client = who, "its last will is ignored (robots report through status)");
     }
 
-    let outbox = Arc::new(Outbox::new(ctx.settings.queue_per_client));
+    let outbox =
+        Arc::new(Outbox::new(ctx.settings.queue_per_client, ctx.settings.queue_bytes_per_client));
+    let mut qos2_waiting: std::collections::VecDeque<u16> = std::collections::VecDeque::new();
     let mut subscriptions: Vec<Subscription> = Vec::new();
     let mut next_pkid: u16 = 0;
     let mut deadline = tokio::time::Instant::now() + idle;
@@ -468,9 +635,13 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
                     }
                     Err(e) => break e.to_string(),
                 };
-                match handle(packet, identity, &who, peer, ctx, &outbox, &mut subscriptions).await {
+                let session = Session { identity, who: &who, peer, outbox: &outbox };
+                match handle(packet, &session, ctx, &mut subscriptions, &mut qos2_waiting).await {
                     Ok(Some(reply)) => {
-                        if let Err(e) = send(&mut wr, &reply).await {
+                        if let Err(e) = send_within(&mut wr, &reply, idle).await {
+                            if e.kind() == std::io::ErrorKind::TimedOut {
+                                refuse("write_stalled", &who, "the client takes nothing from its socket");
+                            }
                             break e.to_string();
                         }
                     }
@@ -486,7 +657,10 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
                         next_pkid = next_pkid.checked_add(1).unwrap_or(1);
                         p.pkid = next_pkid;
                     }
-                    if let Err(e) = send(&mut wr, &Packet::Publish(p)).await {
+                    if let Err(e) = send_within(&mut wr, &Packet::Publish(p), idle).await {
+                        if e.kind() == std::io::ErrorKind::TimedOut {
+                            refuse("write_stalled", &who, "the client takes nothing from its socket");
+                        }
                         failed = Some(e.to_string());
                         break;
                     }
@@ -515,15 +689,22 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
 }
 
 /// Answers one packet of a logged-in client; `Err` closes the connection with a reason.
+/// Who a connection is, for the packets it sends.
+struct Session<'a> {
+    identity: MqttIdentity,
+    who: &'a str,
+    peer: SocketAddr,
+    outbox: &'a Arc<Outbox>,
+}
+
 async fn handle(
     packet: Packet,
-    identity: MqttIdentity,
-    who: &str,
-    peer: SocketAddr,
+    session: &Session<'_>,
     ctx: &Arc<Ctx>,
-    outbox: &Arc<Outbox>,
     subscriptions: &mut Vec<Subscription>,
+    qos2_waiting: &mut std::collections::VecDeque<u16>,
 ) -> Result<Option<Packet>, String> {
+    let Session { identity, who, peer, outbox } = *session;
     let counters = &ctx.counters;
     let refuse = |reason: &'static str, detail: &str| {
         let n = counters.refuse(reason);
@@ -531,7 +712,18 @@ async fn handle(
     };
     match packet {
         Packet::Publish(p) => {
-            forward(&p, identity, ctx, &refuse).await;
+            // QoS 2 is exactly once: a re-sent PUBLISH whose PUBREL has not come is
+            // acknowledged again, not forwarded again.
+            let repeat = p.qos == QoS::ExactlyOnce && qos2_waiting.contains(&p.pkid);
+            if !repeat {
+                forward(&p, identity, ctx, &refuse).await;
+            }
+            if p.qos == QoS::ExactlyOnce && !repeat {
+                if qos2_waiting.len() >= MAX_QOS2_IN_FLIGHT {
+                    qos2_waiting.pop_front();
+                }
+                qos2_waiting.push_back(p.pkid);
+            }
             // MQTT 3.1.1 cannot refuse a PUBLISH: a refused one is acknowledged too (so the
             // client does not re-send it for ever), dropped and counted.
             Ok(match p.qos {
@@ -540,12 +732,25 @@ async fn handle(
                 QoS::ExactlyOnce => Some(Packet::PubRec(PubRec::new(p.pkid))),
             })
         }
-        Packet::PubRel(r) => Ok(Some(Packet::PubComp(PubComp::new(r.pkid)))),
+        Packet::PubRel(r) => {
+            qos2_waiting.retain(|&id| id != r.pkid);
+            Ok(Some(Packet::PubComp(PubComp::new(r.pkid))))
+        }
         // Acknowledgements of our deliveries (QoS 1 at most: nothing to complete).
         Packet::PubAck(_) | Packet::PubRec(_) | Packet::PubComp(_) => Ok(None),
         Packet::Subscribe(s) => {
             let mut codes = Vec::with_capacity(s.filters.len());
-            for f in &s.filters {
+            for (i, f) in s.filters.iter().enumerate() {
+                // More filters than a client may hold are refused unread: each granted one
+                // is a Zenoh subscription.
+                if i >= MAX_SUBSCRIPTIONS_PER_CLIENT {
+                    if i == MAX_SUBSCRIPTIONS_PER_CLIENT {
+                        let n = s.filters.len();
+                        refuse("subscribe_too_many", &format!("{n} filters in one SUBSCRIBE"));
+                    }
+                    codes.push(SubscribeReasonCode::Failure);
+                    continue;
+                }
                 codes.push(subscribe(f, identity, ctx, outbox, subscriptions, &refuse).await);
             }
             Ok(Some(Packet::SubAck(SubAck::new(s.pkid, codes))))
@@ -557,7 +762,8 @@ async fn handle(
         Packet::PingReq => Ok(Some(Packet::PingResp)),
         Packet::Disconnect => Err("DISCONNECT".into()),
         other => {
-            refuse("malformed", &format!("unexpected packet {other:?}"));
+            // The packet's name only: a second CONNECT carries a password.
+            refuse("malformed", &format!("unexpected {}", packet_name(&other)));
             Err("a packet a client never sends".into())
         }
     }
@@ -627,6 +833,10 @@ async fn subscribe(
     subscriptions: &mut Vec<Subscription>,
     refuse: &impl Fn(&'static str, &str),
 ) -> SubscribeReasonCode {
+    if f.path.len() > MAX_FILTER_BYTES {
+        refuse("subscribe_not_allowed", &format!("SUBSCRIBE of a {}-byte filter", f.path.len()));
+        return SubscribeReasonCode::Failure;
+    }
     let key_expr = match subscribe_rule(&ctx.settings.keys, identity, &f.path) {
         Ok(k) => k,
         Err(why) => {
@@ -634,8 +844,11 @@ async fn subscribe(
             return SubscribeReasonCode::Failure;
         }
     };
-    // A repeated filter replaces the older subscription (MQTT semantics).
-    subscriptions.retain(|s| s.filter != f.path);
+    // A filter held already stays as it is (declaring it again would cost a Zenoh
+    // subscription round for nothing; its QoS is the first one's).
+    if let Some(held) = subscriptions.iter().find(|s| s.filter == f.path) {
+        return SubscribeReasonCode::Success(held.qos);
+    }
     if subscriptions.len() >= MAX_SUBSCRIPTIONS_PER_CLIENT {
         refuse(
             "subscribe_too_many",
@@ -685,8 +898,8 @@ async fn subscribe(
         .await;
     match sub {
         Ok(s) => {
-            tracing::info!(client = %identity, filter = f.path, key_expr, "subscribed");
-            subscriptions.push(Subscription { filter: f.path.clone(), _subscriber: s });
+            tracing::debug!(client = %identity, filter = f.path, key_expr, "subscribed");
+            subscriptions.push(Subscription { filter: f.path.clone(), qos, _subscriber: s });
             SubscribeReasonCode::Success(qos)
         }
         Err(e) => {

@@ -37,6 +37,8 @@ pub struct MqttSection {
     pub max_keep_alive_s: u16,
     /// Deliveries queued per client.
     pub queue_per_client: usize,
+    /// Payload bytes queued per client.
+    pub queue_bytes_per_client: usize,
     /// `[mqtt.tls]`
     pub tls: TlsSection,
 }
@@ -51,6 +53,7 @@ impl Default for MqttSection {
             connect_timeout_s: 5.0,
             max_keep_alive_s: 60,
             queue_per_client: 32,
+            queue_bytes_per_client: 4 * 1024 * 1024,
             tls: TlsSection::default(),
         }
     }
@@ -178,6 +181,12 @@ impl BridgeConfig {
             return Err(format!(
                 "mqtt.queue_per_client = {}: expected 1..=100000",
                 m.queue_per_client
+            ));
+        }
+        if !(64 * 1024..=1024 * 1024 * 1024).contains(&m.queue_bytes_per_client) {
+            return Err(format!(
+                "mqtt.queue_bytes_per_client = {}: expected 65536..=1073741824",
+                m.queue_bytes_per_client
             ));
         }
         let (c, k) = (m.tls.certificate.as_os_str().is_empty(), m.tls.key.as_os_str().is_empty());

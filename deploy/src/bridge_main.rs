@@ -105,6 +105,7 @@ fn settings(cfg: &BridgeConfig) -> Result<(BridgeSettings, KeySpace)> {
         connect_timeout: Duration::from_secs_f64(cfg.mqtt.connect_timeout_s),
         max_keep_alive: Duration::from_secs(u64::from(cfg.mqtt.max_keep_alive_s)),
         queue_per_client: cfg.mqtt.queue_per_client,
+        queue_bytes_per_client: cfg.mqtt.queue_bytes_per_client,
     };
     Ok((settings, keys))
 }

@@ -577,11 +577,20 @@ impl<'a> Lockstep<'a> {
                 let since = Instant::now();
                 while !robots.all_connected() {
                     if since.elapsed() > Duration::from_secs(opts.startup_wait_s.max(1)) {
+                        let hint = if m.bridge.is_some() {
+                            "is fleet-bridge running there, with these logins in its --users file?"
+                                .to_string()
+                        } else {
+                            format!(
+                                "its log: {}",
+                                children.log_dir.join("fleet-bridge.log").display()
+                            )
+                        };
                         bail!(
-                            "the robots could not log in to the bridge at {} within {} s (see its log in {})",
+                            "the robots could not log in to the bridge at {} within {} s ({}); {hint}",
                             target.1,
                             opts.startup_wait_s.max(1),
-                            children.log_dir.display()
+                            robots.not_connected().join("; ")
                         );
                     }
                     tokio::time::sleep(Duration::from_millis(20)).await;

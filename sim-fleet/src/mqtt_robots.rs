@@ -84,6 +84,8 @@ struct Link {
     subscriptions: [String; 2],
     /// `robot/<n>/scan` and `robot/<n>/status`.
     resent: [String; 2],
+    /// Why the last connection attempt failed (for the message when none succeeds).
+    last_error: Mutex<Option<String>>,
 }
 
 #[derive(Debug, Default)]
@@ -164,6 +166,9 @@ async fn drive(
             Ok(Event::Incoming(Packet::ConnAck(ack))) => {
                 if ack.code != rumqttc::ConnectReturnCode::Success {
                     tracing::warn!(robot = %robot, code = ?ack.code, "the bridge refused the login");
+                    if let Ok(mut e) = link.last_error.lock() {
+                        *e = Some(format!("the bridge refused the login: {:?}", ack.code));
+                    }
                     tokio::time::sleep(Duration::from_millis(500)).await;
                     continue;
                 }
@@ -190,6 +195,9 @@ async fn drive(
             }
             Ok(_) => {}
             Err(e) => {
+                if let Ok(mut last) = link.last_error.lock() {
+                    *last = Some(e.to_string());
+                }
                 if link.connected.swap(false, Ordering::Relaxed) {
                     figures.disconnects.fetch_add(1, Ordering::Relaxed);
                     tracing::info!(robot = %robot, "lost the bridge: {e}; connecting again");
@@ -248,6 +256,7 @@ impl MqttRobots {
                     mqtt_topic(keys, Topic::Scan(robot))?,
                     mqtt_topic(keys, Topic::RobotStatus(robot))?,
                 ],
+                last_error: Mutex::new(None),
             });
             tasks.push(tokio::spawn(drive(
                 link.clone(),
@@ -259,6 +268,18 @@ impl MqttRobots {
             links.push(link);
         }
         Ok(Self { links, tasks, keys: keys.clone(), figures })
+    }
+
+    /// The robots not connected, each with why its last attempt failed.
+    pub fn not_connected(&self) -> Vec<String> {
+        self.links
+            .iter()
+            .filter(|l| !l.connected.load(Ordering::Relaxed))
+            .map(|l| {
+                let why = l.last_error.lock().ok().and_then(|e| e.clone());
+                format!("robot {}: {}", l.robot, why.unwrap_or_else(|| "no answer yet".into()))
+            })
+            .collect()
     }
 
     /// Whether every robot is connected.

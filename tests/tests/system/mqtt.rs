@@ -389,3 +389,133 @@ fn mqtt_over_tls_with_the_labs_certificate_carries_a_scan() {
     // The plain client, and this test's readiness probe (a bare TCP connection).
     assert_eq!(counters.get("refused.tls_handshake").copied(), Some(2), "{counters:?}");
 }
+
+/// One raw MQTT packet's bytes.
+fn packet(p: &rumqttc::Packet) -> Vec<u8> {
+    let mut out = bytes::BytesMut::new();
+    p.write(&mut out, usize::MAX).unwrap();
+    out.to_vec()
+}
+
+fn connect_packet(user: &str, password: &str, keep_alive_s: u16) -> Vec<u8> {
+    let mut c = rumqttc::Connect::new(format!("raw-{user}"));
+    c.keep_alive = keep_alive_s;
+    c.set_login(user, password);
+    packet(&rumqttc::Packet::Connect(c))
+}
+
+/// What the network-edge review found, each a regression test: idle connections from one
+/// address cannot keep robots out, a viewer that stops reading is disconnected instead of
+/// holding its connection and queue, a second CONNECT does not put its password in the
+/// log, and one SUBSCRIBE with thousands of copies of a filter costs one subscription.
+#[test]
+fn strangers_idle_connections_a_stalled_viewer_and_subscribe_floods_do_not_hold_the_bridge() {
+    use std::io::{Read, Write};
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = scratch("mqtt-edge");
+    let root = "mqtt-edge/fleet";
+    let keys = KeySpace::new(root).unwrap();
+    let b = start_bridge(&dir, root, "0..2");
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], b.mqtt_port));
+    let port = b.mqtt_port.to_string();
+    // 1. A hundred idle connections from 127.0.0.2: eight wait for their CONNECT, the rest
+    //    are refused at once, and a robot (from 127.0.0.1) still gets in.
+    let strangers: Vec<std::net::TcpStream> =
+        (0..100).filter_map(|_| from_second_address(b.mqtt_port)).collect();
+    assert_eq!(strangers.len(), 100, "could not open connections from 127.0.0.2");
+    std::thread::sleep(Duration::from_millis(300));
+    let telemetry = keys.mqtt_topic(Topic::Telemetry(RobotId(0))).unwrap();
+    let honest = mosquitto("mosquitto_pub")
+        .args(["-h", "127.0.0.1", "-p", &port, "-u", "robot-0", "-P", "pw-zero", "-q", "1"])
+        .args(["-t", &telemetry, "-m", "x"])
+        .output()
+        .unwrap();
+    assert!(honest.status.success(), "{}", String::from_utf8_lossy(&honest.stderr));
+    drop(strangers);
+    // 2. A second CONNECT on a logged-in connection: closed, its password not logged.
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.write_all(&connect_packet("robot-1", "pw-one", 30)).unwrap();
+    let mut ack = [0u8; 4];
+    s.read_exact(&mut ack).unwrap();
+    assert_eq!(ack, [0x20, 0x02, 0x00, 0x00], "CONNACK accepted");
+    s.write_all(&connect_packet("robot-0", "second-secret", 30)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    assert_eq!(s.read(&mut ack).unwrap_or(0), 0, "a second CONNECT must close the connection");
+    // 3. One SUBSCRIBE carrying a filter 5000 times: answered at once, one subscription.
+    let mut v = std::net::TcpStream::connect(addr).unwrap();
+    v.write_all(&connect_packet("viewer", "pw-view", 30)).unwrap();
+    v.read_exact(&mut ack).unwrap();
+    let scans = keys.mqtt_topic(Topic::Scan(RobotId(0))).unwrap();
+    let mut sub = rumqttc::Subscribe::new(scans.clone(), rumqttc::QoS::AtLeastOnce);
+    sub.pkid = 1;
+    for _ in 1..5000 {
+        sub.filters.push(rumqttc::SubscribeFilter::new(scans.clone(), rumqttc::QoS::AtLeastOnce));
+    }
+    let asked = Instant::now();
+    v.write_all(&packet(&rumqttc::Packet::Subscribe(sub))).unwrap();
+    let mut suback = vec![0u8; 4 + 2 + 5000];
+    v.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    v.read_exact(&mut suback[..5]).unwrap();
+    assert!(asked.elapsed() < Duration::from_secs(2), "SUBACK took {:?}", asked.elapsed());
+    drop(v);
+    // 4. A viewer that stops reading while robot 0 sends big scans: disconnected within
+    //    about 1.5 keep-alives (2 s), its queue bounded.
+    let stalled = std::net::TcpStream::connect(addr).unwrap();
+    let sock = socket2_small_buffer(&stalled);
+    let mut stalled = sock;
+    stalled.write_all(&connect_packet("viewer", "pw-view", 2)).unwrap();
+    stalled.read_exact(&mut ack).unwrap();
+    let mut sub = rumqttc::Subscribe::new(scans.clone(), rumqttc::QoS::AtLeastOnce);
+    sub.pkid = 1;
+    stalled.write_all(&packet(&rumqttc::Packet::Subscribe(sub))).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let big = Scan {
+        robot: RobotId(0),
+        seq: 0,
+        boot: 1,
+        stamp: protocol::Timestamp { micros: 1 },
+        pose: protocol::Pose2 { x_m: 0.0, y_m: 0.0, heading_rad: 0.0 },
+        sensor: protocol::SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
+        bearings: vec![protocol::BearingSamples {
+            bearing_rad: 0.0,
+            samples: vec![protocol::RangeSample::OutOfRange; 1_500_000],
+        }],
+    };
+    let file = dir.join("big.bin");
+    std::fs::write(&file, codec::encode(&big).unwrap()).unwrap();
+    for _ in 0..12 {
+        let sent = mosquitto("mosquitto_pub")
+            .args(["-h", "127.0.0.1", "-p", &port, "-u", "robot-0", "-P", "pw-zero", "-q", "1"])
+            .args(["-t", &scans, "-f"])
+            .arg(&file)
+            .output()
+            .unwrap();
+        assert!(sent.status.success(), "{}", String::from_utf8_lossy(&sent.stderr));
+    }
+    std::thread::sleep(Duration::from_secs(5));
+    let counters = stop_bridge(b, &dir);
+    let log = std::fs::read_to_string(dir.join("fleet-bridge.log")).unwrap();
+    assert!(!log.contains("second-secret"), "a password in the log");
+    assert!(counters["refused.too_many_pending"] >= 92, "{counters:?}");
+    let closed = ["refused.write_stalled", "refused.keep_alive_expired"]
+        .iter()
+        .map(|k| counters.get(*k).copied().unwrap_or(0))
+        .sum::<u64>();
+    assert!(closed >= 1, "the stalled viewer was not disconnected: {counters:?}");
+    assert_eq!(counters.get("refused.subscribe_too_many").copied(), Some(1), "{counters:?}");
+}
+
+/// A connection to the bridge from 127.0.0.2 (another loopback address: another peer).
+fn from_second_address(port: u16) -> Option<std::net::TcpStream> {
+    let socket = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).ok()?;
+    socket.bind(&std::net::SocketAddr::from(([127, 0, 0, 2], 0)).into()).ok()?;
+    socket.connect(&std::net::SocketAddr::from(([127, 0, 0, 1], port)).into()).ok()?;
+    Some(socket.into())
+}
+
+/// The same stream with a 4 KiB receive buffer, so that not reading fills it quickly.
+fn socket2_small_buffer(s: &std::net::TcpStream) -> std::net::TcpStream {
+    let socket = socket2::SockRef::from(s);
+    socket.set_recv_buffer_size(4096).unwrap();
+    s.try_clone().unwrap()
+}
