@@ -1,5 +1,5 @@
 //! Virtual robots over MQTT (`--bus mqtt`): every simulated robot keeps one MQTT
-//! connection to `fleet-bridge`, as the ESP32 does, and talks the robot's side of the key
+//! connection to `fleet-bridge`, as the ESP32 is to, and talks the robot's side of the key
 //! table on it: it publishes `robot/<n>/{scan,status,info}` at QoS 1 and its pose at QoS 0,
 //! and subscribes to `robot/<n>/path` and `control` at QoS 1. It logs in as `robot-<n>`
 //! with that user's password from the bridge's users file.
