@@ -1,5 +1,6 @@
-//! The MQTT front of `fleet-bridge`: an MQTT 3.1.1 server whose every client is one
-//! identity of [`crate::mqtt`], with the fleet's Zenoh session behind it.
+//! The MQTT front of `fleet-bridge`: an MQTT 3.1.1 and MQTT 5 server
+//! ([`crate::mqtt_codec`]) whose every client is one identity of [`crate::mqtt`], with the
+//! fleet's Zenoh session behind it.
 //!
 //! Why a front of its own and not `zenoh-plugin-mqtt`: the plugin forwards every client's
 //! messages through one Zenoh session and keeps no trace of who logged in, so robot 1
@@ -19,6 +20,7 @@
 use crate::mqtt::{
     MqttIdentity, RobotPublication, TopicRefusal, Users, publish_rule, subscribe_rule,
 };
+use crate::mqtt_codec::{Codec, Version};
 use bytes::{Bytes, BytesMut};
 use protocol::keys::{KeySpace, Topic};
 use protocol::{
@@ -311,7 +313,9 @@ pub async fn serve(
 enum ReadEnd {
     Closed,
     Io(std::io::Error),
-    Protocol(rumqttc::Error),
+    Protocol(String),
+    /// A CONNECT of an MQTT version the bridge does not speak (its protocol level).
+    Level(u8),
 }
 
 impl std::fmt::Display for ReadEnd {
@@ -320,6 +324,7 @@ impl std::fmt::Display for ReadEnd {
             Self::Closed => f.write_str("connection closed"),
             Self::Io(e) => write!(f, "{e}"),
             Self::Protocol(e) => write!(f, "malformed MQTT: {e}"),
+            Self::Level(l) => write!(f, "MQTT protocol level {l}"),
         }
     }
 }
@@ -348,47 +353,59 @@ async fn read_packet<R: AsyncRead + Unpin>(
     rd: &mut R,
     buf: &mut BytesMut,
     max: usize,
-) -> Result<Packet, ReadEnd> {
-    read_next(rd, buf, max, false).await
-}
-
-/// [`read_packet`]; with `connect`, a CONNECT of another MQTT version is refused as such
-/// as soon as its level byte is in (a client of another version is told so, not handed
-/// a parse error about bytes it never meant).
-async fn read_next<R: AsyncRead + Unpin>(
-    rd: &mut R,
-    buf: &mut BytesMut,
-    max: usize,
-    connect: bool,
+    codec: &Codec,
 ) -> Result<Packet, ReadEnd> {
     loop {
-        if connect
-            && let Some(level) = connect_protocol_level(buf)
-            && level != 4
-        {
-            return Err(ReadEnd::Protocol(rumqttc::Error::InvalidProtocolLevel(level)));
-        }
-        match Packet::read(buf, max) {
-            Ok(p) => return Ok(p),
-            Err(rumqttc::Error::InsufficientBytes(_)) => {}
+        match codec.read(buf, max) {
+            Ok(Some(p)) => return Ok(p),
+            Ok(None) => {}
             Err(e) => return Err(ReadEnd::Protocol(e)),
         }
-        if buf.capacity() - buf.len() < 4096 {
-            buf.reserve(4096);
-        }
-        match rd.read_buf(buf).await {
-            Ok(0) => return Err(ReadEnd::Closed),
-            Ok(_) => {}
-            Err(e) => return Err(ReadEnd::Io(e)),
-        }
+        read_more(rd, buf).await?;
     }
 }
 
-async fn send<W: AsyncWrite + Unpin>(wr: &mut W, packet: &Packet) -> std::io::Result<()> {
-    let mut out = BytesMut::with_capacity(packet.size() + 8);
-    packet
-        .write(&mut out, usize::MAX)
-        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e.to_string()))?;
+async fn read_more<R: AsyncRead + Unpin>(rd: &mut R, buf: &mut BytesMut) -> Result<(), ReadEnd> {
+    if buf.capacity() - buf.len() < 4096 {
+        buf.reserve(4096);
+    }
+    match rd.read_buf(buf).await {
+        Ok(0) => Err(ReadEnd::Closed),
+        Ok(_) => Ok(()),
+        Err(e) => Err(ReadEnd::Io(e)),
+    }
+}
+
+/// Reads the CONNECT: its protocol level picks the codec (MQTT 3.1.1 or 5), and a client
+/// of another version is told so as soon as the level byte is in, not handed a parse
+/// error about bytes it never meant.
+async fn read_connect<R: AsyncRead + Unpin>(
+    rd: &mut R,
+    buf: &mut BytesMut,
+    max: usize,
+) -> Result<(Codec, Packet), ReadEnd> {
+    loop {
+        if let Some(level) = connect_protocol_level(buf) {
+            let Some(version) = Version::of_level(level) else { return Err(ReadEnd::Level(level)) };
+            let codec = Codec::new(version);
+            return read_packet(rd, buf, max, &codec).await.map(|p| (codec, p));
+        }
+        // Not a CONNECT at all: the 3.1.1 reader says what it is.
+        if buf.first().is_some_and(|b| b >> 4 != 1) {
+            let codec = Codec::new(Version::V311);
+            return read_packet(rd, buf, max, &codec).await.map(|p| (codec, p));
+        }
+        read_more(rd, buf).await?;
+    }
+}
+
+async fn send<W: AsyncWrite + Unpin>(
+    wr: &mut W,
+    codec: &Codec,
+    packet: &Packet,
+) -> std::io::Result<()> {
+    let out =
+        codec.write(packet).map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))?;
     wr.write_all(&out).await?;
     wr.flush().await
 }
@@ -398,10 +415,11 @@ async fn send<W: AsyncWrite + Unpin>(wr: &mut W, packet: &Packet) -> std::io::Re
 /// connection, its subscriptions and a takeover up).
 async fn send_within<W: AsyncWrite + Unpin>(
     wr: &mut W,
+    codec: &Codec,
     packet: &Packet,
     limit: Duration,
 ) -> std::io::Result<()> {
-    tokio::time::timeout(limit, send(wr, packet))
+    tokio::time::timeout(limit, send(wr, codec, packet))
         .await
         .unwrap_or_else(|_| Err(std::io::Error::new(std::io::ErrorKind::TimedOut, "write stalled")))
 }
@@ -528,24 +546,20 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
 
     let first = tokio::time::timeout(
         ctx.settings.connect_timeout,
-        read_next(&mut rd, &mut buf, max.min(MAX_CONNECT_BYTES), true),
+        read_connect(&mut rd, &mut buf, max.min(MAX_CONNECT_BYTES)),
     )
     .await;
-    let connect = match first {
+    let (codec, connect) = match first {
         Err(_) => return refuse("connect_timeout", "-", "no CONNECT in time"),
-        Ok(Err(ReadEnd::Protocol(rumqttc::Error::InvalidProtocolLevel(level)))) => {
-            if level == 5 {
-                // MQTT 5's CONNACK: no session, reason 0x84 "unsupported protocol
-                // version", no properties.
-                let _ = wr.write_all(&[0x20, 0x03, 0x00, 0x84, 0x00]).await;
-            } else {
-                let refused = ConnAck::new(ConnectReturnCode::RefusedProtocolVersion, false);
-                let _ = send(&mut wr, &Packet::ConnAck(refused)).await;
-            }
+        Ok(Err(ReadEnd::Level(level))) => {
+            let refused = ConnAck::new(ConnectReturnCode::RefusedProtocolVersion, false);
+            let _ = send(&mut wr, &Codec::new(Version::V311), &Packet::ConnAck(refused)).await;
             return refuse(
                 "protocol_version",
                 "-",
-                &format!("MQTT protocol level {level}: this bridge speaks MQTT 3.1.1 (level 4)"),
+                &format!(
+                    "MQTT protocol level {level}: this bridge speaks MQTT 3.1.1 (level 4) and MQTT 5 (level 5)"
+                ),
             );
         }
         Ok(Err(ReadEnd::Protocol(e))) => {
@@ -555,8 +569,8 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
             tracing::debug!(%peer, "connection ended before CONNECT: {e}");
             return;
         }
-        Ok(Ok(Packet::Connect(c))) => c,
-        Ok(Ok(other)) => {
+        Ok(Ok((codec, Packet::Connect(c)))) => (codec, c),
+        Ok(Ok((_, other))) => {
             return refuse(
                 "malformed",
                 "-",
@@ -573,14 +587,14 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
                 | crate::mqtt::ConnectRefusal::NoLogin => ConnectReturnCode::BadUserNamePassword,
                 _ => ConnectReturnCode::NotAuthorized,
             };
-            let _ = send(&mut wr, &Packet::ConnAck(ConnAck::new(code, false))).await;
+            let _ = send(&mut wr, &codec, &Packet::ConnAck(ConnAck::new(code, false))).await;
             return refuse("login", &short(&connect.client_id), &why.to_string());
         }
     };
     drop(pending);
     let Some(_active) = ActiveSlot::take(ctx, identity == MqttIdentity::Viewer) else {
         let busy = ConnAck::new(ConnectReturnCode::ServiceUnavailable, false);
-        let _ = send(&mut wr, &Packet::ConnAck(busy)).await;
+        let _ = send(&mut wr, &codec, &Packet::ConnAck(busy)).await;
         return refuse(
             "too_many_clients",
             &identity.to_string(),
@@ -598,7 +612,7 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
             let _ = kick.send(());
         }
     }
-    if send(&mut wr, &Packet::ConnAck(ConnAck::new(ConnectReturnCode::Success, false)))
+    if send(&mut wr, &codec, &Packet::ConnAck(ConnAck::new(ConnectReturnCode::Success, false)))
         .await
         .is_err()
     {
@@ -624,7 +638,7 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
     let mut deadline = tokio::time::Instant::now() + idle;
     let why = loop {
         tokio::select! {
-            read = read_packet(&mut rd, &mut buf, max) => {
+            read = read_packet(&mut rd, &mut buf, max, &codec) => {
                 deadline = tokio::time::Instant::now() + idle;
                 let packet = match read {
                     Ok(p) => p,
@@ -638,7 +652,7 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
                 let session = Session { identity, who: &who, peer, outbox: &outbox };
                 match handle(packet, &session, ctx, &mut subscriptions, &mut qos2_waiting).await {
                     Ok(Some(reply)) => {
-                        if let Err(e) = send_within(&mut wr, &reply, idle).await {
+                        if let Err(e) = send_within(&mut wr, &codec, &reply, idle).await {
                             if e.kind() == std::io::ErrorKind::TimedOut {
                                 refuse("write_stalled", &who, "the client takes nothing from its socket");
                             }
@@ -657,7 +671,7 @@ async fn client<S: AsyncRead + AsyncWrite + Unpin + Send>(
                         next_pkid = next_pkid.checked_add(1).unwrap_or(1);
                         p.pkid = next_pkid;
                     }
-                    if let Err(e) = send_within(&mut wr, &Packet::Publish(p), idle).await {
+                    if let Err(e) = send_within(&mut wr, &codec, &Packet::Publish(p), idle).await {
                         if e.kind() == std::io::ErrorKind::TimedOut {
                             refuse("write_stalled", &who, "the client takes nothing from its socket");
                         }

@@ -21,7 +21,7 @@ use std::time::Duration;
 #[command(
     name = "fleet-bridge",
     version,
-    about = "The robots' MQTT on the fleet's Zenoh network: an MQTT 3.1.1 server where robot n's login may publish only robot n's topics and read only its own path and control",
+    about = "The robots' MQTT on the fleet's Zenoh network: an MQTT 3.1.1 and MQTT 5 server where robot n's login may publish only robot n's topics and read only its own path and control",
     after_help = "Every option has a key in the configuration file (--print-config shows them all, documented); an option given here overrides the file."
 )]
 struct Cli {

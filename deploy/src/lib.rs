@@ -19,6 +19,7 @@ pub mod bridge;
 pub mod bridge_config;
 pub mod lab;
 pub mod mqtt;
+pub mod mqtt_codec;
 
 /// Parses a list of ids: `0..4` (0 to 3), `0..=3`, `2` or `0,2,5` (sorted, no repeats).
 ///

@@ -92,8 +92,8 @@ fn scans_seen(out: &str, keys: &KeySpace) -> BTreeMap<RobotId, usize> {
 }
 
 /// Two virtual robots explore arena and then two-rooms to completion over MQTT through
-/// one `fleet-bridge`; `mosquitto_sub`, logged in as the viewer, sees every robot's scans
-/// on `robot/<n>/scan`, each payload a whole `Scan` frame of that robot.
+/// one `fleet-bridge`; `mosquitto_sub` (MQTT 5), logged in as the viewer, sees every
+/// robot's scans on `robot/<n>/scan`, each payload a whole `Scan` frame of that robot.
 #[test]
 fn virtual_robots_over_mqtt_explore_arena_and_two_rooms_and_mosquitto_sub_sees_their_scans() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -104,7 +104,8 @@ fn virtual_robots_over_mqtt_explore_arena_and_two_rooms_and_mosquitto_sub_sees_t
     let mut sub = mosquitto("mosquitto_sub");
     sub.args(["-h", "127.0.0.1", "-p", &b.mqtt_port.to_string(), "-u", "viewer", "-P", "pw-view"]);
     let every_scan = keys.mqtt_topic(Topic::Scan(RobotId(0))).unwrap().replace("/0/", "/+/");
-    sub.args(["-t", &every_scan, "-F", "%t %x", "-q", "1"]);
+    // An MQTT 5 client (the ESP32's `rust-mqtt` speaks MQTT 5 only); the robots speak 3.1.1.
+    sub.args(["-V", "mqttv5", "-t", &every_scan, "-F", "%t %x", "-q", "1"]);
     // Its output to a file: a pipe nobody reads until the end would fill and stall it.
     let out_file = dir.join("mosquitto_sub.out");
     sub.stdout(std::fs::File::create(&out_file).unwrap()).stderr(Stdio::null());
