@@ -264,7 +264,9 @@ mod tests {
         );
         assert!(buf.is_empty());
         // Half a packet: nothing yet.
-        let mut p = v::Publish::new("robot/0/scan", m5::QoS::AtLeastOnce, vec![1u8, 2, 3], None);
+        let keys = protocol::keys::KeySpace::default();
+        let scan = keys.mqtt_topic(protocol::keys::Topic::Scan(protocol::RobotId(0))).unwrap();
+        let mut p = v::Publish::new(scan.clone(), m5::QoS::AtLeastOnce, vec![1u8, 2, 3], None);
         p.pkid = 9;
         let mut whole = BytesMut::new();
         v::Packet::Publish(p).write(&mut whole, None).unwrap();
@@ -273,7 +275,7 @@ mod tests {
         let Some(Packet::Publish(p)) = codec.read(&mut whole, 1 << 20).unwrap() else { panic!() };
         assert_eq!(
             (p.topic.as_str(), p.pkid, &p.payload[..]),
-            ("robot/0/scan", 9, &[1u8, 2, 3][..])
+            (scan.as_str(), 9, &[1u8, 2, 3][..])
         );
         // Answers, as MQTT 5.
         let mut out = codec.write(&Packet::PubAck(rumqttc::PubAck::new(9))).unwrap();

@@ -867,6 +867,16 @@ impl<'a> Lockstep<'a> {
             self.mqtt_down_since = None;
             return Ok(false);
         }
+        // The bridge this run started is gone for good (not the restart hook's kill).
+        if let Some(c) = self.children.bridge.as_mut()
+            && let Ok(Some(status)) = c.try_wait()
+        {
+            bail!(
+                "fleet-bridge exited ({status}); the end of its log ({}):\n{}",
+                self.children.log_dir.join("fleet-bridge.log").display(),
+                self.children.log_tail("fleet-bridge", 12)
+            );
+        }
         let since = *self.mqtt_down_since.get_or_insert_with(Instant::now);
         if since.elapsed() > Duration::from_secs(60) {
             bail!(
