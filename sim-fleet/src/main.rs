@@ -783,6 +783,12 @@ fn print_summary(
         f.dropped_scans,
         f.dropped_paths
     );
+    if let Some(bridge) = &f.mqtt_bridge {
+        println!(
+            "mqtt: bridge {bridge}, robots' connections {} (lost {}), ticks whose messages were not acknowledged in time {}",
+            f.mqtt_connects, f.mqtt_disconnects, f.mqtt_settle_timeouts
+        );
+    }
     if !f.coordinator_rejected.is_empty() || !f.agent_rejected.is_empty() {
         println!(
             "rejected: coordinator {:?}, agents {:?}",
