@@ -900,7 +900,7 @@ async fn subscribe(
             }
             let d = Delivery {
                 topic: key[prefix..].to_string(),
-                payload: Bytes::from(payload.to_vec()),
+                payload: Bytes::from(payload.into_owned()),
                 qos,
                 latest_wins: robot.is_some()
                     && matches!(keys.parse(key), Some(Topic::RobotPath(_))),

@@ -170,22 +170,16 @@ pub fn identity_of(user: &str, robots: &[RobotId]) -> Result<MqttIdentity, Conne
     if user == "viewer" || user.starts_with("viewer-") {
         return Ok(MqttIdentity::Viewer);
     }
-    let robot = user
-        .strip_prefix("robot-")
-        .and_then(canonical_number)
-        .map(RobotId)
-        .ok_or_else(|| ConnectRefusal::NoRole(user.to_string()))?;
+    // The robots' MQTT names are their Zenoh identities' names (`robot-<n>`, canonical n).
+    let Some(protocol::access::Role::Robot(robot)) = protocol::access::Role::from_username(user)
+    else {
+        return Err(ConnectRefusal::NoRole(user.to_string()));
+    };
     if robots.contains(&robot) {
         Ok(MqttIdentity::Robot(robot))
     } else {
         Err(ConnectRefusal::NotAFleetRobot { user: user.to_string(), robot })
     }
-}
-
-fn canonical_number(s: &str) -> Option<u16> {
-    let ok =
-        !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) && (s == "0" || !s.starts_with('0'));
-    if ok { s.parse().ok() } else { None }
 }
 
 fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {

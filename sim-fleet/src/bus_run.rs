@@ -1269,18 +1269,26 @@ fn live(children: &Children, opts: &BusOptions, robot: RobotId) -> bool {
 
 fn spawn_coordinator(children: &mut Children) -> Result<()> {
     let Some(base) = children.coordinator_cmd.as_ref() else { return Ok(()) };
-    let mut cmd = Command::new(base.get_program());
-    cmd.args(base.get_args());
+    let mut cmd = child_from(base, &children.log_dir, "coordinator")?;
     if std::mem::take(&mut children.coordinator_fresh) {
         cmd.arg("--fresh");
     }
     if let Some(point) = children.coordinator_crash.take() {
         cmd.env("FLEET_CRASH_AT", point);
     }
-    cmd.stdin(Stdio::piped()).stdout(Stdio::null());
-    cmd.stderr(log_file(&children.log_dir, "coordinator")?);
     children.coordinator = Some(cmd.spawn().context("starting the coordinator")?);
     Ok(())
+}
+
+/// A fresh command from a child's recorded one (a `Command` cannot be run twice): same
+/// program and arguments, standard input a pipe (`--exit-on-stdin-close`), standard error
+/// appended to `<name>.log` in `log_dir`.
+fn child_from(base: &Command, log_dir: &Path, name: &str) -> Result<Command> {
+    let mut cmd = Command::new(base.get_program());
+    cmd.args(base.get_args());
+    cmd.stdin(Stdio::piped()).stdout(Stdio::null());
+    cmd.stderr(log_file(log_dir, name)?);
+    Ok(cmd)
 }
 
 /// Starts the coordinator and one agent per robot, all connected to `endpoint` (or each
@@ -1378,11 +1386,7 @@ fn start_bridge(
         None => std::env::current_exe()?.parent().map(Path::to_path_buf).unwrap_or_default(),
     };
     let bridge_bin = bin(&dir, "fleet-bridge")?;
-    let (host, port) = m
-        .listen
-        .rsplit_once(':')
-        .and_then(|(h, p)| Some((h.to_string(), p.parse::<u16>().ok()?)))
-        .with_context(|| format!("--bridge-listen {}: expected HOST:PORT", m.listen))?;
+    let (host, port) = crate::mqtt_robots::host_port("--bridge-listen", &m.listen)?;
     let port = if port == 0 { free_loopback_port()? } else { port };
     let address = format!("{host}:{port}");
     let users = match &m.users {
@@ -1435,10 +1439,7 @@ fn start_bridge(
 
 fn spawn_bridge(children: &mut Children) -> Result<()> {
     let Some(base) = children.bridge_cmd.as_ref() else { return Ok(()) };
-    let mut cmd = Command::new(base.get_program());
-    cmd.args(base.get_args());
-    cmd.stdin(Stdio::piped()).stdout(Stdio::null());
-    cmd.stderr(log_file(&children.log_dir, "fleet-bridge")?);
+    let mut cmd = child_from(base, &children.log_dir, "fleet-bridge")?;
     children.bridge = Some(cmd.spawn().context("starting fleet-bridge")?);
     Ok(())
 }

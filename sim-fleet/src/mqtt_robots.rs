@@ -32,16 +32,9 @@ pub struct MqttTarget {
 impl MqttTarget {
     /// Parses `HOST:PORT` and reads the users file.
     pub fn new(address: &str, users_file: &std::path::Path) -> Result<Self> {
-        let Some((host, port)) = address.rsplit_once(':') else {
-            bail!("--bridge {address}: expected HOST:PORT, e.g. 127.0.0.1:1883");
-        };
-        let port: u16 =
-            port.parse().ok().filter(|p| *p != 0).with_context(|| {
-                format!("--bridge {address}: `{port}` is not a port (1..=65535)")
-            })?;
-        let host = host.trim_start_matches('[').trim_end_matches(']').to_string();
-        if host.is_empty() {
-            bail!("--bridge {address}: no host");
+        let (host, port) = host_port("--bridge", address)?;
+        if port == 0 {
+            bail!("--bridge {address}: port 0 can be listened on, not connected to");
         }
         let text = std::fs::read_to_string(users_file)
             .with_context(|| format!("--mqtt-users {}", users_file.display()))?;
@@ -49,6 +42,21 @@ impl MqttTarget {
             .with_context(|| format!("--mqtt-users {}", users_file.display()))?;
         Ok(Self { host, port, users })
     }
+}
+
+/// `HOST:PORT` (an IPv6 host in brackets) as host and port; `option` names it in errors.
+pub fn host_port(option: &str, address: &str) -> Result<(String, u16)> {
+    let Some((host, port)) = address.rsplit_once(':') else {
+        bail!("{option} {address}: expected HOST:PORT, e.g. 127.0.0.1:1883");
+    };
+    let port: u16 = port
+        .parse()
+        .with_context(|| format!("{option} {address}: `{port}` is not a port (0..=65535)"))?;
+    let host = host.trim_start_matches('[').trim_end_matches(']').to_string();
+    if host.is_empty() {
+        bail!("{option} {address}: no host");
+    }
+    Ok((host, port))
 }
 
 /// What the robots' connections have seen (for the run's figures).

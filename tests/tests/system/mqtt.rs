@@ -33,12 +33,30 @@ fn start_bridge(dir: &Path, root: &str, robots: &str) -> Bridge {
     cmd.arg("--users").arg(&users);
     cmd.args(["--listen", &zenoh, "--no-multicast", "--root", root]);
     let proc = Proc::spawn("fleet-bridge", &mut cmd, dir);
+    wait_for_port(mqtt_port);
+    Bridge { mqtt_port, zenoh, users, proc }
+}
+
+/// Waits (at most 30 s) until something listens on loopback `port` (the bridge's MQTT).
+fn wait_for_port(port: u16) {
     let since = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", mqtt_port)).is_err() {
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
         assert!(since.elapsed() < Duration::from_secs(30), "fleet-bridge did not come up");
         std::thread::sleep(Duration::from_millis(50));
     }
-    Bridge { mqtt_port, zenoh, users, proc }
+}
+
+/// A valid scan of robot 0: one bearing with `samples`.
+fn scan_of_robot_0(samples: Vec<protocol::RangeSample>) -> Scan {
+    Scan {
+        robot: RobotId(0),
+        seq: 0,
+        boot: 1,
+        stamp: protocol::Timestamp { micros: 1_000_000 },
+        pose: protocol::Pose2 { x_m: 1.0, y_m: 1.0, heading_rad: 0.0 },
+        sensor: protocol::SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
+        bearings: vec![protocol::BearingSamples { bearing_rad: 0.0, samples }],
+    }
 }
 
 /// Stops the bridge (SIGINT) and returns its last counters line as name → value.
@@ -319,11 +337,7 @@ fn mqtt_over_tls_with_the_labs_certificate_carries_a_scan() {
     cmd.arg("--tls-key").arg(lab.join("router.key"));
     cmd.args(["--no-multicast", "--root", "mqtt-tls/fleet"]);
     let bridge = Proc::spawn("fleet-bridge", &mut cmd, &dir);
-    let since = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(since.elapsed() < Duration::from_secs(30), "fleet-bridge did not come up");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_for_port(port);
     let keys = KeySpace::new("mqtt-tls/fleet").unwrap();
     let topic = keys.mqtt_topic(Topic::Scan(RobotId(0))).unwrap();
     let tls = |cmd: &mut Command, user: &str| {
@@ -335,18 +349,7 @@ fn mqtt_over_tls_with_the_labs_certificate_carries_a_scan() {
     sub.args(["-C", "1", "-W", "20", "-F", "%x"]);
     let viewer = Proc::spawn("mosquitto_sub", &mut sub, &dir);
     std::thread::sleep(Duration::from_millis(700));
-    let scan = Scan {
-        robot: RobotId(0),
-        seq: 0,
-        boot: 1,
-        stamp: protocol::Timestamp { micros: 1_000_000 },
-        pose: protocol::Pose2 { x_m: 1.0, y_m: 1.0, heading_rad: 0.0 },
-        sensor: protocol::SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
-        bearings: vec![protocol::BearingSamples {
-            bearing_rad: 0.0,
-            samples: vec![protocol::RangeSample::Mm(500)],
-        }],
-    };
+    let scan = scan_of_robot_0(vec![protocol::RangeSample::Mm(500)]);
     let file = dir.join("scan.bin");
     std::fs::write(&file, codec::encode(&scan).unwrap()).unwrap();
     let mut publish = mosquitto("mosquitto_pub");
@@ -470,18 +473,7 @@ fn strangers_idle_connections_a_stalled_viewer_and_subscribe_floods_do_not_hold_
     sub.pkid = 1;
     stalled.write_all(&packet(&rumqttc::Packet::Subscribe(sub))).unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let big = Scan {
-        robot: RobotId(0),
-        seq: 0,
-        boot: 1,
-        stamp: protocol::Timestamp { micros: 1 },
-        pose: protocol::Pose2 { x_m: 0.0, y_m: 0.0, heading_rad: 0.0 },
-        sensor: protocol::SensorParams { range_min_m: 0.03, range_max_m: 2.0 },
-        bearings: vec![protocol::BearingSamples {
-            bearing_rad: 0.0,
-            samples: vec![protocol::RangeSample::OutOfRange; 1_500_000],
-        }],
-    };
+    let big = scan_of_robot_0(vec![protocol::RangeSample::OutOfRange; 1_500_000]);
     let file = dir.join("big.bin");
     std::fs::write(&file, codec::encode(&big).unwrap()).unwrap();
     for _ in 0..12 {
