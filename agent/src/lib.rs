@@ -14,7 +14,7 @@
 //! Every rejection names its [`RejectReason`]; the binary counts and logs them.
 
 use protocol::check::Check;
-use protocol::source::{Admit, OutOfOrder, SeqGuard, StampGuard};
+use protocol::source::{Admit, OutOfOrder, PlanGuard, SeqGuard, StampGuard};
 use protocol::{
     LocalMap, MarkerPose, PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan,
     TargetAssignment, Timestamp,
@@ -219,6 +219,8 @@ pub struct Agent {
     scan_order: SeqGuard,
     /// The latest plan from the coordinator, and whether the robot acknowledged it.
     plan: Option<TargetAssignment>,
+    /// The newest plan per coordinator plan epoch (a delayed older target is refused).
+    plans: PlanGuard,
     acked: bool,
     /// Per camera (each has its own clock, compared only with itself): its stamp guard and
     /// last sighting of the robot's marker. At most [`MAX_CAMERAS`], least recent dropped.
@@ -250,6 +252,7 @@ impl Agent {
             pose_clock: StampGuard::new(jump),
             scan_order: SeqGuard::default(),
             plan: None,
+            plans: PlanGuard::default(),
             acked: false,
             markers: Vec::new(),
             progress: None,
@@ -365,16 +368,24 @@ impl Agent {
     }
 
     /// A target from the coordinator: returns the path to send to the robot (`None` when it
-    /// repeats the plan already being forwarded).
+    /// repeats the plan already being forwarded). A target older than the newest of its
+    /// plan epoch (delayed or reordered on the way) is refused as stale.
     pub fn on_target(
         &mut self,
         target: TargetAssignment,
     ) -> Result<Option<TargetAssignment>, Rejection> {
         self.own(target.robot)?;
         Self::check(&target)?;
-        if self.plan.as_ref().is_some_and(|p| p.plan_id == target.plan_id) {
+        if self
+            .plan
+            .as_ref()
+            .is_some_and(|p| (p.plan_epoch, p.plan_id) == (target.plan_epoch, target.plan_id))
+        {
             return Ok(None);
         }
+        self.plans
+            .admit(target.plan_epoch, target.plan_id)
+            .map_err(|e| order_rejection(e, "target"))?;
         self.plan = Some(target.clone());
         self.acked = false;
         Ok(Some(target))
@@ -605,6 +616,12 @@ mod tests {
         let plan = fixtures::target_assignment();
         assert_eq!(agent.on_target(plan.clone()), Ok(Some(plan.clone())));
         assert_eq!(agent.on_target(plan.clone()), Ok(None), "same plan id: not forwarded twice");
+        let older = TargetAssignment { plan_id: plan.plan_id - 1, ..plan.clone() };
+        assert_eq!(
+            agent.on_target(older).map_err(|r| r.reason),
+            Err(RejectReason::Stale),
+            "a delayed older target is not forwarded"
+        );
         let waiting = status(None, RobotState::WaitingForPath);
         assert_eq!(agent.on_status(&waiting).map(|o| o.resend), Ok(Some(plan.clone())));
         assert_eq!(

@@ -150,7 +150,7 @@ impl CoordinatorConfig {
 }
 
 /// What the coordinator last heard about a robot.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RobotObservation {
     /// Where it is.
     pub pose: Pose2,
@@ -258,6 +258,9 @@ pub struct Snapshot {
     pub robots: BTreeMap<RobotId, RobotSlot>,
     /// Last plan id handed out.
     pub plan_id: u32,
+    /// The plan epoch its plans carry (kept on resume; 0 in snapshots older than it).
+    #[serde(default)]
+    pub plan_epoch: u32,
     /// Global map version.
     pub map_version: u64,
     /// Counters.
@@ -274,6 +277,27 @@ pub struct Snapshot {
     /// resumed only on request.
     #[serde(default)]
     pub finished: Option<String>,
+    /// The rest of the core's state, so [`Coordinator::restore`] is exact (absent in
+    /// snapshots older than it).
+    #[serde(default)]
+    pub pending: Option<PendingState>,
+    /// State-changing run-log records this state includes (set by the shell that
+    /// records it; see `record::Lineage`): a resumed coordinator re-applies those after it.
+    #[serde(default)]
+    pub log_events: Option<u64>,
+}
+
+/// The core's state besides map, memory and robots: what is due next.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PendingState {
+    /// A plan is due at once.
+    pub replan: bool,
+    /// When the last plan ran, fleet seconds.
+    pub last_plan_s: f64,
+    /// Exploration over (why).
+    pub done: Option<DoneReason>,
+    /// Released targets waiting for a robot, with their promised gain.
+    pub orphans: Vec<(Point2, f64)>,
 }
 
 /// What a fleet's map is made with: the world (or site) name, the sensor and the robot
@@ -290,6 +314,9 @@ pub struct FleetSettings {
     pub robot_radius_m: f64,
 }
 
+/// How far plan ids move ahead on every resume.
+pub const PLAN_ID_JUMP_ON_RESUME: u32 = 1 << 16;
+
 /// Snapshot format this build writes and reads.
 pub const SNAPSHOT_FORMAT: u32 = 1;
 
@@ -300,6 +327,7 @@ pub struct Coordinator {
     explorer: Explorer,
     robots: BTreeMap<RobotId, RobotSlot>,
     plan_id: u32,
+    plan_epoch: u32,
     map_version: u64,
     replan: bool,
     last_plan_s: f64,
@@ -319,6 +347,7 @@ impl Coordinator {
             explorer,
             robots: BTreeMap::new(),
             plan_id: 0,
+            plan_epoch: 0,
             map_version: 0,
             replan: false,
             last_plan_s: 0.0,
@@ -339,6 +368,20 @@ impl Coordinator {
                 region: SafeRegion::empty(),
             },
         }
+    }
+
+    /// The same core with plan epoch `epoch` (a shell draws one when it starts a new
+    /// exploration; a resumed core keeps its snapshot's): plans carry it, and robots
+    /// compare plan ids only within one epoch.
+    #[must_use]
+    pub fn with_plan_epoch(mut self, epoch: u32) -> Self {
+        self.plan_epoch = epoch;
+        self
+    }
+
+    /// The plan epoch.
+    pub fn plan_epoch(&self) -> u32 {
+        self.plan_epoch
     }
 
     /// The configuration.
@@ -520,6 +563,7 @@ impl Coordinator {
         TargetPlan {
             robot,
             plan_id: self.plan_id,
+            plan_epoch: self.plan_epoch,
             map_version: self.map_version,
             target,
             path: path.to_vec(),
@@ -748,38 +792,85 @@ impl Coordinator {
             blacklist: blacklist.clone(),
             robots: self.robots.clone(),
             plan_id: self.plan_id,
+            plan_epoch: self.plan_epoch,
             map_version: self.map_version,
             counters: self.counters,
             run: None,
             fleet: None,
             finished: None,
+            pending: Some(PendingState {
+                replan: self.replan,
+                last_plan_s: self.last_plan_s,
+                done: self.done,
+                orphans: self.orphans.clone(),
+            }),
+            log_events: None,
         })
     }
 
-    /// Resumes from a snapshot (NBV). Every robot starts out lost until its agent's
-    /// liveliness token is seen again; targets given before the restart stay claimed.
-    pub fn from_snapshot(cfg: CoordinatorConfig, snap: Snapshot) -> Result<Self, ConfigError> {
+    /// A digest of the whole state (map, view memory, robot slots, plan ids, counters,
+    /// what is due): equal digests, equal states. FNV-1a 64 of the snapshot's JSON, clock
+    /// and shell fields left out. 0 for the frontier strategy.
+    pub fn state_digest(&self) -> u64 {
+        let Some(snap) = self.snapshot(0.0) else { return 0 };
+        serde_json::to_vec(&snap)
+            .unwrap_or_default()
+            .iter()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+                (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+            })
+    }
+
+    /// The state exactly as in `snap` (as if no restart happened: robots keep their
+    /// liveness). [`Coordinator::from_snapshot`] is this plus [`Coordinator::resume`].
+    pub fn restore(cfg: CoordinatorConfig, snap: Snapshot) -> Result<Self, ConfigError> {
         if snap.format != SNAPSHOT_FORMAT {
             return Err(ConfigError("snapshot format not supported by this build"));
         }
         if cfg.strategy != Strategy::Nbv {
             return Err(ConfigError("snapshots hold NBV state only"));
         }
-        let mut robots = snap.robots;
-        for s in robots.values_mut() {
-            s.lost = true;
-        }
-        Ok(Self {
-            cfg,
-            explorer: Explorer::Nbv { global: snap.global, blacklist: snap.blacklist },
-            robots,
-            plan_id: snap.plan_id,
-            map_version: snap.map_version,
+        // Older snapshots: a plan due at once, nothing else pending.
+        let pending = snap.pending.unwrap_or(PendingState {
             replan: true,
             last_plan_s: snap.t_s,
             done: None,
-            counters: snap.counters,
             orphans: Vec::new(),
+        });
+        Ok(Self {
+            cfg,
+            explorer: Explorer::Nbv { global: snap.global, blacklist: snap.blacklist },
+            robots: snap.robots,
+            plan_id: snap.plan_id,
+            plan_epoch: snap.plan_epoch,
+            map_version: snap.map_version,
+            replan: pending.replan,
+            last_plan_s: pending.last_plan_s,
+            done: pending.done,
+            counters: snap.counters,
+            orphans: pending.orphans,
         })
+    }
+
+    /// What a restart does to the state: every robot starts out lost until its agent's
+    /// liveliness token is seen again (targets given before stay claimed), plan ids move
+    /// [`PLAN_ID_JUMP_ON_RESUME`] ahead (no id a robot may have seen is issued again, even
+    /// when the last snapshot missed some), exploration is open again and a plan is due.
+    pub fn resume(&mut self) {
+        for s in self.robots.values_mut() {
+            s.lost = true;
+        }
+        self.plan_id = self.plan_id.saturating_add(PLAN_ID_JUMP_ON_RESUME);
+        self.replan = true;
+        self.done = None;
+        self.orphans.clear();
+    }
+
+    /// Resumes from a snapshot (NBV): [`Coordinator::restore`], then
+    /// [`Coordinator::resume`].
+    pub fn from_snapshot(cfg: CoordinatorConfig, snap: Snapshot) -> Result<Self, ConfigError> {
+        let mut core = Self::restore(cfg, snap)?;
+        core.resume();
+        Ok(core)
     }
 }

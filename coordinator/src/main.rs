@@ -6,7 +6,8 @@
 //! served by a queryable for late joiners) and its counters. `--state-dir` keeps a snapshot
 //! to resume from; `--runs-dir` keeps an append-only log of every run.
 //!
-//! `coordinator replay runs/<name>` rebuilds the global map from a log without robots.
+//! `coordinator replay runs/<name>` rebuilds the coordinator's whole state from a log without
+//! robots and checks it against what was published and the digests recorded at each snapshot.
 
 mod runtime;
 
@@ -121,14 +122,29 @@ fn run(cli: Cli) -> Result<()> {
                     "plans:        {} published, {} plan ids reused",
                     replay.plans, replay.reused_plan_ids
                 );
-                match (replay.exact, replay.coordinator_runs) {
+                match (replay.exact, replay.lineage_broken) {
                     (Some(true), _) => println!("exact:        yes (every vertex and label)"),
-                    (Some(false), runs) if runs > 1 => println!(
-                        "exact:        no ({runs} coordinator processes: the log spans a \
-                         restart, so the area is compared)"
+                    (Some(false), true) => println!(
+                        "exact:        no (the log cannot rebuild the state alone, see \
+                         `lineage`: the area is compared)"
                     ),
-                    (Some(false), _) => println!("exact:        no"),
+                    (Some(false), false) => println!("exact:        no"),
                     (None, _) => {}
+                }
+                println!(
+                    "state:        {} changes; {} of {} snapshot checkpoints matched (map, \
+                     assignments, view memory, plan ids, counters){}",
+                    replay.changes,
+                    replay.checkpoints_matched,
+                    replay.checkpoints,
+                    if replay.checkpoints == 0 { "; no journal (older build)" } else { "" }
+                );
+                println!("coordinators: {} process(es) recorded this run", replay.coordinator_runs);
+                if replay.lineage_broken {
+                    println!(
+                        "lineage:      broken (a log write failed, or a resume did not say \
+                         where it stood): later checkpoints not compared"
+                    );
                 }
                 if replay.skipped_records > 0 {
                     println!(
@@ -154,9 +170,18 @@ fn run(cli: Cli) -> Result<()> {
                     replay.reused_plan_ids
                 );
             }
-            // A check that does not hold is a failure, not a report. One coordinator
-            // process: the same merges in the same order make the same map, exactly.
-            if replay.exact == Some(false) && replay.coordinator_runs <= 1 {
+            // A check that does not hold is a failure, not a report. The same changes in
+            // the same order make the same state, across restarts too (a resumed
+            // coordinator re-applies what its snapshot missed).
+            if replay.checkpoints_matched < replay.checkpoints {
+                anyhow::bail!(
+                    "{} of {} snapshot checkpoints differ from the rebuilt state: the log does \
+                     not replay to what the coordinator held",
+                    replay.checkpoints - replay.checkpoints_matched,
+                    replay.checkpoints
+                );
+            }
+            if replay.exact == Some(false) && !replay.lineage_broken {
                 anyhow::bail!(
                     "the rebuilt map differs from the last published one (area {area:.4} m² vs \
                      {:.4} m²): the log does not replay to what was published",

@@ -1,6 +1,6 @@
-//! The run log: every message the coordinator handled, in the order it handled them,
-//! appended to `runs/<name>/messages.log`; and the replay that rebuilds the global map
-//! from it.
+//! The run log: every message the coordinator handled, in the order it handled them, and
+//! every other change to its state ([`crate::journal`]), appended to
+//! `runs/<name>/messages.log`; and the replay that rebuilds the whole state from it.
 //!
 //! ## Format
 //! A file header `FLEETLOG` + format byte (2), then records:
@@ -10,7 +10,7 @@
 //! | 4 | record marker `FREC` |
 //! | 4 | body length, little endian |
 //! | 8 | FNV-1a 64 checksum of the body |
-//! | 1 | disposition: 0 received, 1 applied to the map, 2 rejected, 3 published by the coordinator |
+//! | 1 | disposition: 0 received, 1 applied to the map, 2 rejected, 3 published by the coordinator, 4 journal (a change that is not a message; key `journal`, body JSON) |
 //! | 8 | fleet clock of the coordinator when handled, µs |
 //! | 2 | key length |
 //! | k | key (UTF-8) |
@@ -26,6 +26,7 @@
 //! builds) is still read, stopping at its first bad record; a log of another format is
 //! moved aside when reopened, never appended to.
 
+use crate::journal::{Change, JournalEvent, Lineage};
 use std::fs::{File, OpenOptions};
 use std::io::{self, Read, Write};
 use std::path::{Path, PathBuf};
@@ -53,11 +54,16 @@ pub enum Disposition {
     Rejected = 2,
     /// Published by the coordinator itself (global maps, targets).
     Published = 3,
+    /// A change to the state that is not a message ([`crate::journal::JournalEvent`]).
+    Journal = 4,
 }
+
+/// The key of journal records.
+pub const JOURNAL_KEY: &str = "journal";
 
 impl Disposition {
     fn from_byte(b: u8) -> Option<Self> {
-        [Self::Received, Self::Applied, Self::Rejected, Self::Published]
+        [Self::Received, Self::Applied, Self::Rejected, Self::Published, Self::Journal]
             .into_iter()
             .find(|d| *d as u8 == b)
     }
@@ -103,6 +109,11 @@ impl RunLog {
     /// Opens (creating the folder) `dir/messages.log` for appending; an existing log is
     /// continued, never truncated.
     pub fn open(dir: &Path) -> io::Result<Self> {
+        Self::open_reading(dir).map(|(log, _)| log)
+    }
+
+    /// [`RunLog::open`], also returning what the log held (`None`: a new log).
+    pub fn open_reading(dir: &Path) -> io::Result<(Self, Option<LogContents>)> {
         std::fs::create_dir_all(dir)?;
         let path = dir.join(LOG_FILE);
         // Read once: to check the format, and to find where the last good record ends.
@@ -116,22 +127,24 @@ impl RunLog {
         }
         let mut file = OpenOptions::new().create(true).append(true).read(true).open(&path)?;
         let len = file.metadata()?.len();
-        match existing {
+        let held = match existing {
             // Continue after the last good record: a tail torn by a crash would hide every
             // record appended after it.
             Some(Ok(contents)) if len > 0 => {
                 if contents.torn_tail_bytes > 0 {
                     file.set_len(len - contents.torn_tail_bytes as u64)?;
                 }
+                Some(contents)
             }
             _ => {
                 let mut header = MAGIC.to_vec();
                 header.push(FORMAT);
                 file.write_all(&header)?;
+                None
             }
-        }
+        };
         let len = file.metadata()?.len();
-        Ok(Self { file, path, len, records: 0, bytes: 0 })
+        Ok((Self { file, path, len, records: 0, bytes: 0 }, held))
     }
 
     /// Flushes the log to the disk (`fsync`): records written so far survive a power cut.
@@ -501,6 +514,8 @@ pub struct Replay {
     pub merged: usize,
     /// Resets applied.
     pub resets: usize,
+    /// Changes applied in all (merges, resets, journal events).
+    pub changes: usize,
     /// The rebuilt map.
     pub map: shared_map::SafeRegion,
     /// Area of the last global map the coordinator published, m² (to compare with).
@@ -508,9 +523,19 @@ pub struct Replay {
     /// Whether the rebuilt map, as sent on the wire, is the last published map vertex for
     /// vertex and label for label (`None`: no map was published).
     pub exact: Option<bool>,
-    /// Coordinator processes that announced themselves in the log (more than one: the
-    /// log spans a restart, and merges made after the last snapshot before a crash are
-    /// in the log but not in the resumed map, so only the area is compared).
+    /// Snapshots the coordinator recorded a state digest for, and how many of them the
+    /// rebuilt state matched at the same change (map, assignments, view memory, plan
+    /// ids, counters). Zero for logs of builds before the journal.
+    pub checkpoints: usize,
+    /// See `checkpoints`.
+    pub checkpoints_matched: usize,
+    /// Set when the log cannot rebuild the state alone (a log write failed, a resume of
+    /// an older build that did not re-apply what its snapshot missed): checkpoints after
+    /// it are not compared, and the map only by area.
+    pub lineage_broken: bool,
+    /// Digest of the rebuilt state ([`crate::Coordinator::state_digest`]).
+    pub state_digest: u64,
+    /// Coordinator processes that announced themselves in the log.
     pub coordinator_runs: usize,
     /// Plans published (a re-send of the same plan counted once).
     pub plans: usize,
@@ -523,8 +548,58 @@ pub struct Replay {
     pub skipped_records: usize,
 }
 
-/// Rebuilds the global map from a run log without robots: every local map the coordinator
-/// merged (and every reset it applied) is applied again, in the logged order.
+/// The change a record made to the coordinator's state: `Ok(None)` for records that made
+/// none, `Err` for an applied record that no longer decodes (the lineage is broken there).
+fn change_of(r: &Record, keys: &protocol::keys::KeySpace) -> Result<Option<Change>, ()> {
+    use protocol::keys::Topic;
+    match r.disposition {
+        Disposition::Applied => match keys.parse(&r.key) {
+            Some(Topic::LocalMap(robot)) => {
+                let local =
+                    protocol::codec::decode::<protocol::LocalMap>(&r.payload).map_err(|_| ())?;
+                let (region, at) = map_wire::local_map_from_wire(&local).map_err(|_| ())?;
+                Ok(Some(Change::Merge {
+                    robot,
+                    region,
+                    scan_position: at.position,
+                    t_s: log_time_s(r.t_micros),
+                }))
+            }
+            Some(Topic::Control) => Ok(Some(Change::Reset)),
+            _ => Ok(None),
+        },
+        Disposition::Journal => match JournalEvent::from_bytes(&r.payload) {
+            Some(e) if e.is_change() => Ok(Some(Change::Event(e))),
+            Some(_) => Ok(None),
+            None => Err(()),
+        },
+        _ => Ok(None),
+    }
+}
+
+/// A record's time as the state saw it (merges are made at the logged time, so a replay
+/// makes them at the same one).
+pub fn log_time_s(t_micros: u64) -> f64 {
+    t_micros as f64 / 1e6
+}
+
+/// The lineage a log holds (see [`Lineage`]).
+pub fn lineage(log: &LogContents, keys: &protocol::keys::KeySpace) -> Lineage {
+    let mut l = Lineage::default();
+    for r in &log.records {
+        match change_of(r, keys) {
+            Ok(Some(c)) => l.push(c),
+            Ok(None) => {}
+            Err(()) => l.broken_at = l.broken_at.or(Some(l.changes.len())),
+        }
+    }
+    l
+}
+
+/// Rebuilds the coordinator's state from a run log without robots: every change it made
+/// (local maps merged, resets, and the journal: observations, losses, planning rounds with
+/// their seeds, resumes) is made again, in the logged order, and the state is compared
+/// with the digest the coordinator recorded at each snapshot.
 pub fn replay(
     dir: &Path,
     keys: &protocol::keys::KeySpace,
@@ -532,27 +607,41 @@ pub fn replay(
 ) -> Result<Replay, LogError> {
     use protocol::keys::Topic;
     let log = read_log(dir)?;
-    let mut core = crate::Coordinator::new(cfg);
-    let (mut merged, mut resets) = (0, 0);
+    let mut driver = crate::Driver::new(crate::Coordinator::new(cfg));
+    let (mut merged, mut resets, mut changes) = (0, 0, 0usize);
+    let (mut checkpoints, mut matched, mut broken) = (0, 0, false);
     let mut recorded: Option<protocol::GlobalMap> = None;
     let mut coordinators = std::collections::BTreeSet::new();
     let mut plans: std::collections::BTreeMap<u32, Vec<u8>> = std::collections::BTreeMap::new();
     let mut reused = 0;
     for r in &log.records {
-        let topic = keys.parse(&r.key);
-        let t = r.t_micros as f64 / 1e6;
-        match (r.disposition, topic) {
-            (Disposition::Applied, Some(Topic::LocalMap(robot))) => {
-                let Ok(local) = protocol::codec::decode::<protocol::LocalMap>(&r.payload) else {
-                    continue;
-                };
-                let Ok((region, at)) = map_wire::local_map_from_wire(&local) else { continue };
-                core.integrate_region(robot, &region, at.position, t);
-                merged += 1;
+        match change_of(r, keys) {
+            Err(()) => broken = true,
+            Ok(Some(change)) => {
+                // A resume from a state that did not include every change so far: the
+                // changes after it are no one's, and this state cannot be undone.
+                if let Change::Event(JournalEvent::Resume { changes_before }) = &change
+                    && *changes_before != Some(changes as u64)
+                {
+                    broken = true;
+                }
+                merged += usize::from(matches!(change, Change::Merge { .. }));
+                resets += usize::from(matches!(change, Change::Reset));
+                driver.apply(&change);
+                changes += 1;
             }
-            (Disposition::Applied, Some(Topic::Control)) => {
-                core.reset();
-                resets += 1;
+            Ok(None) => {}
+        }
+        match (r.disposition, keys.parse(&r.key)) {
+            (Disposition::Journal, _) => {
+                if let Some(JournalEvent::Checkpoint { changes: at, digest }) =
+                    JournalEvent::from_bytes(&r.payload)
+                    && !broken
+                {
+                    checkpoints += 1;
+                    matched +=
+                        usize::from(at == changes as u64 && digest == driver.core.state_digest());
+                }
             }
             (Disposition::Published, Some(Topic::GlobalMap)) => {
                 if let Ok(map) = protocol::codec::decode::<protocol::GlobalMap>(&r.payload) {
@@ -578,12 +667,18 @@ pub fn replay(
             _ => {}
         }
     }
+    let core = &driver.core;
     Ok(Replay {
         records: log.records.len(),
         merged,
         resets,
+        changes,
         exact: recorded.as_ref().map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
         recorded_area_m2: recorded.map(|m| f64::from(m.area_m2)),
+        checkpoints,
+        checkpoints_matched: matched,
+        lineage_broken: broken,
+        state_digest: core.state_digest(),
         coordinator_runs: coordinators.len(),
         plans: plans.len(),
         reused_plan_ids: reused,

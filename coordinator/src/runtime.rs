@@ -5,8 +5,10 @@ use anyhow::{Context, Result, anyhow};
 use bus::inbox::{Inbox, InboxLimits};
 use bus::{BusArgs, Counters, Delivery, Rejected};
 use coordinator::clock::FleetClock;
+use coordinator::core::RobotObservation;
 use coordinator::core::{FleetSettings, Snapshot};
-use coordinator::record::{Disposition, RunLog};
+use coordinator::journal::{Change, JournalEvent};
+use coordinator::record::{self as run_log, Disposition, LogContents, RunLog};
 use coordinator::{Coordinator, CoordinatorConfig, Driver, Strategy};
 use map_wire::TargetPlan;
 use protocol::check::Check;
@@ -18,8 +20,8 @@ use protocol::{
     PoseEstimate, RejectReason, RobotId, RobotState, RobotStatus, Scan, SensorParams,
     TargetAssignment, Timestamp,
 };
-use rand::SeedableRng;
 use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
 use shared_map::Pose2;
 use shared_map::nbv::DoneReason;
 use std::collections::{BTreeMap, BTreeSet};
@@ -109,6 +111,12 @@ struct Shell {
     scan_wait: Duration,
     paused: bool,
     log: Option<RunLog>,
+    /// Changes made to the core's state in its lineage (merges, resets, journal events;
+    /// see `coordinator::journal`), counted across restarts.
+    changes: u64,
+    /// Whether every change is in the run log (a failed write, or a resume that could not
+    /// tell where it stood, breaks it: snapshots then say nothing of the log).
+    lineage_ok: bool,
     /// The run being recorded (kept in snapshots: a resumed coordinator goes on with it).
     run_name: Option<String>,
     /// Run-log writes that failed (the log stays open: the next record is tried).
@@ -174,18 +182,55 @@ const RESEND_AFTER: Duration = Duration::from_secs(2);
 const MAX_VIEWED_SIGHTINGS: usize = 256;
 
 impl Shell {
-    fn record(&mut self, d: Disposition, key: &str, payload: &[u8]) {
+    /// The fleet clock as the run log writes it, µs.
+    fn log_micros(&self) -> u64 {
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "microseconds of the fleet clock, finite and non-negative (`as` saturates)"
+        )]
+        let micros = (self.t * 1e6) as u64;
+        micros
+    }
+
+    /// Records one journal event (a change, or a checkpoint) and counts a change.
+    fn journal(&mut self, event: &JournalEvent) {
+        let logged = self.record(Disposition::Journal, run_log::JOURNAL_KEY, &event.to_bytes());
+        if event.is_change() {
+            self.changes += 1;
+            self.lineage_ok &= logged;
+        }
+    }
+
+    /// Makes a change that is not a message, and journals it.
+    fn apply_event(&mut self, event: JournalEvent) -> Option<coordinator::Round> {
+        let change = Change::Event(event);
+        let round = self.driver.apply(&change);
+        if let Change::Event(event) = &change {
+            self.journal(event);
+        }
+        round
+    }
+
+    /// Records one record; returns whether it is in the log. An `Applied` record is a
+    /// change of the state (a merge, a reset) and counted.
+    fn record(&mut self, d: Disposition, key: &str, payload: &[u8]) -> bool {
+        let micros = self.log_micros();
+        let logged = self.append_record(d, micros, key, payload);
+        if d == Disposition::Applied {
+            self.changes += 1;
+            self.lineage_ok &= logged;
+        }
+        logged
+    }
+
+    fn append_record(&mut self, d: Disposition, micros: u64, key: &str, payload: &[u8]) -> bool {
         if let Some(log) = &mut self.log {
-            #[expect(
-                clippy::cast_possible_truncation,
-                clippy::cast_sign_loss,
-                reason = "microseconds of the fleet clock, finite and non-negative (`as` saturates)"
-            )]
-            let micros = (self.t * 1e6) as u64;
             let appended = log.append(d, micros, key, payload);
             if appended.is_ok() {
                 crash_point("log-written");
             }
+            let logged = appended.is_ok();
             match appended {
                 Ok(()) if self.log_errors > 0 && !self.log_recovered => {
                     self.log_recovered = true;
@@ -208,25 +253,81 @@ impl Shell {
                     }
                 }
             }
+            logged
+        } else {
+            false
         }
     }
 
-    fn open_log(&mut self, name: &str) {
+    /// Opens the run's log; returns what it held already (a resumed run).
+    fn open_log(&mut self, name: &str) -> Option<LogContents> {
         let dir = self.runs_dir.join(name);
-        match RunLog::open(&dir) {
-            Ok(log) => {
+        match RunLog::open_reading(&dir) {
+            Ok((log, held)) => {
                 tracing::info!(path = %log.path().display(), "recording run");
                 self.log = Some(log);
                 self.run_name = Some(name.to_string());
-                // The settings the run is made with, for `coordinator replay`.
-                let key = self.keys.key(Topic::CoordinatorInfo);
-                if let Ok(bytes) = codec::encode(&self.info()) {
-                    self.record(Disposition::Published, &key, &bytes);
-                }
+                held
             }
             Err(e) => {
-                tracing::error!(dir = %dir.display(), "cannot open the run log: {e}; not recording")
+                tracing::error!(dir = %dir.display(), "cannot open the run log: {e}; not recording");
+                None
             }
+        }
+    }
+
+    /// Puts the state where it belongs in its run: a new exploration begins (its plan
+    /// epoch journaled); a resumed one first re-applies the changes its run log holds
+    /// after the snapshot's (a crash between a change and the next snapshot loses
+    /// nothing the log has), then resumes. `resumed`: the snapshot's count of changes, if
+    /// resumed. Then the settings are recorded, for `coordinator replay`.
+    fn begin_or_resume(&mut self, resumed: Option<Option<u64>>, held: Option<&LogContents>) {
+        match resumed {
+            None => {
+                let plan_epoch = self.driver.core.plan_epoch();
+                self.apply_event(JournalEvent::Begin { plan_epoch });
+            }
+            Some(at) => {
+                self.changes = at.unwrap_or(0);
+                self.lineage_ok = at.is_some() || self.log.is_none();
+                if let (Some(k), Some(held)) = (at, held) {
+                    let lineage = run_log::lineage(held, &self.keys);
+                    let k = usize::try_from(k).unwrap_or(usize::MAX);
+                    if lineage.broken_at.is_none() && k <= lineage.changes.len() {
+                        for c in &lineage.changes[k..] {
+                            self.driver.apply(c);
+                        }
+                        let n = lineage.changes.len() - k;
+                        self.changes = lineage.changes.len() as u64;
+                        if n > 0 {
+                            tracing::warn!(
+                                changes = n,
+                                map_version = self.driver.core.map_version(),
+                                "re-applied what the run log holds after the snapshot (the \
+                                 coordinator stopped between a change and its snapshot)"
+                            );
+                        }
+                    } else {
+                        tracing::warn!(
+                            snapshot_changes = k,
+                            log_changes = lineage.changes.len(),
+                            broken = lineage.broken_at.is_some(),
+                            "the run log does not continue the snapshot: resuming from the \
+                             snapshot alone (a replay will compare the map by area only)"
+                        );
+                        self.lineage_ok = false;
+                    }
+                } else if at.is_some() && self.log.is_some() && held.is_none() {
+                    tracing::warn!("the resumed run's log is gone: a new one starts here");
+                    self.lineage_ok = false;
+                }
+                let changes_before = self.lineage_ok.then_some(self.changes);
+                self.apply_event(JournalEvent::Resume { changes_before });
+            }
+        }
+        let key = self.keys.key(Topic::CoordinatorInfo);
+        if let Ok(bytes) = codec::encode(&self.info()) {
+            self.record(Disposition::Published, &key, &bytes);
         }
     }
 
@@ -259,12 +360,14 @@ impl Shell {
                 if alive {
                     tracing::info!(%robot, "agent up");
                     self.alive.insert(robot);
-                    self.driver.core.found(robot);
+                    self.apply_event(JournalEvent::Found { robot });
                 } else {
                     tracing::warn!(%robot, t_s = self.t, "agent lost (liveliness gone)");
                     self.alive.remove(&robot);
                     self.pending.remove(&robot);
-                    if let Some(target) = self.driver.lose(robot, self.t) {
+                    let released = self.driver.core.robots().get(&robot).and_then(|s| s.target);
+                    self.apply_event(JournalEvent::Lose { robot, t_s: self.t });
+                    if let Some(target) = released {
                         tracing::warn!(%robot, t_s = self.t, x = target.x, y = target.y, "target released");
                     }
                 }
@@ -393,7 +496,7 @@ impl Shell {
                     .or_default()
                     .admit(local.scan_boot, local.scan_seq)
                     .map_err(order_rejection)?;
-                let stamp = self.advance(robot, local.stamp);
+                self.advance(robot, local.stamp);
                 self.ack_due = true;
                 if self
                     .pending
@@ -403,7 +506,10 @@ impl Shell {
                     self.pending.remove(&robot);
                 }
                 self.poses.entry(robot).or_insert(at);
-                self.driver.core.integrate_region(robot, &region, at.position, stamp.as_secs_f64());
+                // Made at the time the run log records it with, so a replay makes it alike.
+                let t_s = run_log::log_time_s(self.log_micros());
+                let merge = Change::Merge { robot, region, scan_position: at.position, t_s };
+                self.driver.apply(&merge);
                 if self.view.is_enabled() {
                     self.view.set_sim_time(self.t);
                     self.view.global_map(self.driver.core.map());
@@ -442,7 +548,8 @@ impl Shell {
                 self.ack_due |=
                     status.state == RobotState::WaitingForPath || status.failure.is_some();
                 if let (true, Some(&pose)) = (known, self.poses.get(&robot)) {
-                    self.driver.observe(robot, pose, &status);
+                    let obs = RobotObservation::from_status(pose, &status);
+                    self.apply_event(JournalEvent::Observe { robot, obs });
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -451,7 +558,7 @@ impl Shell {
                 match control {
                     Control::Reset => {
                         tracing::warn!("reset: map cleared");
-                        self.driver.core.reset();
+                        self.driver.apply(&Change::Reset);
                         self.last_seq.clear();
                         self.sent.clear();
                         return Ok(Some(Disposition::Applied));
@@ -498,7 +605,7 @@ impl Shell {
                 self.known(robot)?;
                 if status.failure.is_some() {
                     tracing::warn!(%robot, failure = ?status.failure, "agent reports its robot stalled");
-                    self.driver.core.report_stalled(robot);
+                    self.apply_event(JournalEvent::Stalled { robot });
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -574,8 +681,9 @@ impl Shell {
             self.settings.robot_radius_m
         };
         let range = NodeInfo::metres(info.sensor.range_max_m);
+        // Checked here, made by the journal's rule (the same one a replay uses).
         match CoordinatorConfig::for_sensor(Strategy::Nbv, range, Some(radius)) {
-            Ok(cfg) => {
+            Ok(_) => {
                 tracing::info!(
                     range_max_m = range,
                     robot_radius_m = radius,
@@ -583,7 +691,10 @@ impl Shell {
                     "empty map: sensor and robot size taken from a robot of a new run"
                 );
                 // The driver keeps its decision times and released targets.
-                self.driver.core = Coordinator::new(cfg);
+                self.apply_event(JournalEvent::Relearn {
+                    range_max_m: range,
+                    robot_radius_m: radius,
+                });
                 self.settings.range_max_m = range;
                 self.settings.range_min_m = NodeInfo::metres(info.sensor.range_min_m);
                 self.settings.robot_radius_m = radius;
@@ -760,7 +871,13 @@ impl Shell {
         }
         let mut planned = false;
         let round = if !self.paused && self.pending.is_empty() {
-            self.driver.round(self.t, &mut self.rng)
+            // Journaled only when it ran: a round the core did not want changes nothing.
+            let event = JournalEvent::Round { t_s: self.t, seed: self.rng.random() };
+            let round = self.driver.apply(&Change::Event(event.clone()));
+            if round.is_some() {
+                self.journal(&event);
+            }
+            round
         } else {
             None
         };
@@ -859,8 +976,13 @@ impl Shell {
         snap.run.clone_from(&self.run_name);
         snap.fleet = Some(self.settings.clone());
         snap.finished = self.driver.core.done().map(|d| describe_done(&d));
-        match write_snapshot(dir, &snap) {
+        snap.log_events = (self.log.is_some() && self.lineage_ok).then_some(self.changes);
+        let dir = dir.clone();
+        match write_snapshot(&dir, &snap) {
             Ok(()) => {
+                // The state the snapshot holds, for a replay to compare with.
+                let digest = self.driver.core.state_digest();
+                self.journal(&JournalEvent::Checkpoint { changes: self.changes, digest });
                 self.snapshot_version = version;
                 if self.snapshot_errors > 0 {
                     tracing::info!(failed = self.snapshot_errors, "snapshots are written again");
@@ -893,10 +1015,6 @@ impl Shell {
 const SNAPSHOT_FILE: &str = "snapshot.json";
 /// The snapshot before the newest, kept as the fallback.
 const PREVIOUS_SNAPSHOT_FILE: &str = "snapshot.prev.json";
-/// Plan ids skipped on every resume: a plan sent after the snapshot resumed from (one that
-/// failed to be written, on a full disk, or a newest one that is unreadable) must never be
-/// issued again, since a robot drops a plan id it has seen.
-const PLAN_ID_JUMP_ON_RESUME: u32 = 1 << 16;
 
 /// Writes crash-safely: the new snapshot goes to a temporary file and is `fsync`ed; the
 /// current one is hard-linked as the previous one; the new one replaces the current one
@@ -999,14 +1117,21 @@ fn load_snapshot(dir: &Path) -> Result<Option<Snapshot>> {
     }
 }
 
-/// The coordinator to start with: resumed from `snapshot` (with its clock and the run it
-/// was recording), else a fresh one.
-fn core_from(
-    cfg: CoordinatorConfig,
-    snapshot: Option<Snapshot>,
-) -> Result<(Coordinator, f64, Option<String>)> {
-    if let Some(mut snap) = snapshot {
-        snap.plan_id = snap.plan_id.saturating_add(PLAN_ID_JUMP_ON_RESUME);
+/// How a coordinator starts: restored exactly from a snapshot, not yet resumed (see
+/// `Shell::begin_or_resume`), with its clock, the run it was recording and its count of
+/// changes; or fresh, with a new plan epoch.
+struct Start {
+    core: Coordinator,
+    t_s: f64,
+    run: Option<String>,
+    /// Resumed: the snapshot's count of changes (`Some(None)`: not known).
+    resumed: Option<Option<u64>>,
+}
+
+/// The coordinator to start with: from `snapshot` (with its clock and the run it was
+/// recording), else a fresh one.
+fn core_from(cfg: CoordinatorConfig, snapshot: Option<Snapshot>) -> Result<Start> {
+    if let Some(snap) = snapshot {
         let t = snap.t_s;
         let run = snap.run.clone();
         tracing::info!(
@@ -1017,9 +1142,20 @@ fn core_from(
             world = snap.fleet.as_ref().map_or("-", |f| f.world.as_str()),
             "resuming from snapshot"
         );
-        return Ok((Coordinator::from_snapshot(cfg, snap)?, t, run));
+        let resumed = Some(snap.log_events);
+        return Ok(Start { core: Coordinator::restore(cfg, snap)?, t_s: t, run, resumed });
     }
-    Ok((Coordinator::new(cfg), 0.0, None))
+    let core = Coordinator::new(cfg).with_plan_epoch(new_plan_epoch());
+    Ok(Start { core, t_s: 0.0, run: None, resumed: None })
+}
+
+/// A plan epoch for a new exploration: the clock's nanoseconds and the process id folded
+/// to 32 bits (never the 0 of snapshots that predate epochs).
+fn new_plan_epoch() -> u32 {
+    let id = bus::new_run_id();
+    #[expect(clippy::cast_possible_truncation, reason = "folded to 32 bits on purpose")]
+    let folded = (id ^ (id >> 32)) as u32;
+    folded.max(1)
 }
 
 /// Why exploration ended, in words (kept in snapshots).
@@ -1321,7 +1457,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
     )]
     let reach_m = (cfg.nbv.range_max_m * 1.1 + 0.3) as f32;
-    let (core, t0, resumed_run) = core_from(cfg, snapshot)?;
+    let Start { core, t_s: t0, run: resumed_run, resumed } = core_from(cfg, snapshot)?;
     let latest_map = Arc::new(Mutex::new(Vec::new()));
     let mut shell = Shell {
         keys: keys.clone(),
@@ -1346,6 +1482,8 @@ pub async fn run(args: RunArgs) -> Result<()> {
         scan_wait: Duration::from_millis(args.scan_wait_ms),
         paused: false,
         log: None,
+        changes: 0,
+        lineage_ok: true,
         runs_dir: args.runs_dir.clone(),
         state_dir: args.state_dir.clone(),
         last_plans: Vec::new(),
@@ -1365,6 +1503,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         done_logged: false,
         learned,
     };
+    let mut held = None;
     if !args.no_record {
         // A resumed coordinator appends to the run it resumes (one run, one log), unless
         // told otherwise.
@@ -1374,8 +1513,10 @@ pub async fn run(args: RunArgs) -> Result<()> {
             .clone()
             .or(resumed_run)
             .unwrap_or_else(|| format!("run-{}-{}", unix_secs(), std::process::id()));
-        shell.open_log(&name);
+        held = shell.open_log(&name);
     }
+    shell.begin_or_resume(resumed, held.as_ref());
+    drop(held);
     // Late joiners (viewers, restarted agents) get the latest map on request.
     let map_key = keys.key(Topic::GlobalMap);
     let queryable = session.declare_queryable(&map_key).await.map_err(|e| anyhow!("{e}"))?;
@@ -1528,9 +1669,10 @@ mod tests {
         let cfg = CoordinatorConfig::for_sensor(Strategy::Nbv, 2.0, None)
             .unwrap_or_else(|e| panic!("{e}"));
         let start = starting_snapshot(Some(&dir), false, false).unwrap_or_else(|e| panic!("{e:#}"));
-        let (core, _, _) = core_from(cfg, start).unwrap_or_else(|e| panic!("{e:#}"));
+        let mut core = core_from(cfg, start).unwrap_or_else(|e| panic!("{e:#}")).core;
+        core.resume();
         let resumed = core.snapshot(0.0).map(|s| s.plan_id);
-        assert_eq!(resumed, Some(3 + PLAN_ID_JUMP_ON_RESUME));
+        assert_eq!(resumed, Some(3 + coordinator::core::PLAN_ID_JUMP_ON_RESUME));
         // A missing newest one (deleted by hand) falls back the same way.
         std::fs::remove_file(dir.join(SNAPSHOT_FILE)).unwrap_or_else(|e| panic!("{e}"));
         let loaded = load_snapshot(&dir).unwrap_or_else(|e| panic!("{e:#}")).map(|s| s.plan_id);

@@ -208,6 +208,8 @@ pub struct TargetPlan {
     pub robot: RobotId,
     /// Increases with every plan the coordinator makes (a robot takes each once).
     pub plan_id: u32,
+    /// The coordinator's plan epoch (plan ids increase within it).
+    pub plan_epoch: u32,
     /// Global map version it was planned on.
     pub map_version: u64,
     /// Where to scan next; the heading is the robot's own (omnidirectional, it need not turn).
@@ -228,6 +230,7 @@ impl TargetPlan {
         TargetAssignment {
             robot: self.robot,
             plan_id: self.plan_id,
+            plan_epoch: self.plan_epoch,
             map_version: self.map_version,
             target: pose_to_wire(self.target),
             path: self.path.iter().map(|&p| point_to_wire(p)).collect(),
@@ -240,6 +243,7 @@ impl TargetPlan {
         TargetPlan {
             robot: a.robot,
             plan_id: a.plan_id,
+            plan_epoch: a.plan_epoch,
             map_version: a.map_version,
             target: pose_from_wire(a.target),
             path: a.path.iter().map(|&p| point_from_wire(p)).collect(),
@@ -275,6 +279,7 @@ mod tests {
         let plan = TargetPlan {
             robot: RobotId(3),
             plan_id: 70_000,
+            plan_epoch: 0xdead_beef,
             map_version: 12,
             target: Pose2::new(2.25, -1.5, 0.5),
             path: vec![Point2::new(0.5, 0.25), Point2::new(2.25, -1.5)],

@@ -35,7 +35,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 /// Version of the wire format. Bump it with every change of a message's bytes.
-pub const PROTOCOL_VERSION: u8 = 2;
+pub const PROTOCOL_VERSION: u8 = 3;
 
 /// First header byte of every fleet payload.
 pub const MAGIC: u8 = 0xF1;

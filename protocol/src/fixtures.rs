@@ -101,6 +101,7 @@ pub fn target_assignment() -> TargetAssignment {
     TargetAssignment {
         robot: RobotId(2),
         plan_id: 5,
+        plan_epoch: 3,
         map_version: 9,
         target: Pose2 { x_m: 1.5, y_m: 1.0, heading_rad: 0.0 },
         path: vec![Point2 { x_m: 1.0, y_m: 0.75 }, Point2 { x_m: 1.5, y_m: 1.0 }],

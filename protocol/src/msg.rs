@@ -222,7 +222,12 @@ pub struct TargetAssignment {
     /// Who should go.
     pub robot: RobotId,
     /// Identifies this plan; commands are idempotent per plan id and acknowledged by it.
+    /// Plan ids only increase within one `plan_epoch`.
     pub plan_id: u32,
+    /// The coordinator's plan epoch: drawn when it starts a new exploration, kept when it
+    /// resumes one. Receivers drive only plans newer than the newest of its epoch (see
+    /// [`crate::source::PlanGuard`]), so a delayed or reordered path is never driven.
+    pub plan_epoch: u32,
     /// The global map version it was planned on.
     pub map_version: u64,
     /// Where to scan next.

@@ -16,6 +16,14 @@
 //!   guard's limit in either direction (a far-future forgery, or a reboot that restarted
 //!   the clock) is held the same way until a second stamp confirms it.
 //!
+//! * [`PlanGuard`] for the plans a robot is sent (`TargetAssignment::plan_epoch` and
+//!   `plan_id`): a coordinator's plan ids only increase within its *plan epoch* (drawn
+//!   when it starts a new exploration, kept when it resumes one), so an id at or below the
+//!   newest one of its epoch is a delayed, reordered or repeated path, never to be driven.
+//!   A new epoch (a new coordinator) is followed at once; a plan of an epoch that was
+//!   superseded is stale, unless a second, later plan of that epoch confirms that it is
+//!   the live one again (so one forged epoch cannot lock the real coordinator out).
+//!
 //! ```
 //! use protocol::source::{SeqGuard, Admit};
 //! let mut g = SeqGuard::default();
@@ -195,6 +203,78 @@ impl StampGuard {
     }
 }
 
+/// Plan epochs remembered per robot.
+const PLAN_EPOCHS: usize = 4;
+
+/// The plans one robot was sent (see the module docs): each epoch's newest plan id.
+///
+/// ```
+/// use protocol::source::{Admit, PlanGuard};
+/// let mut g = PlanGuard::default();
+/// assert_eq!(g.admit(7, 3), Ok(Admit::Restarted)); // the first plan heard
+/// assert_eq!(g.admit(7, 9), Ok(Admit::Accepted)); // ids grow by the other robots' plans
+/// assert!(g.admit(7, 5).is_err()); // delayed behind plan 9: stale
+/// assert!(g.admit(7, 9).is_err()); // a repeat
+/// assert_eq!(g.admit(8, 1), Ok(Admit::Restarted)); // a new coordinator
+/// assert!(g.admit(7, 10).is_err()); // a late plan of the old one: held
+/// assert_eq!(g.admit(8, 2), Ok(Admit::Accepted));
+/// ```
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PlanGuard {
+    /// (epoch, newest plan id), the current epoch first; no allocation (firmware).
+    epochs: [Option<(u32, u32)>; PLAN_EPOCHS],
+    /// A plan of a superseded epoch seen once: (epoch, plan id).
+    candidate: Option<(u32, u32)>,
+}
+
+impl PlanGuard {
+    /// What [`admit`](Self::admit) would say, without changing anything.
+    pub fn check(&self, epoch: u32, plan_id: u32) -> Result<Admit, OutOfOrder> {
+        let Some((current, newest)) = self.epochs[0] else { return Ok(Admit::Restarted) };
+        let stale =
+            |last: u32| OutOfOrder::Stale { last: u64::from(last), got: u64::from(plan_id) };
+        if epoch == current {
+            return if plan_id > newest { Ok(Admit::Accepted) } else { Err(stale(newest)) };
+        }
+        let Some((_, last)) = self.epochs.iter().flatten().find(|(e, _)| *e == epoch) else {
+            return Ok(Admit::Restarted);
+        };
+        if plan_id <= *last {
+            return Err(stale(*last));
+        }
+        match self.candidate {
+            Some((e, c)) if e == epoch && plan_id > c => Ok(Admit::Resynced),
+            _ => Err(OutOfOrder::Jump { last: u64::from(newest), got: u64::from(plan_id) }),
+        }
+    }
+
+    /// Checks a plan; remembers it when accepted (its epoch becomes the current one), or
+    /// as the candidate a later plan of its epoch may confirm.
+    pub fn admit(&mut self, epoch: u32, plan_id: u32) -> Result<Admit, OutOfOrder> {
+        let verdict = self.check(epoch, plan_id);
+        match verdict {
+            Ok(_) => {
+                let mut kept = [None; PLAN_EPOCHS];
+                kept[0] = Some((epoch, plan_id));
+                let others = self.epochs.iter().flatten().filter(|(e, _)| *e != epoch);
+                for (slot, &e) in kept[1..].iter_mut().zip(others) {
+                    *slot = Some(e);
+                }
+                self.epochs = kept;
+                self.candidate = None;
+            }
+            Err(OutOfOrder::Jump { .. }) => self.candidate = Some((epoch, plan_id)),
+            Err(OutOfOrder::Stale { .. }) => {}
+        }
+        verdict
+    }
+
+    /// The newest accepted plan: (epoch, plan id).
+    pub fn newest(&self) -> Option<(u32, u32)> {
+        self.epochs[0]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -257,6 +337,28 @@ mod tests {
         assert_eq!(g.check(1, 11), Ok(Admit::Accepted));
         assert_eq!(g.check(1, 11), Ok(Admit::Accepted));
         assert_eq!(g.last(), Some((1, 10)));
+    }
+
+    #[test]
+    fn plans_only_move_forward_within_an_epoch_and_a_forged_epoch_does_not_lock_out() {
+        let mut g = PlanGuard::default();
+        assert_eq!(g.admit(1, 4), Ok(Admit::Restarted));
+        assert_eq!(g.admit(1, 70_000), Ok(Admit::Accepted), "a resume moves ids far ahead");
+        assert!(matches!(g.admit(1, 69_999), Err(OutOfOrder::Stale { .. })));
+        // A forged (or new) epoch is followed; the real one's next plan is held, the one
+        // after it confirms the real epoch again.
+        assert_eq!(g.admit(99, 1), Ok(Admit::Restarted));
+        assert!(matches!(g.admit(1, 70_001), Err(OutOfOrder::Jump { .. })));
+        assert_eq!(g.admit(1, 70_002), Ok(Admit::Resynced));
+        assert_eq!(g.newest(), Some((1, 70_002)));
+        // The forged epoch's later plans are now the superseded ones; its old ids stale.
+        assert!(matches!(g.admit(99, 1), Err(OutOfOrder::Stale { .. })));
+        assert!(g.check(99, 2).is_err());
+        // Old epochs are forgotten beyond four: an unknown epoch is a new coordinator.
+        for e in 200..204 {
+            assert!(g.admit(e, 1).is_ok());
+        }
+        assert_eq!(g.check(1, 1), Ok(Admit::Restarted));
     }
 
     #[test]

@@ -147,17 +147,18 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
                 free_edge_m,
             })
         ),
-        (any::<u16>(), any::<u32>(), any::<u64>(), pose(), vec(point(), 0..20), f()).prop_map(
-            |(r, plan_id, map_version, target, path, gain)| AnyMessage::TargetAssignment(
-                TargetAssignment {
+        (any::<(u16, u32, u32)>(), any::<u64>(), pose(), vec(point(), 0..20), f()).prop_map(
+            |((r, plan_id, plan_epoch), map_version, target, path, gain)| {
+                AnyMessage::TargetAssignment(TargetAssignment {
                     robot: RobotId(r),
                     plan_id,
+                    plan_epoch,
                     map_version,
                     target,
                     path,
                     expected_gain_m2: gain,
-                }
-            )
+                })
+            }
         ),
         (
             any::<u16>(),

@@ -11,8 +11,10 @@
 //!
 //! With `processes`, the coordinator and one agent per robot are started as child
 //! processes connected to the simulator's loopback endpoint (multicast scouting off).
-//! Fault hooks for tests: drop a fraction of scans and paths at random (seeded), kill an
-//! agent at a simulated time, kill and restart the coordinator (same `--state-dir`).
+//! Fault hooks for tests: drop a fraction of scans and paths at random (seeded); duplicate,
+//! reorder and delay them ([`crate::faults`], seeded; the simulator checks that no robot
+//! drives a path older than one it already took); kill an agent at a simulated time; kill
+//! and restart the coordinator (same `--state-dir`).
 
 use crate::fleet::{BUMPER_S, Outcome, RunConfig, RunError, Sim};
 use anyhow::{Context, Result, anyhow, bail};
@@ -34,6 +36,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::faults::{FaultConfig, FaultCounts, FaultLayer};
 use crate::mqtt_robots::{MqttRobots, MqttTarget};
 use crate::worlds::WorldSpec;
 
@@ -50,6 +53,8 @@ pub struct BusOptions {
     pub log_dir: Option<PathBuf>,
     /// Test hook: drop this fraction of scans (outgoing) and paths (incoming), seeded.
     pub drop_fraction: f64,
+    /// Test hook: duplicate, reorder and delay scans (outgoing) and paths (incoming).
+    pub faults: FaultConfig,
     /// Passed to the coordinator.
     pub state_dir: Option<PathBuf>,
     /// Passed to the coordinator (`None`: it records nothing).
@@ -145,6 +150,8 @@ pub struct BusFigures {
     pub dropped_scans: u64,
     /// See `dropped_scans`.
     pub dropped_paths: u64,
+    /// What the duplicate/reorder/delay hook did (when it was on).
+    pub faults: Option<FaultFigures>,
     /// Global map versions received.
     pub maps_received: u64,
     /// Global maps received that did not validate (not used for scoring).
@@ -174,6 +181,32 @@ pub struct BusFigures {
     pub mqtt_settle_timeouts: u64,
     /// `--bus mqtt`: where the bridge listened and the users file (for tests and operators).
     pub mqtt_bridge: Option<String>,
+}
+
+/// What the duplicate/reorder/delay hook did, and whether a robot drove a stale path.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FaultFigures {
+    /// The hook's settings.
+    pub config: Option<FaultConfig>,
+    /// Scans, on their way from the robots.
+    pub scans: FaultCounts,
+    /// Paths, on their way to the robots.
+    pub paths: FaultCounts,
+    /// Paths a robot refused because it had already taken a newer plan of the same
+    /// coordinator epoch (the faults put them behind it).
+    pub stale_paths_refused: u64,
+    /// Paths a robot took although it had already taken a newer plan of the same epoch:
+    /// must be 0 (the simulator's own count, not the robot's).
+    pub stale_paths_driven: u64,
+}
+
+/// The paths' side of the hook: the faults, and per robot the newest plan (epoch, id) it
+/// took, to tell a stale path from a new one independently of the robot's own rule.
+struct PathFaults {
+    layer: FaultLayer<TargetAssignment>,
+    newest_taken: BTreeMap<RobotId, (u32, u32)>,
+    refused: u64,
+    driven: u64,
 }
 
 /// A run over Zenoh: the usual outcome plus bus figures.
@@ -478,6 +511,9 @@ struct Lockstep<'a> {
     stats_latest: Option<NodeStats>,
     agents_latest: BTreeMap<RobotId, NodeStats>,
     drop_rng: StdRng,
+    /// The duplicate/reorder/delay hook on scans (robot index, scan).
+    scan_faults: FaultLayer<(usize, protocol::Scan)>,
+    path_faults: PathFaults,
     figures: BusFigures,
     /// The newest global map received, and its version.
     map: SafeRegion,
@@ -670,6 +706,13 @@ impl<'a> Lockstep<'a> {
             stats_latest,
             agents_latest: BTreeMap::new(),
             drop_rng: StdRng::seed_from_u64(cfg.seed ^ 0x00d5_0b5e_55ed),
+            scan_faults: FaultLayer::new(opts.faults, cfg.seed ^ 0x5ca7_fa17),
+            path_faults: PathFaults {
+                layer: FaultLayer::new(opts.faults, cfg.seed ^ 0x9a7f_fa17),
+                newest_taken: BTreeMap::new(),
+                refused: 0,
+                driven: 0,
+            },
             figures,
             map: SafeRegion::empty(),
             map_version: 0,
@@ -838,15 +881,16 @@ impl<'a> Lockstep<'a> {
         Ok(())
     }
 
-    /// Hands the paths that arrived to their robots.
+    /// Hands the paths that arrived (and those the fault hook held until now) to their
+    /// robots.
     fn take_paths(&mut self) {
         deliver_paths(
             &self.inputs.paths,
             &mut self.sim.robots,
             &mut self.arrived,
-            self.opts.drop_fraction,
-            &mut self.drop_rng,
-            &mut self.figures.dropped_paths,
+            (self.opts.drop_fraction, &mut self.drop_rng, &mut self.figures.dropped_paths),
+            &mut self.path_faults,
+            self.sim.t,
             self.view,
         );
     }
@@ -911,6 +955,16 @@ impl<'a> Lockstep<'a> {
 
     async fn publish_robots(&mut self, t: f64, draw: bool) -> Result<bool> {
         let mut sync = false;
+        // Scans the fault hook held until now: each is handled like a new scan, and its
+        // robot reports this tick (the coordinator's clock reaches `now` only on a stamp
+        // of `now`; a released scan carries an older one).
+        let mut released = Vec::new();
+        for (k, scan) in self.scan_faults.due(t) {
+            sync = true;
+            let robot = self.sim.robots[k].id();
+            self.robot_put(k, Topic::Scan(robot), &scan).await?;
+            released.push(k);
+        }
         let someone_waits = self.last_state.contains(&Some(RobotState::WaitingForPath));
         let rounds = Rounds::at(t, self.next_status_s, self.next_wait_sync_s, someone_waits);
         if t >= self.next_status_s {
@@ -933,7 +987,12 @@ impl<'a> Lockstep<'a> {
                 {
                     self.figures.dropped_scans += 1;
                 } else {
-                    self.robot_put(i, Topic::Scan(id), &scan).await?;
+                    #[expect(clippy::cast_possible_truncation, reason = "robot index < 2^16")]
+                    let stream = i as u32;
+                    for (k, scan) in self.scan_faults.offer(t, stream, (i, scan)) {
+                        let robot = self.sim.robots[k].id();
+                        self.robot_put(k, Topic::Scan(robot), &scan).await?;
+                    }
                 }
             }
             let r = &self.sim.robots[i];
@@ -942,6 +1001,7 @@ impl<'a> Lockstep<'a> {
             let changed = self.last_state[i] != Some(state);
             let (report, hold) =
                 report_and_hold(rounds, changed, state == RobotState::WaitingForPath, stuck);
+            let report = report || released.contains(&i);
             sync |= hold;
             if report {
                 self.last_state[i] = Some(state);
@@ -1092,6 +1152,15 @@ impl<'a> Lockstep<'a> {
             );
             figures.stale_final_map = Some((self.map_version, s.map_version));
         }
+        if self.opts.faults.is_active() {
+            figures.faults = Some(FaultFigures {
+                config: Some(self.opts.faults),
+                scans: self.scan_faults.counts(),
+                paths: self.path_faults.layer.counts(),
+                stale_paths_refused: self.path_faults.refused,
+                stale_paths_driven: self.path_faults.driven,
+            });
+        }
         let (_, _, sim_messages, sim_bytes) = self.counters.traffic();
         figures.sim_messages = sim_messages;
         figures.sim_bytes = sim_bytes;
@@ -1229,17 +1298,19 @@ fn drain_agent_stats(mailbox: &Mailbox, latest: &mut BTreeMap<RobotId, NodeStats
     }
 }
 
-/// Hands the paths that arrived to their robots (unless the drop hook loses them) and
-/// remembers every plan id seen.
+/// Hands the paths that arrived to their robots (unless the drop hook loses them, or the
+/// fault hook holds them for later; those it releases at `t` go too) and remembers every
+/// plan id seen.
 fn deliver_paths(
     paths: &Mailbox,
     robots: &mut [crate::fleet::VirtualRobot],
     arrived: &mut BTreeSet<u32>,
-    drop_fraction: f64,
-    drop_rng: &mut StdRng,
-    dropped: &mut u64,
+    (drop_fraction, drop_rng, dropped): (f64, &mut StdRng, &mut u64),
+    faults: &mut PathFaults,
+    t: f64,
     view: &viz::Viewer,
 ) {
+    let mut ready = faults.layer.due(t);
     while let Ok(Some(sample)) = paths.try_recv() {
         let Ok(a) = bus::decode::<TargetAssignment>(&sample.payload) else { continue };
         arrived.insert(a.plan_id);
@@ -1247,16 +1318,29 @@ fn deliver_paths(
             *dropped += 1;
             continue;
         }
-        if let Some(r) = robots.get_mut(usize::from(a.robot.0))
-            && r.core.on_path(&a)
-        {
-            r.stuck_s = 0.0;
-            if view.is_enabled() {
-                let waypoints: Vec<shared_map::Point2> =
-                    a.path.iter().map(|&p| point_from_wire(p)).collect();
-                if let Some(&last) = waypoints.last() {
-                    view.plan(a.robot.0, &waypoints, last);
-                }
+        let stream = u32::from(a.robot.0);
+        ready.extend(faults.layer.offer(t, stream, a));
+    }
+    for a in ready {
+        let Some(r) = robots.get_mut(usize::from(a.robot.0)) else { continue };
+        // Stale: a newer plan of the same epoch was taken already (the oracle's rule,
+        // kept apart from the robot's own).
+        let newest = faults.newest_taken.get(&a.robot).copied();
+        let stale = newest.is_some_and(|(e, id)| e == a.plan_epoch && a.plan_id < id);
+        if !r.core.on_path(&a) {
+            faults.refused += u64::from(stale);
+            continue;
+        }
+        faults.driven += u64::from(stale);
+        if !stale {
+            faults.newest_taken.insert(a.robot, (a.plan_epoch, a.plan_id));
+        }
+        r.stuck_s = 0.0;
+        if view.is_enabled() {
+            let waypoints: Vec<shared_map::Point2> =
+                a.path.iter().map(|&p| point_from_wire(p)).collect();
+            if let Some(&last) = waypoints.last() {
+                view.plan(a.robot.0, &waypoints, last);
             }
         }
     }

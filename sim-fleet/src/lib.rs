@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod bus_run;
+pub mod faults;
 pub mod fleet;
 pub mod geojson;
 pub mod mqtt_robots;

@@ -51,6 +51,20 @@ struct ZenohRun {
     /// Test hook: drop this fraction of scan and path messages at random (seeded).
     #[arg(long, default_value_t = 0.0)]
     drop_fraction: f64,
+    /// Test hook: send this fraction of scans and paths twice, the copy again right after
+    /// that robot's next one (a replay; seeded; the fault fractions add up to at most 1).
+    #[arg(long, default_value_t = 0.0, value_name = "FRACTION")]
+    fault_duplicate: f64,
+    /// Test hook: hold this fraction of scans and paths until the robot's next one has
+    /// gone out (at most --fault-delay-s), so they arrive out of order.
+    #[arg(long, default_value_t = 0.0, value_name = "FRACTION")]
+    fault_reorder: f64,
+    /// Test hook: delay this fraction of scans and paths by --fault-delay-s.
+    #[arg(long, default_value_t = 0.0, value_name = "FRACTION")]
+    fault_delay: f64,
+    /// The fault hooks' delay, simulated seconds.
+    #[arg(long, default_value_t = 2.0, value_name = "S")]
+    fault_delay_s: f64,
     /// Test hook: kill the agent of robot R at simulated time T, or as soon after as its
     /// robot follows a path (`R@T`).
     #[arg(long, value_parser = parse_kill)]
@@ -191,6 +205,18 @@ figures are valid; 1 on an error (including a broken run: a coordinator or agent
 exited, a stale final map); 130 / 143 when interrupted by SIGINT / SIGTERM (a partial
 summary is printed first).";
 
+impl ZenohRun {
+    /// The fault hooks' settings.
+    fn faults(&self) -> sim_fleet::faults::FaultConfig {
+        sim_fleet::faults::FaultConfig {
+            duplicate: self.fault_duplicate,
+            reorder: self.fault_reorder,
+            delay: self.fault_delay,
+            delay_s: self.fault_delay_s,
+        }
+    }
+}
+
 fn parse_kill(s: &str) -> Result<(u16, f64), String> {
     let (r, t) = s.split_once('@').ok_or("expected ROBOT@SECONDS, e.g. 1@300")?;
     let r = r.parse().map_err(|_| format!("bad robot id `{r}`"))?;
@@ -289,11 +315,15 @@ fn run_cli() -> anyhow::Result<std::process::ExitCode> {
 /// would be ignored.
 fn check_mode_options(a: &RunArgs) -> anyhow::Result<()> {
     let z = &a.zenoh;
-    let zenoh_only: [(&str, bool); 10] = [
+    let zenoh_only: [(&str, bool); 14] = [
         ("--secure", z.secure.is_some()),
         ("--sync-timeout-ms", z.sync_timeout_ms != 3000),
         ("--processes", a.processes),
         ("--drop-fraction", z.drop_fraction != 0.0),
+        ("--fault-duplicate", z.fault_duplicate != 0.0),
+        ("--fault-reorder", z.fault_reorder != 0.0),
+        ("--fault-delay", z.fault_delay != 0.0),
+        ("--fault-delay-s", (z.fault_delay_s - 2.0).abs() > 1e-9),
         ("--connect", !z.bus.connect.is_empty()),
         ("--listen", !z.bus.listen.is_empty()),
         ("--zenoh-config", z.bus.zenoh_config.is_some()),
@@ -424,6 +454,7 @@ fn validate(a: &RunArgs) -> anyhow::Result<()> {
     if !(0.0..1.0).contains(&a.zenoh.drop_fraction) {
         bail!("--drop-fraction must be in [0, 1), got {}", a.zenoh.drop_fraction);
     }
+    a.zenoh.faults().validate().map_err(|e| anyhow::anyhow!(e))?;
     if let Some(p) = &a.report {
         check_output_file(p, "--report")?;
     }
@@ -625,6 +656,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
         BusMode::Zenoh | BusMode::Mqtt => {
             bus::init_logging();
             let z = a.zenoh;
+            let faults = z.faults();
             let mqtt = (a.bus == BusMode::Mqtt).then(|| sim_fleet::bus_run::MqttRun {
                 bridge: z.bridge.clone(),
                 listen: z.bridge_listen.clone(),
@@ -636,6 +668,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
                 bin_dir: z.bin_dir,
                 log_dir: z.log_dir,
                 drop_fraction: z.drop_fraction,
+                faults,
                 state_dir: z.state_dir,
                 runs_dir: z.runs_dir,
                 run_name: z.run_name,
@@ -783,6 +816,19 @@ fn print_summary(
         f.dropped_scans,
         f.dropped_paths
     );
+    if let Some(x) = &f.faults {
+        println!(
+            "faults: scans {} duplicated / {} reordered / {} delayed, paths {} / {} / {}; stale paths refused {}, driven {}",
+            x.scans.duplicated,
+            x.scans.reordered,
+            x.scans.delayed,
+            x.paths.duplicated,
+            x.paths.reordered,
+            x.paths.delayed,
+            x.stale_paths_refused,
+            x.stale_paths_driven
+        );
+    }
     if let Some(bridge) = &f.mqtt_bridge {
         println!(
             "mqtt: bridge {bridge}, robots' connections {} (lost {}), ticks whose messages were not acknowledged in time {}",

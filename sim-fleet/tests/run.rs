@@ -644,6 +644,11 @@ fn options_that_cannot_work_fail_before_the_run_naming_the_fix() {
     // Options of another mode are refused, not ignored.
     fails_up_front(&["run", "--kill-agent", "1@10"], &["--kill-agent", "--processes"]);
     fails_up_front(&["run", "--drop-fraction", "0.2"], &["--drop-fraction", "--bus zenoh"]);
+    fails_up_front(&["run", "--fault-reorder", "0.2"], &["--fault-reorder", "--bus zenoh"]);
+    let zenoh = ["run", "--bus", "zenoh", "--fault-duplicate"];
+    fails_up_front(&[&zenoh[..], &["1.5"]].concat(), &["--fault-duplicate", "[0, 1]"]);
+    fails_up_front(&[&zenoh[..], &["0.6", "--fault-delay", "0.6"]].concat(), &["add up to 1.2"]);
+    fails_up_front(&[&zenoh[..], &["0.1", "--fault-delay-s", "0"]].concat(), &["--fault-delay-s"]);
     fails_up_front(&["run", "--state-dir", &d], &["--state-dir", "--processes"]);
     fails_up_front(&["run", "--connect", "tcp/127.0.0.1:7447"], &["--connect", "--bus zenoh"]);
     fails_up_front(&["run", "--bus", "zenoh", "--strategy", "frontier"], &["NBV strategy only"]);

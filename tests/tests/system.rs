@@ -321,9 +321,15 @@ fn a_restarted_coordinator_resumes_from_its_state_dir_without_losing_area() {
     let (rebuilt, recorded) = (number("rebuilt area:"), number("recorded:"));
     assert!(recorded > before, "the log ends before the restart: {text}");
     assert!(
-        (rebuilt - recorded).abs() <= 5e-3 * recorded,
+        (rebuilt - recorded).abs() <= 1e-9 * recorded,
         "replay {rebuilt} vs {recorded}: {text}"
     );
+    // Across the restart too: the same map vertex for vertex, and the whole state
+    // (assignments, view memory, plan ids) at every snapshot before and after it.
+    assert!(text.contains("exact:        yes"), "{text}");
+    assert!(text.contains("coordinators: 2 process"), "{text}");
+    let (matched, of) = checkpoints(&text);
+    assert!(matched == of && of > 2, "{text}");
 }
 
 #[test]
@@ -333,6 +339,37 @@ fn exploration_completes_with_a_fifth_of_scans_and_paths_dropped() {
     assert_explored(&r);
     assert!(r["bus"]["dropped_scans"].as_u64().unwrap() > 0);
     assert!(r["bus"]["dropped_paths"].as_u64().unwrap() > 0);
+}
+
+/// A fifth of scans and paths each duplicated (the copy replayed after the robot's next
+/// one), reordered and delayed by 2 s (seeded, at the simulator): exploration ends as
+/// without faults, within the run-to-run noise, and no robot drives a path older than one
+/// it already took. The simulator counts stale paths itself, apart from the robot's rule:
+/// with `firmware-core`'s plan guard replaced by "any other plan id", 8 were driven.
+#[test]
+fn duplicated_reordered_and_delayed_scans_and_paths_change_nothing_and_no_stale_path_is_driven() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (clean, _) = sim_with_processes("faults-none", &[]);
+    let faults = ["--fault-duplicate", "0.2", "--fault-reorder", "0.2", "--fault-delay", "0.2"];
+    let (r, _) = sim_with_processes("faults", &faults);
+    assert_explored(&clean);
+    assert_explored(&r);
+    let coverage = |r: &serde_json::Value| r["coverage"].as_f64().unwrap();
+    assert!(
+        (coverage(&r) - coverage(&clean)).abs() <= 0.0075,
+        "coverage {} with faults, {} without",
+        coverage(&r),
+        coverage(&clean)
+    );
+    let f = &r["bus"]["faults"];
+    for hop in ["scans", "paths"] {
+        for fault in ["duplicated", "reordered", "delayed"] {
+            assert!(f[hop][fault].as_u64().unwrap() > 0, "no {hop} {fault}: {f:#}");
+        }
+    }
+    assert_eq!(f["stale_paths_driven"], 0, "a robot drove a stale path: {f:#}");
+    assert!(f["stale_paths_refused"].as_u64().unwrap() > 0, "no path arrived stale: {f:#}");
+    assert_eq!(r["bus"]["sync_timeouts"], 0, "{:#}", r["bus"]);
 }
 
 /// Garbage of every kind on every key of the table, while a run goes on.
@@ -1317,8 +1354,10 @@ fn a_frozen_agent_loses_its_target_to_another_robot_and_rejoins_when_thawed() {
 
 /// The coordinator aborts itself (as under `kill -9`) inside its snapshot and log writes,
 /// at each injected point, and the simulator starts it again: the restart resumes from the
-/// state folder, no area is lost, no plan id is published for two plans, and the one run
-/// log replays (`coordinator replay` checks plan ids and the map). `FLEET_CRASH_REPEAT=50`
+/// state folder and re-applies what its run log holds after the snapshot, so no area is
+/// lost at any point; no plan id is published for two plans; and the one run log replays
+/// to the whole state (`coordinator replay`: the map exactly as last published, every
+/// snapshot's state digest matched across the restart). `FLEET_CRASH_REPEAT=50`
 /// repeats each point that many times, at later and later occurrences (the longer run the
 /// issue asks for; the test command runs each point once).
 #[test]
@@ -1360,12 +1399,14 @@ fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusi
                 .and_then(|v| v.parse::<f64>().ok())
                 .unwrap_or(0.0);
             let after = r["bus"]["area_after_restart_m2"].as_f64().unwrap_or(resumed);
-            // A crash before the snapshot of a merge is in place (inside the snapshot write,
-            // or right after the merge's log record) loses that one merge: the promise is
-            // "the merges since the last snapshot" (0.0077 of 25.5 m² seen at the 5th of 50
-            // repetitions). Once the new snapshot is in place nothing is lost.
-            let allowed = if point == "snapshot-renamed" { 1e-6 } else { 0.1 * before };
-            assert!(after >= before - allowed, "{hook}: area lost: {before} → {after} m²");
+            // Before the run log was re-applied on resume, a crash before a merge's snapshot
+            // was in place lost that merge (0.0077 of 25.5 m² seen at the 5th of 50
+            // repetitions of `snapshot-written`). Now nothing the log holds is lost.
+            assert!(after >= before - 1e-6, "{hook}: area lost: {before} → {after} m²");
+            if point == "log-written" {
+                // The record it died after is newer than any snapshot.
+                assert!(log.contains("re-applied what the run log holds"), "{hook}: {log}");
+            }
             let folders: Vec<_> =
                 std::fs::read_dir(&runs).unwrap().filter_map(Result::ok).collect();
             assert_eq!(folders.len(), 1, "{hook}: {folders:?}");
@@ -1379,8 +1420,21 @@ fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusi
             let err = String::from_utf8_lossy(&replay.stderr);
             assert!(replay.status.success(), "{hook}: {text}{err}");
             assert!(text.contains(" 0 plan ids reused"), "{hook}: {text}");
+            assert!(text.contains("exact:        yes"), "{hook}: {text}");
+            assert!(text.contains("coordinators: 2 process"), "{hook}: {text}");
+            let (matched, of) = checkpoints(&text);
+            assert!(matched == of && of > 0, "{hook}: {text}");
         }
     }
+}
+
+/// `coordinator replay`'s "n of m snapshot checkpoints matched".
+fn checkpoints(replay_out: &str) -> (u64, u64) {
+    let line = replay_out.lines().find(|l| l.starts_with("state:")).unwrap_or_default();
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let at = words.iter().position(|w| *w == "of").unwrap_or(0);
+    let n = |i: usize| words.get(i).and_then(|w| w.parse().ok()).unwrap_or(u64::MAX);
+    (n(at.wrapping_sub(1)), n(at + 1))
 }
 
 /// Sets the soft file-size limit of a running process (`prlimit`, util-linux).

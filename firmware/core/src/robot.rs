@@ -25,6 +25,7 @@ use crate::follower::{FollowCommand, FollowerConfig, PathFollower};
 use crate::kinematics::{OmniGeometry, WheelSpeeds, command};
 pub use crate::scan::{ContinuousScan, ScanMode};
 use crate::scan::{ScanInProgress, ScanStep};
+use protocol::source::PlanGuard;
 use protocol::{
     FailureReason, PathProgress, Pose2, RangeSample, RobotId, RobotState, RobotStatus, Scan,
     SensorParams, TargetAssignment, Timestamp,
@@ -139,6 +140,9 @@ pub struct Robot {
     scan_seq: u32,
     boot: u32,
     plan_id: Option<u32>,
+    /// The newest plan per coordinator plan epoch: older, repeated or reordered paths are
+    /// never driven.
+    plans: PlanGuard,
     battery: BatteryMonitor,
     last_battery_at: Option<Timestamp>,
 }
@@ -158,6 +162,7 @@ impl Robot {
             scan_seq: 0,
             boot: 0,
             plan_id: None,
+            plans: PlanGuard::default(),
             battery: BatteryMonitor::new(cfg.battery),
             last_battery_at: None,
         }
@@ -223,16 +228,19 @@ impl Robot {
         &self.battery
     }
 
-    /// Takes a path. Accepted when it is for this robot, has a new plan id and the robot is
-    /// waiting for a path (or following an older plan). Returns whether it was accepted.
+    /// Takes a path. Accepted when it is for this robot, newer than every plan of its
+    /// coordinator's epoch taken so far (a delayed, reordered or repeated path is not; see
+    /// [`PlanGuard`]), and the robot is waiting for a path (or following an older plan).
+    /// Returns whether it was accepted.
     pub fn on_path(&mut self, t: &TargetAssignment) -> bool {
-        let fresh = t.robot == self.id && self.plan_id != Some(t.plan_id);
         let ready = matches!(self.phase, Phase::WaitingForPath | Phase::Following(_));
-        if fresh && ready {
+        let taken =
+            t.robot == self.id && ready && self.plans.admit(t.plan_epoch, t.plan_id).is_ok();
+        if taken {
             self.plan_id = Some(t.plan_id);
             self.phase = Phase::Following(PathFollower::new(t.path.clone()));
         }
-        fresh && ready
+        taken
     }
 
     /// A status message for `now`.

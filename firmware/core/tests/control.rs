@@ -549,6 +549,7 @@ fn low_battery_stops_the_motors_and_is_reported() {
     let path = TargetAssignment {
         robot: RobotId(2),
         plan_id: 9,
+        plan_epoch: 1,
         map_version: 1,
         target: Pose2::default(),
         path: vec![Point2 { x_m: 1.0, y_m: 0.0 }],

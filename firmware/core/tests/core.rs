@@ -163,6 +163,7 @@ fn the_robot_scans_waits_follows_and_scans_again() {
     let plan = TargetAssignment {
         robot: RobotId(4),
         plan_id: 9,
+        plan_epoch: 7,
         map_version: 1,
         target: Pose2 { x_m: 1.4, y_m: 1.2, heading_rad: 0.0 },
         path: vec![Point2 { x_m: 1.2, y_m: 1.0 }, Point2 { x_m: 1.4, y_m: 1.2 }],
@@ -188,6 +189,17 @@ fn the_robot_scans_waits_follows_and_scans_again() {
         second.pose
     );
     assert_eq!(robot.status(Timestamp::default(), &pose, 11.7).plan_id, Some(9));
+    // Waiting again: a path older than plan 9 (delayed or reordered on the way) or plan 9
+    // again is never driven; a later plan of the epoch is, and a new coordinator's first.
+    assert_eq!(robot.state(), RobotState::WaitingForPath);
+    assert!(!robot.on_path(&TargetAssignment { plan_id: 8, ..plan.clone() }), "stale path taken");
+    assert!(!robot.on_path(&plan), "plan 9 taken twice");
+    assert_eq!(robot.state(), RobotState::WaitingForPath);
+    assert!(robot.on_path(&TargetAssignment { plan_id: 12, ..plan.clone() }));
+    let reordered = TargetAssignment { plan_id: 11, ..plan.clone() };
+    assert!(!robot.on_path(&reordered), "plan 11 arrived after 12 and was driven");
+    assert_eq!(robot.status(Timestamp::default(), &pose, 11.7).plan_id, Some(12));
+    assert!(robot.on_path(&TargetAssignment { plan_id: 1, plan_epoch: 8, ..plan.clone() }));
 }
 
 #[test]
