@@ -384,6 +384,17 @@ impl Coordinator {
         self.plan_epoch
     }
 
+    /// An empty core with configuration `cfg` that goes on with this one's plan epoch,
+    /// plan ids and map version (settings re-learned while the map is empty: a robot that
+    /// took a plan keeps taking the next ones).
+    #[must_use]
+    pub fn reconfigured(&self, cfg: CoordinatorConfig) -> Self {
+        let mut core = Self::new(cfg).with_plan_epoch(self.plan_epoch);
+        core.plan_id = self.plan_id;
+        core.map_version = self.map_version;
+        core
+    }
+
     /// The configuration.
     pub fn config(&self) -> &CoordinatorConfig {
         &self.cfg

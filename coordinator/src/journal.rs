@@ -20,7 +20,7 @@
 //! A *lineage* is the changes that made the current state, in order ([`Lineage`]): after a
 //! resume, the snapshot's count of changes says where the resumed state stands in it.
 
-use crate::core::{Coordinator, CoordinatorConfig, RobotObservation, Strategy};
+use crate::core::{Coordinator, CoordinatorConfig, RobotObservation, Snapshot, Strategy};
 use crate::driver::{Driver, Round};
 use protocol::RobotId;
 use rand::SeedableRng;
@@ -31,10 +31,25 @@ use shared_map::{Point2, SafeRegion};
 /// A change to the coordinator's state that is not a message (see the module docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum JournalEvent {
-    /// A new exploration starts with this plan epoch (an empty core).
+    /// A new exploration starts: an empty core for this sensor and robot size, with this
+    /// plan epoch.
     Begin {
         /// The plan epoch.
         plan_epoch: u32,
+        /// Ranger maximum range, metres (as the core was configured: exact).
+        range_max_m: f64,
+        /// Robot radius, metres.
+        robot_radius_m: f64,
+    },
+    /// A log that starts in the middle of an exploration (`Control::StartRun`): the whole
+    /// state it starts from.
+    Base {
+        /// The state ([`Coordinator::snapshot`]).
+        state: Box<Snapshot>,
+        /// Ranger maximum range, metres.
+        range_max_m: f64,
+        /// Robot radius, metres.
+        robot_radius_m: f64,
     },
     /// A robot's status, as the core observed it.
     Observe {
@@ -155,8 +170,8 @@ impl Lineage {
 
 impl Driver {
     /// Makes one change (the one rule for the live shell, a resume and the replay);
-    /// returns the planning round a `Round` ran. A `Begin` starts over with the core's own
-    /// configuration, a `Relearn` with the re-learned sensor's.
+    /// returns the planning round a `Round` ran. `Begin`, `Base` and `Relearn` build the
+    /// core's configuration from the sensor and robot size they carry.
     pub fn apply(&mut self, change: &Change) -> Option<Round> {
         match change {
             Change::Merge { robot, region, scan_position, t_s } => {
@@ -164,9 +179,17 @@ impl Driver {
             }
             Change::Reset => self.core.reset(),
             Change::Event(e) => match e {
-                JournalEvent::Begin { plan_epoch } => {
-                    let cfg = self.core.config().clone();
-                    self.core = Coordinator::new(cfg).with_plan_epoch(*plan_epoch);
+                JournalEvent::Begin { plan_epoch, range_max_m, robot_radius_m } => {
+                    if let Some(cfg) = sensor_config(*range_max_m, *robot_radius_m) {
+                        self.core = Coordinator::new(cfg).with_plan_epoch(*plan_epoch);
+                    }
+                }
+                JournalEvent::Base { state, range_max_m, robot_radius_m } => {
+                    if let Some(core) = sensor_config(*range_max_m, *robot_radius_m)
+                        .and_then(|cfg| Coordinator::restore(cfg, (**state).clone()).ok())
+                    {
+                        self.core = core;
+                    }
                 }
                 JournalEvent::Observe { robot, obs } => self.core.observe(*robot, *obs),
                 JournalEvent::Found { robot } => self.core.found(*robot),
@@ -178,13 +201,8 @@ impl Driver {
                     return self.round(*t_s, &mut StdRng::seed_from_u64(*seed));
                 }
                 JournalEvent::Relearn { range_max_m, robot_radius_m } => {
-                    if let Ok(cfg) = CoordinatorConfig::for_sensor(
-                        Strategy::Nbv,
-                        *range_max_m,
-                        Some(*robot_radius_m),
-                    ) {
-                        let epoch = self.core.plan_epoch();
-                        self.core = Coordinator::new(cfg).with_plan_epoch(epoch);
+                    if let Some(cfg) = sensor_config(*range_max_m, *robot_radius_m) {
+                        self.core = self.core.reconfigured(cfg);
                     }
                 }
                 JournalEvent::Resume { .. } => self.core.resume(),
@@ -193,6 +211,11 @@ impl Driver {
         }
         None
     }
+}
+
+/// The configuration a coordinator runs with for this sensor and robot size.
+fn sensor_config(range_max_m: f64, robot_radius_m: f64) -> Option<CoordinatorConfig> {
+    CoordinatorConfig::for_sensor(Strategy::Nbv, range_max_m, Some(robot_radius_m)).ok()
 }
 
 #[cfg(test)]
@@ -222,7 +245,11 @@ mod tests {
             stuck: false,
         };
         vec![
-            Change::Event(JournalEvent::Begin { plan_epoch: 9 }),
+            Change::Event(JournalEvent::Begin {
+                plan_epoch: 9,
+                range_max_m: 2.0,
+                robot_radius_m: 0.08,
+            }),
             Change::Event(JournalEvent::Observe { robot: RobotId(1), obs: obs(0.5) }),
             Change::Event(JournalEvent::Observe { robot: RobotId(2), obs: obs(1.5) }),
             Change::Merge {
@@ -260,6 +287,18 @@ mod tests {
         let cfg = a.core.config().clone();
         let restored = Coordinator::restore(cfg, back).unwrap_or_else(|e| panic!("{e:?}"));
         assert_eq!(restored.state_digest(), a.core.state_digest());
+        // And it goes on alike (a field the snapshot missed would show here, not in the
+        // digest): a robot reports, a round plans.
+        let mut r = Driver::new(restored);
+        let more = [
+            Change::Event(JournalEvent::Found { robot: RobotId(2) }),
+            Change::Event(JournalEvent::Round { t_s: 40.0, seed: 5 }),
+        ];
+        let plans = |d: &mut Driver| -> Vec<_> {
+            more.iter().filter_map(|c| d.apply(c)).map(|round| round.plan.assignments).collect()
+        };
+        assert_eq!(plans(&mut r), plans(&mut a));
+        assert_eq!(r.core.state_digest(), a.core.state_digest());
         // Robot 1 lost instead of robot 2: another state (the digest sees the slots).
         let mut c = driver();
         let mut other = changes();

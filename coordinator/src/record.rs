@@ -465,6 +465,60 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// A log that starts from a whole state (`Control::StartRun`'s `Base`) replays to the
+    /// state the coordinator recorded at its checkpoint; one observation changed in the
+    /// log, and the checkpoint no longer matches.
+    #[test]
+    fn a_log_from_a_base_state_replays_to_its_checkpoint_and_a_changed_event_does_not() {
+        use crate::journal::{Change, JournalEvent};
+        use protocol::RobotId;
+        let cfg = || {
+            crate::CoordinatorConfig::for_sensor(crate::Strategy::Nbv, 2.0, Some(0.08))
+                .unwrap_or_else(|e| panic!("{e:?}"))
+        };
+        let obs = |x: f64, waiting: bool| JournalEvent::Observe {
+            robot: RobotId(1),
+            obs: crate::RobotObservation {
+                pose: shared_map::Pose2::new(x, 0.5, 0.0),
+                waiting,
+                stuck: false,
+            },
+        };
+        // The live side: some state, then the events the new log holds.
+        let mut live = crate::Driver::new(crate::Coordinator::new(cfg()).with_plan_epoch(4));
+        live.apply(&Change::Event(obs(0.3, false)));
+        let base = JournalEvent::Base {
+            state: Box::new(live.core.snapshot(1.0).unwrap_or_else(|| unreachable!("NBV"))),
+            range_max_m: 2.0,
+            robot_radius_m: 0.08,
+        };
+        let events = [base, obs(0.6, true), JournalEvent::Round { t_s: 40.0, seed: 9 }];
+        for e in &events[1..] {
+            live.apply(&Change::Event(e.clone()));
+        }
+        let checkpoint = JournalEvent::Checkpoint { changes: 3, digest: live.core.state_digest() };
+        let write = |name: &str, events: &[JournalEvent]| {
+            let dir = temp_dir(name);
+            let mut log = RunLog::open(&dir).unwrap_or_else(|e| panic!("{e}"));
+            for e in events.iter().chain([&checkpoint]) {
+                log.append(Disposition::Journal, 1, JOURNAL_KEY, &e.to_bytes())
+                    .unwrap_or_else(|e| panic!("{e}"));
+            }
+            drop(log);
+            let keys = protocol::keys::KeySpace::default();
+            let r = replay(&dir, &keys, cfg()).unwrap_or_else(|e| panic!("{e}"));
+            let _ = std::fs::remove_dir_all(&dir);
+            r
+        };
+        let same = write("base-same", &events);
+        assert_eq!((same.checkpoints, same.checkpoints_matched, same.changes), (1, 1, 3));
+        assert!(!same.lineage_broken);
+        let mut changed = events.clone();
+        changed[1] = obs(0.9, true);
+        let differs = write("base-changed", &changed);
+        assert_eq!((differs.checkpoints, differs.checkpoints_matched), (1, 0));
+    }
+
     #[test]
     fn the_writer_refuses_what_the_reader_would_skip() {
         let dir = temp_dir("big");
@@ -583,9 +637,13 @@ pub fn log_time_s(t_micros: u64) -> f64 {
     t_micros as f64 / 1e6
 }
 
-/// The lineage a log holds (see [`Lineage`]).
+/// The lineage a log holds (see [`Lineage`]). A log with a damaged stretch skipped is
+/// broken from the start: the changes in it are gone, and every count after it is off.
 pub fn lineage(log: &LogContents, keys: &protocol::keys::KeySpace) -> Lineage {
     let mut l = Lineage::default();
+    if log.skipped_records > 0 {
+        l.broken_at = Some(0);
+    }
     for r in &log.records {
         match change_of(r, keys) {
             Ok(Some(c)) => l.push(c),
@@ -594,6 +652,19 @@ pub fn lineage(log: &LogContents, keys: &protocol::keys::KeySpace) -> Lineage {
         }
     }
     l
+}
+
+/// The state digest the log recorded at a snapshot of `changes` changes (the last one).
+pub fn checkpoint_at(log: &LogContents, changes: u64) -> Option<u64> {
+    log.records
+        .iter()
+        .rev()
+        .filter(|r| r.disposition == Disposition::Journal)
+        .filter_map(|r| match JournalEvent::from_bytes(&r.payload)? {
+            JournalEvent::Checkpoint { changes: c, digest } if c == changes => Some(digest),
+            _ => None,
+        })
+        .next()
 }
 
 /// Rebuilds the coordinator's state from a run log without robots: every change it made
@@ -614,7 +685,11 @@ pub fn replay(
     let mut coordinators = std::collections::BTreeSet::new();
     let mut plans: std::collections::BTreeMap<u32, Vec<u8>> = std::collections::BTreeMap::new();
     let mut reused = 0;
+    // A damaged stretch took changes with it (see `lineage`).
+    broken |= log.skipped_records > 0;
+    let mut journaled = false;
     for r in &log.records {
+        journaled |= r.disposition == Disposition::Journal;
         match change_of(r, keys) {
             Err(()) => broken = true,
             Ok(Some(change)) => {
@@ -667,6 +742,9 @@ pub fn replay(
             _ => {}
         }
     }
+    // A log of a build before the journal, spanning a restart: merges made after the
+    // last snapshot before a crash are in the log but were not in the resumed map.
+    broken |= !journaled && coordinators.len() > 1;
     let core = &driver.core;
     Ok(Replay {
         records: log.records.len(),

@@ -58,7 +58,8 @@ pub struct RunArgs {
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
     /// Name of the run to record (default: the run of the snapshot resumed from, else
-    /// `run-<unix seconds>-<pid>`); `Control::StartRun` switches to a new one. `--no-record`
+    /// `run-<unix seconds>-<pid>`); `Control::StartRun` switches to a new one (which starts
+    /// from the whole current state; a name that has a log is refused). `--no-record`
     /// records nothing.
     #[arg(long)]
     run_name: Option<String>,
@@ -276,6 +277,39 @@ impl Shell {
         }
     }
 
+    /// `Control::StartRun`: records on in a new run log, which starts from the whole
+    /// current state (a `Base` event) so it replays alone. A name that already holds a
+    /// log is refused (its changes are another run's).
+    fn start_run(&mut self, name: &str) {
+        if self.runs_dir.join(name).join(run_log::LOG_FILE).exists() {
+            tracing::warn!(run = name, "start run refused: that run already has a log");
+            return;
+        }
+        let (previous, previous_name) = (self.log.take(), self.run_name.clone());
+        if self.open_log(name).is_some() || self.log.is_none() {
+            (self.log, self.run_name) = (previous, previous_name);
+            return;
+        }
+        drop(previous);
+        let Some(state) = self.driver.core.snapshot(self.t) else { return };
+        self.changes = 0;
+        self.lineage_ok = true;
+        let key = self.keys.key(Topic::CoordinatorInfo);
+        if let Ok(bytes) = codec::encode(&self.info()) {
+            self.record(Disposition::Published, &key, &bytes);
+        }
+        let (range_max_m, robot_radius_m) =
+            (self.settings.range_max_m, self.settings.robot_radius_m);
+        self.apply_event(JournalEvent::Base {
+            state: Box::new(state),
+            range_max_m,
+            robot_radius_m,
+        });
+        // Snapshots from now on count this log's changes.
+        self.snapshot_version = (u64::MAX, 0, false);
+        self.snapshot();
+    }
+
     /// Puts the state where it belongs in its run: a new exploration begins (its plan
     /// epoch journaled); a resumed one first re-applies the changes its run log holds
     /// after the snapshot's (a crash between a change and the next snapshot loses
@@ -285,15 +319,21 @@ impl Shell {
         match resumed {
             None => {
                 let plan_epoch = self.driver.core.plan_epoch();
-                self.apply_event(JournalEvent::Begin { plan_epoch });
+                let (range_max_m, robot_radius_m) =
+                    (self.settings.range_max_m, self.settings.robot_radius_m);
+                self.apply_event(JournalEvent::Begin { plan_epoch, range_max_m, robot_radius_m });
             }
             Some(at) => {
                 self.changes = at.unwrap_or(0);
                 self.lineage_ok = at.is_some() || self.log.is_none();
                 if let (Some(k), Some(held)) = (at, held) {
                     let lineage = run_log::lineage(held, &self.keys);
+                    // The log's own record of the state after k changes, if it has one,
+                    // must be this state: else the counts do not line up.
+                    let digest = self.driver.core.state_digest();
+                    let agrees = run_log::checkpoint_at(held, k).is_none_or(|d| d == digest);
                     let k = usize::try_from(k).unwrap_or(usize::MAX);
-                    if lineage.broken_at.is_none() && k <= lineage.changes.len() {
+                    if lineage.broken_at.is_none() && agrees && k <= lineage.changes.len() {
                         for c in &lineage.changes[k..] {
                             self.driver.apply(c);
                         }
@@ -312,6 +352,7 @@ impl Shell {
                             snapshot_changes = k,
                             log_changes = lineage.changes.len(),
                             broken = lineage.broken_at.is_some(),
+                            checkpoint_agrees = agrees,
                             "the run log does not continue the snapshot: resuming from the \
                              snapshot alone (a replay will compare the map by area only)"
                         );
@@ -323,6 +364,12 @@ impl Shell {
                 }
                 let changes_before = self.lineage_ok.then_some(self.changes);
                 self.apply_event(JournalEvent::Resume { changes_before });
+                tracing::info!(
+                    map_version = self.driver.core.map_version(),
+                    area_m2 = self.driver.core.map().area(),
+                    changes = self.changes,
+                    "resumed"
+                );
             }
         }
         let key = self.keys.key(Topic::CoordinatorInfo);
@@ -549,7 +596,14 @@ impl Shell {
                     status.state == RobotState::WaitingForPath || status.failure.is_some();
                 if let (true, Some(&pose)) = (known, self.poses.get(&robot)) {
                     let obs = RobotObservation::from_status(pose, &status);
-                    self.apply_event(JournalEvent::Observe { robot, obs });
+                    // A status that says what the slot holds already changes nothing: not
+                    // journaled (most of a waiting robot's statuses).
+                    let same = self.driver.core.robots().get(&robot).is_some_and(|s| {
+                        (s.pose, s.waiting, s.stuck) == (obs.pose, obs.waiting, obs.stuck)
+                    });
+                    if !same {
+                        self.apply_event(JournalEvent::Observe { robot, obs });
+                    }
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -565,9 +619,7 @@ impl Shell {
                     }
                     Control::Pause => self.paused = true,
                     Control::Resume => self.paused = false,
-                    Control::StartRun { name } => {
-                        self.open_log(name.as_str());
-                    }
+                    Control::StartRun { name } => self.start_run(name.as_str()),
                 }
                 Ok(Some(Disposition::Received))
             }
@@ -978,6 +1030,13 @@ impl Shell {
         snap.finished = self.driver.core.done().map(|d| describe_done(&d));
         snap.log_events = (self.log.is_some() && self.lineage_ok).then_some(self.changes);
         let dir = dir.clone();
+        // The log first: a snapshot never counts changes whose records a power cut could
+        // take back.
+        if let Some(log) = &self.log
+            && let Err(e) = log.sync()
+        {
+            tracing::warn!(path = %log.path().display(), "run log fsync failed: {e}");
+        }
         match write_snapshot(&dir, &snap) {
             Ok(()) => {
                 // The state the snapshot holds, for a replay to compare with.
@@ -1002,12 +1061,6 @@ impl Shell {
                     );
                 }
             }
-        }
-        // The log up to the snapshot survives a power cut too.
-        if let Some(log) = &self.log
-            && let Err(e) = log.sync()
-        {
-            tracing::warn!(path = %log.path().display(), "run log fsync failed: {e}");
         }
     }
 }

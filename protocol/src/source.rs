@@ -22,7 +22,8 @@
 //!   newest one of its epoch is a delayed, reordered or repeated path, never to be driven.
 //!   A new epoch (a new coordinator) is followed at once; a plan of an epoch that was
 //!   superseded is stale, unless a second, later plan of that epoch confirms that it is
-//!   the live one again (so one forged epoch cannot lock the real coordinator out).
+//!   the live one again: a forged epoch costs the real coordinator a plan, not the robot
+//!   (and in the secure lab only the coordinator may send plans at all).
 //!
 //! ```
 //! use protocol::source::{SeqGuard, Admit};

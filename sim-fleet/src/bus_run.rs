@@ -164,6 +164,9 @@ pub struct BusFigures {
     pub area_before_restart_m2: Option<f64>,
     /// See `area_before_restart_m2`.
     pub area_after_restart_m2: Option<f64>,
+    /// Version of the last global map received before the coordinator was killed (a
+    /// resumed coordinator that lost no change holds at least this one).
+    pub map_version_before_restart: Option<u64>,
     /// Child processes that exited on their own during the run (name and status).
     pub children_exited: Vec<String>,
     /// Set when the run was cut short by a signal (which one).
@@ -192,11 +195,11 @@ pub struct FaultFigures {
     pub scans: FaultCounts,
     /// Paths, on their way to the robots.
     pub paths: FaultCounts,
-    /// Paths a robot refused because it had already taken a newer plan of the same
-    /// coordinator epoch (the faults put them behind it).
+    /// Paths a robot refused because a newer plan of the same coordinator epoch had
+    /// already reached it (the faults put them behind it).
     pub stale_paths_refused: u64,
-    /// Paths a robot took although it had already taken a newer plan of the same epoch:
-    /// must be 0 (the simulator's own count, not the robot's).
+    /// Paths a robot took although a newer plan of the same epoch had reached it, or it
+    /// had taken that plan already: must be 0 (the simulator's own count, not the robot's).
     pub stale_paths_driven: u64,
 }
 
@@ -205,6 +208,8 @@ pub struct FaultFigures {
 struct PathFaults {
     layer: FaultLayer<TargetAssignment>,
     newest_taken: BTreeMap<RobotId, (u32, u32)>,
+    /// Per robot, the newest plan handed to it, taken or not.
+    newest_offered: BTreeMap<RobotId, (u32, u32)>,
     refused: u64,
     driven: u64,
 }
@@ -710,6 +715,7 @@ impl<'a> Lockstep<'a> {
             path_faults: PathFaults {
                 layer: FaultLayer::new(opts.faults, cfg.seed ^ 0x9a7f_fa17),
                 newest_taken: BTreeMap::new(),
+                newest_offered: BTreeMap::new(),
                 refused: 0,
                 driven: 0,
             },
@@ -830,6 +836,7 @@ impl<'a> Lockstep<'a> {
     async fn restart_coordinator(&mut self) -> Result<()> {
         self.restarted = true;
         self.figures.area_before_restart_m2 = Some(self.map.area());
+        self.figures.map_version_before_restart = Some(self.map_version);
         self.coordinators = CoordinatorWatch::default();
         spawn_coordinator(&mut self.children)?;
         let since = Instant::now();
@@ -1323,18 +1330,23 @@ fn deliver_paths(
     }
     for a in ready {
         let Some(r) = robots.get_mut(usize::from(a.robot.0)) else { continue };
-        // Stale: a newer plan of the same epoch was taken already (the oracle's rule,
-        // kept apart from the robot's own).
-        let newest = faults.newest_taken.get(&a.robot).copied();
-        let stale = newest.is_some_and(|(e, id)| e == a.plan_epoch && a.plan_id < id);
+        // Stale (the oracle's rule, kept apart from the robot's own): older than a plan of
+        // the same epoch already handed to the robot, or not newer than one it took.
+        let same = |m: &BTreeMap<RobotId, (u32, u32)>| {
+            m.get(&a.robot).filter(|(e, _)| *e == a.plan_epoch).map(|&(_, id)| id)
+        };
+        let older = same(&faults.newest_offered).is_some_and(|id| a.plan_id < id)
+            || same(&faults.newest_taken).is_some_and(|id| a.plan_id < id);
+        let repeat = same(&faults.newest_taken).is_some_and(|id| a.plan_id == id);
+        if same(&faults.newest_offered).is_none_or(|id| a.plan_id > id) {
+            faults.newest_offered.insert(a.robot, (a.plan_epoch, a.plan_id));
+        }
         if !r.core.on_path(&a) {
-            faults.refused += u64::from(stale);
+            faults.refused += u64::from(older);
             continue;
         }
-        faults.driven += u64::from(stale);
-        if !stale {
-            faults.newest_taken.insert(a.robot, (a.plan_epoch, a.plan_id));
-        }
+        faults.driven += u64::from(older || repeat);
+        faults.newest_taken.insert(a.robot, (a.plan_epoch, a.plan_id));
         r.stuck_s = 0.0;
         if view.is_enabled() {
             let waypoints: Vec<shared_map::Point2> =

@@ -299,9 +299,18 @@ fn a_restarted_coordinator_resumes_from_its_state_dir_without_losing_area() {
     let before = r["bus"]["area_before_restart_m2"].as_f64().unwrap();
     let after = r["bus"]["area_after_restart_m2"].as_f64().unwrap();
     assert!(before > 5.0, "nothing explored before the restart ({before} m²)");
-    assert!(after >= before - 1e-6, "area lost across the restart: {before} → {after} m²");
     let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
     assert!(log.contains("resuming from snapshot"), "{log}");
+    // Every map version sent before the kill is in the resumed state (areas can shrink by
+    // a carved pole, so the first map after the restart may be a little smaller).
+    let seen = r["bus"]["map_version_before_restart"].as_u64().unwrap();
+    let resumed: u64 = log
+        .lines()
+        .find(|l| l.contains(" resumed ") && l.contains("map_version="))
+        .and_then(|l| l.split("map_version=").nth(1)?.split_whitespace().next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no resumed line: {log}"));
+    assert!(resumed >= seen, "resumed at map version {resumed}, {seen} was sent");
+    assert!(after >= before - 0.01, "area lost across the restart: {before} → {after} m²");
     // One run, one log: the resumed coordinator appended to the run it resumed, so the
     // replay of that one log rebuilds the whole map, before and after the restart.
     let folders: Vec<_> = std::fs::read_dir(&runs).unwrap().filter_map(Result::ok).collect();
@@ -320,10 +329,8 @@ fn a_restarted_coordinator_resumes_from_its_state_dir_without_losing_area() {
     };
     let (rebuilt, recorded) = (number("rebuilt area:"), number("recorded:"));
     assert!(recorded > before, "the log ends before the restart: {text}");
-    assert!(
-        (rebuilt - recorded).abs() <= 1e-9 * recorded,
-        "replay {rebuilt} vs {recorded}: {text}"
-    );
+    // (Both printed to 4 decimals, one from f32.)
+    assert!((rebuilt - recorded).abs() <= 2e-4, "replay {rebuilt} vs {recorded}: {text}");
     // Across the restart too: the same map vertex for vertex, and the whole state
     // (assignments, view memory, plan ids) at every snapshot before and after it.
     assert!(text.contains("exact:        yes"), "{text}");
@@ -1358,20 +1365,27 @@ fn a_frozen_agent_loses_its_target_to_another_robot_and_rejoins_when_thawed() {
 /// lost at any point; no plan id is published for two plans; and the one run log replays
 /// to the whole state (`coordinator replay`: the map exactly as last published, every
 /// snapshot's state digest matched across the restart). `FLEET_CRASH_REPEAT=50`
-/// repeats each point that many times, at later and later occurrences (the longer run the
-/// issue asks for; the test command runs each point once).
+/// repeats each point that many times, at occurrences spread over the run (the longer run
+/// the issue asks for; the test command runs each point once).
 #[test]
 fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusing_plan_ids() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let repeat: u32 =
         std::env::var("FLEET_CRASH_REPEAT").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
-    for (point, first) in [("snapshot-written", 4), ("snapshot-renamed", 6), ("log-written", 3000)]
-    {
+    // (first occurrence, spread, step): the k-th repetition dies at occurrence
+    // first + (k · step) mod spread, all within a two-rooms run (about 30 snapshots and
+    // 18 000 log records), so each of the 50 repetitions really crashes.
+    let points = [
+        ("snapshot-written", 4, 26, 7),
+        ("snapshot-renamed", 6, 24, 5),
+        ("log-written", 3000, 12000, 997),
+    ];
+    for (point, first, spread, step) in points {
         for k in 0..repeat {
             let name = format!("crash-{point}-{k}");
             let state = scratch(&format!("{name}-state"));
             let runs = scratch(&format!("{name}-runs"));
-            let hook = format!("{point}:{}", first + 3 * k);
+            let hook = format!("{point}:{}", first + (k * step) % spread);
             let (r, dir) = sim_with_processes(
                 &name,
                 &[
@@ -1387,26 +1401,21 @@ fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusi
             let log = std::fs::read_to_string(dir.join("logs/coordinator.log")).unwrap();
             assert!(log.contains(&format!("crash hook: aborting at {point}")), "{hook}: {log}");
             assert!(log.contains("resuming from snapshot"), "{hook}: {log}");
-            let before = r["bus"]["area_before_restart_m2"].as_f64().unwrap();
-            // The first map after the restart; when none newer came (the crash was at the
-            // last snapshot and the resumed coordinator found exploration over at once),
-            // the map it resumed with.
+            // Nothing the simulator saw is lost: the resumed state (its snapshot and what
+            // the run log holds after it) has every map version published before the
+            // crash. (Before the log was re-applied on resume, a crash before a merge's
+            // snapshot was in place lost that merge: 0.0077 of 25.5 m² at the 5th of 50
+            // repetitions of `snapshot-written`. Areas cannot show it: a merge may also
+            // shrink the map by a carved pole.)
+            let seen = r["bus"]["map_version_before_restart"].as_u64().unwrap();
             let resumed = log
                 .lines()
-                .find(|l| l.contains("resuming from snapshot"))
-                .and_then(|l| l.split("area_m2=").nth(1))
+                .find(|l| l.contains(" resumed ") && l.contains("map_version="))
+                .and_then(|l| l.split("map_version=").nth(1))
                 .and_then(|v| v.split_whitespace().next())
-                .and_then(|v| v.parse::<f64>().ok())
-                .unwrap_or(0.0);
-            let after = r["bus"]["area_after_restart_m2"].as_f64().unwrap_or(resumed);
-            // Before the run log was re-applied on resume, a crash before a merge's snapshot
-            // was in place lost that merge (0.0077 of 25.5 m² seen at the 5th of 50
-            // repetitions of `snapshot-written`). Now nothing the log holds is lost.
-            assert!(after >= before - 1e-6, "{hook}: area lost: {before} → {after} m²");
-            if point == "log-written" {
-                // The record it died after is newer than any snapshot.
-                assert!(log.contains("re-applied what the run log holds"), "{hook}: {log}");
-            }
+                .and_then(|v| v.parse::<u64>().ok())
+                .unwrap_or_else(|| panic!("{hook}: no resumed line: {log}"));
+            assert!(resumed >= seen, "{hook}: resumed at map version {resumed}, {seen} was sent");
             let folders: Vec<_> =
                 std::fs::read_dir(&runs).unwrap().filter_map(Result::ok).collect();
             assert_eq!(folders.len(), 1, "{hook}: {folders:?}");
@@ -1433,8 +1442,9 @@ fn checkpoints(replay_out: &str) -> (u64, u64) {
     let line = replay_out.lines().find(|l| l.starts_with("state:")).unwrap_or_default();
     let words: Vec<&str> = line.split_whitespace().collect();
     let at = words.iter().position(|w| *w == "of").unwrap_or(0);
-    let n = |i: usize| words.get(i).and_then(|w| w.parse().ok()).unwrap_or(u64::MAX);
-    (n(at.wrapping_sub(1)), n(at + 1))
+    assert!(at > 0, "no checkpoint count in {replay_out}");
+    let n = |i: usize| words.get(i).and_then(|w| w.parse().ok()).unwrap_or(0);
+    (n(at - 1), n(at + 1))
 }
 
 /// Sets the soft file-size limit of a running process (`prlimit`, util-linux).

@@ -143,6 +143,9 @@ pub struct Robot {
     /// The newest plan per coordinator plan epoch: older, repeated or reordered paths are
     /// never driven.
     plans: PlanGuard,
+    /// The newest plan offered while the robot could not take one (scanning): a plan
+    /// older than it, of its epoch, is stale even though the robot never drove it.
+    newest_offered: Option<(u32, u32)>,
     battery: BatteryMonitor,
     last_battery_at: Option<Timestamp>,
 }
@@ -163,6 +166,7 @@ impl Robot {
             boot: 0,
             plan_id: None,
             plans: PlanGuard::default(),
+            newest_offered: None,
             battery: BatteryMonitor::new(cfg.battery),
             last_battery_at: None,
         }
@@ -233,9 +237,20 @@ impl Robot {
     /// [`PlanGuard`]), and the robot is waiting for a path (or following an older plan).
     /// Returns whether it was accepted.
     pub fn on_path(&mut self, t: &TargetAssignment) -> bool {
-        let ready = matches!(self.phase, Phase::WaitingForPath | Phase::Following(_));
-        let taken =
-            t.robot == self.id && ready && self.plans.admit(t.plan_epoch, t.plan_id).is_ok();
+        if t.robot != self.id {
+            return false;
+        }
+        let offered = (t.plan_epoch, t.plan_id);
+        if self.newest_offered.is_some_and(|(e, id)| e == offered.0 && offered.1 < id) {
+            return false;
+        }
+        if !matches!(self.phase, Phase::WaitingForPath | Phase::Following(_)) {
+            if self.newest_offered.is_none_or(|(e, id)| e != offered.0 || offered.1 > id) {
+                self.newest_offered = Some(offered);
+            }
+            return false;
+        }
+        let taken = self.plans.admit(t.plan_epoch, t.plan_id).is_ok();
         if taken {
             self.plan_id = Some(t.plan_id);
             self.phase = Phase::Following(PathFollower::new(t.path.clone()));

@@ -203,6 +203,33 @@ fn the_robot_scans_waits_follows_and_scans_again() {
 }
 
 #[test]
+fn a_plan_superseded_while_the_robot_scanned_is_not_driven_later() {
+    let cfg = RobotConfig { bearings: 8, samples_per_bearing: 2, ..RobotConfig::default() };
+    let geo = cfg.geometry;
+    let mut robot = Robot::new(RobotId(4), cfg);
+    robot.start();
+    let (mut pose, mut now, mut pending) = (Pose2::default(), 0u64, None);
+    tick(&mut robot, &mut pose, &mut now, &mut pending, &geo);
+    assert_eq!(robot.state(), RobotState::Scanning);
+    let plan = |plan_id| TargetAssignment {
+        robot: RobotId(4),
+        plan_id,
+        plan_epoch: 2,
+        map_version: 1,
+        target: Pose2 { x_m: 0.4, y_m: 0.0, heading_rad: 0.0 },
+        path: vec![Point2 { x_m: 0.4, y_m: 0.0 }],
+        expected_gain_m2: 1.0,
+    };
+    // Plan 6 arrives while the robot scans (it cannot take it); plan 5, delayed, after.
+    assert!(!robot.on_path(&plan(6)));
+    while robot.state() == RobotState::Scanning {
+        tick(&mut robot, &mut pose, &mut now, &mut pending, &geo);
+    }
+    assert!(!robot.on_path(&plan(5)), "a plan older than one already offered was taken");
+    assert!(robot.on_path(&plan(6)), "the newest one, sent again, is taken");
+}
+
+#[test]
 fn pause_holds_still_and_resume_continues() {
     let cfg = RobotConfig { bearings: 8, samples_per_bearing: 2, ..RobotConfig::default() };
     let geo = cfg.geometry;
