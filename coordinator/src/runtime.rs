@@ -145,6 +145,9 @@ struct Shell {
     settings: FleetSettings,
     /// Drawn at start (announced: tells a restarted coordinator from the old one).
     run_id: u64,
+    /// When this coordinator resumed, until every robot of its snapshot is back or
+    /// [`RESUME_GRACE`] has passed (see `Shell::awaiting_agents`).
+    resumed_at: Option<Instant>,
     /// When `coordinator/info` was last published.
     info_sent: Option<Instant>,
     /// Whether the end of exploration has been logged (once per end, not per decision).
@@ -277,6 +280,20 @@ impl Shell {
         }
     }
 
+    /// Just resumed, with robots of the snapshot not back yet: their agents' liveliness
+    /// tokens arrive within moments, and a plan for the first robot back alone would take
+    /// the others for parked obstacles (a doorway blocked by them once ended exploration
+    /// as `complete` at 59 %). Planning waits until all are back, or [`RESUME_GRACE`].
+    fn awaiting_agents(&mut self) -> bool {
+        let Some(at) = self.resumed_at else { return false };
+        let missing = self.driver.core.robots().values().any(|s| s.lost);
+        if missing && at.elapsed() < RESUME_GRACE {
+            return true;
+        }
+        self.resumed_at = None;
+        false
+    }
+
     /// `Control::StartRun`: records on in a new run log, which starts from the whole
     /// current state (a `Base` event) so it replays alone. A name that already holds a
     /// log is refused (its changes are another run's).
@@ -291,13 +308,21 @@ impl Shell {
             return;
         }
         drop(previous);
-        let Some(state) = self.driver.core.snapshot(self.t) else { return };
-        self.changes = 0;
-        self.lineage_ok = true;
         let key = self.keys.key(Topic::CoordinatorInfo);
         if let Ok(bytes) = codec::encode(&self.info()) {
             self.record(Disposition::Published, &key, &bytes);
         }
+        self.journal_base();
+        // Snapshots from now on count this log's changes.
+        self.snapshot_version = (u64::MAX, 0, false);
+        self.snapshot();
+    }
+
+    /// Starts the lineage of a new log from the whole current state (a `Base` event).
+    fn journal_base(&mut self) {
+        let Some(state) = self.driver.core.snapshot(self.t) else { return };
+        self.changes = 0;
+        self.lineage_ok = true;
         let (range_max_m, robot_radius_m) =
             (self.settings.range_max_m, self.settings.robot_radius_m);
         self.apply_event(JournalEvent::Base {
@@ -305,9 +330,6 @@ impl Shell {
             range_max_m,
             robot_radius_m,
         });
-        // Snapshots from now on count this log's changes.
-        self.snapshot_version = (u64::MAX, 0, false);
-        self.snapshot();
     }
 
     /// Puts the state where it belongs in its run: a new exploration begins (its plan
@@ -358,12 +380,17 @@ impl Shell {
                         );
                         self.lineage_ok = false;
                     }
-                } else if at.is_some() && self.log.is_some() && held.is_none() {
-                    tracing::warn!("the resumed run's log is gone: a new one starts here");
-                    self.lineage_ok = false;
                 }
+                self.resumed_at = Some(Instant::now());
                 let changes_before = self.lineage_ok.then_some(self.changes);
-                self.apply_event(JournalEvent::Resume { changes_before });
+                if self.log.is_some() && held.is_none() {
+                    // A new log for a resumed state (another --run-name, or the old log is
+                    // gone): it starts from the whole resumed state, so it replays alone.
+                    self.driver.apply(&Change::Event(JournalEvent::Resume { changes_before }));
+                    self.journal_base();
+                } else {
+                    self.apply_event(JournalEvent::Resume { changes_before });
+                }
                 tracing::info!(
                     map_version = self.driver.core.map_version(),
                     area_m2 = self.driver.core.map().area(),
@@ -922,7 +949,7 @@ impl Shell {
             }
         }
         let mut planned = false;
-        let round = if !self.paused && self.pending.is_empty() {
+        let round = if !self.paused && self.pending.is_empty() && !self.awaiting_agents() {
             // Journaled only when it ran: a round the core did not want changes nothing.
             let event = JournalEvent::Round { t_s: self.t, seed: self.rng.random() };
             let round = self.driver.apply(&Change::Event(event.clone()));
@@ -1064,6 +1091,10 @@ impl Shell {
         }
     }
 }
+
+/// How long a resumed coordinator waits for the agents of its snapshot before planning
+/// without the ones still missing (an agent that died stays a parked obstacle).
+const RESUME_GRACE: Duration = Duration::from_secs(3);
 
 const SNAPSHOT_FILE: &str = "snapshot.json";
 /// The snapshot before the newest, kept as the fallback.
@@ -1552,6 +1583,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         ack_due: false,
         settings,
         run_id: bus::new_run_id(),
+        resumed_at: None,
         info_sent: None,
         done_logged: false,
         learned,
