@@ -308,14 +308,19 @@ impl Shell {
             return;
         }
         drop(previous);
-        let key = self.keys.key(Topic::CoordinatorInfo);
-        if let Ok(bytes) = codec::encode(&self.info()) {
-            self.record(Disposition::Published, &key, &bytes);
-        }
+        self.record_info();
         self.journal_base();
         // Snapshots from now on count this log's changes.
         self.snapshot_version = (u64::MAX, 0, false);
         self.snapshot();
+    }
+
+    /// Records the settings the run is made with (for `coordinator replay`).
+    fn record_info(&mut self) {
+        let key = self.keys.key(Topic::CoordinatorInfo);
+        if let Ok(bytes) = codec::encode(&self.info()) {
+            self.record(Disposition::Published, &key, &bytes);
+        }
     }
 
     /// Starts the lineage of a new log from the whole current state (a `Base` event).
@@ -399,10 +404,7 @@ impl Shell {
                 );
             }
         }
-        let key = self.keys.key(Topic::CoordinatorInfo);
-        if let Ok(bytes) = codec::encode(&self.info()) {
-            self.record(Disposition::Published, &key, &bytes);
-        }
+        self.record_info();
     }
 
     /// Records and publishes a target (droppable: re-sent while the robot waits for it).

@@ -304,11 +304,7 @@ fn a_restarted_coordinator_resumes_from_its_state_dir_without_losing_area() {
     // Every map version sent before the kill is in the resumed state (areas can shrink by
     // a carved pole, so the first map after the restart may be a little smaller).
     let seen = r["bus"]["map_version_before_restart"].as_u64().unwrap();
-    let resumed: u64 = log
-        .lines()
-        .find(|l| l.contains(" resumed ") && l.contains("map_version="))
-        .and_then(|l| l.split("map_version=").nth(1)?.split_whitespace().next()?.parse().ok())
-        .unwrap_or_else(|| panic!("no resumed line: {log}"));
+    let resumed = resumed_map_version(&log).unwrap_or_else(|| panic!("no resumed line: {log}"));
     assert!(resumed >= seen, "resumed at map version {resumed}, {seen} was sent");
     assert!(after >= before - 0.01, "area lost across the restart: {before} → {after} m²");
     // One run, one log: the resumed coordinator appended to the run it resumed, so the
@@ -1408,12 +1404,7 @@ fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusi
             // repetitions of `snapshot-written`. Areas cannot show it: a merge may also
             // shrink the map by a carved pole.)
             let seen = r["bus"]["map_version_before_restart"].as_u64().unwrap();
-            let resumed = log
-                .lines()
-                .find(|l| l.contains(" resumed ") && l.contains("map_version="))
-                .and_then(|l| l.split("map_version=").nth(1))
-                .and_then(|v| v.split_whitespace().next())
-                .and_then(|v| v.parse::<u64>().ok())
+            let resumed = resumed_map_version(&log)
                 .unwrap_or_else(|| panic!("{hook}: no resumed line: {log}"));
             assert!(resumed >= seen, "{hook}: resumed at map version {resumed}, {seen} was sent");
             let folders: Vec<_> =
@@ -1435,6 +1426,13 @@ fn a_coordinator_killed_inside_its_snapshot_and_log_writes_resumes_without_reusi
             assert!(matched == of && of > 0, "{hook}: {text}");
         }
     }
+}
+
+/// The map version a resumed coordinator's log says it resumed at (after re-applying).
+fn resumed_map_version(coordinator_log: &str) -> Option<u64> {
+    let line =
+        coordinator_log.lines().find(|l| l.contains(" resumed ") && l.contains("map_version="))?;
+    line.split("map_version=").nth(1)?.split_whitespace().next()?.parse().ok()
 }
 
 /// `coordinator replay`'s "n of m snapshot checkpoints matched".
