@@ -7,7 +7,8 @@
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use shared_map::merge::{MergeConfig, merge};
-use shared_map::nbv::{Blacklist, IdleRobot, NbvConfig, decide};
+use shared_map::nbv::{Blacklist, NbvConfig, decide};
+use shared_map::robots::IdleRobot;
 use shared_map::scan::{ScanConfig, local_region};
 use shared_map::world::{SimSensor, World};
 use shared_map::{Point2, Pose2, SafeRegion};

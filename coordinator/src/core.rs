@@ -15,14 +15,13 @@
 //! * a robot whose agent is *lost* (liveliness gone) is never assigned; its target is
 //!   released and it stays in the map as an obstacle at its last position.
 
+use frontier::{FrontierBlacklist, FrontierConfig, OccupancyGrid, decide_frontier};
 use map_wire::TargetPlan;
 use protocol::{FailureReason, RobotId, RobotState, RobotStatus};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
-use shared_map::frontier::{FrontierConfig, OccupancyGrid, decide_frontier};
-use shared_map::nbv::{
-    Blacklist, BusyRobot, CandidatePaths, DoneReason, IdleRobot, NbvConfig, decide,
-};
+use shared_map::nbv::{Blacklist, CandidatePaths, DoneReason, NbvConfig, decide};
+use shared_map::robots::{BusyRobot, IdleRobot};
 use shared_map::scan::ScanInput;
 use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, merge};
 use std::collections::BTreeMap;
@@ -33,7 +32,8 @@ pub enum Strategy {
     /// Next-best-view on the safe region (González-Baños & Latombe).
     #[default]
     Nbv,
-    /// Nearest frontier on an occupancy grid (the explore_lite baseline; in process only).
+    /// Frontiers on an occupancy grid with explore_lite's choice (the baseline, crate
+    /// `frontier`; in process only).
     Frontier,
 }
 
@@ -79,10 +79,11 @@ pub struct CoordinatorConfig {
 #[error("invalid coordinator parameter: {0}")]
 pub struct ConfigError(pub &'static str);
 
-/// Grid cell size for the frontier baseline: ROS's usual 5 cm, finer for short-range
-/// sensors in small arenas (2 cm at the arena's 0.8 m), as a user would configure it.
+/// Grid cell size for the frontier baseline: 2.5 cm (walls as thin as the safe region's
+/// tolerance), 2 cm for the short-range sensors of small arenas (the arena's 0.8 m), as a
+/// user would configure it.
 fn frontier_resolution_m(range_max_m: f64) -> f64 {
-    (range_max_m / 40.0).clamp(0.02, 0.05)
+    (range_max_m / 40.0).clamp(0.02, 0.025)
 }
 
 impl CoordinatorConfig {
@@ -114,21 +115,18 @@ impl CoordinatorConfig {
                 "range_max_m must be at least twice the robot's clearance (robot radius + wall margin): a shorter sensor sees no spot to drive to",
             ));
         }
-        let resolution_m = frontier_resolution_m(range_max_m);
         let frontier = FrontierConfig {
             robot_radius_m: nbv.robot_radius_m,
             wall_margin_m: nbv.wall_margin_m,
             robot_margin_m: nbv.robot_margin_m,
-            // explore_lite's minimum frontier size is in metres; scale it with the sensor
-            // (0.4 m at the VL53L0X's 2 m) so small arenas are not cut short.
-            min_frontier_m: 0.2 * range_max_m,
-            // A scan sees 2 m; a goal a quarter of that from the frontier is close enough
-            // (standing on it drives robots into corners).
-            goal_reach_m: 0.25 * range_max_m,
-            // Every frontier cell that made a goal a goal is within this of it: still there
-            // after the scan means not resolvable from there.
-            blacklist_radius_m: nbv.clearance_m() + 0.25 * range_max_m + 2.0 * resolution_m,
-            resolution_m,
+            resolution_m: frontier_resolution_m(range_max_m),
+            // explore_lite's 0.75 m is for a robot half a metre wide; a user sets it to the
+            // narrowest opening the robot fits through (its width plus wall margins, 0.26 m
+            // here), so that passages like seed-complex's 0.55 m ones are not left unseen.
+            min_frontier_size: 2.0 * nbv.clearance_m(),
+            goal_search_m: 0.75 * range_max_m,
+            claim_radius_m: 0.5 * range_max_m,
+            blacklist_tolerance_m: 0.125 * range_max_m,
             ..FrontierConfig::default()
         };
         let cfg =
@@ -142,6 +140,7 @@ impl CoordinatorConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.nbv.validate().map_err(|e| ConfigError(e.0))?;
         self.merge.validate().map_err(|e| ConfigError(e.0))?;
+        self.frontier.validate().map_err(|e| ConfigError(e.0))?;
         if !(self.replan_period_s.is_finite() && self.replan_period_s > 0.0) {
             return Err(ConfigError("replan_period_s must be > 0"));
         }
@@ -206,8 +205,10 @@ enum Explorer {
     },
     Frontier {
         grid: OccupancyGrid,
-        /// Goals already scanned at (their leftover frontier is blacklisted).
-        scanned_goals: Vec<Point2>,
+        /// Frontiers that failed (stuck on the way, nothing new from the scan).
+        blacklist: FrontierBlacklist,
+        /// The frontier point each busy robot is on its way to.
+        pursued: BTreeMap<RobotId, Point2>,
         /// The grid's free cells (what coverage is measured on).
         region: SafeRegion,
     },
@@ -241,6 +242,9 @@ pub struct CoreCounters {
     pub stuck_targets: u64,
     /// Targets released because their robot's agent was lost.
     pub released_targets: u64,
+    /// Raw scans the frontier grid refused (what the safe region refuses too).
+    #[serde(default)]
+    pub scans_rejected: u64,
 }
 
 /// Everything needed to resume after a restart (NBV only: the frontier grid is not kept).
@@ -363,8 +367,9 @@ impl Coordinator {
                 Explorer::Nbv { global: SafeRegion::empty(), blacklist: Blacklist::default() }
             }
             Strategy::Frontier => Explorer::Frontier {
-                grid: OccupancyGrid::new(cfg.frontier.resolution_m),
-                scanned_goals: Vec::new(),
+                grid: OccupancyGrid::new(&cfg.frontier),
+                blacklist: FrontierBlacklist::default(),
+                pursued: BTreeMap::new(),
                 region: SafeRegion::empty(),
             },
         }
@@ -418,7 +423,7 @@ impl Coordinator {
         match &self.explorer {
             Explorer::Nbv { global, .. } => global.free_edge_length(),
             Explorer::Frontier { grid, .. } => {
-                grid.frontiers(&self.cfg.frontier).iter().map(|c| c.length_m).sum()
+                grid.all_frontiers(&self.cfg.frontier).iter().map(|f| f.size_m).sum()
             }
         }
     }
@@ -538,19 +543,30 @@ impl Coordinator {
         self.replan = true;
     }
 
-    /// Integrates a raw scan into the occupancy grid (frontier strategy).
-    pub fn integrate_scan(&mut self, robot: RobotId, input: &ScanInput) {
-        let Explorer::Frontier { grid, scanned_goals, region } = &mut self.explorer else { return };
-        grid.integrate(input, &self.cfg.frontier);
+    /// Integrates a raw scan of `robot` at `t` into the occupancy grid (frontier
+    /// strategy). A scan at a frontier's goal that made almost nothing known blacklists that
+    /// frontier. A scan the grid refuses (as the safe region would) is counted as a
+    /// rejected merge.
+    pub fn integrate_scan(&mut self, robot: RobotId, input: &ScanInput, t: f64) {
+        let Explorer::Frontier { grid, blacklist, pursued, region } = &mut self.explorer else {
+            return;
+        };
+        let Ok(update) = grid.integrate(input, &self.cfg.frontier) else {
+            self.counters.scans_rejected += 1;
+            return;
+        };
         *region = grid.free_region();
         self.map_version += 1;
         self.counters.merges += 1;
         if let Some(s) = self.robots.get_mut(&robot) {
             s.path.clear();
-            // Frontier cells still near a goal just scanned at cannot be resolved from there.
-            if let Some(target) = s.target.take() {
-                scanned_goals.push(target);
-            }
+            s.target = None;
+        }
+        if let Some(point) = pursued.remove(&robot)
+            && update.newly_known_m2 < self.cfg.frontier.no_progress_m2
+        {
+            blacklist.insert(point, t, &self.cfg.frontier);
+            self.counters.unproductive_views += 1;
         }
         self.replan = true;
     }
@@ -603,7 +619,11 @@ impl Coordinator {
                 if let Some(target) = slot.target.take() {
                     match &mut self.explorer {
                         Explorer::Nbv { blacklist, .. } => blacklist.insert(target, t, &nbv),
-                        Explorer::Frontier { scanned_goals, .. } => scanned_goals.push(target),
+                        Explorer::Frontier { blacklist, pursued, .. } => {
+                            if let Some(point) = pursued.remove(&id) {
+                                blacklist.insert(point, t, &self.cfg.frontier);
+                            }
+                        }
                     }
                 }
                 self.counters.stuck_targets += 1;
@@ -693,8 +713,12 @@ impl Coordinator {
                     .map(|a| (a.robot, a.target, a.path.waypoints, a.gain_m2))
                     .collect()
             }
-            Explorer::Frontier { grid, scanned_goals, .. } => {
-                let d = decide_frontier(grid, &idle, &busy, scanned_goals, &self.cfg.frontier);
+            Explorer::Frontier { grid, blacklist, pursued, .. } => {
+                // Frontiers of robots still on their way (a lost robot's is released).
+                pursued.retain(|id, _| self.robots.get(id).is_some_and(|s| !s.lost && !s.waiting));
+                let claimed: Vec<Point2> = pursued.values().copied().collect();
+                let d =
+                    decide_frontier(grid, &idle, &busy, &claimed, blacklist, t, &self.cfg.frontier);
                 // Same rule as NBV: done is complete when what no robot can reach is short.
                 plan.done = d.done.map(|unreachable_m| {
                     if unreachable_m < nbv.free_edge_limit_m {
@@ -703,6 +727,9 @@ impl Coordinator {
                         DoneReason::NothingReachable { free_edge_m: unreachable_m }
                     }
                 });
+                for a in &d.assignments {
+                    pursued.insert(RobotId(a.robot), a.frontier);
+                }
                 d.assignments.into_iter().map(|a| (a.robot, a.target, a.waypoints, 0.0)).collect()
             }
         };

@@ -80,7 +80,8 @@ fn bench(c: &mut Criterion) {
 }
 
 fn bench_decision(c: &mut Criterion) {
-    use shared_map::nbv::{Blacklist, IdleRobot, NbvConfig, decide};
+    use shared_map::nbv::{Blacklist, NbvConfig, decide};
+    use shared_map::robots::IdleRobot;
     // A partly explored 14 × 9 m world with islands: scans from its western half only.
     let world = random_world(5, 14.0, 9.0, 10);
     let poses: Vec<_> =

@@ -18,7 +18,7 @@
 //! | [`visibility`] | NBV visibility, visible solid length, potential gain A(q) |
 //! | [`world`] | ground-truth worlds and a seeded scan simulator for tests |
 //! | [`metrics`] | coverage and false-free area against a world |
-//! | [`frontier`] | the baseline: occupancy grid, nearest-frontier exploration |
+//! | [`robots`] | idle and busy robots, as every planner takes them |
 //!
 //! Booleans run on a fixed 0.1 mm integer grid with edge provenance (`overlay`), so
 //! labels survive every union and repeated merges are exact and deterministic.
@@ -52,7 +52,6 @@
 //! ```
 
 pub mod cells;
-pub mod frontier;
 pub mod geom;
 pub mod label;
 pub mod merge;
@@ -64,6 +63,7 @@ pub mod polyline;
 pub mod raycast;
 pub mod reachable;
 pub mod region;
+pub mod robots;
 pub mod scan;
 pub mod sensor;
 mod simplify;

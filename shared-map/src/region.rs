@@ -201,6 +201,30 @@ impl SafeRegion {
         Self { polygons }
     }
 
+    /// The union of labelled rings (each counter-clockwise; they may overlap or touch) as a
+    /// valid region, through the boolean engine. `labels[i]` labels the edge leaving
+    /// `points[i]`.
+    ///
+    /// ```
+    /// use shared_map::{EdgeLabel, Point2, SafeRegion};
+    /// let square = |x: f64| {
+    ///     let p = vec![
+    ///         Point2::new(x, 0.0),
+    ///         Point2::new(x + 1.0, 0.0),
+    ///         Point2::new(x + 1.0, 1.0),
+    ///         Point2::new(x, 1.0),
+    ///     ];
+    ///     (p, vec![EdgeLabel::Free; 4])
+    /// };
+    /// // Two unit squares sharing an edge: one 2 m² rectangle.
+    /// let r = SafeRegion::from_rings(&[square(0.0), square(1.0)]);
+    /// assert_eq!(r.polygons().len(), 1);
+    /// assert!((r.area() - 2.0).abs() < 1e-6);
+    /// ```
+    pub fn from_rings(rings: &[(Vec<Point2>, Vec<EdgeLabel>)]) -> Self {
+        crate::overlay::normalize(rings)
+    }
+
     /// The polygons.
     pub fn polygons(&self) -> &[Polygon] {
         &self.polygons

@@ -261,7 +261,7 @@ pub fn local_region(scan: &ScanInput, cfg: &ScanConfig) -> Result<LocalRegion, S
     let ranges = Ranges {
         min_m: r_min,
         cap_m: r_cap,
-        free_m: (r_cap - margin(cfg, r_cap, samples_for_free)).max(r_min),
+        free_m: (r_cap - placement_margin_m(cfg, r_cap, samples_for_free)).max(r_min),
     };
     let order = ccw_order(scan)?;
     let mut stats = ScanStats::default();
@@ -283,9 +283,18 @@ struct Ranges {
     free_m: f64,
 }
 
-/// How far a reading at `r` averaged over `n` samples is pulled back: `max(0, kσ/√n −
-/// tolerance)` (see the module docs, "Map safety").
-fn margin(cfg: &ScanConfig, r: f64, n: usize) -> f64 {
+/// How far a reading at `r` metres averaged over `n` samples is pulled back along its ray:
+/// `max(0, kσ/√n − tolerance)` (step 2 of the module docs). The wall lies somewhere between
+/// `r − margin` and `r` (at `confidence_sigmas`); the region ends at the near end.
+///
+/// ```
+/// use shared_map::scan::{ScanConfig, placement_margin_m};
+/// let cfg = ScanConfig::default();
+/// // Close, precise readings are used as measured; far, noisy ones are pulled in.
+/// assert_eq!(placement_margin_m(&cfg, 1.0, 5), 0.0);
+/// assert!((placement_margin_m(&cfg, 2.0, 5) - 0.0842).abs() < 1e-3);
+/// ```
+pub fn placement_margin_m(cfg: &ScanConfig, r: f64, n: usize) -> f64 {
     (cfg.confidence_sigmas * cfg.noise.sigma_m(r) / (n as f64).sqrt() - cfg.false_free_tolerance_m)
         .max(0.0)
 }
@@ -350,7 +359,7 @@ fn read_bearings(
             let r = valid_sum / valid as f64;
             let sigma = cfg.noise.sigma_m(r) / (valid as f64).sqrt();
             stats.hits += 1;
-            (BearingKind::Hit, r, (r - margin(cfg, r, valid)).max(ranges.min_m), sigma)
+            (BearingKind::Hit, r, (r - placement_margin_m(cfg, r, valid)).max(ranges.min_m), sigma)
         } else if out > 0 {
             stats.out_of_range += 1;
             (BearingKind::OutOfRange, 0.0, ranges.free_m, 0.0)

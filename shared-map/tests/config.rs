@@ -2,7 +2,6 @@
 #![allow(clippy::unwrap_used)]
 
 use serde::Deserialize;
-use shared_map::frontier::FrontierConfig;
 use shared_map::nbv::NbvConfig;
 use shared_map::{MergeConfig, ScanConfig};
 
@@ -12,7 +11,6 @@ struct File {
     scan: ScanConfig,
     merge: MergeConfig,
     nbv: NbvConfig,
-    frontier: FrontierConfig,
 }
 
 const DEFAULT: &str = include_str!("../config/default.toml");
@@ -26,7 +24,6 @@ fn default_file_parses_to_the_code_defaults() {
             scan: ScanConfig::default(),
             merge: MergeConfig::default(),
             nbv: NbvConfig::default(),
-            frontier: FrontierConfig::default(),
         }
     );
 }
@@ -42,8 +39,7 @@ fn every_key_is_documented_in_the_default_file() {
     .unwrap();
     let merge = toml::to_string(&MergeConfig::default()).unwrap();
     let nbv = toml::to_string(&NbvConfig::default()).unwrap();
-    let frontier = toml::to_string(&FrontierConfig::default()).unwrap();
-    for line in scan.lines().chain(merge.lines()).chain(nbv.lines()).chain(frontier.lines()) {
+    for line in scan.lines().chain(merge.lines()).chain(nbv.lines()) {
         let Some((key, _)) = line.split_once(" = ") else { continue };
         let documented = DEFAULT.lines().any(|l| {
             let l = l.trim_start_matches('#').trim();

@@ -9,7 +9,8 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use shared_map::geom::point_segment_distance;
 use shared_map::metrics::{DEFAULT_FALSE_FREE_TOLERANCE_M, coverage};
-use shared_map::nbv::{Blacklist, DoneReason, IdleRobot, NbvConfig, decide};
+use shared_map::nbv::{Blacklist, DoneReason, NbvConfig, decide};
+use shared_map::robots::IdleRobot;
 use shared_map::scan::{ScanConfig, local_region};
 use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, SimSensor, World, merge};
 
@@ -107,10 +108,10 @@ fn exploring_rooms_with_an_island_reaches_full_coverage_before_complete() {
 }
 
 use shared_map::EdgeLabel;
-use shared_map::nbv::BusyRobot;
 use shared_map::planner::{RrtConfig, VisibilityGraph, rrt};
 use shared_map::reachable::{IndexedShape, reachable_region};
 use shared_map::region::{Polygon, Ring};
+use shared_map::robots::BusyRobot;
 
 const SOLID: EdgeLabel = EdgeLabel::Solid { observations: 1, sigma_mm: 5 };
 const FREE: EdgeLabel = EdgeLabel::Free;

@@ -3,11 +3,18 @@
 //!
 //! * `results.json` — `{ meta, reports: [Report…] }`, all runs in grid order;
 //! * `summary.csv` — one row per world × agents × configuration (the strategy, with
-//!   `+continuous` for continuous scans): runs, completions, and median with min/max of
-//!   coverage, t99, scans, scan time, path length, planning p95, plus worst false-free
-//!   area and total collisions;
+//!   `+continuous` for continuous scans): how the runs ended (complete / nothing
+//!   reachable / time limit, separate columns), then medians with min/max over the runs
+//!   that ended on their own (time-limited runs are listed, not averaged in) of coverage,
+//!   t90/t95/t97/t99 (each with how many runs reached it), scans and path at 95 % and at
+//!   the end, scan time, planning p95 and overlap; worst false-free area, erased obstacles
+//!   and total contacts over all runs (see [`summary_csv`]);
+//! * `strategies.csv` — NBV / frontier ratios of t95, scans and path to 95 % per world ×
+//!   agents, when both ran ([`strategy_ratios`]); `scan_modes.csv` likewise for the two
+//!   scan modes;
 //! * `coverage_<world>.png` — median coverage vs simulated time per agents × strategy;
-//! * `speedup.png` — t99(1 agent) / t99(N agents) per world and strategy.
+//! * `speedup.png` — t(1 agent) / t(N agents) per world and strategy, timed at the highest
+//!   coverage every run of that world and strategy reached.
 //!
 //! Runs are independent and deterministic, so the order the workers take them in does not
 //! change any result.
@@ -41,6 +48,8 @@ pub struct BenchSpec {
     pub max_sim_time_s: f64,
     /// Print a progress bar to stderr.
     pub progress: bool,
+    /// A `[frontier]` table for the frontier runs (see [`RunConfig::frontier_file`]).
+    pub frontier_file: Option<String>,
 }
 
 /// Bench-wide figures.
@@ -138,6 +147,7 @@ pub fn run_bench(spec: &BenchSpec) -> BenchResults {
                         strategy: job.strategy,
                         scan: job.scan,
                         max_sim_time_s: spec.max_sim_time_s,
+                        frontier_file: spec.frontier_file.clone(),
                         ..RunConfig::default()
                     };
                     let t0 = Instant::now();
@@ -247,44 +257,160 @@ fn groups(reports: &[Report]) -> Vec<(ConfigKey, Vec<&Report>)> {
     out
 }
 
-/// The CSV summary (header + one row per world × agents × strategy).
+/// Coverage levels the summary times.
+pub const LEVELS: [f64; 4] = [0.90, 0.95, 0.97, 0.99];
+
+/// The first point of a run's coverage curve at or above `level`.
+pub fn first_at(r: &Report, level: f64) -> Option<&crate::fleet::CurvePoint> {
+    r.coverage_curve.iter().find(|c| c.coverage >= level)
+}
+
+/// Runs that ended on their own (`complete` or `nothing_reachable`): the medians are taken
+/// over these; time-limited runs are listed instead, so a 24 h time-out never passes for a
+/// coverage figure.
+fn ended<'a>(runs: &[&'a Report]) -> Vec<&'a Report> {
+    runs.iter().copied().filter(|r| r.done_reason != "time_limit").collect()
+}
+
+/// `median,min,max` of `f` over `runs` (three empty fields when none has a value).
+fn spread_col(runs: &[&Report], f: &dyn Fn(&Report) -> Option<f64>) -> String {
+    let mut v: Vec<f64> = runs.iter().filter_map(|r| f(r)).collect();
+    spread(&mut v).map_or(",,".to_string(), |(m, lo, hi)| format!("{m:.4},{lo:.4},{hi:.4}"))
+}
+
+/// The CSV summary: header + one row per world × agents × configuration.
+///
+/// How runs ended comes first, in separate columns (`complete`, `nothing_reachable`,
+/// `time_limit`). Every median (with min and max) is over the runs that ended on their own;
+/// time-limited runs are listed in the last column (`seed:coverage@time`). Times to 90, 95,
+/// 97 and 99 % coverage each come with how many of those runs reached the level; scans and
+/// path length at 95 % and at the end; safety figures (false-free, erased obstacles,
+/// contacts) are over all runs.
 pub fn summary_csv(reports: &[Report]) -> String {
     let mut csv = String::from(
-        "world,agents,strategy,runs,complete,\
-         coverage_median,coverage_min,coverage_max,\
-         t99_s_median,t99_s_min,t99_s_max,t99_reached,\
+        "world,agents,strategy,runs,complete,nothing_reachable,time_limit,coverage_median,coverage_min,coverage_max,",
+    );
+    for level in LEVELS {
+        let l = (level * 100.0).round();
+        let _ = write!(csv, "t{l}_s_median,t{l}_s_min,t{l}_s_max,t{l}_reached,");
+    }
+    csv.push_str(
+        "scans_at_95_median,scans_at_95_min,scans_at_95_max,\
+         path_m_at_95_median,path_m_at_95_min,path_m_at_95_max,\
          scans_median,scans_min,scans_max,\
-         scan_time_s_median,scan_time_s_min,scan_time_s_max,\
          path_m_median,path_m_min,path_m_max,\
+         scan_time_s_median,scan_time_s_min,scan_time_s_max,\
          planning_p95_ms_median,planning_p95_ms_min,planning_p95_ms_max,\
          overlap_median,overlap_min,overlap_max,\
-         false_free_m2_max,obstacles_erased_max,collisions_wall,collisions_robot\n",
+         false_free_m2_max,obstacles_erased_max,collisions_wall,collisions_robot,time_limited\n",
     );
     for ((world, agents, strategy), runs) in groups(reports) {
-        let col = |f: &dyn Fn(&Report) -> Option<f64>| {
-            let mut v: Vec<f64> = runs.iter().filter_map(|r| f(r)).collect();
-            spread(&mut v).map_or(",,".to_string(), |(m, lo, hi)| format!("{m:.4},{lo:.4},{hi:.4}"))
-        };
-        let complete = runs.iter().filter(|r| r.done_reason == "complete").count();
-        let reached = runs.iter().filter(|r| r.t99_s.is_some()).count();
-        let ff = runs.iter().map(|r| r.false_free_m2).fold(0.0, f64::max);
-        let erased = runs.iter().map(|r| r.obstacles_erased).max().unwrap_or(0);
-        let wall: usize = runs.iter().map(|r| r.collisions.wall).sum();
-        let robot: usize = runs.iter().map(|r| r.collisions.robot).sum();
+        let count = |reason: &str| runs.iter().filter(|r| r.done_reason == reason).count();
+        let counted = ended(&runs);
+        let _ = write!(
+            csv,
+            "{world},{agents},{strategy},{},{},{},{},{},",
+            runs.len(),
+            count("complete"),
+            count("nothing_reachable"),
+            count("time_limit"),
+            spread_col(&counted, &|r| Some(r.coverage)),
+        );
+        for level in LEVELS {
+            let reached = counted.iter().filter(|r| first_at(r, level).is_some()).count();
+            let _ = write!(
+                csv,
+                "{},{reached},",
+                spread_col(&counted, &|r| first_at(r, level).map(|c| c.t_s))
+            );
+        }
+        let limited: Vec<String> = runs
+            .iter()
+            .filter(|r| r.done_reason == "time_limit")
+            .map(|r| format!("{}:{:.4}@{:.0}s", r.seed, r.coverage, r.sim_time_s))
+            .collect();
         let _ = writeln!(
             csv,
-            "{world},{agents},{strategy},{},{complete},{},{},{reached},{},{},{},{},{},{ff:.4},{erased},{wall},{robot}",
-            runs.len(),
-            col(&|r| Some(r.coverage)),
-            col(&|r| r.t99_s),
-            col(&|r| Some(r.scans as f64)),
-            col(&|r| r.scan_time_s),
-            col(&|r| Some(r.path_length_m)),
-            col(&|r| Some(r.planning_ms.p95)),
-            col(&|r| Some(r.overlap_ratio)),
+            "{},{},{},{},{},{},{},{:.4},{},{},{},{}",
+            spread_col(&counted, &|r| first_at(r, 0.95).map(|c| c.scans as f64)),
+            spread_col(&counted, &|r| first_at(r, 0.95).map(|c| c.path_m)),
+            spread_col(&counted, &|r| Some(r.scans as f64)),
+            spread_col(&counted, &|r| Some(r.path_length_m)),
+            spread_col(&counted, &|r| r.scan_time_s),
+            spread_col(&counted, &|r| Some(r.planning_ms.p95)),
+            spread_col(&counted, &|r| Some(r.overlap_ratio)),
+            runs.iter().map(|r| r.false_free_m2).fold(0.0, f64::max),
+            runs.iter().map(|r| r.obstacles_erased).max().unwrap_or(0),
+            runs.iter().map(|r| r.collisions.wall).sum::<usize>(),
+            runs.iter().map(|r| r.collisions.robot).sum::<usize>(),
+            limited.join(";"),
         );
     }
     csv
+}
+
+/// NBV against the frontier baseline, per world × agents where both ran (stop scans):
+/// the ratios of the medians (NBV / frontier; below 1 NBV needs less) of t95 and of scans
+/// and path to 95 %, with both sides' completions and median coverage, so that a faster
+/// strategy that maps less shows. Medians over the runs that ended on their own. Empty when
+/// the bench ran one strategy.
+pub fn strategy_ratios(reports: &[Report]) -> String {
+    let median = |runs: &[&Report], f: &dyn Fn(&Report) -> Option<f64>| {
+        let mut v: Vec<f64> = ended(runs).iter().filter_map(|r| f(r)).collect();
+        spread(&mut v).map(|s| s.0)
+    };
+    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) if b > 0.0 => format!("{:.3}", a / b),
+        _ => "—".to_string(),
+    };
+    let complete = |runs: &[&Report]| {
+        let done = runs.iter().filter(|r| r.done_reason == "complete").count();
+        format!("{done}/{}", runs.len())
+    };
+    let mut out = String::new();
+    let groups = groups(reports);
+    for ((world, agents, label), nbv) in &groups {
+        if label != Strategy::Nbv.name() {
+            continue;
+        }
+        let Some((_, fr)) = groups
+            .iter()
+            .find(|((w, a, l), _)| w == world && a == agents && l == Strategy::Frontier.name())
+        else {
+            continue;
+        };
+        if out.is_empty() {
+            out.push_str(
+                "strategies (nbv / frontier): world,agents,t95_ratio,scans_at_95_ratio,\
+                 path_at_95_ratio,complete_nbv,complete_frontier,coverage_nbv,coverage_frontier,\
+                 t95_reached_nbv,t95_reached_frontier\n",
+            );
+        }
+        let t95 = |r: &Report| first_at(r, 0.95).map(|c| c.t_s);
+        let s95 = |r: &Report| first_at(r, 0.95).map(|c| c.scans as f64);
+        let p95 = |r: &Report| first_at(r, 0.95).map(|c| c.path_m);
+        let reached = |runs: &[&Report]| {
+            format!(
+                "{}/{}",
+                ended(runs).iter().filter(|r| first_at(r, 0.95).is_some()).count(),
+                runs.len()
+            )
+        };
+        let _ = writeln!(
+            out,
+            "{world},{agents},{},{},{},{},{},{:.4},{:.4},{},{}",
+            ratio(median(nbv, &t95), median(fr, &t95)),
+            ratio(median(nbv, &s95), median(fr, &s95)),
+            ratio(median(nbv, &p95), median(fr, &p95)),
+            complete(nbv),
+            complete(fr),
+            median(nbv, &|r| Some(r.coverage)).unwrap_or(0.0),
+            median(fr, &|r| Some(r.coverage)).unwrap_or(0.0),
+            reached(nbv),
+            reached(fr),
+        );
+    }
+    out
 }
 
 /// Continuous against stop-and-sample scans, per world × agents × strategy that ran both:
@@ -358,6 +484,14 @@ pub fn write_outputs(results: &BenchResults, dir: &Path) -> anyhow::Result<Vec<S
     };
     write("results.json", &serde_json::to_string(results).context("serialising results")?)?;
     write("summary.csv", &summary_csv(&results.reports))?;
+    let strategies = strategy_ratios(&results.reports);
+    if !strategies.is_empty() {
+        write("strategies.csv", strategies.split_once(": ").map_or(&strategies[..], |s| s.1))?;
+    }
+    let modes = scan_mode_ratios(&results.reports);
+    if !modes.is_empty() {
+        write("scan_modes.csv", modes.split_once(": ").map_or(&modes[..], |s| s.1))?;
+    }
     let mut warnings = Vec::new();
     if let Err(e) = plots(&results.reports, dir) {
         warnings.push(format!("plots not written: {e}"));
@@ -472,13 +606,27 @@ fn coverage_plot(reports: &[Report], world: &str, path: &Path) -> Result<(), Dyn
     Ok(())
 }
 
+/// The coverage level a world × configuration's speed-up is timed at: the highest that
+/// every run of it (all robot counts, time-limited runs left out) reached, so each median
+/// is over all of its runs and no group drops out for missing a fixed 99 %.
+fn common_level(reports: &[Report], world: &str, strategy: &str) -> Option<f64> {
+    reports
+        .iter()
+        .filter(|r| {
+            r.world == world && config_label(r) == strategy && r.done_reason != "time_limit"
+        })
+        .map(|r| r.coverage_curve.iter().map(|c| c.coverage).fold(0.0, f64::max))
+        .min_by(f64::total_cmp)
+}
+
 fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), DynError> {
     use plotters::prelude::*;
-    let median_t99 = |world: &str, agents: usize, strategy: &str| {
+    let median_t = |world: &str, agents: usize, strategy: &str, level: f64| {
         let mut v: Vec<f64> = reports
             .iter()
             .filter(|r| r.world == world && r.agents == agents && config_label(r) == strategy)
-            .filter_map(|r| r.t99_s)
+            .filter(|r| r.done_reason != "time_limit")
+            .filter_map(|r| first_at(r, level).map(|c| c.t_s))
             .collect();
         spread(&mut v).map(|s| s.0)
     };
@@ -491,12 +639,14 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
     let mut lines: Vec<Line> = Vec::new();
     for (wi, world) in worlds.iter().enumerate() {
         for strategy in &strategies {
-            let Some(base) = median_t99(world, 1, strategy) else { continue };
+            let Some(level) = common_level(reports, world, strategy) else { continue };
+            let Some(base) = median_t(world, 1, strategy, level) else { continue };
             let pts: Vec<(f64, f64)> = agents
                 .iter()
-                .filter_map(|&n| median_t99(world, n, strategy).map(|t| (n as f64, base / t)))
+                .filter_map(|&n| median_t(world, n, strategy, level).map(|t| (n as f64, base / t)))
                 .collect();
-            lines.push((format!("{world} {strategy}"), wi, strategy.starts_with("nbv"), pts));
+            let label = format!("{world} {strategy} (t at {:.1} %)", level * 100.0);
+            lines.push((label, wi, strategy.starts_with("nbv"), pts));
         }
     }
     let n_max = agents.last().copied().unwrap_or(1).max(2) as f64;
@@ -504,7 +654,10 @@ fn speedup_plot(reports: &[Report], worlds: &[&str], path: &Path) -> Result<(), 
     let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption("speed-up t99(1 agent) / t99(N agents), medians", ("sans-serif", 24))
+        .caption(
+            "speed-up t(1 agent) / t(N agents), medians, at the coverage every run reached",
+            ("sans-serif", 22),
+        )
         .margin(14)
         .x_label_area_size(44)
         .y_label_area_size(56)

@@ -87,6 +87,9 @@ pub struct RunConfig {
     pub strategy: Strategy,
     /// How the robots scan.
     pub scan: ScanKind,
+    /// A `[frontier]` table (TOML text) applied over the frontier baseline's values scaled
+    /// to the sensor (`--frontier-config`; keys as in `frontier/config/default.toml`).
+    pub frontier_file: Option<String>,
 }
 
 /// How the virtual robots take a scan (`firmware_core::scan`).
@@ -149,6 +152,7 @@ impl Default for RunConfig {
             wheel_limit_rad_s: 12.0,
             strategy: Strategy::Nbv,
             scan: ScanKind::Stop,
+            frontier_file: None,
         }
     }
 }
@@ -351,6 +355,9 @@ pub struct Outcome {
 /// Why a run cannot start.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RunError {
+    /// The `--frontier-config` file cannot be applied.
+    #[error("--frontier-config: {0}")]
+    FrontierFile(String),
     /// `starts` does not give one pose per robot.
     #[error("{given} start poses for {agents} robot(s): give one --start per robot")]
     StartCount {
@@ -499,8 +506,15 @@ impl<'a> Sim<'a> {
         cfg: &'a RunConfig,
     ) -> Result<(Self, CoordinatorConfig), RunError> {
         let range_max_m = cfg.range_max_m.unwrap_or(spec.range_max_m);
-        let coord = CoordinatorConfig::for_sensor(cfg.strategy, range_max_m, cfg.robot_radius_m)
-            .map_err(|e| RunError::Invalid(e.0))?;
+        let mut coord =
+            CoordinatorConfig::for_sensor(cfg.strategy, range_max_m, cfg.robot_radius_m)
+                .map_err(|e| RunError::Invalid(e.0))?;
+        if let Some(text) = &cfg.frontier_file {
+            coord.frontier = coord
+                .frontier
+                .with_file(text)
+                .map_err(|e| RunError::FrontierFile(e.to_string()))?;
+        }
         let radius = coord.nbv.robot_radius_m;
         let starts: Vec<Pose2> = match &cfg.starts {
             Some(s) if s.len() != cfg.agents => {
@@ -888,7 +902,7 @@ pub fn run_with_view(
                     }
                     Err(_) => merge_failures += 1,
                 },
-                Strategy::Frontier => driver.core.integrate_scan(id, &scan_input(&scan)),
+                Strategy::Frontier => driver.core.integrate_scan(id, &scan_input(&scan), t),
             }
             scans_total += 1;
             let cov = sim.score(driver.core.map());

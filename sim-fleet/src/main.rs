@@ -161,6 +161,12 @@ struct RunArgs {
     /// (nearest frontier on an occupancy grid, the explore_lite-style baseline).
     #[arg(long, default_value = "nbv")]
     strategy: Strategy,
+    /// With `--strategy frontier`: a TOML file with a `[frontier]` table (explore_lite's
+    /// `potential_scale`, `gain_scale`, `min_frontier_size`, the grid's keys; documented in
+    /// frontier/config/default.toml). The keys it sets replace the values scaled to the
+    /// sensor; the rest stay.
+    #[arg(long, value_name = "FILE")]
+    frontier_config: Option<std::path::PathBuf>,
     /// How the robots scan: `stop` (turn to each bearing, stop, sample: the seed's scan) or
     /// `continuous` (turn at a constant rate with the ranger running, then re-take the
     /// bearings whose readings disagree).
@@ -257,6 +263,9 @@ struct BenchArgs {
     /// Comma-separated strategies (`nbv`, `frontier`).
     #[arg(long, default_value = "nbv,frontier", value_delimiter = ',')]
     strategy: Vec<Strategy>,
+    /// A `[frontier]` table for the frontier runs (as `sim-fleet run --frontier-config`).
+    #[arg(long, value_name = "FILE")]
+    frontier_config: Option<std::path::PathBuf>,
     /// Comma-separated scan modes (`stop`, `continuous`); with both, the summary ends
     /// with the continuous/stop ratios of scan time and t99.
     #[arg(long, default_value = "stop", value_delimiter = ',')]
@@ -599,6 +608,26 @@ fn plural(n: usize, one: &str, many: &str) -> String {
     format!("{n} {}", if n == 1 { one } else { many })
 }
 
+/// Reads a `--frontier-config` file and checks it before any run starts (a typo in a key
+/// fails here, naming the key and the file, not in the middle of a bench).
+fn frontier_file(
+    path: Option<&std::path::Path>,
+    strategies: &[Strategy],
+) -> anyhow::Result<Option<String>> {
+    let Some(path) = path else { return Ok(None) };
+    if !strategies.contains(&Strategy::Frontier) {
+        bail!("--frontier-config tunes the frontier baseline: give --strategy frontier as well");
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--frontier-config: cannot read {}", path.display()))?;
+    let base = coordinator::core::CoordinatorConfig::for_sensor(Strategy::Frontier, 2.0, None)
+        .map_err(|e| anyhow::anyhow!("{}", e))?;
+    base.frontier
+        .with_file(&text)
+        .map_err(|e| anyhow::anyhow!("--frontier-config {}: {e}", path.display()))?;
+    Ok(Some(text))
+}
+
 /// Rounds values that print as zero to zero (no "-0.00").
 fn z(x: f64, decimals: i32) -> f64 {
     if x.abs() < 0.5 * 10f64.powi(-decimals) { 0.0 } else { x }
@@ -629,6 +658,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
         strategy: a.strategy,
         scan: a.scan_mode,
         wheel_noise_frac: a.wheel_noise,
+        frontier_file: frontier_file(a.frontier_config.as_deref(), &[a.strategy])?,
         ..RunConfig::default()
     };
     // The header first: a long run shows what it is running from the start.
@@ -849,12 +879,14 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         agents,
         seeds,
         strategy: strategies,
+        frontier_config,
         scan_modes,
         out,
         jobs,
         max_sim_time,
         quiet,
     } = a;
+    let frontier_file = frontier_file(frontier_config.as_deref(), &strategies)?;
     let (worlds, out) = (worlds.as_str(), out.as_path());
     let all = worlds::builtin();
     let worlds: Vec<_> = if worlds == "all" {
@@ -894,6 +926,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         jobs,
         max_sim_time_s: max_sim_time,
         progress: !quiet,
+        frontier_file,
     };
     let results = sim_fleet::bench::run_bench(&spec);
     for w in sim_fleet::bench::write_outputs(&results, out)? {
@@ -909,6 +942,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     );
     print!("{}", sim_fleet::bench::summary_csv(&results.reports));
     print!("{}", sim_fleet::bench::scan_mode_ratios(&results.reports));
+    print!("{}", sim_fleet::bench::strategy_ratios(&results.reports));
     println!("written: {}/{{results.json, summary.csv, *.png}}", out.display());
     if !m.errors.is_empty() {
         bail!("{} runs could not start", m.errors.len());

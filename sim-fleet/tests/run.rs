@@ -73,6 +73,7 @@ fn every_built_in_world_is_explored_completely_and_safely_by_one_and_three_robot
         jobs: 2,
         max_sim_time_s: 86_400.0,
         progress: false,
+        frontier_file: None,
     };
     let results = run_bench(&spec);
     assert!(results.meta.errors.is_empty(), "{:?}", results.meta.errors);
@@ -110,15 +111,29 @@ fn the_frontier_baseline_explores_with_the_same_robots_and_reports_itself() {
         RunConfig { agents: 2, seed: 3, strategy: Strategy::Frontier, ..RunConfig::default() };
     let a = run(&spec, &cfg).unwrap().report;
     assert_eq!(a.strategy, "frontier");
-    assert_ne!(a.done_reason, "time_limit", "it ends on its own: {a:?}");
-    assert!(a.coverage > 0.85, "a working baseline: {}", a.coverage);
-    assert!(a.scans >= 5 && a.per_robot.iter().all(|p| p.scans >= 2), "both robots explore");
-    // Its map is an occupancy grid; errors are measured the same way as NBV's (and may
-    // be non-zero: that is part of the comparison), but must stay small.
-    assert!(a.false_free_m2 < 0.05 * a.free_area_m2, "{}", a.false_free_m2);
+    assert_eq!(a.done_reason, "complete", "it ends on its own: {a:?}");
+    // A peer, not a straw man: as complete and as safe as the issue asks of it.
+    assert!(a.coverage >= 0.97, "{}", a.coverage);
+    assert!(a.false_free_m2 <= 0.05, "{}", a.false_free_m2);
+    assert_eq!((a.collisions.wall, a.collisions.robot), (0, 0));
+    assert!(a.per_robot.iter().all(|p| p.scans >= 2), "both robots explore: {:?}", a.per_robot);
     let b = run(&spec, &cfg).unwrap().report;
     let strip = |r: &Report| Report { planning_ms: Default::default(), ..r.clone() };
     assert_eq!(strip(&a), strip(&b), "deterministic too");
+}
+
+#[test]
+fn after_the_same_first_scan_the_frontier_grid_covers_what_the_safe_region_covers() {
+    // Same world, seed and start: the first scan is the same reading for both strategies.
+    let spec = worlds::by_name("seed-single-view").unwrap();
+    let first = |strategy| {
+        let cfg = RunConfig { agents: 1, seed: 1, strategy, ..RunConfig::default() };
+        let r = run(&spec, &cfg).unwrap().report;
+        r.coverage_curve.iter().find(|c| c.scans == 1).unwrap().coverage
+    };
+    let (nbv, frontier) = (first(Strategy::Nbv), first(Strategy::Frontier));
+    assert!(nbv > 0.97, "{nbv}");
+    assert!((nbv - frontier).abs() <= 0.01, "NBV {nbv:.4}, frontier {frontier:.4}");
 }
 
 #[test]
@@ -136,6 +151,7 @@ fn the_bench_writes_results_summary_and_plots() {
         jobs: 2,
         max_sim_time_s: 86_400.0,
         progress: false,
+        frontier_file: None,
     };
     let results = run_bench(&spec);
     assert_eq!(results.reports.len(), 16);
@@ -248,6 +264,32 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
         !out.status.success() && err.contains("lab.yaml") && err.contains("map image"),
         "{err}"
     );
+    // A frontier config file: a typo names the key and the file; a good one is used.
+    std::fs::write(dir.join("typo.toml"), "[frontier]\npotential_scal = 1.0\n").unwrap();
+    std::fs::write(dir.join("lite.toml"), "[frontier]\npotential_scale = 0.001\n").unwrap();
+    let frontier = |file: &str, strategy: &str| {
+        Command::new(exe)
+            .args(["run", "--world", "seed-single-view", "--agents", "1", "--strategy", strategy])
+            .arg("--frontier-config")
+            .arg(dir.join(file))
+            .env("RUST_BACKTRACE", "0")
+            .output()
+            .unwrap()
+    };
+    let out = frontier("typo.toml", "frontier");
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        !out.status.success() && err.contains("potential_scal") && err.contains("typo.toml"),
+        "{err}"
+    );
+    let out = frontier("lite.toml", "nbv");
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success() && err.contains("--strategy frontier"), "{err}");
+    let out = frontier("lite.toml", "frontier");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = frontier("missing.toml", "frontier");
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success() && err.contains("missing.toml"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
     let out = Command::new(exe).args(["run", "--agents", "0"]).output().unwrap();
     assert!(!out.status.success());
@@ -912,7 +954,9 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 /// change no behaviour must leave these exactly as they are. A change that means to alter
 /// exploration updates them and says so in its commit (last: the simulated ranger answers
 /// after exactly its timing budget, the follower switches waypoints 2 cm out, not 5, and a
-/// stopped bearing is reported where the robot pointed, not where it meant to).
+/// stopped bearing is reported where the robot pointed, not where it meant to; for the
+/// frontier run: the baseline moved to crate `fleet-frontier`, with explore_lite's choice
+/// and a grid cleared by the safe region's rules — NBV runs unchanged).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -934,8 +978,8 @@ fn reference_runs_are_pinned() {
          t 2177.38 vertices 602 digest b8002bca8e95195c",
         "arena x4 seed 2 nbv: complete scans 5 path 0.365099 coverage 0.979722329 \
          t 473.54 vertices 124 digest f932945113a44846",
-        "seed-multi-step x2 seed 7 frontier: nothing_reachable scans 18 path 8.018682 coverage 0.919578854 \
-         t 2161.36 vertices 248 digest 514062c6fe1d802f",
+        "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.987477246 \
+         t 732.80 vertices 1901 digest ed354cbe13a5da3a",
         "seed-islands x4 seed 2 nbv: complete scans 22 path 46.034034 coverage 0.993529821 \
          t 1531.22 vertices 457 digest 3e3a0719073c5a29",
         "maze x3 seed 1 nbv: complete scans 55 path 103.910082 coverage 0.992114294 \

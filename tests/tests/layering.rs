@@ -13,11 +13,15 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("protocol", &[]),
     ("shared-map", &[]),
     ("map-wire", &["protocol", "shared-map"]),
+    ("fleet-frontier", &["shared-map"]),
     ("firmware-core", &["protocol"]),
     ("fleet-bus", &["protocol"]),
     ("fleet-viz", &["shared-map"]),
     ("agent", &["protocol", "shared-map", "map-wire", "fleet-bus"]),
-    ("coordinator", &["protocol", "shared-map", "map-wire", "fleet-bus", "fleet-viz"]),
+    (
+        "coordinator",
+        &["protocol", "shared-map", "map-wire", "fleet-frontier", "fleet-bus", "fleet-viz"],
+    ),
     (
         "sim-fleet",
         &[
@@ -40,7 +44,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
 /// Crates that do I/O or keep time: the pure core (wire contract, geometry, the seam, the
 /// robot logic) names none of them.
 const IO_CRATES: &[&str] = &["zenoh", "tokio", "rerun", "opencv", "rumqttc", "tracing-subscriber"];
-const PURE: &[&str] = &["protocol", "shared-map", "map-wire", "firmware-core"];
+const PURE: &[&str] = &["protocol", "shared-map", "map-wire", "fleet-frontier", "firmware-core"];
 
 /// Every workspace member: package name → (dependencies as package names, member folder).
 fn members() -> BTreeMap<String, (Vec<String>, String)> {

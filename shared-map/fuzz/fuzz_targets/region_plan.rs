@@ -9,7 +9,8 @@
 
 use libfuzzer_sys::fuzz_target;
 use rand::SeedableRng;
-use shared_map::nbv::{Blacklist, IdleRobot, NbvConfig, decide};
+use shared_map::nbv::{Blacklist, NbvConfig, decide};
+use shared_map::robots::IdleRobot;
 use shared_map::{EdgeLabel, MergeConfig, Point2, Polygon, Ring, SafeRegion, merge};
 use std::time::{Duration, Instant};
 
