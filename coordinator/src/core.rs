@@ -552,7 +552,15 @@ impl Coordinator {
             return;
         };
         let Ok(update) = grid.integrate(input, &self.cfg.frontier) else {
+            // Nothing was seen: the robot's frontier is released (not failed), and it is
+            // planned for again.
             self.counters.scans_rejected += 1;
+            pursued.remove(&robot);
+            if let Some(s) = self.robots.get_mut(&robot) {
+                s.path.clear();
+                s.target = None;
+            }
+            self.replan = true;
             return;
         };
         *region = grid.free_region();
@@ -772,6 +780,12 @@ impl Coordinator {
     /// view the lost robot was heading for is the one already planned and promised).
     fn adopt_orphans(&mut self, plan: &mut Plan) {
         if self.orphans.is_empty() {
+            return;
+        }
+        if matches!(self.explorer, Explorer::Frontier { .. }) {
+            // A lost robot's frontier is released (no longer claimed): the next frontier
+            // decision hands it to whoever is cheapest, with its own bookkeeping.
+            self.orphans.clear();
             return;
         }
         let clearance = self.cfg.nbv.clearance_m();

@@ -180,7 +180,7 @@ impl FrontierConfig {
                     && self.clamp_log_odds >= -self.miss_log_odds,
                 "clamp_log_odds must be at least hit_log_odds and -miss_log_odds",
             ),
-            (within(self.goal_search_m, 0.01, 100.0), "goal_search_m must be in [0.01, 100] m"),
+            (within(self.goal_search_m, 0.01, 10.0), "goal_search_m must be in [0.01, 10] m"),
             (within(self.claim_radius_m, 0.0, 100.0), "claim_radius_m must be in [0, 100] m"),
             (within(self.no_progress_m2, 0.0, 100.0), "no_progress_m2 must be in [0, 100] m²"),
             (
@@ -238,5 +238,19 @@ mod tests {
         assert!(cfg.validate().unwrap_err().0.contains("miss_log_odds"));
         let cfg = FrontierConfig { resolution_m: f64::NAN, ..FrontierConfig::default() };
         assert!(cfg.validate().unwrap_err().0.contains("resolution_m"));
+        // Files applied over values: other tables, no table, bad values are named.
+        let base = FrontierConfig::default();
+        assert_eq!(
+            base.with_file("[nbv]\nrange_max_m = 2.0\n"),
+            Err(FileError::UnknownTable("nbv".into()))
+        );
+        assert_eq!(base.with_file("# empty\n"), Err(FileError::NoTable));
+        let err = base.with_file("[frontier]\ngoal_search_m = 1000.0\n").unwrap_err();
+        assert!(err.to_string().contains("goal_search_m"), "{err}");
+        let err = base.with_file("[frontier]\ngain_scale = \"big\"\n").unwrap_err();
+        assert!(err.to_string().contains("gain_scale"), "{err}");
+        // The whole default file applied over scaled values gives the defaults.
+        let scaled = FrontierConfig { resolution_m: 0.02, ..FrontierConfig::default() };
+        assert_eq!(scaled.with_file(DEFAULT).unwrap(), FrontierConfig::default());
     }
 }

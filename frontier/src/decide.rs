@@ -16,7 +16,11 @@
 //!    route is then kept clear and its frontier claimed for the others, and the next
 //!    cheapest pair among the rest follows.
 //!
-//! Exploration is over when no idle robot has a goal and no robot is busy.
+//! Exploration is over when no idle robot has a goal, no robot is busy, and no frontier is
+//! only waiting for its blacklist entry to expire: a blacklist delays, it does not end
+//! exploration, until a frontier has failed often enough to be given up
+//! ([`crate::blacklist::GIVE_UP_AFTER`]). What is left then (no goal, or given up) is
+//! reported as unreachable.
 
 use crate::blacklist::FrontierBlacklist;
 use crate::config::FrontierConfig;
@@ -52,8 +56,9 @@ pub struct FrontierAssignment {
 pub struct FrontierDecision {
     /// Goals, at most one per idle robot.
     pub assignments: Vec<FrontierAssignment>,
-    /// `Some(metres)` when exploration is over (no goal for any idle robot, none busy):
-    /// the frontier the idle robots found but could not reach (blacklisted ones left out).
+    /// `Some(metres)` when exploration is over (no goal for any idle robot, none busy,
+    /// none waiting for the blacklist): the frontier the idle robots found but could not
+    /// reach or gave up.
     pub done: Option<f64>,
     /// Size of every frontier in the grid, reachable or not, metres.
     pub frontier_m: f64,
@@ -274,6 +279,9 @@ pub fn decide_frontier(
         .collect();
     let mut remaining: Vec<&IdleRobot> = idle.iter().collect();
     let mut unreachable: Vec<(Point2, f64)> = Vec::new();
+    // Blacklisted frontiers not yet given up: exploration waits for them.
+    let mut waiting_for_blacklist = false;
+    let goal_disc = disc_offsets(cfg.goal_search_m, res);
     while !remaining.is_empty() {
         // Per remaining robot: the cells it may cross and its Dijkstra field.
         let mut fields: Vec<(Field, Vec<bool>)> = Vec::with_capacity(remaining.len());
@@ -300,12 +308,20 @@ pub fn decide_frontier(
             };
             let field = Field::new(grid, start, &ok);
             for f in grid.frontiers_from(robot.position, cfg) {
-                if blacklist.contains(f.point, t_s, cfg)
-                    || claimed.iter().any(|c| c.distance(f.point) < cfg.claim_radius_m)
-                {
+                if blacklist.given_up(f.point, cfg) {
+                    if !unreachable.iter().any(|(p, _)| p.distance(f.point) < 1e-9) {
+                        unreachable.push((f.point, f.size_m));
+                    }
                     continue;
                 }
-                let Some(goal) = nearest_goal(grid, &field, &pass, f.point, cfg) else {
+                if blacklist.contains(f.point, t_s, cfg) {
+                    waiting_for_blacklist = true;
+                    continue;
+                }
+                if claimed.iter().any(|c| c.distance(f.point) < cfg.claim_radius_m) {
+                    continue;
+                }
+                let Some(goal) = nearest_goal(grid, &field, &pass, f.point, &goal_disc, cfg) else {
                     if !unreachable.iter().any(|(p, _)| p.distance(f.point) < 1e-9) {
                         unreachable.push((f.point, f.size_m));
                     }
@@ -337,13 +353,8 @@ pub fn decide_frontier(
             cost: choice.cost,
         });
     }
-    if decision.assignments.is_empty() && busy.iter().all(|b| b.parked) {
-        let left = unreachable
-            .iter()
-            .filter(|(p, _)| !blacklist.contains(*p, t_s, cfg))
-            .map(|(_, s)| s)
-            .sum();
-        decision.done = Some(left);
+    if decision.assignments.is_empty() && busy.iter().all(|b| b.parked) && !waiting_for_blacklist {
+        decision.done = Some(unreachable.iter().map(|(_, s)| s).sum());
     }
     decision
 }
@@ -355,12 +366,13 @@ fn nearest_goal(
     field: &Field,
     pass: &[bool],
     point: Point2,
+    disc: &[(i64, i64)],
     cfg: &FrontierConfig,
 ) -> Option<Cell> {
     let frame = grid.frame();
     let centre = frame.cell_of(point)?;
     let mut best: Option<(f64, u32, Cell)> = None;
-    for o in disc_offsets(cfg.goal_search_m, frame.resolution_m) {
+    for &o in disc {
         let Some(c) = offset(centre, o, frame.width, frame.height) else { continue };
         let i = grid.index(c);
         if field.dist[i] == u32::MAX || !(pass[i] || c == field.start) {
@@ -461,8 +473,14 @@ mod tests {
             assert!(own_side, "nearest by path: {a:?}");
             assert!(a.target.y.abs() <= 0.5 - cfg.clearance_m() + 0.02, "{:?}", a.target);
             assert!(a.cost < 0.0 && a.length_m > 0.5, "{a:?}");
-            // Every waypoint leg stays on standable cells.
+            // From the robot, every waypoint leg over free cells only.
             assert_eq!(a.waypoints[0], idle[usize::from(a.robot)].position);
+            assert!(a.waypoints.len() >= 2, "{a:?}");
+            for leg in a.waypoints.windows(2) {
+                for c in grid.segment_cells(leg[0], leg[1]) {
+                    assert_eq!(grid.state(c), CellState::Free, "leg {leg:?} crosses {c:?}");
+                }
+            }
         }
         assert!(d.done.is_none());
         assert!(d.frontier_m > 1.5, "{}", d.frontier_m);
@@ -493,17 +511,26 @@ mod tests {
         list.insert(first, 0.0, &cfg);
         let d = decide_frontier(&grid, &me, &busy, &[other], &list, 10.0, &cfg);
         assert!(d.assignments.is_empty() && d.done.is_none(), "busy robot still out: {d:?}");
-        // With nobody busy, both ends failed: over, with nothing unreachable left.
+        // With nobody busy and both ends failed once: not over, only waiting for the
+        // blacklist (it delays, it does not end exploration)…
         list.insert(other, 0.0, &cfg);
         let d = decide_frontier(&grid, &me, &[], &[], &list, 10.0, &cfg);
-        assert_eq!(d.done, Some(0.0));
-        // The blacklist expires.
+        assert!(d.assignments.is_empty() && d.done.is_none(), "{d:?}");
+        // …which expires.
         let d = decide_frontier(&grid, &me, &[], &[], &list, 1e4, &cfg);
         assert_eq!(d.assignments.len(), 1);
+        // Failed three times each: given up, over, and reported as left unreachable.
+        for t in [1e4, 1e5] {
+            list.insert(first, t, &cfg);
+            list.insert(other, t, &cfg);
+        }
+        let d = decide_frontier(&grid, &me, &[], &[], &list, 1e5 + 1.0, &cfg);
+        let both: f64 = grid.all_frontiers(&cfg).iter().map(|f| f.size_m).sum();
+        assert!(d.done.is_some_and(|m| (m - both).abs() < 1e-9), "{d:?}");
     }
 
     #[test]
-    fn frontiers_without_a_goal_are_reported_unreachable_less_the_blacklisted_ones() {
+    fn frontiers_without_a_goal_are_reported_unreachable_and_a_blacklisted_one_delays_the_end() {
         // No standable cell lies within 1 cm of a frontier: no goal for either end.
         let cfg = FrontierConfig { goal_search_m: 0.01, ..cfg() };
         let mut grid = OccupancyGrid::new(&cfg);
@@ -515,9 +542,13 @@ mod tests {
         assert!(d.assignments.is_empty(), "{d:?}");
         let both: f64 = ends.iter().map(|f| f.size_m).sum();
         assert!(d.done.is_some_and(|m| (m - both).abs() < 1e-9), "{d:?}");
+        // One end blacklisted (failed once): exploration waits for it.
         let mut list = FrontierBlacklist::default();
         list.insert(ends[0].point, 0.0, &cfg);
         let d = decide_frontier(&grid, &me, &[], &[], &list, 0.0, &cfg);
-        assert!(d.done.is_some_and(|m| (m - ends[1].size_m).abs() < 1e-9), "{d:?}");
+        assert!(d.done.is_none(), "{d:?}");
+        // After it expires, both are unreachable again.
+        let d = decide_frontier(&grid, &me, &[], &[], &list, 1e4, &cfg);
+        assert!(d.done.is_some_and(|m| (m - both).abs() < 1e-9), "{d:?}");
     }
 }

@@ -88,12 +88,16 @@ pub fn covered_cells<'a>(
     rings: impl IntoIterator<Item = &'a [Point2]>,
     mut f: impl FnMut(Cell),
 ) {
+    // Horizontal edges never cross a row line (the crossing test below is half-open).
     let edges: Vec<(Point2, Point2)> = rings
         .into_iter()
         .flat_map(|ring| (0..ring.len()).map(move |i| (ring[i], ring[(i + 1) % ring.len()])))
-        // Horizontal edges never cross a row line (the crossing test below is half-open).
-        .filter(|(a, b)| a.is_finite() && b.is_finite())
         .collect();
+    // A non-finite vertex leaves an odd number of crossings: cover nothing rather than
+    // pair spans wrongly.
+    if edges.iter().any(|(a, b)| !a.is_finite() || !b.is_finite()) {
+        return;
+    }
     let Some((lo, hi)) = edges.iter().fold(None, |acc: Option<(f64, f64)>, (a, b)| {
         let (l, h) = (a.y.min(b.y), a.y.max(b.y));
         Some(acc.map_or((l, h), |(x, y)| (x.min(l), y.max(h))))

@@ -92,10 +92,11 @@ pub struct OccupancyGrid {
     frame: CellFrame,
     origin_offset_m: f64,
     log_odds: Vec<f32>,
-    /// Wall surfaces inside cells, keyed by lattice cell (cell index plus the frame's
-    /// offset from the lattice origin, so growing the grid moves nothing): half-planes
-    /// `(point, outward normal)`; the cell's free part lies where `(x − point)·normal ≤ 0`.
-    surfaces: BTreeMap<(i64, i64), Vec<(Point2, Point2)>>,
+    /// The seen-free part of wall cells, keyed by lattice cell (cell index plus the
+    /// frame's offset from the lattice origin, so growing the grid moves nothing): the
+    /// cell clipped by the local region of the latest scan that marked it as wall, as
+    /// rings in the region's orientation (a hole's part winds clockwise and cancels).
+    surfaces: BTreeMap<(i64, i64), Vec<Vec<Point2>>>,
 }
 
 /// Grids never grow beyond this many cells (200 MB; a 220 m square at 2.5 cm), so a bad
@@ -316,28 +317,37 @@ impl OccupancyGrid {
         })
     }
 
-    /// Keeps, for each wall cell the region's solid boundary crosses, that boundary as
-    /// half-planes (replacing what an earlier scan left there).
+    /// Keeps, for each cell this scan marks as wall, the part of it the scan's region
+    /// covers (the cell clipped by the region's rings), replacing what an earlier scan left;
+    /// a wall cell the region does not reach keeps nothing.
     fn record_surfaces(&mut self, region: &SafeRegion, hits: &[Cell]) {
-        let mut planes: BTreeMap<(i64, i64), Vec<(Point2, Point2)>> = BTreeMap::new();
-        for e in region.edges().filter(|e| e.label.is_solid() && e.length() > 1e-9) {
-            let normal = (e.b - e.a).right_normal().normalized();
-            for c in self.segment_cells(e.a, e.b) {
-                if hits.binary_search(&c).is_err() {
+        let res = self.frame.resolution_m;
+        for &c in hits {
+            let key = Self::lattice(c, &self.frame, self.origin_offset_m);
+            let o = self.frame.origin;
+            let (x0, y0) = (o.x + c.0 as f64 * res, o.y + c.1 as f64 * res);
+            let mut parts: Vec<Vec<Point2>> = Vec::new();
+            for ring in region.rings() {
+                let v = ring.vertices();
+                let (mut lo, mut hi) = (v[0], v[0]);
+                for p in v {
+                    lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
+                    hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
+                }
+                if hi.x <= x0 || lo.x >= x0 + res || hi.y <= y0 || lo.y >= y0 + res {
                     continue;
                 }
-                let centre = self.frame.centre(c);
-                let t =
-                    ((centre - e.a).dot(e.b - e.a) / (e.b - e.a).dot(e.b - e.a)).clamp(0.0, 1.0);
-                let on_edge = e.a + (e.b - e.a) * t;
-                let key = Self::lattice(c, &self.frame, self.origin_offset_m);
-                let list = planes.entry(key).or_default();
-                if list.len() < 4 {
-                    list.push((on_edge, normal));
+                let part = clip_to_cell(v, x0, y0, res);
+                if part.len() >= 3 && shared_map::geom::signed_area(&part).abs() > 1e-10 {
+                    parts.push(part);
                 }
             }
+            if parts.is_empty() {
+                self.surfaces.remove(&key);
+            } else {
+                self.surfaces.insert(key, parts);
+            }
         }
-        self.surfaces.extend(planes);
     }
 
     /// The cells one scan marks as wall, sorted: each reading's cell, the band it was
@@ -418,25 +428,13 @@ impl OccupancyGrid {
                 ));
             }
         }
-        for (&(lx, ly), planes) in &self.surfaces {
+        for (&(lx, ly), parts) in &self.surfaces {
             let Some(c) = self.cell_of_lattice(lx, ly) else { continue };
             if self.state(c) != CellState::Occupied {
                 continue;
             }
-            let o = self.frame.origin;
-            let (x0, y0) = (o.x + c.0 as f64 * res, o.y + c.1 as f64 * res);
-            let mut poly = vec![
-                Point2::new(x0, y0),
-                Point2::new(x0 + res, y0),
-                Point2::new(x0 + res, y0 + res),
-                Point2::new(x0, y0 + res),
-            ];
-            for &(p, n) in planes {
-                poly = clip_half_plane(&poly, p, n);
-            }
-            if poly.len() >= 3 && shared_map::geom::signed_area(&poly) > 1e-8 {
-                let labels = vec![EdgeLabel::Free; poly.len()];
-                rings.push((poly, labels));
+            for part in parts {
+                rings.push((part.clone(), vec![EdgeLabel::Free; part.len()]));
             }
         }
         SafeRegion::from_rings(&rings)
@@ -477,8 +475,27 @@ impl OccupancyGrid {
     }
 }
 
-/// The part of convex polygon `poly` (counter-clockwise) where `(x − p)·n ≤ 0`
-/// (Sutherland–Hodgman against one plane).
+/// `ring` clipped to the cell `[x0, x0 + res] × [y0, y0 + res]` (Sutherland–Hodgman: the
+/// window is convex, the ring may not be; a ring leaving and re-entering the cell comes
+/// out as one ring joined along the cell's border, with the same area and orientation).
+fn clip_to_cell(ring: &[Point2], x0: f64, y0: f64, res: f64) -> Vec<Point2> {
+    let mut out = ring.to_vec();
+    for (p, n) in [
+        (Point2::new(x0, y0), Point2::new(-1.0, 0.0)),
+        (Point2::new(x0 + res, y0), Point2::new(1.0, 0.0)),
+        (Point2::new(x0, y0), Point2::new(0.0, -1.0)),
+        (Point2::new(x0, y0 + res), Point2::new(0.0, 1.0)),
+    ] {
+        if out.is_empty() {
+            break;
+        }
+        out = clip_half_plane(&out, p, n);
+    }
+    out
+}
+
+/// The part of polygon `poly` where `(x − p)·n ≤ 0` (Sutherland–Hodgman against one
+/// plane).
 fn clip_half_plane(poly: &[Point2], p: Point2, n: Point2) -> Vec<Point2> {
     let side = |q: Point2| (q - p).dot(n);
     let mut out = Vec::with_capacity(poly.len() + 1);
@@ -645,6 +662,8 @@ mod tests {
         let c = grid.frame().cell_of(probe).unwrap();
         grid.add(c, cfg.hit_log_odds, cfg.clamp_log_odds);
         assert_eq!(grid.state(c), CellState::Occupied);
+        // Exactly cancelled (symmetric magnitudes): the least evidence of the latest sign.
+        assert!(grid.log_odds[grid.index(c)].to_bits() == f32::EPSILON.to_bits());
     }
 
     #[test]

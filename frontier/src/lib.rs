@@ -23,7 +23,22 @@
 //! - only frontiers that failed are blacklisted (stuck, or nothing new from the scan at the
 //!   goal), and not for good;
 //! - several robots split the frontiers (the cheapest pair first, routes kept clear), which
-//!   explore_lite alone does not do.
+//!   explore_lite alone does not do;
+//! - a blacklist delays the end of exploration, it does not cause it: only a frontier that
+//!   failed three times is given up (and reported as left).
+//!
+//! Where it differs from explore_lite, and what that does to a comparison:
+//! - the cost keeps explore_lite's formula, distance × `resolution`, so on 2.5 cm cells
+//!   the distance weighs half what it does on the 5 cm maps `explore.launch` was tuned
+//!   on (the robots favour large frontiers further away a little more);
+//! - a robot keeps its goal until it has scanned there (the robots scan only when
+//!   stopped); explore_lite re-plans every 3 s and may switch to a better frontier;
+//! - "no progress" is judged on the whole scan (less than `no_progress_m2` newly known),
+//!   not on the pursued frontier alone;
+//! - the map it reports keeps, inside each wall cell, the part the scan saw free (the
+//!   cell clipped by the scan's local safe region): coverage then measures exploration,
+//!   not the half cell a grid loses along every wall. A plain grid's coverage would be
+//!   lower by about that much (3 % in a 2 × 1.5 m room, under 1 % in the office).
 //!
 //! ```
 //! use frontier::{FrontierBlacklist, FrontierConfig, OccupancyGrid, decide_frontier};

@@ -620,11 +620,15 @@ fn frontier_file(
     }
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("--frontier-config: cannot read {}", path.display()))?;
-    let base = coordinator::core::CoordinatorConfig::for_sensor(Strategy::Frontier, 2.0, None)
-        .map_err(|e| anyhow::anyhow!("{}", e))?;
-    base.frontier
-        .with_file(&text)
-        .map_err(|e| anyhow::anyhow!("--frontier-config {}: {e}", path.display()))?;
+    // Against the built-in sensors' scaled values: the arena's 0.8 m (2 cm cells) and 2 m.
+    for range_max_m in [0.8, 2.0] {
+        let base =
+            coordinator::core::CoordinatorConfig::for_sensor(Strategy::Frontier, range_max_m, None)
+                .map_err(|e| anyhow::anyhow!("{}", e))?;
+        base.frontier
+            .with_file(&text)
+            .map_err(|e| anyhow::anyhow!("--frontier-config {}: {e}", path.display()))?;
+    }
     Ok(Some(text))
 }
 

@@ -177,6 +177,13 @@ fn the_bench_writes_results_summary_and_plots() {
     }
     assert!(rows.iter().all(|r| r.split(',').count() == header.len()));
     assert!(rows.iter().any(|r| r.starts_with("arena,2,frontier,2,")));
+    // End reasons in their own columns, and the NBV / frontier ratios per world × agents.
+    for col in ["complete", "nothing_reachable", "time_limit", "t95_reached", "time_limited"] {
+        assert!(header.contains(&col), "{col}");
+    }
+    let ratios = std::fs::read_to_string(dir.join("strategies.csv")).unwrap();
+    assert_eq!(ratios.lines().count(), 1 + 2 * 2, "{ratios}");
+    assert!(ratios.starts_with("world,agents,t95_ratio,"), "{ratios}");
     // Plots need a TrueType font (fonts-dejavu-core, installed by the test command).
     assert!(warnings.is_empty(), "{warnings:?}");
     for png in ["coverage_arena.png", "coverage_seed-single-view.png", "speedup.png"] {
@@ -266,10 +273,11 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
     );
     // A frontier config file: a typo names the key and the file; a good one is used.
     std::fs::write(dir.join("typo.toml"), "[frontier]\npotential_scal = 1.0\n").unwrap();
-    std::fs::write(dir.join("lite.toml"), "[frontier]\npotential_scale = 0.001\n").unwrap();
+    // No frontier is 50 m long: the run ends after its first scan (4 with the defaults).
+    std::fs::write(dir.join("lite.toml"), "[frontier]\nmin_frontier_size = 50.0\n").unwrap();
     let frontier = |file: &str, strategy: &str| {
         Command::new(exe)
-            .args(["run", "--world", "seed-single-view", "--agents", "1", "--strategy", strategy])
+            .args(["run", "--world", "seed-multi-step", "--agents", "1", "--strategy", strategy])
             .arg("--frontier-config")
             .arg(dir.join(file))
             .env("RUST_BACKTRACE", "0")
@@ -287,6 +295,8 @@ fn the_command_line_lists_worlds_and_rejects_bad_input() {
     assert!(!out.status.success() && err.contains("--strategy frontier"), "{err}");
     let out = frontier("lite.toml", "frontier");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("scans 1,"), "the file is applied: {text}");
     let out = frontier("missing.toml", "frontier");
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(!out.status.success() && err.contains("missing.toml"), "{err}");
@@ -978,8 +988,8 @@ fn reference_runs_are_pinned() {
          t 2177.38 vertices 602 digest b8002bca8e95195c",
         "arena x4 seed 2 nbv: complete scans 5 path 0.365099 coverage 0.979722329 \
          t 473.54 vertices 124 digest f932945113a44846",
-        "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.987477246 \
-         t 732.80 vertices 1901 digest ed354cbe13a5da3a",
+        "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
+         t 732.80 vertices 1445 digest 354173d2593fb26c",
         "seed-islands x4 seed 2 nbv: complete scans 22 path 46.034034 coverage 0.993529821 \
          t 1531.22 vertices 457 digest 3e3a0719073c5a29",
         "maze x3 seed 1 nbv: complete scans 55 path 103.910082 coverage 0.992114294 \
