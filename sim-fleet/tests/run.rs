@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use shared_map::Pose2;
-use sim_fleet::bench::{BenchSpec, run_bench, scan_mode_ratios, write_outputs};
+use sim_fleet::bench::{BenchSpec, run_bench, scan_mode_ratios, summary_csv, write_outputs};
 use sim_fleet::fleet::{Report, RunConfig, RunError, ScanKind, Strategy, run, scan_input};
 use sim_fleet::worlds;
 use std::process::Command;
@@ -134,6 +134,52 @@ fn after_the_same_first_scan_the_frontier_grid_covers_what_the_safe_region_cover
     let (nbv, frontier) = (first(Strategy::Nbv), first(Strategy::Frontier));
     assert!(nbv > 0.97, "{nbv}");
     assert!((nbv - frontier).abs() <= 0.01, "NBV {nbv:.4}, frontier {frontier:.4}");
+}
+
+#[test]
+fn time_limited_runs_are_listed_not_averaged_into_the_summary() {
+    // A 15-minute limit: seed-single-view ends on its own (one 4-minute scan), two-rooms
+    // cannot (it needs ~70 minutes), so its runs are cut off.
+    let spec = BenchSpec {
+        worlds: vec![
+            worlds::by_name("seed-single-view").unwrap(),
+            worlds::by_name("two-rooms").unwrap(),
+        ],
+        agents: vec![1],
+        seeds: vec![1, 2],
+        strategies: vec![Strategy::Nbv],
+        scan_modes: vec![ScanKind::Stop],
+        jobs: 2,
+        max_sim_time_s: 900.0,
+        progress: false,
+        frontier_file: None,
+    };
+    let results = run_bench(&spec);
+    let csv = summary_csv(&results.reports);
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |row: &[&str], name: &str| {
+        row[header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name}"))].to_string()
+    };
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let (done, cut) = (&rows[0], &rows[1]);
+    assert_eq!((col(done, "complete"), col(done, "time_limit")), ("2".into(), "0".into()));
+    assert!(col(done, "coverage_median").parse::<f64>().unwrap() > 0.97);
+    assert_eq!(col(done, "time_limited"), "");
+    // The cut-off runs: counted apart, no median at all, each listed with its coverage.
+    assert_eq!((col(cut, "runs"), col(cut, "time_limit")), ("2".into(), "2".into()));
+    for name in ["coverage_median", "t95_s_median", "scans_median", "path_m_median"] {
+        assert_eq!(col(cut, name), "", "{name} must not average time-limited runs");
+    }
+    assert_eq!(col(cut, "t95_reached"), "0");
+    let listed = col(cut, "time_limited");
+    let entries: Vec<&str> = listed.split(';').collect();
+    assert_eq!(entries.len(), 2, "{listed}");
+    for (seed, e) in [1, 2].iter().zip(&entries) {
+        assert!(e.starts_with(&format!("{seed}:0.")) && e.ends_with("@900s"), "{e}");
+    }
+    // Safety columns still count every run.
+    assert_eq!(col(cut, "collisions_wall"), "0");
 }
 
 #[test]
