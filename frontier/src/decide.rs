@@ -246,7 +246,8 @@ impl Field {
 struct Choice {
     /// Index into this round's robots.
     robot: usize,
-    frontier: Frontier,
+    /// Index into that robot's frontiers.
+    frontier: usize,
     goal: Cell,
     cost: f64,
 }
@@ -277,7 +278,10 @@ pub fn decide_frontier(
         .iter()
         .map(|b| std::iter::once(b.position).chain(b.remaining_path.iter().copied()).collect())
         .collect();
-    let mut remaining: Vec<&IdleRobot> = idle.iter().collect();
+    // Each idle robot's frontiers (they depend on the grid only, not on this decision's
+    // routes), found once: robot and its frontiers, for the robots not yet assigned.
+    let mut remaining: Vec<(&IdleRobot, Vec<Frontier>)> =
+        idle.iter().map(|r| (r, grid.frontiers_from(r.position, cfg))).collect();
     let mut unreachable: Vec<(Point2, f64)> = Vec::new();
     // Blacklisted frontiers not yet given up: exploration waits for them.
     let mut waiting_for_blacklist = false;
@@ -286,7 +290,7 @@ pub fn decide_frontier(
         // Per remaining robot: the cells it may cross and its Dijkstra field.
         let mut fields: Vec<(Field, Vec<bool>)> = Vec::with_capacity(remaining.len());
         let mut best: Option<Choice> = None;
-        for (k, robot) in remaining.iter().enumerate() {
+        for (k, (robot, found)) in remaining.iter().enumerate() {
             let mut pass = masks.standable.clone();
             for other in idle.iter().filter(|o| o.id != robot.id) {
                 if let Some(c) = grid.frame().cell_of(other.position) {
@@ -307,11 +311,9 @@ pub fn decide_frontier(
                         && grid.frame().centre(c).distance(robot.position) < cfg.escape_m)
             };
             let field = Field::new(grid, start, &ok);
-            for f in grid.frontiers_from(robot.position, cfg) {
+            for (fi, f) in found.iter().enumerate() {
                 if blacklist.given_up(f.point, cfg) {
-                    if !unreachable.iter().any(|(p, _)| p.distance(f.point) < 1e-9) {
-                        unreachable.push((f.point, f.size_m));
-                    }
+                    note_unreachable(&mut unreachable, f);
                     continue;
                 }
                 if blacklist.contains(f.point, t_s, cfg) {
@@ -322,32 +324,31 @@ pub fn decide_frontier(
                     continue;
                 }
                 let Some(goal) = nearest_goal(grid, &field, &pass, f.point, &goal_disc, cfg) else {
-                    if !unreachable.iter().any(|(p, _)| p.distance(f.point) < 1e-9) {
-                        unreachable.push((f.point, f.size_m));
-                    }
+                    note_unreachable(&mut unreachable, f);
                     continue;
                 };
                 let cost = cfg.potential_scale * field.length_m(grid, goal) * res
                     - cfg.gain_scale * f.size_m;
                 if best.as_ref().is_none_or(|b| cost < b.cost) {
-                    best = Some(Choice { robot: k, frontier: f, goal, cost });
+                    best = Some(Choice { robot: k, frontier: fi, goal, cost });
                 }
             }
             fields.push((field, pass));
         }
         let Some(choice) = best else { break };
-        let robot = remaining.remove(choice.robot);
+        let (robot, mut found) = remaining.remove(choice.robot);
+        let frontier = found.swap_remove(choice.frontier);
         let (field, pass) = &fields[choice.robot];
         let cells = field.cells_to(grid, choice.goal);
         let waypoints = string_pull(grid, robot.position, &cells, pass, &masks.touchable, cfg);
         let target = *waypoints.last().unwrap_or(&robot.position);
-        claimed.push(choice.frontier.point);
+        claimed.push(frontier.point);
         routes.push(waypoints.clone());
         decision.assignments.push(FrontierAssignment {
             robot: robot.id,
             target,
-            frontier: choice.frontier.point,
-            size_m: choice.frontier.size_m,
+            frontier: frontier.point,
+            size_m: frontier.size_m,
             length_m: field.length_m(grid, choice.goal),
             waypoints,
             cost: choice.cost,
@@ -357,6 +358,13 @@ pub fn decide_frontier(
         decision.done = Some(unreachable.iter().map(|(_, s)| s).sum());
     }
     decision
+}
+
+/// Remembers `f` as found but left (no goal, or given up), once.
+fn note_unreachable(unreachable: &mut Vec<(Point2, f64)>, f: &Frontier) {
+    if !unreachable.iter().any(|(p, _)| p.distance(f.point) < 1e-9) {
+        unreachable.push((f.point, f.size_m));
+    }
 }
 
 /// The reachable standable cell nearest `point` within `goal_search_m` (ties: the shorter
@@ -425,33 +433,7 @@ fn string_pull(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_map::Pose2;
-    use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
-
-    fn scan(x: f64, y: f64, range: impl Fn(f64) -> Option<f64>) -> ScanInput {
-        ScanInput {
-            pose: Pose2::new(x, y, 0.0),
-            range_min_m: 0.03,
-            range_max_m: 2.0,
-            bearings: (0..180)
-                .map(|i| {
-                    let a = f64::from(i) * 2f64.to_radians();
-                    BearingReadings {
-                        bearing_rad: a,
-                        samples: vec![
-                            range(a).map_or(RangeReading::OutOfRange, RangeReading::Range);
-                            5
-                        ],
-                    }
-                })
-                .collect(),
-        }
-    }
-
-    fn corridor(a: f64) -> Option<f64> {
-        let s = a.sin();
-        (s.abs() > 0.25).then(|| 0.5 / s.abs())
-    }
+    use crate::testing::{corridor, scan_at as scan};
 
     fn cfg() -> FrontierConfig {
         FrontierConfig { min_frontier_size: 0.3, ..FrontierConfig::default() }

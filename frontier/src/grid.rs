@@ -322,18 +322,25 @@ impl OccupancyGrid {
     /// a wall cell the region does not reach keeps nothing.
     fn record_surfaces(&mut self, region: &SafeRegion, hits: &[Cell]) {
         let res = self.frame.resolution_m;
-        for &c in hits {
-            let key = Self::lattice(c, &self.frame, self.origin_offset_m);
-            let o = self.frame.origin;
-            let (x0, y0) = (o.x + c.0 as f64 * res, o.y + c.1 as f64 * res);
-            let mut parts: Vec<Vec<Point2>> = Vec::new();
-            for ring in region.rings() {
+        // Each ring with its bounding box, once per scan.
+        let rings: Vec<(&[Point2], Point2, Point2)> = region
+            .rings()
+            .map(|ring| {
                 let v = ring.vertices();
                 let (mut lo, mut hi) = (v[0], v[0]);
                 for p in v {
                     lo = Point2::new(lo.x.min(p.x), lo.y.min(p.y));
                     hi = Point2::new(hi.x.max(p.x), hi.y.max(p.y));
                 }
+                (v, lo, hi)
+            })
+            .collect();
+        for &c in hits {
+            let key = Self::lattice(c, &self.frame, self.origin_offset_m);
+            let o = self.frame.origin;
+            let (x0, y0) = (o.x + c.0 as f64 * res, o.y + c.1 as f64 * res);
+            let mut parts: Vec<Vec<Point2>> = Vec::new();
+            for &(v, lo, hi) in &rings {
                 if hi.x <= x0 || lo.x >= x0 + res || hi.y <= y0 || lo.y >= y0 + res {
                     continue;
                 }
@@ -533,28 +540,7 @@ fn joined(a: Point2, b: Point2, origin: Point2, cfg: &FrontierConfig) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_map::Pose2;
-    use shared_map::scan::{BearingReadings, RangeReading};
-
-    fn scan_at(x: f64, y: f64, range: impl Fn(f64) -> Option<f64>) -> ScanInput {
-        ScanInput {
-            pose: Pose2::new(x, y, 0.0),
-            range_min_m: 0.03,
-            range_max_m: 2.0,
-            bearings: (0..180)
-                .map(|i| {
-                    let a = f64::from(i) * 2f64.to_radians();
-                    BearingReadings {
-                        bearing_rad: a,
-                        samples: vec![
-                            range(a).map_or(RangeReading::OutOfRange, RangeReading::Range);
-                            5
-                        ],
-                    }
-                })
-                .collect(),
-        }
-    }
+    use crate::testing::scan_at;
 
     /// Range to the line y = d (above the robot) along angle `a`, if it meets it within
     /// the sensor's 2 m and at no more than `max_incidence` from its normal.
@@ -672,24 +658,9 @@ mod tests {
         let mut grid = OccupancyGrid::new(&cfg);
         // A 2.2 × 1.6 m room seen from its middle (the seed's single-view room).
         let (w, h) = (2.2, 1.6);
-        let room = move |a: f64| {
-            let (c, s) = (a.cos(), a.sin());
-            let tx = if c > 1e-12 {
-                (w / 2.0) / c
-            } else if c < -1e-12 {
-                (w / 2.0) / -c
-            } else {
-                f64::MAX
-            };
-            let ty = if s > 1e-12 {
-                (h / 2.0) / s
-            } else if s < -1e-12 {
-                (h / 2.0) / -s
-            } else {
-                f64::MAX
-            };
-            Some(tx.min(ty))
-        };
+        // Along a direction with component `c`, the wall `half` away is `half / |c|` out.
+        let reach = |half: f64, c: f64| if c.abs() > 1e-12 { half / c.abs() } else { f64::MAX };
+        let room = move |a: f64| Some(reach(w / 2.0, a.cos()).min(reach(h / 2.0, a.sin())));
         let input = scan_at(0.0, 0.0, room);
         grid.integrate(&input, &cfg).unwrap();
         let region = local_region(&input, &cfg.scan).unwrap().region;

@@ -82,3 +82,39 @@ pub use config::{ConfigError, FileError, FrontierConfig};
 pub use decide::{FrontierAssignment, FrontierDecision, decide_frontier};
 pub use grid::{CellState, OccupancyGrid, ScanUpdate};
 pub use search::Frontier;
+
+/// Hand-made scans the unit tests share.
+#[cfg(test)]
+pub(crate) mod testing {
+    use shared_map::Pose2;
+    use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
+
+    /// A noise-free 180-bearing scan (5 samples each, 2 m range) from `(x, y)` heading
+    /// east; `range(angle)` is the reading, `None` out of range.
+    pub(crate) fn scan_at(x: f64, y: f64, range: impl Fn(f64) -> Option<f64>) -> ScanInput {
+        ScanInput {
+            pose: Pose2::new(x, y, 0.0),
+            range_min_m: 0.03,
+            range_max_m: 2.0,
+            bearings: (0..180)
+                .map(|i| {
+                    let a = f64::from(i) * 2f64.to_radians();
+                    BearingReadings {
+                        bearing_rad: a,
+                        samples: vec![
+                            range(a).map_or(RangeReading::OutOfRange, RangeReading::Range);
+                            5
+                        ],
+                    }
+                })
+                .collect(),
+        }
+    }
+
+    /// A 1 m wide corridor along x, open beyond the range at both ends (seen from its
+    /// axis).
+    pub(crate) fn corridor(a: f64) -> Option<f64> {
+        let s = a.sin();
+        (s.abs() > 0.25).then(|| 0.5 / s.abs())
+    }
+}

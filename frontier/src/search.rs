@@ -152,27 +152,10 @@ impl OccupancyGrid {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_map::Pose2;
-    use shared_map::scan::{BearingReadings, RangeReading, ScanInput};
+    use crate::testing::{corridor, scan_at};
 
-    fn scan(x: f64, range: impl Fn(f64) -> Option<f64>) -> ScanInput {
-        ScanInput {
-            pose: Pose2::new(x, 0.0, 0.0),
-            range_min_m: 0.03,
-            range_max_m: 2.0,
-            bearings: (0..180)
-                .map(|i| {
-                    let a = f64::from(i) * 2f64.to_radians();
-                    BearingReadings {
-                        bearing_rad: a,
-                        samples: vec![
-                            range(a).map_or(RangeReading::OutOfRange, RangeReading::Range);
-                            5
-                        ],
-                    }
-                })
-                .collect(),
-        }
+    fn scan(x: f64, range: impl Fn(f64) -> Option<f64>) -> shared_map::scan::ScanInput {
+        scan_at(x, 0.0, range)
     }
 
     #[test]
@@ -180,10 +163,6 @@ mod tests {
         let cfg = FrontierConfig { min_frontier_size: 0.3, ..FrontierConfig::default() };
         let mut grid = OccupancyGrid::new(&cfg);
         // A 1 m wide corridor along x, open beyond the range at both ends.
-        let corridor = |a: f64| {
-            let s = a.sin();
-            (s.abs() > 0.25).then(|| 0.5 / s.abs())
-        };
         grid.integrate(&scan(0.0, corridor), &cfg).unwrap();
         let found = grid.frontiers_from(Point2::new(0.0, 0.0), &cfg);
         assert_eq!(found.len(), 2, "{:?}", found.iter().map(|f| f.point).collect::<Vec<_>>());

@@ -272,6 +272,20 @@ fn ended<'a>(runs: &[&'a Report]) -> Vec<&'a Report> {
     runs.iter().copied().filter(|r| r.done_reason != "time_limit").collect()
 }
 
+/// `a / b` to three decimals, `—` when either is missing or `b` is not positive.
+fn ratio(a: Option<f64>, b: Option<f64>) -> String {
+    match (a, b) {
+        (Some(a), Some(b)) if b > 0.0 => format!("{:.3}", a / b),
+        _ => "—".to_string(),
+    }
+}
+
+/// `complete/runs` of a group.
+fn completions(runs: &[&Report]) -> String {
+    let done = runs.iter().filter(|r| r.done_reason == "complete").count();
+    format!("{done}/{}", runs.len())
+}
+
 /// `median,min,max` of `f` over `runs` (three empty fields when none has a value).
 fn spread_col(runs: &[&Report], f: &dyn Fn(&Report) -> Option<f64>) -> String {
     let mut v: Vec<f64> = runs.iter().filter_map(|r| f(r)).collect();
@@ -359,14 +373,6 @@ pub fn strategy_ratios(reports: &[Report]) -> String {
         let mut v: Vec<f64> = ended(runs).iter().filter_map(|r| f(r)).collect();
         spread(&mut v).map(|s| s.0)
     };
-    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
-        (Some(a), Some(b)) if b > 0.0 => format!("{:.3}", a / b),
-        _ => "—".to_string(),
-    };
-    let complete = |runs: &[&Report]| {
-        let done = runs.iter().filter(|r| r.done_reason == "complete").count();
-        format!("{done}/{}", runs.len())
-    };
     let mut out = String::new();
     let groups = groups(reports);
     for ((world, agents, label), nbv) in &groups {
@@ -402,8 +408,8 @@ pub fn strategy_ratios(reports: &[Report]) -> String {
             ratio(median(nbv, &t95), median(fr, &t95)),
             ratio(median(nbv, &s95), median(fr, &s95)),
             ratio(median(nbv, &p95), median(fr, &p95)),
-            complete(nbv),
-            complete(fr),
+            completions(nbv),
+            completions(fr),
             median(nbv, &|r| Some(r.coverage)).unwrap_or(0.0),
             median(fr, &|r| Some(r.coverage)).unwrap_or(0.0),
             reached(nbv),
@@ -421,10 +427,6 @@ pub fn scan_mode_ratios(reports: &[Report]) -> String {
     let median = |runs: &[&Report], f: &dyn Fn(&Report) -> Option<f64>| {
         let mut v: Vec<f64> = runs.iter().filter_map(|r| f(r)).collect();
         spread(&mut v).map(|s| s.0)
-    };
-    let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
-        (Some(a), Some(b)) if b > 0.0 => format!("{:.3}", a / b),
-        _ => "—".to_string(),
     };
     let mut out = String::new();
     let groups = groups(reports);
@@ -445,10 +447,6 @@ pub fn scan_mode_ratios(reports: &[Report]) -> String {
                  false_free_m2_max_stop,false_free_m2_max_continuous\n",
             );
         }
-        let complete = |runs: &[&Report]| {
-            let done = runs.iter().filter(|r| r.done_reason == "complete").count();
-            format!("{done}/{}", runs.len())
-        };
         let ff = |runs: &[&Report]| runs.iter().map(|r| r.false_free_m2).fold(0.0, f64::max);
         let cov = |runs: &[&Report]| median(runs, &|r| Some(r.coverage)).unwrap_or(0.0);
         let _ = writeln!(
@@ -456,8 +454,8 @@ pub fn scan_mode_ratios(reports: &[Report]) -> String {
             "{world},{agents},{label},{},{},{},{},{:.4},{:.4},{:.4},{:.4}",
             ratio(median(cont, &|r| r.scan_time_s), median(stop, &|r| r.scan_time_s)),
             ratio(median(cont, &|r| r.t99_s), median(stop, &|r| r.t99_s)),
-            complete(stop),
-            complete(cont),
+            completions(stop),
+            completions(cont),
             cov(stop),
             cov(cont),
             ff(stop),
