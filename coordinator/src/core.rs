@@ -513,7 +513,8 @@ impl Coordinator {
         t: f64,
     ) {
         let Explorer::Nbv { global, blacklist } = &mut self.explorer else { return };
-        let before = global.area();
+        let previous = global.clone();
+        let before = previous.area();
         *global = merge(global, local, &self.cfg.merge).region;
         self.map_version += 1;
         self.counters.merges += 1;
@@ -539,7 +540,7 @@ impl Coordinator {
             poor
         });
         let reach = if disappointing { 0.75 } else { 0.5 } * nbv.range_max_m;
-        blacklist.looked_at(global, scan_position, reach, nbv);
+        blacklist.looked_at(global, &previous, scan_position, reach, nbv);
         self.replan = true;
     }
 

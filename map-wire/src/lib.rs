@@ -97,9 +97,34 @@ fn ring_from_wire(r: &MapRing) -> Result<Ring, RegionError> {
     )
 }
 
-/// A safe region as wire polygons.
+/// A safe region as wire polygons, valid as the receiver will read it back: rounding to
+/// `f32` can push a vertex across an edge it nearly touches, so the region goes out
+/// [snapped](SafeRegion::snapped) to the wire's precision (unchanged when rounding breaks
+/// nothing). A region that cannot be kept valid goes out rounded as it is, and the
+/// receiver's check rejects and counts it.
+///
+/// ```
+/// use map_wire::{region_from_wire, region_to_wire};
+/// use shared_map::{EdgeLabel, Point2, SafeRegion};
+/// use shared_map::region::{Polygon, Ring};
+/// let solid = EdgeLabel::Solid { observations: 1, sigma_mm: 5 };
+/// let square = |x0: f64, y0: f64, x1: f64, y1: f64| {
+///     let v = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)];
+///     let ring = Ring::new(v.iter().map(|&(x, y)| Point2::new(x, y)).collect(), vec![solid; 4]);
+///     Polygon { outer: ring.unwrap(), holes: vec![] }
+/// };
+/// // Two rooms 0.1 nm apart: valid in f64; rounded to f32 their walls overlap.
+/// let region =
+///     SafeRegion::new(vec![square(0.0, 0.0, 1.0, 1.0), square(1.0 + 1e-10, 0.2, 2.0, 0.8)])
+///         .unwrap();
+/// let back = region_from_wire(&region_to_wire(&region)).unwrap();
+/// assert!((back.area() - region.area()).abs() < 1e-6);
+/// ```
 pub fn region_to_wire(region: &SafeRegion) -> Vec<MapPolygon> {
-    region
+    let snapped = region.snapped(|p| point_from_wire(point_to_wire(p)));
+    snapped
+        .as_ref()
+        .unwrap_or(region)
         .polygons()
         .iter()
         .map(|p| MapPolygon {

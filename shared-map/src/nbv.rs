@@ -282,12 +282,40 @@ impl Blacklist {
     /// not sampled for candidates, and does not keep exploration going. Point memory alone
     /// (blacklisting targets) let robots chase the same edge from ever new viewpoints.
     ///
+    /// Only free edge that was already there *before* the scan (in `before`, within
+    /// 5 cm) counts: free edge this scan just made has not been looked at yet. The end of
+    /// what a scan can claim along a corridor narrower than its incidence limit resolves
+    /// (its walls turn too oblique to see) is new free edge a metre ahead after every scan;
+    /// marked at once, a 0.4 m corridor was given up after its first metres and the run
+    /// called `complete` at a third of the world.
+    ///
     /// Callers use half the range after every scan (edges nearer than that are seen
     /// well), and the whole range after a view that revealed far less than it promised.
-    pub fn looked_at(&mut self, map: &SafeRegion, from: Point2, reach_m: f64, cfg: &NbvConfig) {
+    pub fn looked_at(
+        &mut self,
+        map: &SafeRegion,
+        before: &SafeRegion,
+        from: Point2,
+        reach_m: f64,
+        cfg: &NbvConfig,
+    ) {
         let index = VisibilityIndex::new(map);
         let known = PointSet::new(&self.unresolved);
         let reach = reach_m.min(cfg.range_max_m);
+        let mut old_free = Vec::new();
+        for e in before.edges().filter(|e| e.label.is_free()) {
+            if point_segment_distance(from, e.a, e.b) > reach + 0.05 {
+                continue;
+            }
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "a step count: a positive, bounded length over a positive step"
+            )]
+            let n = (e.length() / 0.025).ceil().max(1.0) as usize;
+            old_free.extend((0..=n).map(|k| e.a + (e.b - e.a) * (k as f64 / n as f64)));
+        }
+        let old_free = PointSet::new(&old_free);
         let mut added = Vec::new();
         for e in map.edges().filter(|e| e.label.is_free()) {
             if point_segment_distance(from, e.a, e.b) > reach {
@@ -303,6 +331,7 @@ impl Blacklist {
                 let p = e.a + (e.b - e.a) * ((k as f64 + 0.5) / n as f64);
                 if p.distance(from) <= reach
                     && !known.near(p, 0.02)
+                    && old_free.near(p, 0.05)
                     && index.is_visible(from, p, reach, cfg.incidence_limit_rad)
                 {
                     added.push(p);

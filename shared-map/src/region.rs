@@ -225,6 +225,85 @@ impl SafeRegion {
         crate::overlay::normalize(rings)
     }
 
+    /// This region with every vertex moved by `snap` (the wire rounds coordinates to
+    /// `f32`), still valid. Rounding moves a vertex by up to half a unit in the last place
+    /// (~0.24 µm at 4 m), enough to push it across an edge it nearly touches: booleans
+    /// leave such near-contacts, and the receiver would reject the whole map. Vertices that
+    /// snap together merge; a ring that collapses is dropped; if any crossing is left, the
+    /// snapped rings are rebuilt through the boolean engine (which resolves crossings) and
+    /// snapped again, a few times at most. Errs only if that does not settle.
+    ///
+    /// ```
+    /// use shared_map::{EdgeLabel, Point2, SafeRegion};
+    /// use shared_map::region::{Polygon, Ring};
+    /// let solid = EdgeLabel::Solid { observations: 1, sigma_mm: 5 };
+    /// let square = |x0: f64, y0: f64, x1: f64, y1: f64| {
+    ///     let v = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)];
+    ///     let ring = Ring::new(v.iter().map(|&(x, y)| Point2::new(x, y)).collect(), vec![solid; 4]);
+    ///     Polygon { outer: ring.unwrap(), holes: vec![] }
+    /// };
+    /// // Two rooms 0.1 nm apart: valid in f64; rounded to f32 their walls overlap.
+    /// let region =
+    ///     SafeRegion::new(vec![square(0.0, 0.0, 1.0, 1.0), square(1.0 + 1e-10, 0.2, 2.0, 0.8)])
+    ///         .unwrap();
+    /// let to_f32 = |p: Point2| Point2::new(f64::from(p.x as f32), f64::from(p.y as f32));
+    /// let rounded: Vec<Polygon> = region
+    ///     .polygons()
+    ///     .iter()
+    ///     .map(|p| {
+    ///         let v = p.outer.vertices().iter().map(|&q| to_f32(q)).collect();
+    ///         Polygon { outer: Ring::new(v, p.outer.labels().to_vec()).unwrap(), holes: vec![] }
+    ///     })
+    ///     .collect();
+    /// assert!(SafeRegion::new(rounded).is_err(), "plain rounding breaks it");
+    /// let snapped = region.snapped(to_f32).unwrap();
+    /// assert!(snapped.validate().is_ok());
+    /// assert!(snapped.rings().flat_map(|r| r.vertices()).all(|&p| to_f32(p) == p));
+    /// assert!((snapped.area() - region.area()).abs() < 1e-6);
+    /// ```
+    pub fn snapped(&self, snap: impl Fn(Point2) -> Point2) -> Result<SafeRegion, RegionError> {
+        let snap_ring = |ring: &Ring| -> Option<(Vec<Point2>, Vec<EdgeLabel>)> {
+            let points: Vec<Point2> = ring.vertices.iter().map(|&p| snap(p)).collect();
+            let n = points.len();
+            // Edge i from points[i] to points[i + 1]: drop the zero-length ones (the edge
+            // before keeps its label and now ends where the dropped one went).
+            let (mut kept_points, mut kept_labels) = (Vec::with_capacity(n), Vec::with_capacity(n));
+            for i in 0..n {
+                if points[i] != points[(i + 1) % n] {
+                    kept_points.push(points[i]);
+                    kept_labels.push(ring.labels[i]);
+                }
+            }
+            (kept_points.len() >= 3 && signed_area(&kept_points).abs() > 0.0)
+                .then_some((kept_points, kept_labels))
+        };
+        let mut current = self.clone();
+        let mut last_error = None;
+        for _ in 0..4 {
+            let mut polygons = Vec::with_capacity(current.polygons.len());
+            let mut rings = Vec::new();
+            for poly in &current.polygons {
+                let Some((points, labels)) = snap_ring(&poly.outer) else { continue };
+                let mut holes = Vec::new();
+                for (points, labels) in poly.holes.iter().filter_map(snap_ring) {
+                    rings.push((points.clone(), labels.clone()));
+                    holes.push(Ring { vertices: points, labels });
+                }
+                rings.push((points.clone(), labels.clone()));
+                polygons.push(Polygon { outer: Ring { vertices: points, labels }, holes });
+            }
+            let candidate = Self { polygons };
+            match candidate.validate() {
+                Ok(()) => return Ok(candidate),
+                Err(e) => {
+                    last_error = Some(e);
+                    current = crate::overlay::normalize(&rings);
+                }
+            }
+        }
+        Err(last_error.unwrap_or_else(|| unreachable!("four attempts made")))
+    }
+
     /// The polygons.
     pub fn polygons(&self) -> &[Polygon] {
         &self.polygons

@@ -520,8 +520,10 @@ struct Lockstep<'a> {
     scan_faults: FaultLayer<(usize, protocol::Scan)>,
     path_faults: PathFaults,
     figures: BusFigures,
-    /// The newest global map received, and its version.
+    /// The newest valid global map received, and its version (what the figures score).
     map: SafeRegion,
+    scored_version: u64,
+    /// The newest global map version received, valid or not.
     map_version: u64,
     /// Every plan id whose path arrived.
     arrived: BTreeSet<u32>,
@@ -721,6 +723,7 @@ impl<'a> Lockstep<'a> {
             },
             figures,
             map: SafeRegion::empty(),
+            scored_version: 0,
             map_version: 0,
             arrived: BTreeSet::new(),
             last_state: vec![None; robots],
@@ -1096,6 +1099,7 @@ impl<'a> Lockstep<'a> {
                     self.figures.area_after_restart_m2 = Some(region.area());
                 }
                 self.map = region;
+                self.scored_version = m.version;
                 let cov = self.sim.score(&self.map);
                 self.coverage_now = cov;
                 if self.view.is_enabled() {
@@ -1130,12 +1134,20 @@ impl<'a> Lockstep<'a> {
                 let Ok(m) = bus::decode::<GlobalMap>(&sample.payload().to_bytes()) else {
                     continue;
                 };
-                if m.version > self.map_version
-                    && let Ok(region) = region_from_wire(&m.polygons)
-                {
-                    self.map_version = m.version;
-                    self.map = region;
-                    self.sim.score(&self.map);
+                if m.version <= self.map_version {
+                    continue;
+                }
+                self.map_version = m.version;
+                match region_from_wire(&m.polygons) {
+                    Ok(region) => {
+                        self.scored_version = m.version;
+                        self.map = region;
+                        self.sim.score(&self.map);
+                    }
+                    Err(e) => {
+                        self.figures.invalid_maps += 1;
+                        tracing::warn!("final global map v{} does not validate: {e}", m.version);
+                    }
                 }
             }
         }
@@ -1148,16 +1160,20 @@ impl<'a> Lockstep<'a> {
         }
         let figures = &mut self.figures;
         // (An interrupted run stops mid-decision: its last map may well be on the way.)
-        if let Some(s) = &self.stats_latest
-            && s.map_version > self.map_version
-            && figures.interrupted.is_none()
-        {
+        // Newer than the map scored: a version announced in the coordinator's counters,
+        // or one that arrived and failed validation.
+        let newest = self
+            .stats_latest
+            .as_ref()
+            .map_or(self.map_version, |s| s.map_version.max(self.map_version));
+        if newest > self.scored_version && figures.interrupted.is_none() {
             tracing::error!(
-                held = self.map_version,
-                coordinator = s.map_version,
+                held = self.scored_version,
+                coordinator = newest,
+                invalid = figures.invalid_maps,
                 "the final map is not the coordinator's: the figures describe an older one"
             );
-            figures.stale_final_map = Some((self.map_version, s.map_version));
+            figures.stale_final_map = Some((self.scored_version, newest));
         }
         if self.opts.faults.is_active() {
             figures.faults = Some(FaultFigures {

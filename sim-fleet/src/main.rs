@@ -819,8 +819,9 @@ fn print_summary(
         fmt_t(r.t99_s)
     );
     println!(
-        "scans {}, path {:.1} m, overlap {:.2}, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
+        "scans {} ({} unproductive), path {:.1} m, overlap {:.2}, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
         r.scans,
+        r.unproductive_views,
         z(r.path_length_m, 1),
         z(r.overlap_ratio, 2),
         r.collisions.wall,

@@ -245,7 +245,94 @@ fn larger_worlds() -> Vec<WorldSpec> {
             maze,
             &[(0.8, 0.8), (0.8, 2.0), (0.8, 3.2)],
         ),
+        raster_spec(
+            "corridor",
+            "12 × 7 m: a 0.4 m corridor, one robot wide, between six rooms; robots start in \
+             a queue at its dead end and must pass one another",
+            raster(12.0, 7.0, &corridor_walls()),
+            &[(0.3, 3.5), (0.7, 3.5), (1.1, 3.5), (1.5, 3.5)],
+        ),
+        with_starts(
+            "room-map",
+            "20 × 20 m ROS-style room map (0.1 m/px, 20 cm walls, two diagonal walls, six \
+             crosses), 3.5 m ranger",
+            room_map(),
+            &[(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)],
+            3.5,
+        ),
     ]
+}
+
+/// `corridor`: a corridor (y 3.3–3.7) from a dead end at x = 0 to x = 12, three 4 × 3 m
+/// rooms on each side with 0.8 m doors, and 10 cm walls. The corridor is narrower than two
+/// robots with their clearance, so robots cross only in a door or a room.
+fn corridor_walls() -> Vec<(f64, f64, f64, f64)> {
+    let (south, north) = (3.3, 3.7);
+    let mut walls = Vec::new();
+    for k in 0..3 {
+        let x = f64::from(k) * 4.0;
+        // Room dividers (the west one closes the corridor's dead end from the rooms).
+        if k > 0 {
+            walls.push((x - 0.05, 0.0, x + 0.05, south));
+            walls.push((x - 0.05, north, x + 0.05, 7.0));
+        }
+        // Corridor walls with a 0.8 m door into each room, 2.4–3.2 m along it.
+        for (y0, y1) in [(south - 0.1, south), (north, north + 0.1)] {
+            walls.push((x, y0, x + 2.4, y1));
+            walls.push((x + 3.2, y0, x + 4.0, y1));
+        }
+    }
+    // A desk in two of the rooms.
+    walls.extend([(1.0, 1.0, 1.8, 1.5), (9.5, 5.2, 10.3, 5.8)]);
+    walls
+}
+
+/// `room-map`: drawn pixel by pixel as a ROS map_server map would be (0.1 m pixels,
+/// origin at the lower-left corner) and converted the way `--world-file map.yaml` converts
+/// one. Four rooms: a west–east wall with two doors, a north wall with one, a half wall in
+/// the south, a diagonal wall in the south-east and one in the north-west, six crosses
+/// (1.2 m arms, 20 cm thick). No wall lies on the pixel grid's diagonals only: the diagonal
+/// walls come out as pixel staircases, as in a real map.
+fn room_map() -> World {
+    let res = 0.1;
+    let size = 200;
+    let near_segment = |x: f64, y: f64, (ax, ay, bx, by): (f64, f64, f64, f64), half_m: f64| {
+        let (dx, dy) = (bx - ax, by - ay);
+        let t = (((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+        (x - ax - t * dx).hypot(y - ay - t * dy) <= half_m
+    };
+    let boxes: &[(f64, f64, f64, f64)] = &[
+        // Outer wall, 20 cm.
+        (0.0, 0.0, 20.0, 0.2),
+        (0.0, 19.8, 20.0, 20.0),
+        (0.0, 0.0, 0.2, 20.0),
+        (19.8, 0.0, 20.0, 20.0),
+        // West–east wall at y = 10 to x = 13, doors 2.5–3.5 and 8–9.
+        (0.0, 9.9, 2.5, 10.1),
+        (3.5, 9.9, 8.0, 10.1),
+        (9.0, 9.9, 13.1, 10.1),
+        // North wall at x = 13, door 14–15.
+        (12.9, 10.1, 13.1, 14.0),
+        (12.9, 15.0, 13.1, 20.0),
+        // Half wall from the south wall.
+        (6.9, 0.0, 7.1, 6.0),
+    ];
+    let diagonals = [(13.5, 1.5, 18.5, 6.5), (1.5, 18.0, 5.5, 13.0)];
+    let crosses = [(4.0, 5.0), (10.5, 4.0), (10.5, 7.5), (16.0, 14.0), (9.0, 16.0), (17.0, 17.5)];
+    let blocked = |x: f64, y: f64| {
+        boxes.iter().any(|&(x0, y0, x1, y1)| x > x0 && x < x1 && y > y0 && y < y1)
+            || diagonals.iter().any(|&d| near_segment(x, y, d, 0.1))
+            || crosses.iter().any(|&(cx, cy)| {
+                (x - cx).abs().min((y - cy).abs()) < 0.1 && (x - cx).abs().max((y - cy).abs()) < 0.6
+            })
+    };
+    crate::raster::world_from_free_cells(size, size, res, (0.0, 0.0), |row, col| {
+        // Pixel centre, row 0 on top.
+        let (x, y) = ((col as f64 + 0.5) * res, ((size - 1 - row) as f64 + 0.5) * res);
+        !blocked(x, y)
+    })
+    .map(|(world, _)| world)
+    .unwrap_or_else(|e| unreachable!("built-in room map: {e}"))
 }
 
 /// The built-in world called `name`.

@@ -97,6 +97,9 @@ fn assert_explored(r: &serde_json::Value) {
     assert!(r["coverage"].as_f64().unwrap() >= 0.97, "coverage {}", r["coverage"]);
     assert!(r["false_free_m2"].as_f64().unwrap() <= 1e-3, "false free {}", r["false_free_m2"]);
     assert_eq!(r["bus"]["children_exited"].as_array().map(Vec::len), Some(0), "{:#}", r["bus"]);
+    // Every global map published must validate as received (f32 on the wire): a map the
+    // simulator rejects leaves the figures describing an older one.
+    assert_eq!(r["bus"]["invalid_maps"], 0, "{:#}", r["bus"]);
 }
 
 /// `sim-fleet run` of two-rooms with 3 robots over Zenoh, starting its own coordinator and
