@@ -60,9 +60,9 @@ fn check_complete(r: &Report) {
     );
 }
 
-/// The built-in worlds that end `complete`: all but `room-map`, which does not yet (issue
-/// 14: ~99 %, then `nothing_reachable` with under a metre of free edge no robot can view)
-/// and takes half a minute a run; it has its own test below.
+/// The built-in worlds the all-worlds test holds to `complete` at ≥ 97 %: all but
+/// `room-map`, which takes half a minute a run and may end either way today (issue 14);
+/// it has its own test below.
 fn complete_worlds() -> Vec<worlds::WorldSpec> {
     worlds::builtin().into_iter().filter(|w| w.name != "room-map").collect()
 }
@@ -139,8 +139,9 @@ fn the_new_worlds_are_built_as_described() {
 #[test]
 fn the_room_map_is_explored_safely_by_one_robot() {
     // A guard, not the goal: issue 14 asks ≥ 99 % in ≤ 60 scans. Measured (seed 1):
-    // 98.97 % in 115 scans, `nothing_reachable` with 0.88 m of free edge no robot could get
-    // a view of.
+    // 98.64 % in 106 scans, `complete` with 21 m of free edge looked at and left (before the
+    // free-edge memory took only edge older than the scan: 98.97 % in 115 scans,
+    // `nothing_reachable` with 0.88 m no robot could get a view of).
     let r = quick("room-map", 1, 1);
     assert!(r.coverage >= 0.985, "coverage {}", r.coverage);
     assert!(r.false_free_m2 <= 0.05, "false free {}", r.false_free_m2);
