@@ -513,9 +513,9 @@ impl Coordinator {
         t: f64,
     ) {
         let Explorer::Nbv { global, blacklist } = &mut self.explorer else { return };
-        let previous = global.clone();
+        let previous = std::mem::replace(global, SafeRegion::empty());
         let before = previous.area();
-        *global = merge(global, local, &self.cfg.merge).region;
+        *global = merge(&previous, local, &self.cfg.merge).region;
         self.map_version += 1;
         self.counters.merges += 1;
         let nbv = &self.cfg.nbv;

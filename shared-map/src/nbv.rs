@@ -290,7 +290,8 @@ impl Blacklist {
     /// called `complete` at a third of the world.
     ///
     /// Callers use half the range after every scan (edges nearer than that are seen
-    /// well), and the whole range after a view that revealed far less than it promised.
+    /// well), and three quarters of it after a view that revealed far less than it
+    /// promised.
     pub fn looked_at(
         &mut self,
         map: &SafeRegion,

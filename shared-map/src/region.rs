@@ -279,26 +279,28 @@ impl SafeRegion {
         };
         let mut current = self.clone();
         let mut last_error = None;
-        for _ in 0..4 {
+        for attempt in 0..4 {
             let mut polygons = Vec::with_capacity(current.polygons.len());
-            let mut rings = Vec::new();
             for poly in &current.polygons {
-                let Some((points, labels)) = snap_ring(&poly.outer) else { continue };
-                let mut holes = Vec::new();
-                for (points, labels) in poly.holes.iter().filter_map(snap_ring) {
-                    rings.push((points.clone(), labels.clone()));
-                    holes.push(Ring { vertices: points, labels });
-                }
-                rings.push((points.clone(), labels.clone()));
-                polygons.push(Polygon { outer: Ring { vertices: points, labels }, holes });
+                let Some((vertices, labels)) = snap_ring(&poly.outer) else { continue };
+                let holes = poly
+                    .holes
+                    .iter()
+                    .filter_map(snap_ring)
+                    .map(|(vertices, labels)| Ring { vertices, labels })
+                    .collect();
+                polygons.push(Polygon { outer: Ring { vertices, labels }, holes });
             }
             let candidate = Self { polygons };
             match candidate.validate() {
                 Ok(()) => return Ok(candidate),
-                Err(e) => {
+                Err(e) if attempt < 3 => {
                     last_error = Some(e);
+                    let rings: Vec<(Vec<Point2>, Vec<EdgeLabel>)> =
+                        candidate.rings().map(|r| (r.vertices.clone(), r.labels.clone())).collect();
                     current = crate::overlay::normalize(&rings);
                 }
+                Err(e) => last_error = Some(e),
             }
         }
         Err(last_error.unwrap_or_else(|| unreachable!("four attempts made")))

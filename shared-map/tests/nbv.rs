@@ -517,3 +517,26 @@ fn a_parked_robot_is_an_obstacle_but_does_not_keep_exploration_going() {
     assert!(decide_with(&other(false)).done.is_none(), "a moving robot may still reveal area");
     assert!(matches!(decide_with(&other(true)).done, Some(DoneReason::Complete { .. })));
 }
+
+#[test]
+fn free_edge_a_scan_just_made_is_not_marked_looked_at_until_a_scan_leaves_it_in_place() {
+    // A 0.4 m corridor known to x = 1.0; the scan from (0.9, 0.2) claims it to x = 1.7 (its
+    // walls beyond turn too oblique to see). Its new free edge faces the scan head-on.
+    let corridor = |end: f64| {
+        map(&[((0.0, 0.0), SOLID), ((end, 0.0), FREE), ((end, 0.4), SOLID), ((0.0, 0.4), SOLID)])
+    };
+    let (before, after) = (corridor(1.0), corridor(1.7));
+    let cfg = NbvConfig::default();
+    let from = Point2::new(0.9, 0.2);
+    let mut memory = Blacklist::default();
+    memory.looked_at(&after, &before, from, 1.0, &cfg);
+    assert!(memory.unresolved().is_empty(), "new free edge marked: {:?}", memory.unresolved());
+    // A second look from a little further on leaves it where it is: now it is marked.
+    memory.looked_at(&after, &after, Point2::new(1.0, 0.2), 1.0, &cfg);
+    assert!(!memory.unresolved().is_empty());
+    assert!(
+        memory.unresolved().iter().all(|p| (p.x - 1.7).abs() < 1e-9),
+        "{:?}",
+        memory.unresolved()
+    );
+}

@@ -247,15 +247,15 @@ fn larger_worlds() -> Vec<WorldSpec> {
         ),
         raster_spec(
             "corridor",
-            "12 × 7 m: a 0.4 m corridor, one robot wide, between six rooms; robots start in \
-             a queue at its dead end and must pass one another",
+            "12 × 7 m: a 0.4 m corridor, one robot wide, between six rooms; robots start \
+             queued at its west end and wait for one another, crossing only in doors and rooms",
             raster(12.0, 7.0, &corridor_walls()),
             &[(0.3, 3.5), (0.7, 3.5), (1.1, 3.5), (1.5, 3.5)],
         ),
         with_starts(
             "room-map",
-            "20 × 20 m ROS-style room map (0.1 m/px, 20 cm walls, two diagonal walls, six \
-             crosses), 3.5 m ranger",
+            "20 × 20 m ROS-style map (0.1 m/px, 20 cm walls with doors, two diagonal walls, \
+             six crosses), 3.5 m ranger",
             room_map(),
             &[(1.0, 1.0), (1.0, 2.0), (2.0, 1.0), (2.0, 2.0)],
             3.5,
@@ -263,15 +263,15 @@ fn larger_worlds() -> Vec<WorldSpec> {
     ]
 }
 
-/// `corridor`: a corridor (y 3.3–3.7) from a dead end at x = 0 to x = 12, three 4 × 3 m
+/// `corridor`: a corridor (y 3.3–3.7) closed at both ends (x = 0 and x = 12), three 4 × 3 m
 /// rooms on each side with 0.8 m doors, and 10 cm walls. The corridor is narrower than two
-/// robots with their clearance, so robots cross only in a door or a room.
+/// robots with their clearance and separation, so robots cross only in a door or a room.
 fn corridor_walls() -> Vec<(f64, f64, f64, f64)> {
     let (south, north) = (3.3, 3.7);
     let mut walls = Vec::new();
     for k in 0..3 {
         let x = f64::from(k) * 4.0;
-        // Room dividers (the west one closes the corridor's dead end from the rooms).
+        // Room dividers (the outer wall is the west and east ones).
         if k > 0 {
             walls.push((x - 0.05, 0.0, x + 0.05, south));
             walls.push((x - 0.05, north, x + 0.05, 7.0));
@@ -289,10 +289,10 @@ fn corridor_walls() -> Vec<(f64, f64, f64, f64)> {
 
 /// `room-map`: drawn pixel by pixel as a ROS map_server map would be (0.1 m pixels,
 /// origin at the lower-left corner) and converted the way `--world-file map.yaml` converts
-/// one. Four rooms: a west–east wall with two doors, a north wall with one, a half wall in
-/// the south, a diagonal wall in the south-east and one in the north-west, six crosses
-/// (1.2 m arms, 20 cm thick). No wall lies on the pixel grid's diagonals only: the diagonal
-/// walls come out as pixel staircases, as in a real map.
+/// one: a west–east wall (to x = 13) with two doors, a wall north from its end with one
+/// door, a half wall from the south wall, a diagonal wall in the south-east and one in the
+/// north-west, six crosses (1.2 m arms, 20 cm thick). The diagonal walls come out as pixel
+/// staircases, as in a real map.
 fn room_map() -> World {
     let res = 0.1;
     let size = 200;
