@@ -569,10 +569,7 @@ fn the_ranger_noise_matches_the_datasheet_table() {
     let cfg = RunConfig::default();
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
     for d in [0.5, 1.2, 1.6, 1.9] {
-        let world = shared_map::World::rectangle(
-            shared_map::Point2::new(-1.0, -1.0),
-            shared_map::Point2::new(d, 1.0),
-        );
+        let world = shared_map::World::rectangle(Point2::new(-1.0, -1.0), Point2::new(d, 1.0));
         let walls = world.wall_index();
         let n = 4000;
         let samples: Vec<f64> = (0..n)
