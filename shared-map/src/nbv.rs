@@ -303,31 +303,12 @@ impl Blacklist {
         let index = VisibilityIndex::new(map);
         let known = PointSet::new(&self.unresolved);
         let reach = reach_m.min(cfg.range_max_m);
-        let mut old_free = Vec::new();
-        for e in before.edges().filter(|e| e.label.is_free()) {
-            if point_segment_distance(from, e.a, e.b) > reach + 0.05 {
-                continue;
-            }
-            #[expect(
-                clippy::cast_possible_truncation,
-                clippy::cast_sign_loss,
-                reason = "a step count: a positive, bounded length over a positive step"
-            )]
-            let n = (e.length() / 0.025).ceil().max(1.0) as usize;
-            old_free.extend((0..=n).map(|k| e.a + (e.b - e.a) * (k as f64 / n as f64)));
-        }
+        let old_free: Vec<Point2> = free_edges_near(before, from, reach + 0.05, 0.025)
+            .flat_map(|(e, n)| (0..=n).map(move |k| e.a + (e.b - e.a) * (k as f64 / n as f64)))
+            .collect();
         let old_free = PointSet::new(&old_free);
         let mut added = Vec::new();
-        for e in map.edges().filter(|e| e.label.is_free()) {
-            if point_segment_distance(from, e.a, e.b) > reach {
-                continue;
-            }
-            #[expect(
-                clippy::cast_possible_truncation,
-                clippy::cast_sign_loss,
-                reason = "a step count: a positive, bounded length over a positive step"
-            )]
-            let n = (e.length() / 0.05).ceil().max(1.0) as usize;
+        for (e, n) in free_edges_near(map, from, reach, 0.05) {
             for k in 0..n {
                 let p = e.a + (e.b - e.a) * ((k as f64 + 0.5) / n as f64);
                 if p.distance(from) <= reach
@@ -346,6 +327,28 @@ impl Blacklist {
     pub fn unresolved(&self) -> &[Point2] {
         &self.unresolved
     }
+}
+
+/// The free edges of `region` that pass within `reach_m` of `from`, each with the number
+/// of pieces of at most `step_m` it splits into (at least one).
+fn free_edges_near(
+    region: &SafeRegion,
+    from: Point2,
+    reach_m: f64,
+    step_m: f64,
+) -> impl Iterator<Item = (crate::region::Edge, usize)> + '_ {
+    region
+        .edges()
+        .filter(move |e| e.label.is_free() && point_segment_distance(from, e.a, e.b) <= reach_m)
+        .map(move |e| {
+            #[expect(
+                clippy::cast_possible_truncation,
+                clippy::cast_sign_loss,
+                reason = "a step count: a positive, bounded length over a positive step"
+            )]
+            let n = (e.length() / step_m).ceil().max(1.0) as usize;
+            (e, n)
+        })
 }
 
 /// A scored candidate view.

@@ -1092,32 +1092,39 @@ impl<'a> Lockstep<'a> {
             }
         }
         let Some(m) = newest else { return };
+        let Some(cov) = self.adopt_map(&m) else { return };
+        self.figures.maps_received += 1;
+        if self.restarted && self.figures.area_after_restart_m2.is_none() {
+            self.figures.area_after_restart_m2 = Some(self.map.area());
+        }
+        self.coverage_now = cov;
+        if self.view.is_enabled() {
+            self.view.set_sim_time(t);
+            self.view.global_map(&self.map);
+            self.view.plots(
+                Some(cov * 100.0),
+                self.map.free_edge_length(),
+                self.sim.robots.iter().map(|r| r.scans).sum(),
+            );
+        }
+        if self.cfg.progress {
+            eprintln!("t={t:7.1} s  map v{}  coverage={:5.1} %", m.version, cov * 100.0);
+        }
+    }
+
+    /// Checks a global map as any input: a valid one becomes the map the figures score
+    /// (its coverage returned), an invalid one is counted and named.
+    fn adopt_map(&mut self, m: &GlobalMap) -> Option<f64> {
         match region_from_wire(&m.polygons) {
             Ok(region) => {
-                self.figures.maps_received += 1;
-                if self.restarted && self.figures.area_after_restart_m2.is_none() {
-                    self.figures.area_after_restart_m2 = Some(region.area());
-                }
                 self.map = region;
                 self.scored_version = m.version;
-                let cov = self.sim.score(&self.map);
-                self.coverage_now = cov;
-                if self.view.is_enabled() {
-                    self.view.set_sim_time(t);
-                    self.view.global_map(&self.map);
-                    self.view.plots(
-                        Some(cov * 100.0),
-                        self.map.free_edge_length(),
-                        self.sim.robots.iter().map(|r| r.scans).sum(),
-                    );
-                }
-                if self.cfg.progress {
-                    eprintln!("t={t:7.1} s  map v{}  coverage={:5.1} %", m.version, cov * 100.0);
-                }
+                Some(self.sim.score(&self.map))
             }
             Err(e) => {
                 self.figures.invalid_maps += 1;
                 tracing::warn!("global map v{} does not validate: {e}", m.version);
+                None
             }
         }
     }
@@ -1138,17 +1145,7 @@ impl<'a> Lockstep<'a> {
                     continue;
                 }
                 self.map_version = m.version;
-                match region_from_wire(&m.polygons) {
-                    Ok(region) => {
-                        self.scored_version = m.version;
-                        self.map = region;
-                        self.sim.score(&self.map);
-                    }
-                    Err(e) => {
-                        self.figures.invalid_maps += 1;
-                        tracing::warn!("final global map v{} does not validate: {e}", m.version);
-                    }
-                }
+                self.adopt_map(&m);
             }
         }
         // Final counters: give the nodes a moment to publish them.

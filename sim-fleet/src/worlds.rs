@@ -1,5 +1,6 @@
 //! Built-in worlds (seed §4.6 and the real arena). Coordinates in metres, map frame.
 
+use shared_map::geom::point_segment_distance;
 use shared_map::{Point2, Pose2, World};
 
 /// A world with its robot starts and sensor limit.
@@ -296,11 +297,6 @@ fn corridor_walls() -> Vec<(f64, f64, f64, f64)> {
 fn room_map() -> World {
     let res = 0.1;
     let size = 200;
-    let near_segment = |x: f64, y: f64, (ax, ay, bx, by): (f64, f64, f64, f64), half_m: f64| {
-        let (dx, dy) = (bx - ax, by - ay);
-        let t = (((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
-        (x - ax - t * dx).hypot(y - ay - t * dy) <= half_m
-    };
     let boxes: &[(f64, f64, f64, f64)] = &[
         // Outer wall, 20 cm.
         (0.0, 0.0, 20.0, 0.2),
@@ -321,7 +317,10 @@ fn room_map() -> World {
     let crosses = [(4.0, 5.0), (10.5, 4.0), (10.5, 7.5), (16.0, 14.0), (9.0, 16.0), (17.0, 17.5)];
     let blocked = |x: f64, y: f64| {
         boxes.iter().any(|&(x0, y0, x1, y1)| x > x0 && x < x1 && y > y0 && y < y1)
-            || diagonals.iter().any(|&d| near_segment(x, y, d, 0.1))
+            || diagonals.iter().any(|&(ax, ay, bx, by)| {
+                point_segment_distance(Point2::new(x, y), Point2::new(ax, ay), Point2::new(bx, by))
+                    <= 0.1
+            })
             || crosses.iter().any(|&(cx, cy)| {
                 (x - cx).abs().min((y - cy).abs()) < 0.1 && (x - cx).abs().max((y - cy).abs()) < 0.6
             })
