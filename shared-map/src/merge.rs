@@ -100,6 +100,10 @@ pub struct MergeConfig {
     /// walls, is an obstacle the map missed (a pole between two earlier rays): a band
     /// behind it is cut out of the map, metres (0 = off).
     pub carve_clearance_m: f64,
+    /// Depth of the band kept behind a wall whose other face a scan sees (a partition thinner
+    /// than the fuse depth), metres: the two faces' placements may cross by the scan's
+    /// false-free tolerance, and without it the wall would get a hole (0 = off).
+    pub thin_wall_band_m: f64,
 }
 
 impl Default for MergeConfig {
@@ -119,6 +123,7 @@ impl Default for MergeConfig {
             solid_simplify_max_m: 0.01,
             wall_gap_m: 0.15,
             carve_clearance_m: 0.1,
+            thin_wall_band_m: 0.03,
         }
     }
 }
@@ -154,6 +159,7 @@ impl MergeConfig {
             self.solid_simplify_max_m,
             self.wall_gap_m,
             self.carve_clearance_m,
+            self.thin_wall_band_m,
         ];
         if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
             return Err(MergeConfigError("every parameter must be finite and ≥ 0"));
@@ -427,11 +433,16 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
                 let mut reinforce = false;
                 let mut refine: Vec<(usize, f64)> = Vec::new();
                 let mut thin_wall = false;
+                // The other face nearest to `e` (how far behind it), if any.
+                let mut other_face = f64::INFINITY;
                 for &(f, same) in &found {
                     let (p, q, sigma_f) = index.walls[f];
                     let offset = ((p + q) * 0.5 - a).dot(normal);
                     if !same {
-                        thin_wall |= offset.abs() <= depth;
+                        if offset.abs() <= depth {
+                            thin_wall = true;
+                            other_face = other_face.min(offset);
+                        }
                         continue;
                     }
                     if sigma_f <= cfg.refine_ratio * sigma_e && offset >= -depth {
@@ -447,7 +458,15 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
                     stats.reinforced_edges += 1;
                 }
                 if refine.is_empty() {
-                    if !thin_wall {
+                    if thin_wall {
+                        // The other face of a thin wall: the room beyond must not be cut
+                        // by a full band, but where the two faces' noisy placements come
+                        // closer than the thin band (or cross), it keeps a wall between.
+                        let depth = cfg.thin_wall_band_m;
+                        if other_face < depth {
+                            bands.push((band(a, b, depth, depth * 0.5), ring.labels()[i]));
+                        }
+                    } else {
                         // A short piece of wall may be all there is of a thin object (a
                         // pole's cap): how deep it goes is unknown, so the deepest band.
                         let depth =

@@ -106,6 +106,82 @@ impl<T: Copy> SegmentIndex<T> {
             cos_incidence: normal.dot(dir).abs().min(1.0),
         })
     }
+
+    /// What a ranger with a beam of full width `width_rad` centred on `heading_rad` reports
+    /// from `origin`, out to `max_m`: the surface its centre line meets, unless something
+    /// else within the beam is nearer.
+    ///
+    /// A real ranger does not sample a line. On an extended surface its return is centred
+    /// on the beam, so the centre ray's range is kept (a wall met obliquely is not pulled
+    /// in); but a narrow object inside the beam nearer than that surface (a table leg that
+    /// a thin ray would pass) returns first, and is reported. The cone is swept by rays no
+    /// further apart than `max_gap_m` at `max_m`, so nothing wider than that falls between
+    /// them; a ray's hit counts as "something else" when it is nearer than the centre ray's
+    /// and off the centre surface's line by more than a millimetre (a wall built of many
+    /// collinear segments is one surface). The hit returned carries its own ray's
+    /// incidence and distance, so a reading placed on the centre line is never past a
+    /// surface the beam covered. Width 0 is a plain [`Self::cast`].
+    ///
+    /// ```
+    /// use shared_map::Point2;
+    /// use shared_map::raycast::SegmentIndex;
+    /// let p = Point2::new;
+    /// // A 3 cm pole at 1.5 m, 1° off the beam's centre line, a wall at 3 m.
+    /// let pole = Point2::from_polar(1.5, 1f64.to_radians());
+    /// let walls = SegmentIndex::new([
+    ///     (pole + p(0.0, -0.015), pole + p(0.0, 0.015), 0),
+    ///     (p(3.0, -1.0), p(3.0, 1.0), 1),
+    /// ]);
+    /// let o = p(0.0, 0.0);
+    /// let beam = 2f64.to_radians();
+    /// // A thin ray passes the pole; a 2° beam sees it.
+    /// assert_eq!(walls.cast_beam(o, 0.0, 0.0, 4.0, 0.01).unwrap().data, 1);
+    /// let hit = walls.cast_beam(o, 0.0, beam, 4.0, 0.01).unwrap();
+    /// assert_eq!(hit.data, 0);
+    /// assert!((hit.distance - 1.5).abs() < 0.01);
+    /// // A wall met at 60° keeps the centre ray's range, though the beam's edge is nearer.
+    /// let oblique = SegmentIndex::new([(p(1.0, -2.0), p(1.0, 2.0), 7)]);
+    /// let heading = 60f64.to_radians();
+    /// let hit = oblique.cast_beam(o, heading, beam, 4.0, 0.01).unwrap();
+    /// assert!((hit.distance - 2.0).abs() < 1e-4);
+    /// ```
+    pub fn cast_beam(
+        &self,
+        origin: Point2,
+        heading_rad: f64,
+        width_rad: f64,
+        max_m: f64,
+        max_gap_m: f64,
+    ) -> Option<RayHit<T>> {
+        let centre = self.cast(origin, Point2::from_polar(1.0, heading_rad), max_m);
+        let width_rad = if width_rad.is_finite() { width_rad.clamp(0.0, 1.0) } else { 0.0 };
+        let arc_m = width_rad * max_m;
+        if arc_m <= 0.0 || max_gap_m <= 0.0 || !arc_m.is_finite() {
+            return centre;
+        }
+        // Rays every `max_gap_m` of arc at `max_m`, both edges included.
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "a ray count of at most a few thousand (width ≤ 1 rad)"
+        )]
+        let gaps = ((arc_m / max_gap_m).ceil() as usize).clamp(1, 4096);
+        let on_centre_surface = |hit: &RayHit<T>| {
+            centre.is_some_and(|c| {
+                let (a, b) = self.segments[c.segment];
+                // Distance from the hit to the centre segment's line.
+                (b - a).cross(hit.point - a).abs() < 1e-3 * (b - a).norm()
+            })
+        };
+        let nearer = (0..=gaps)
+            .filter_map(|k| {
+                let offset = width_rad * (k as f64 / gaps as f64 - 0.5);
+                self.cast(origin, Point2::from_polar(1.0, heading_rad + offset), max_m)
+            })
+            .filter(|h| centre.is_none_or(|c| h.distance < c.distance) && !on_centre_surface(h))
+            .min_by(|a, b| a.distance.total_cmp(&b.distance));
+        nearer.or(centre)
+    }
 }
 
 #[cfg(test)]

@@ -66,6 +66,15 @@ pub struct RunConfig {
     pub camera_heading_sigma_rad: f64,
     /// Ranger incidence dropout, radians.
     pub incidence_dropout_rad: f64,
+    /// Width of the ranger's beam, radians: each sample returns the surface on its centre
+    /// line, or a nearer object elsewhere in a cone this wide ([`SegmentIndex::cast_beam`]).
+    /// 0 (the default) is a thin ray, which can pass a pole narrower than the gap between
+    /// two bearings (3 cm beyond 0.86 m at 2°); the bearing spacing makes a scan's beams
+    /// cover the whole turn, so no pole is passed (the VL53L0X's own field of view is far
+    /// wider, 25°). Not yet the default: at 2° the corridor world's one-robot-wide corridor
+    /// closes in the map with the continuous scan (a door jamb seen at a beam's edge is
+    /// placed on its centre line, inside the corridor).
+    pub beam_width_rad: f64,
     /// Print a progress line per scan.
     pub progress: bool,
     /// Print a heartbeat line to stderr every this many wall-clock seconds (0: never). It
@@ -90,6 +99,9 @@ pub struct RunConfig {
     /// A `[frontier]` table (TOML text) applied over the frontier baseline's values scaled
     /// to the sensor (`--frontier-config`; keys as in `frontier/config/default.toml`).
     pub frontier_file: Option<String>,
+    /// Merge settings in place of the coordinator's (`shared-map/config/default.toml`);
+    /// checked before the run.
+    pub merge: Option<shared_map::MergeConfig>,
 }
 
 /// How the virtual robots take a scan (`firmware_core::scan`).
@@ -143,6 +155,7 @@ impl Default for RunConfig {
             camera_sigma_m: 0.002,
             camera_heading_sigma_rad: 0.003,
             incidence_dropout_rad: 75f64.to_radians(),
+            beam_width_rad: 0.0,
             progress: false,
             heartbeat_s: 0.0,
             starts: None,
@@ -153,6 +166,7 @@ impl Default for RunConfig {
             strategy: Strategy::Nbv,
             scan: ScanKind::Stop,
             frontier_file: None,
+            merge: None,
         }
     }
 }
@@ -298,9 +312,13 @@ pub(crate) fn raw_points(scan: &ScanInput) -> Vec<Point2> {
         .collect()
 }
 
-/// One simulated VL53L0X sample from `pose` along its heading: true range + N(0, σ(r)) with
-/// σ from the datasheet table, whole millimetres; out of range beyond `range_max_m` or past
-/// the incidence dropout, a fault below 3 cm.
+/// Rays of a simulated beam are at most this far apart at the end of the cast, metres.
+const BEAM_RAY_GAP_M: f64 = 0.01;
+
+/// One simulated VL53L0X sample from `pose` along its heading: the surface the beam
+/// reports ([`RunConfig::beam_width_rad`]) + N(0, σ(r)) with σ from the datasheet table, whole
+/// millimetres; out of range beyond `range_max_m` or when that surface is seen past the
+/// incidence dropout, a fault below 3 cm.
 pub fn range_sample(
     walls: &SegmentIndex<usize>,
     pose: Pose2,
@@ -309,8 +327,14 @@ pub fn range_sample(
     rng: &mut StdRng,
 ) -> RangeSample {
     let noise = RangeNoise::default();
-    let dir = Point2::from_polar(1.0, pose.heading_rad);
-    match walls.cast(pose.position, dir, range_max_m * 1.5) {
+    let hit = walls.cast_beam(
+        pose.position,
+        pose.heading_rad,
+        cfg.beam_width_rad,
+        range_max_m * 1.5,
+        BEAM_RAY_GAP_M,
+    );
+    match hit {
         Some(hit) if hit.cos_incidence >= cfg.incidence_dropout_rad.cos() => {
             let r = hit.distance + gaussian(rng) * noise.sigma_m(hit.distance);
             if r < 0.03 {
@@ -514,6 +538,10 @@ impl<'a> Sim<'a> {
                 .frontier
                 .with_file(text)
                 .map_err(|e| RunError::FrontierFile(e.to_string()))?;
+        }
+        if let Some(merge) = &cfg.merge {
+            merge.validate().map_err(|e| RunError::Invalid(e.0))?;
+            coord.merge = merge.clone();
         }
         let radius = coord.nbv.robot_radius_m;
         let starts: Vec<Pose2> = match &cfg.starts {
@@ -804,6 +832,17 @@ pub fn run(spec: &WorldSpec, cfg: &RunConfig) -> Result<Outcome, RunError> {
     run_with_view(spec, cfg, &viz::Viewer::off())
 }
 
+/// [`run`], handing every global map to `inspect` as it is merged (with the simulated time
+/// as its argument): a check that must hold after *every* merge, not only at the
+/// end, sees each one.
+pub fn run_inspected(
+    spec: &WorldSpec,
+    cfg: &RunConfig,
+    inspect: &mut dyn FnMut(f64, &SafeRegion),
+) -> Result<Outcome, RunError> {
+    run_observed(spec, cfg, &viz::Viewer::off(), inspect)
+}
+
 /// Draws a plan's targets and searched paths.
 pub(crate) fn view_plan(
     view: &viz::Viewer,
@@ -836,6 +875,15 @@ pub fn run_with_view(
     spec: &WorldSpec,
     cfg: &RunConfig,
     view: &viz::Viewer,
+) -> Result<Outcome, RunError> {
+    run_observed(spec, cfg, view, &mut |_, _| {})
+}
+
+fn run_observed(
+    spec: &WorldSpec,
+    cfg: &RunConfig,
+    view: &viz::Viewer,
+    inspect: &mut dyn FnMut(f64, &SafeRegion),
 ) -> Result<Outcome, RunError> {
     let (mut sim, coord_cfg) = Sim::new(spec, cfg)?;
     let mut driver = Driver::new(Coordinator::new(coord_cfg));
@@ -905,6 +953,7 @@ pub fn run_with_view(
                 Strategy::Frontier => driver.core.integrate_scan(id, &scan_input(&scan), t),
             }
             scans_total += 1;
+            inspect(t, driver.core.map());
             let cov = sim.score(driver.core.map());
             coverage_now = cov;
             if view.is_enabled() {

@@ -154,6 +154,12 @@ struct RunArgs {
     /// Ranger maximum range override, metres.
     #[arg(long)]
     range_max_m: Option<f64>,
+    /// Width of the simulated ranger's beam, degrees: a reading returns the surface on the
+    /// beam's centre line or a nearer object elsewhere in the cone. 0 is a thin ray, which
+    /// passes poles narrower than the gap between two bearings (3 cm beyond 0.86 m at 2°);
+    /// 2 (the bearing spacing) covers the whole turn, so no pole is passed.
+    #[arg(long, default_value_t = 0.0)]
+    beam_width_deg: f64,
     /// Write the final map as GeoJSON (map metres) to this file.
     #[arg(long)]
     map_out: Option<std::path::PathBuf>,
@@ -460,6 +466,9 @@ fn validate(a: &RunArgs) -> anyhow::Result<()> {
     {
         bail!("--range-max-m must be in (0.1, 60) m, got {r}");
     }
+    if !(0.0..=30.0).contains(&a.beam_width_deg) {
+        bail!("--beam-width-deg must be in [0, 30] degrees, got {}", a.beam_width_deg);
+    }
     if !(0.0..1.0).contains(&a.zenoh.drop_fraction) {
         bail!("--drop-fraction must be in [0, 1), got {}", a.zenoh.drop_fraction);
     }
@@ -659,6 +668,7 @@ fn run(a: RunArgs) -> anyhow::Result<std::process::ExitCode> {
         starts: (!a.starts.is_empty()).then(|| a.starts.clone()),
         robot_radius_m: a.robot_radius_m.or(file_radius),
         range_max_m: a.range_max_m,
+        beam_width_rad: a.beam_width_deg.to_radians(),
         strategy: a.strategy,
         scan: a.scan_mode,
         wheel_noise_frac: a.wheel_noise,

@@ -4,7 +4,9 @@
 
 use shared_map::{Point2, Pose2};
 use sim_fleet::bench::{BenchSpec, run_bench, scan_mode_ratios, summary_csv, write_outputs};
-use sim_fleet::fleet::{Report, RunConfig, RunError, ScanKind, Strategy, run, scan_input};
+use sim_fleet::fleet::{
+    Report, RunConfig, RunError, ScanKind, Strategy, run, run_inspected, scan_input,
+};
 use sim_fleet::worlds;
 use std::process::Command;
 
@@ -18,13 +20,14 @@ fn check_complete(r: &Report) {
     assert!(r.coverage >= 0.97, "{} x{}: coverage {}", r.world, r.agents, r.coverage);
     assert!(r.false_free_m2 <= 1e-3, "{} x{}: false free {}", r.world, r.agents, r.false_free_m2);
     // `furnished` has legs and partitions thinner than twice the 5 cm false-free tolerance:
-    // a leg no ray hit, or a 2 cm screen entered by noise, can end up inside the map (0–3
-    // of its 9 obstacles in 15 runs; see ARCHITECTURE.md, "Never erase an obstacle"). Every
-    // other world's islands are thick: none may be erased.
+    // a 2 cm screen's middle, entered from a face by noise within the tolerance, can be
+    // inside the map (this figure counts an obstacle whose deepest point is; the per-merge
+    // test above checks what the tolerance does not allow). Every other world's islands are
+    // thick: none may be erased.
     if r.world == "furnished" {
-        // A guard, not a goal: 0–3 of 9 measured over 15 runs (1, 3, 4 robots × 5 seeds).
+        // A guard, not a goal: 0–1 of 9 measured over 40 runs (1, 2, 4, 8 robots × 5 seeds).
         assert!(
-            r.obstacles_erased <= 3,
+            r.obstacles_erased <= 2,
             "furnished x{}: {} obstacles erased",
             r.agents,
             r.obstacles_erased
@@ -32,11 +35,9 @@ fn check_complete(r: &Report) {
     } else {
         assert_eq!(r.obstacles_erased, 0, "{} x{}: obstacles erased", r.world, r.agents);
     }
-    // `furnished`'s 3 cm poles pass between two rays beyond ~0.86 m, so a robot can touch
-    // one that no ray has hit (issue 16: the bench of 2026-12-15 counted contacts in 0, 1
-    // and 17 of its NBV runs with 1, 2 and 4 robots; seed 1 with one robot and the
-    // continuous scan touches one since the free-edge memory waits for a second look). A
-    // guard there, zero everywhere else.
+    // `furnished`'s 3 cm poles pass between two thin rays beyond ~0.86 m, so a robot can
+    // touch one that no ray has hit (the default ranger is a thin ray; with a 2° beam the
+    // per-merge test above sees no contact). A guard there, zero everywhere else.
     let wall_contacts_allowed = if r.world == "furnished" { 1 } else { 0 };
     assert!(
         r.collisions.wall <= wall_contacts_allowed && r.collisions.robot == 0,
@@ -64,6 +65,137 @@ fn check_complete(r: &Report) {
         r.agents,
         r.overlap_ratio
     );
+}
+
+/// Points of one obstacle of `furnished` that the map must not erase: its body eroded by
+/// 2 mm (each vertex and edge middle moved 2 mm towards the centre, the centre, and the
+/// middle line of a thin rectangle every 5 mm).
+fn probe_points(island: &[Point2]) -> Vec<Point2> {
+    let n = island.len() as f64;
+    let centre = island.iter().fold(Point2::new(0.0, 0.0), |s, p| s + *p) * (1.0 / n);
+    let mut points = vec![centre];
+    for (k, p) in island.iter().enumerate() {
+        let q = island[(k + 1) % island.len()];
+        for v in [*p, (*p + q) * 0.5] {
+            points.push(v + (centre - v).normalized() * 0.002);
+        }
+    }
+    if island.len() == 4 {
+        // The rectangle's long middle line.
+        let (a, b, d) = if island[0].distance(island[1]) > island[1].distance(island[2]) {
+            (island[1], island[0], island[2])
+        } else {
+            (island[1], island[2], island[0])
+        };
+        let (start, along) = (a + (d - a) * 0.5, (b - a).normalized());
+        let len = a.distance(b);
+        points.extend(
+            (0..)
+                .map(|k| 0.002 + 0.005 * f64::from(k))
+                .take_while(|&x| x <= len - 0.002)
+                .map(|x| start + along * x),
+        );
+    }
+    points
+}
+
+/// Segments across a thin rectangle, every 5 mm along it but 6 cm clear of its ends, from 6 cm before one face to
+/// 6 cm past the other (further than the 5 cm false-free tolerance on both sides), sampled
+/// every 5 mm: if one lies inside the map, the map has a way through the partition.
+fn cross_sections(island: &[Point2]) -> Vec<Vec<Point2>> {
+    if island.len() != 4 {
+        return Vec::new();
+    }
+    let (a, b, d) = if island[0].distance(island[1]) > island[1].distance(island[2]) {
+        (island[1], island[0], island[2])
+    } else {
+        (island[1], island[2], island[0])
+    };
+    let (along, across) = ((b - a).normalized(), (d - a).normalized());
+    let (len, span) = (a.distance(b), a.distance(d) + 0.12);
+    // Not within the tolerance of an end face, which noise may wrap around.
+    (0..)
+        .map(|k| 0.06 + 0.005 * f64::from(k))
+        .take_while(|&x| x <= len - 0.06)
+        .map(|x| {
+            let start = a + along * x - across * 0.06;
+            (0..)
+                .map(|j| 0.005 * f64::from(j))
+                .take_while(|&y| y <= span)
+                .map(|y| start + across * y)
+                .collect()
+        })
+        .collect()
+}
+
+/// `p` is inside `map` and further than the scan's false-free tolerance (5 cm) from its
+/// boundary: the map has lost the obstacle there, not merely placed its wall within the
+/// tolerance (by design a wall may lie up to 5 cm beyond the surface, so a 3 cm pole or a
+/// 2 cm partition may be entered from a face by noise; see ARCHITECTURE.md, "Never erase
+/// an obstacle").
+fn erased_at(map: &shared_map::SafeRegion, p: Point2) -> bool {
+    map.contains(p)
+        && map.edges().all(|e| shared_map::geom::point_segment_distance(p, e.a, e.b) > 0.05)
+}
+
+/// Every breach of a `furnished` obstacle in any global map of runs with 1 and 4 robots,
+/// seeds 1–3, under `cfg` (with `first_only`, up to the first run with one).
+fn furnished_breaches(cfg: &RunConfig, first_only: bool) -> Vec<String> {
+    let spec = worlds::by_name("furnished").unwrap();
+    let probes: Vec<Vec<Point2>> = spec.world.islands.iter().map(|i| probe_points(i)).collect();
+    let crossings: Vec<Vec<Vec<Point2>>> =
+        spec.world.islands.iter().map(|i| cross_sections(i)).collect();
+    let mut breaches = Vec::new();
+    for agents in [1, 4] {
+        for seed in 1..=3 {
+            let run_cfg = RunConfig { agents, seed, ..cfg.clone() };
+            let mut inspect = |t: f64, map: &shared_map::SafeRegion| {
+                for (i, (points, sections)) in probes.iter().zip(&crossings).enumerate() {
+                    let at = |p: &Point2| format!("({:.3}, {:.3})", p.x, p.y);
+                    if let Some(p) = points.iter().find(|p| erased_at(map, **p)) {
+                        breaches
+                            .push(format!("x{agents} seed {seed} t {t:.0} s: {i} at {}", at(p)));
+                    }
+                    if let Some(s) = sections.iter().find(|s| s.iter().all(|p| map.contains(*p))) {
+                        breaches.push(format!(
+                            "x{agents} seed {seed} t {t:.0} s: way through {i} at {}",
+                            at(&s[s.len() / 2])
+                        ));
+                    }
+                }
+            };
+            let out = run_inspected(&spec, &run_cfg, &mut inspect).unwrap();
+            let c = out.report.collisions;
+            if c.wall > 0 {
+                breaches.push(format!("x{agents} seed {seed}: {} wall contacts", c.wall));
+            }
+            if first_only && !breaches.is_empty() {
+                return breaches;
+            }
+        }
+    }
+    breaches
+}
+
+/// After every merge, in `furnished` (3 cm table legs, 3 and 8 cm poles, 2, 3 and 5 cm
+/// partitions), with 1 and 4 robots: no point of an obstacle's body eroded by 2 mm lies in
+/// the map further than the false-free tolerance from its boundary, no partition has a way
+/// through it, and no robot touches anything — with a ranger whose 2° beam covers the gap
+/// between two bearings (`--beam-width-deg 2`; not yet the default, see
+/// `RunConfig::beam_width_rad`). Each of the two things that make it hold is switched off
+/// in turn, and the check then fails: a thin-ray ranger (the default) passes poles no ray
+/// hits, and without the thin-wall band the two faces of a partition, each placed within
+/// the false-free tolerance, cross.
+#[test]
+fn no_merge_ever_puts_a_thin_obstacle_inside_the_map() {
+    let beam = RunConfig { beam_width_rad: 2f64.to_radians(), ..RunConfig::default() };
+    let breaches = furnished_breaches(&beam, false);
+    assert!(breaches.is_empty(), "{breaches:?}");
+    let thin_rays = furnished_breaches(&RunConfig { beam_width_rad: 0.0, ..beam.clone() }, true);
+    assert!(!thin_rays.is_empty(), "a thin-ray ranger erased no pole: the check is blind");
+    let no_band = shared_map::MergeConfig { thin_wall_band_m: 0.0, ..Default::default() };
+    let unbanded = furnished_breaches(&RunConfig { merge: Some(no_band), ..beam }, true);
+    assert!(!unbanded.is_empty(), "partitions held without the thin-wall band: the check is blind");
 }
 
 /// The built-in worlds the all-worlds test holds to `complete` at ≥ 97 %: all but
@@ -1107,18 +1239,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 29 path 43.103655 coverage 0.993224707 \
-         t 2521.68 vertices 678 digest 813701f2c58faaef",
-        "furnished x2 seed 3 nbv: complete scans 17 path 31.419871 coverage 0.988986826 \
-         t 2319.50 vertices 594 digest 08d6cc8d8e6c0230",
+        "two-rooms x3 seed 1 nbv: complete scans 31 path 50.654254 coverage 0.991681016 \
+         t 2758.98 vertices 727 digest edce07fa766c2352",
+        "furnished x2 seed 3 nbv: complete scans 18 path 30.962040 coverage 0.989027448 \
+         t 2315.22 vertices 576 digest ec6103e6256b8b8e",
         "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.982409355 \
          t 534.26 vertices 128 digest 7ba7677433d20ab1",
         "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
          t 732.80 vertices 1445 digest 354173d2593fb26c",
-        "seed-islands x4 seed 2 nbv: complete scans 23 path 37.403417 coverage 0.993820359 \
-         t 1497.04 vertices 481 digest 4a25e1d4c1a92c98",
-        "maze x3 seed 1 nbv: complete scans 58 path 158.953648 coverage 0.990690146 \
-         t 5259.32 vertices 1289 digest bc7115b1a0741958",
+        "seed-islands x4 seed 2 nbv: complete scans 24 path 43.086430 coverage 0.992418539 \
+         t 1554.94 vertices 513 digest 6cf0ac53ef7a36db",
+        "maze x3 seed 1 nbv: complete scans 52 path 145.866304 coverage 0.988856644 \
+         t 4655.24 vertices 1411 digest 525d2faef15c2c8d",
     ];
     assert_eq!(got, want);
 }
