@@ -109,6 +109,76 @@ fn measure(free: &Shapes, region: &SafeRegion, tolerance_m: f64) -> Coverage {
     }
 }
 
+/// Metres of wall along which `region` has *lost* the obstacle behind it: a point of the
+/// obstacle (2, 10, 20, 35 or 50 mm behind the wall, sampled every centimetre along every
+/// wall of `world`) lies inside `region` further than `tolerance_m` from the region's
+/// boundary.
+///
+/// A map may place a wall up to the false-free tolerance beyond the surface, so obstacle
+/// points *near* the map's boundary are the tolerance at work. One deep inside the map is
+/// not: the map holds no wall where there is one — a way through a partition thinner than
+/// twice the tolerance, or a pole erased. The false-free area cannot see either (it only
+/// counts map area further than the tolerance from free space, and such an obstacle has
+/// none).
+///
+/// ```
+/// use shared_map::metrics::lost_wall_m;
+/// use shared_map::{EdgeLabel, Point2, Polygon, Ring, SafeRegion, World};
+/// let p = Point2::new;
+/// let rect = |x0: f64, y0: f64, x1: f64, y1: f64| vec![p(x0, y0), p(x1, y0), p(x1, y1), p(x0, y1)];
+/// // A 2 cm partition 1 m long across a 4 × 4 m room.
+/// let world = World::new(rect(0.0, 0.0, 4.0, 4.0), vec![rect(1.5, 1.99, 2.5, 2.01)]).unwrap();
+/// let region = |holes: Vec<Vec<Point2>>| {
+///     let outer = Ring::uniform(rect(0.1, 0.1, 3.9, 3.9), EdgeLabel::Free).unwrap();
+///     // Holes run clockwise.
+///     let holes = holes
+///         .into_iter()
+///         .map(|h| Ring::uniform(h.into_iter().rev().collect(), EdgeLabel::solid(0.01)).unwrap())
+///         .collect();
+///     SafeRegion::new(vec![Polygon { outer, holes }]).unwrap()
+/// };
+/// // The map keeps the partition, its walls placed up to 4 cm beyond the surface: nothing lost.
+/// let kept = region(vec![rect(1.54, 2.0, 2.46, 2.001)]);
+/// assert_eq!(lost_wall_m(&world, &kept, 0.05), 0.0);
+/// // The map has lost it: all of it (both faces, 2 m of wall, and its ends) is lost.
+/// let lost = lost_wall_m(&world, &region(vec![]), 0.05);
+/// assert!((2.0..2.1).contains(&lost), "{lost}");
+/// ```
+pub fn lost_wall_m(world: &World, region: &SafeRegion, tolerance_m: f64) -> f64 {
+    const STEP_M: f64 = 0.01;
+    const DEPTHS_M: [f64; 5] = [0.002, 0.01, 0.02, 0.035, 0.05];
+    let boundary = crate::raycast::SegmentIndex::new(region.edges().map(|e| (e.a, e.b, ())));
+    if boundary.is_empty() {
+        return 0.0;
+    }
+    let lost_at = |p: Point2| {
+        // The cheap test first: almost every obstacle point is near the map's boundary.
+        boundary.distance(p) > tolerance_m && !world.is_free(p) && region.contains(p)
+    };
+    let mut lost = 0.0;
+    for (a, b, _) in world.walls() {
+        let len = a.distance(b);
+        if len <= 0.0 {
+            continue;
+        }
+        // Walls run with free space on their left: the obstacle is on the right.
+        let (along, into) = ((b - a) * (1.0 / len), (b - a).normalized().right_normal());
+        #[expect(
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss,
+            reason = "a sample count along one wall (a world is at most a few km across)"
+        )]
+        let samples = (len / STEP_M).ceil() as usize;
+        for k in 0..samples {
+            let s = a + along * ((k as f64 + 0.5) * len / samples as f64);
+            if DEPTHS_M.iter().any(|&d| lost_at(s + into * d)) {
+                lost += len / samples as f64;
+            }
+        }
+    }
+    lost
+}
+
 /// Indices of `world`'s islands whose core — the deepest point found on a grid of 65 × 65
 /// samples over the island (a point just inside its longest edge when no sample falls
 /// inside a thin diagonal one) — lies inside `region`: obstacles the map has erased.

@@ -6,7 +6,7 @@
 
 use crate::geom::Point2;
 use parry2d::math::Vector;
-use parry2d::query::{Ray, RayCast};
+use parry2d::query::{PointQuery, Ray, RayCast};
 use parry2d::shape::Polyline;
 
 /// Segments with payloads, indexed for ray casts.
@@ -105,6 +105,26 @@ impl<T: Copy> SegmentIndex<T> {
             data: self.data[segment],
             cos_incidence: normal.dot(dir).abs().min(1.0),
         })
+    }
+
+    /// Distance from `p` to the nearest segment (infinite without segments), BVH-accelerated:
+    /// O(log n).
+    ///
+    /// ```
+    /// use shared_map::Point2;
+    /// use shared_map::raycast::SegmentIndex;
+    /// let walls = SegmentIndex::new([(Point2::new(0.0, 0.0), Point2::new(4.0, 0.0), ())]);
+    /// assert!((walls.distance(Point2::new(1.0, 0.25)) - 0.25).abs() < 1e-6);
+    /// assert!((walls.distance(Point2::new(5.0, 0.0)) - 1.0).abs() < 1e-6);
+    /// ```
+    pub fn distance(&self, p: Point2) -> f64 {
+        let Some(polyline) = self.polyline.as_ref() else { return f64::INFINITY };
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "parry2d works in f32, around a local centre so precision stays sub-millimetre"
+        )]
+        let local = Vector::new((p.x - self.centre.x) as f32, (p.y - self.centre.y) as f32);
+        f64::from(polyline.distance_to_local_point(local, false))
     }
 
     /// What a ranger with a beam of full width `width_rad` centred on `heading_rad` reports

@@ -50,6 +50,8 @@ pub struct BenchSpec {
     pub progress: bool,
     /// A `[frontier]` table for the frontier runs (see [`RunConfig::frontier_file`]).
     pub frontier_file: Option<String>,
+    /// The ranger's beam width, radians (see [`RunConfig::beam_width_rad`]).
+    pub beam_width_rad: f64,
 }
 
 /// Bench-wide figures.
@@ -70,6 +72,8 @@ pub struct BenchMeta {
     pub peak_rss_mib: f64,
     /// Runs that could not start (message per run).
     pub errors: Vec<String>,
+    /// The simulated ranger's beam width, degrees (0: a thin ray).
+    pub beam_width_deg: f64,
 }
 
 /// All reports and the bench figures.
@@ -148,6 +152,7 @@ pub fn run_bench(spec: &BenchSpec) -> BenchResults {
                         scan: job.scan,
                         max_sim_time_s: spec.max_sim_time_s,
                         frontier_file: spec.frontier_file.clone(),
+                        beam_width_rad: spec.beam_width_rad,
                         ..RunConfig::default()
                     };
                     let t0 = Instant::now();
@@ -199,6 +204,7 @@ pub fn run_bench(spec: &BenchSpec) -> BenchResults {
             sim_speed_per_core: sim_s / run_wall.max(1e-9),
             peak_rss_mib: peak_rss_mib(),
             errors,
+            beam_width_deg: spec.beam_width_rad.to_degrees(),
         },
         reports,
     }
@@ -316,7 +322,8 @@ pub fn summary_csv(reports: &[Report]) -> String {
          scan_time_s_median,scan_time_s_min,scan_time_s_max,\
          planning_p95_ms_median,planning_p95_ms_min,planning_p95_ms_max,\
          overlap_median,overlap_min,overlap_max,\
-         false_free_m2_max,obstacles_erased_max,collisions_wall,collisions_robot,time_limited\n",
+         false_free_m2_max,obstacles_erased_max,lost_wall_m_max,collisions_wall,collisions_robot,\
+         time_limited\n",
     );
     for ((world, agents, strategy), runs) in groups(reports) {
         let count = |reason: &str| runs.iter().filter(|r| r.done_reason == reason).count();
@@ -345,7 +352,7 @@ pub fn summary_csv(reports: &[Report]) -> String {
             .collect();
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{},{:.4},{},{},{},{}",
+            "{},{},{},{},{},{},{},{:.4},{},{:.2},{},{},{}",
             spread_col(&counted, &|r| first_at(r, 0.95).map(|c| c.scans as f64)),
             spread_col(&counted, &|r| first_at(r, 0.95).map(|c| c.path_m)),
             spread_col(&counted, &|r| Some(r.scans as f64)),
@@ -355,6 +362,7 @@ pub fn summary_csv(reports: &[Report]) -> String {
             spread_col(&counted, &|r| Some(r.overlap_ratio)),
             runs.iter().map(|r| r.false_free_m2).fold(0.0, f64::max),
             runs.iter().map(|r| r.obstacles_erased).max().unwrap_or(0),
+            runs.iter().map(|r| r.lost_wall_m).fold(0.0, f64::max),
             runs.iter().map(|r| r.collisions.wall).sum::<usize>(),
             runs.iter().map(|r| r.collisions.robot).sum::<usize>(),
             limited.join(";"),

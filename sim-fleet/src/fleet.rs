@@ -229,6 +229,10 @@ pub struct Report {
     /// Free-standing obstacles whose core lies in the final map (what the false-free area
     /// cannot see: an obstacle thinner than 10 cm has no point 5 cm deep).
     pub obstacles_erased: usize,
+    /// Metres of wall along which the final map has lost the obstacle behind it (an
+    /// obstacle point inside the map further than the 5 cm tolerance from its boundary:
+    /// a way through a thin wall, an erased pole; `shared_map::metrics::lost_wall_m`).
+    pub lost_wall_m: f64,
     /// Ground-truth free area (the piece holding the starts), m².
     pub free_area_m2: f64,
     /// First simulated time with coverage ≥ 90 %, seconds.
@@ -800,6 +804,11 @@ impl<'a> Sim<'a> {
             coverage: cov.coverage,
             false_free_m2: cov.false_free_m2,
             obstacles_erased: shared_map::metrics::erased_obstacles(&self.spec.world, map).len(),
+            lost_wall_m: shared_map::metrics::lost_wall_m(
+                &self.spec.world,
+                map,
+                DEFAULT_FALSE_FREE_TOLERANCE_M,
+            ),
             free_area_m2: cov.free_area_m2,
             t90_s: self.t90,
             t99_s: self.t99,

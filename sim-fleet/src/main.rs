@@ -285,6 +285,9 @@ struct BenchArgs {
     /// Simulated-time limit per run, seconds.
     #[arg(long, default_value_t = 86_400.0)]
     max_sim_time: f64,
+    /// Width of the simulated ranger's beam, degrees (as `sim-fleet run --beam-width-deg`).
+    #[arg(long, default_value_t = 0.0)]
+    beam_width_deg: f64,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -820,11 +823,12 @@ fn print_summary(
         r.sim_time_s / wall.max(1e-9)
     );
     println!(
-        "coverage {:.2} % of {:.2} m², false-free {:.4} m², obstacles erased {}, t90 {}, t99 {}",
+        "coverage {:.2} % of {:.2} m², false-free {:.4} m², obstacles erased {}, wall lost {:.2} m, t90 {}, t99 {}",
         z(r.coverage * 100.0, 2),
         r.free_area_m2,
         z(r.false_free_m2, 4),
         r.obstacles_erased,
+        z(r.lost_wall_m, 2),
         fmt_t(r.t90_s),
         fmt_t(r.t99_s)
     );
@@ -899,6 +903,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         out,
         jobs,
         max_sim_time,
+        beam_width_deg,
         quiet,
     } = a;
     let frontier_file = frontier_file(frontier_config.as_deref(), &strategies)?;
@@ -926,6 +931,9 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
         bail!("--max-sim-time must be a positive number of seconds");
     }
+    if !(0.0..=30.0).contains(&beam_width_deg) {
+        bail!("--beam-width-deg must be in [0, 30] degrees, got {beam_width_deg}");
+    }
     // Found now, not after hours of runs.
     check_output_dir(out, "--out")?;
     if let Some(0) = jobs {
@@ -942,6 +950,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
         max_sim_time_s: max_sim_time,
         progress: !quiet,
         frontier_file,
+        beam_width_rad: beam_width_deg.to_radians(),
     };
     let results = sim_fleet::bench::run_bench(&spec);
     for w in sim_fleet::bench::write_outputs(&results, out)? {

@@ -35,6 +35,9 @@ fn check_complete(r: &Report) {
     } else {
         assert_eq!(r.obstacles_erased, 0, "{} x{}: obstacles erased", r.world, r.agents);
     }
+    // No wall lost anywhere: no way through a partition, no pole erased at the end (what
+    // neither the false-free area nor the count above can see).
+    assert!(r.lost_wall_m < 1e-9, "{} x{}: {} m of wall lost", r.world, r.agents, r.lost_wall_m);
     // `furnished`'s 3 cm poles pass between two thin rays beyond ~0.86 m, so a robot can
     // touch one that no ray has hit (the default ranger is a thin ray; with a 2° beam the
     // per-merge test above sees no contact). A guard there, zero everywhere else.
@@ -219,6 +222,7 @@ fn every_built_in_world_is_explored_completely_and_safely_by_one_and_three_robot
         max_sim_time_s: 86_400.0,
         progress: false,
         frontier_file: None,
+        beam_width_rad: 0.0,
     };
     let results = run_bench(&spec);
     assert!(results.meta.errors.is_empty(), "{:?}", results.meta.errors);
@@ -368,6 +372,7 @@ fn time_limited_runs_are_listed_not_averaged_into_the_summary() {
         max_sim_time_s: 900.0,
         progress: false,
         frontier_file: None,
+        beam_width_rad: 0.0,
     };
     let results = run_bench(&spec);
     let csv = summary_csv(&results.reports);
@@ -413,6 +418,7 @@ fn the_bench_writes_results_summary_and_plots() {
         max_sim_time_s: 86_400.0,
         progress: false,
         frontier_file: None,
+        beam_width_rad: 0.0,
     };
     let results = run_bench(&spec);
     assert_eq!(results.reports.len(), 16);
@@ -1240,17 +1246,17 @@ fn reference_runs_are_pinned() {
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
         "two-rooms x3 seed 1 nbv: complete scans 31 path 50.654254 coverage 0.991681016 \
-         t 2758.98 vertices 727 digest edce07fa766c2352",
+         t 2758.98 vertices 727 digest 1d3d3b7008e66d7d",
         "furnished x2 seed 3 nbv: complete scans 18 path 30.962040 coverage 0.989027448 \
-         t 2315.22 vertices 576 digest ec6103e6256b8b8e",
+         t 2315.22 vertices 576 digest af5c345dfc216591",
         "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.982409355 \
-         t 534.26 vertices 128 digest 7ba7677433d20ab1",
+         t 534.26 vertices 128 digest 13a243eae3457a20",
         "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
-         t 732.80 vertices 1445 digest 354173d2593fb26c",
+         t 732.80 vertices 1445 digest 5b67bb2571efa499",
         "seed-islands x4 seed 2 nbv: complete scans 24 path 43.086430 coverage 0.992418539 \
-         t 1554.94 vertices 513 digest 6cf0ac53ef7a36db",
+         t 1554.94 vertices 513 digest 1fccd9b7c918cab6",
         "maze x3 seed 1 nbv: complete scans 52 path 145.866304 coverage 0.988856644 \
-         t 4655.24 vertices 1411 digest 525d2faef15c2c8d",
+         t 4655.24 vertices 1411 digest 3ed14f8e305f2950",
     ];
     assert_eq!(got, want);
 }
