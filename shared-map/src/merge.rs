@@ -100,9 +100,11 @@ pub struct MergeConfig {
     /// walls, is an obstacle the map missed (a pole between two earlier rays): a band
     /// behind it is cut out of the map, metres (0 = off).
     pub carve_clearance_m: f64,
-    /// Depth of the band kept behind a wall whose other face a scan sees (a partition thinner
-    /// than the fuse depth), metres: the two faces' placements may cross by the scan's
-    /// false-free tolerance, and without it the wall would get a hole (0 = off).
+    /// Where a scan sees the other face of a known wall (a partition thinner than the fuse
+    /// depth) closer to it than this, or past it, a band this deep is kept behind the known
+    /// face, metres: each face may be placed up to the scan's false-free tolerance beyond its
+    /// surface, and without it the two could cross and the wall get a hole (0 = off; at
+    /// most `fuse_max_m`).
     pub thin_wall_band_m: f64,
 }
 
@@ -164,6 +166,9 @@ impl MergeConfig {
         if all.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
             return Err(MergeConfigError("every parameter must be finite and ≥ 0"));
         }
+        if self.thin_wall_band_m > self.fuse_max_m {
+            return Err(MergeConfigError("thin_wall_band_m must be ≤ fuse_max_m"));
+        }
         if self.fuse_min_m > self.fuse_max_m {
             return Err(MergeConfigError("fuse_min_m must not exceed fuse_max_m"));
         }
@@ -211,6 +216,8 @@ pub struct MergeStats {
     pub wall_gaps_closed: usize,
     /// Bands laid behind global walls.
     pub bands: usize,
+    /// Thin-wall bands laid (a scan saw the other face of a known wall close to it).
+    pub thin_wall_bands: usize,
     /// New-area pieces added.
     pub pieces_added: usize,
     /// New-area pieces dropped as slivers.
@@ -463,7 +470,8 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
                         // by a full band, but where the two faces' noisy placements come
                         // closer than the thin band (or cross), it keeps a wall between.
                         let depth = cfg.thin_wall_band_m;
-                        if other_face < depth {
+                        if depth > 0.0 && other_face < depth {
+                            stats.thin_wall_bands += 1;
                             bands.push((band(a, b, depth, depth * 0.5), ring.labels()[i]));
                         }
                     } else {

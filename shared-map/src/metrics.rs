@@ -116,10 +116,13 @@ fn measure(free: &Shapes, region: &SafeRegion, tolerance_m: f64) -> Coverage {
 ///
 /// A map may place a wall up to the false-free tolerance beyond the surface, so obstacle
 /// points *near* the map's boundary are the tolerance at work. One deep inside the map is
-/// not: the map holds no wall where there is one — a way through a partition thinner than
-/// twice the tolerance, or a pole erased. The false-free area cannot see either (it only
-/// counts map area further than the tolerance from free space, and such an obstacle has
-/// none).
+/// not: the map holds no wall where there is one — an erased pole, or a way through a
+/// partition thinner than twice the tolerance that is itself wider than about twice the
+/// tolerance (a narrower gap keeps its sides within the tolerance of every point in it;
+/// the per-merge test in sim-fleet checks cross-sections for those). The false-free area
+/// cannot see either (it only counts map area further than the tolerance from free space,
+/// and such an obstacle has none). Cost: one BVH distance query per centimetre of wall, and
+/// linear containment tests only where the map is far from a wall.
 ///
 /// ```
 /// use shared_map::metrics::lost_wall_m;
@@ -151,10 +154,14 @@ pub fn lost_wall_m(world: &World, region: &SafeRegion, tolerance_m: f64) -> f64 
     if boundary.is_empty() {
         return 0.0;
     }
+    let deepest = DEPTHS_M[DEPTHS_M.len() - 1];
     let lost_at = |p: Point2| {
         // The cheap test first: almost every obstacle point is near the map's boundary.
         boundary.distance(p) > tolerance_m && !world.is_free(p) && region.contains(p)
     };
+    // A sample further than this from the boundary has every depth on one side of it: one
+    // containment test decides (most of an unexplored world's walls end here).
+    let far_m = tolerance_m + deepest;
     let mut lost = 0.0;
     for (a, b, _) in world.walls() {
         let len = a.distance(b);
@@ -171,6 +178,9 @@ pub fn lost_wall_m(world: &World, region: &SafeRegion, tolerance_m: f64) -> f64 
         let samples = (len / STEP_M).ceil() as usize;
         for k in 0..samples {
             let s = a + along * ((k as f64 + 0.5) * len / samples as f64);
+            if boundary.distance(s) > far_m && !region.contains(s) {
+                continue;
+            }
             if DEPTHS_M.iter().any(|&d| lost_at(s + into * d)) {
                 lost += len / samples as f64;
             }

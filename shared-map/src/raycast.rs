@@ -135,10 +135,11 @@ impl<T: Copy> SegmentIndex<T> {
     /// on the beam, so the centre ray's range is kept (a wall met obliquely is not pulled
     /// in); but a narrow object inside the beam nearer than that surface (a table leg that
     /// a thin ray would pass) returns first, and is reported. The cone is swept by rays no
-    /// further apart than `max_gap_m` at `max_m`, so nothing wider than that falls between
-    /// them; a ray's hit counts as "something else" when it is nearer than the centre ray's
-    /// and off the centre surface's line by more than a millimetre (a wall built of many
-    /// collinear segments is one surface). The hit returned carries its own ray's
+    /// further apart than `max_gap_m` at the centre ray's range (or `max_m`; at most 4096
+    /// rays), so nothing wider than that falls between them; a ray's hit counts as
+    /// "something else" when it is nearer than the centre ray's and off the centre
+    /// surface's line by more than a millimetre (a straight wall built of many collinear
+    /// segments is one surface; a curve or a pixel staircase is not, and reads nearer). The hit returned carries its own ray's
     /// incidence and distance, so a reading placed on the centre line is never past a
     /// surface the beam covered. Width 0 is a plain [`Self::cast`].
     ///
@@ -175,15 +176,19 @@ impl<T: Copy> SegmentIndex<T> {
     ) -> Option<RayHit<T>> {
         let centre = self.cast(origin, Point2::from_polar(1.0, heading_rad), max_m);
         let width_rad = if width_rad.is_finite() { width_rad.clamp(0.0, 1.0) } else { 0.0 };
-        let arc_m = width_rad * max_m;
+        // Only hits nearer than the centre ray's count, so the rays need to be `max_gap_m`
+        // apart only out to there.
+        let reach_m = centre.map_or(max_m, |c| c.distance.min(max_m));
+        let arc_m = width_rad * reach_m;
         if arc_m <= 0.0 || max_gap_m <= 0.0 || !arc_m.is_finite() {
             return centre;
         }
-        // Rays every `max_gap_m` of arc at `max_m`, both edges included.
+        // Rays every `max_gap_m` of arc at `reach_m`, both edges included (at most 4096:
+        // past that, as at 1 rad and 40 m for 1 cm, the rays are further apart).
         #[expect(
             clippy::cast_possible_truncation,
             clippy::cast_sign_loss,
-            reason = "a ray count of at most a few thousand (width ≤ 1 rad)"
+            reason = "a ray count of at most 4096 (clamped)"
         )]
         let gaps = ((arc_m / max_gap_m).ceil() as usize).clamp(1, 4096);
         let on_centre_surface = |hit: &RayHit<T>| {
@@ -194,9 +199,10 @@ impl<T: Copy> SegmentIndex<T> {
             })
         };
         let nearer = (0..=gaps)
+            .filter(|&k| 2 * k != gaps) // the centre ray is cast already
             .filter_map(|k| {
                 let offset = width_rad * (k as f64 / gaps as f64 - 0.5);
-                self.cast(origin, Point2::from_polar(1.0, heading_rad + offset), max_m)
+                self.cast(origin, Point2::from_polar(1.0, heading_rad + offset), reach_m)
             })
             .filter(|h| centre.is_none_or(|c| h.distance < c.distance) && !on_centre_surface(h))
             .min_by(|a, b| a.distance.total_cmp(&b.distance));

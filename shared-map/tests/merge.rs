@@ -153,15 +153,16 @@ fn rescans_do_not_ratchet_walls_outward() {
     // Growth after the first few scans stays below what 5 mm along every wall would add.
     let growth = global.area() - area_after_5;
     assert!(growth < 0.005 * 8.8, "area grew by {growth} m² over 45 rescans");
-    // No vertex further outside the room than the scan's false-free tolerance (5 cm) allows
-    // one reading to be placed. (It was 4 cm until the thin-wall band of 2026-12-22: 4.4 cm
-    // since, one vertex; the growth bound above is what catches a ratchet.)
+    // No vertex further outside the room than the scan's false-free tolerance (5 cm) lets
+    // one reading be placed. (It was 4 cm until 2026-12-22; since, one early vertex stays
+    // at 4.4 cm with the thin-wall band, which also fires on noise zigzags that run back
+    // along one wall — a narrower rule (faces ≥ 3 cm with the room beyond in the scan)
+    // kept the 4.4 cm vertex and closed the corridor world, so it was not kept — and also
+    // with a trial rule that dropped straddling samples in the scan: each changes which
+    // later sightings retract it. The growth bound above is what catches a ratchet.)
     for v in global.edges().map(|e| e.a) {
         let outside = (-v.x).max(v.x - 2.4).max(-v.y).max(v.y - 2.0);
-        assert!(
-            outside < DEFAULT_FALSE_FREE_TOLERANCE_M,
-            "vertex {v:?} is {outside} m beyond the wall"
-        );
+        assert!(outside < DEFAULT_FALSE_FREE_TOLERANCE_M, "vertex {v:?} is {outside} m beyond");
     }
 }
 

@@ -543,6 +543,9 @@ impl<'a> Sim<'a> {
                 .with_file(text)
                 .map_err(|e| RunError::FrontierFile(e.to_string()))?;
         }
+        if !(cfg.beam_width_rad.is_finite() && (0.0..=0.6).contains(&cfg.beam_width_rad)) {
+            return Err(RunError::Invalid("beam_width_rad must be in [0, 0.6] rad (0–34°)"));
+        }
         if let Some(merge) = &cfg.merge {
             merge.validate().map_err(|e| RunError::Invalid(e.0))?;
             coord.merge = merge.clone();

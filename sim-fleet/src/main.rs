@@ -209,6 +209,8 @@ Summary terms:
   coverage       share of the world's free area (reachable from the starts) inside the map
   false-free     map area more than 5 cm inside obstacles (the map calls a wall free), m²
   obstacles erased  free-standing obstacles whose deepest point is inside the map
+  wall lost      metres of wall with an obstacle point inside the map further than 5 cm from
+                 its boundary (an erased pole, a way through a thin wall)
   t90, t99       simulated time until 90 % / 99 % coverage
   overlap        the areas each robot saw, summed, over what they saw together, minus 1
   planning       coordinator decision time, median (p50) and 95th percentile (p95), ms

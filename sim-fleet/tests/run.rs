@@ -39,8 +39,9 @@ fn check_complete(r: &Report) {
     // neither the false-free area nor the count above can see).
     assert!(r.lost_wall_m < 1e-9, "{} x{}: {} m of wall lost", r.world, r.agents, r.lost_wall_m);
     // `furnished`'s 3 cm poles pass between two thin rays beyond ~0.86 m, so a robot can
-    // touch one that no ray has hit (the default ranger is a thin ray; with a 2° beam the
-    // per-merge test above sees no contact). A guard there, zero everywhere else.
+    // touch one that no ray has hit yet, mid-run (the default ranger is a thin ray; with a
+    // 2° beam the per-merge test above sees no contact). By the end every pole has been hit
+    // and carved back (no wall lost, above). A guard there, zero everywhere else.
     let wall_contacts_allowed = if r.world == "furnished" { 1 } else { 0 };
     assert!(
         r.collisions.wall <= wall_contacts_allowed && r.collisions.robot == 0,
@@ -137,8 +138,9 @@ fn cross_sections(island: &[Point2]) -> Vec<Vec<Point2>> {
 /// 2 cm partition may be entered from a face by noise; see ARCHITECTURE.md, "Never erase
 /// an obstacle").
 fn erased_at(map: &shared_map::SafeRegion, p: Point2) -> bool {
+    let tolerance = shared_map::metrics::DEFAULT_FALSE_FREE_TOLERANCE_M;
     map.contains(p)
-        && map.edges().all(|e| shared_map::geom::point_segment_distance(p, e.a, e.b) > 0.05)
+        && map.edges().all(|e| shared_map::geom::point_segment_distance(p, e.a, e.b) > tolerance)
 }
 
 /// Every breach of a `furnished` obstacle in any global map of runs with 1 and 4 robots,
@@ -169,8 +171,8 @@ fn furnished_breaches(cfg: &RunConfig, first_only: bool) -> Vec<String> {
             };
             let out = run_inspected(&spec, &run_cfg, &mut inspect).unwrap();
             let c = out.report.collisions;
-            if c.wall > 0 {
-                breaches.push(format!("x{agents} seed {seed}: {} wall contacts", c.wall));
+            if c.wall + c.robot > 0 {
+                breaches.push(format!("x{agents} seed {seed}: contacts {c:?}"));
             }
             if first_only && !breaches.is_empty() {
                 return breaches;
@@ -181,8 +183,9 @@ fn furnished_breaches(cfg: &RunConfig, first_only: bool) -> Vec<String> {
 }
 
 /// After every merge, in `furnished` (3 cm table legs, 3 and 8 cm poles, 2, 3 and 5 cm
-/// partitions), with 1 and 4 robots: no point of an obstacle's body eroded by 2 mm lies in
-/// the map further than the false-free tolerance from its boundary, no partition has a way
+/// partitions), with 1 and 4 robots: no obstacle point (its centre, its vertices and edge
+/// middles moved 2 mm inwards, a thin rectangle's middle line) lies in the map further
+/// than the false-free tolerance from its boundary, no partition has a way
 /// through it, and no robot touches anything — with a ranger whose 2° beam covers the gap
 /// between two bearings (`--beam-width-deg 2`; not yet the default, see
 /// `RunConfig::beam_width_rad`). Each of the two things that make it hold is switched off
@@ -195,10 +198,15 @@ fn no_merge_ever_puts_a_thin_obstacle_inside_the_map() {
     let breaches = furnished_breaches(&beam, false);
     assert!(breaches.is_empty(), "{breaches:?}");
     let thin_rays = furnished_breaches(&RunConfig { beam_width_rad: 0.0, ..beam.clone() }, true);
-    assert!(!thin_rays.is_empty(), "a thin-ray ranger erased no pole: the check is blind");
+    // The poles are the 12-gons, obstacles 0–5.
+    let pole = |b: &String| (0..6).any(|i| b.contains(&format!("s: {i} at")));
+    assert!(thin_rays.iter().any(pole), "a thin-ray ranger erased no pole: {thin_rays:?}");
     let no_band = shared_map::MergeConfig { thin_wall_band_m: 0.0, ..Default::default() };
     let unbanded = furnished_breaches(&RunConfig { merge: Some(no_band), ..beam }, true);
-    assert!(!unbanded.is_empty(), "partitions held without the thin-wall band: the check is blind");
+    assert!(
+        unbanded.iter().any(|b| b.contains("way through")),
+        "partitions held without the thin-wall band: {unbanded:?}"
+    );
 }
 
 /// The built-in worlds the all-worlds test holds to `complete` at ≥ 97 %: all but
