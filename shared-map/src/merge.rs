@@ -439,15 +439,14 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
                 // Same-orientation local walls: `offset` = how far behind `e` they lie.
                 let mut reinforce = false;
                 let mut refine: Vec<(usize, f64)> = Vec::new();
-                let mut thin_wall = false;
-                // The other face nearest to `e` (how far behind it), if any.
+                // The other face of a thin wall nearest to `e` (how far behind it; infinite
+                // when no local wall faces `e` within the fuse depth).
                 let mut other_face = f64::INFINITY;
                 for &(f, same) in &found {
                     let (p, q, sigma_f) = index.walls[f];
                     let offset = ((p + q) * 0.5 - a).dot(normal);
                     if !same {
                         if offset.abs() <= depth {
-                            thin_wall = true;
                             other_face = other_face.min(offset);
                         }
                         continue;
@@ -465,7 +464,7 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
                     stats.reinforced_edges += 1;
                 }
                 if refine.is_empty() {
-                    if thin_wall {
+                    if other_face.is_finite() {
                         // The other face of a thin wall: the room beyond must not be cut
                         // by a full band, but where the two faces' noisy placements come
                         // closer than the thin band (or cross), it keeps a wall between.

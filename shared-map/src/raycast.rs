@@ -139,9 +139,10 @@ impl<T: Copy> SegmentIndex<T> {
     /// rays), so nothing wider than that falls between them; a ray's hit counts as
     /// "something else" when it is nearer than the centre ray's and off the centre
     /// surface's line by more than a millimetre (a straight wall built of many collinear
-    /// segments is one surface; a curve or a pixel staircase is not, and reads nearer). The hit returned carries its own ray's
-    /// incidence and distance, so a reading placed on the centre line is never past a
-    /// surface the beam covered. Width 0 is a plain [`Self::cast`].
+    /// segments is one surface; a curve or a pixel staircase is not, and reads nearer).
+    /// The hit returned carries its own ray's incidence and distance, so a reading placed
+    /// on the centre line is never past a surface the beam covered. Width 0 is a plain
+    /// [`Self::cast`].
     ///
     /// ```
     /// use shared_map::Point2;

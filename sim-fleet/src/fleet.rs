@@ -72,8 +72,9 @@ pub struct RunConfig {
     /// two bearings (3 cm beyond 0.86 m at 2°); the bearing spacing makes a scan's beams
     /// cover the whole turn, so no pole is passed (the VL53L0X's own field of view is far
     /// wider, 25°). Not yet the default: at 2° the corridor world's one-robot-wide corridor
-    /// closes in the map with the continuous scan (a door jamb seen at a beam's edge is
-    /// placed on its centre line, inside the corridor).
+    /// closes in the map (1 robot with the continuous scan ends `nothing_reachable`, 4
+    /// robots a false `complete` at 33–66 %); the cause is not found yet (no beam-edge
+    /// reading lands where it closes; see the 2026-12-22 note).
     pub beam_width_rad: f64,
     /// Print a progress line per scan.
     pub progress: bool,

@@ -447,6 +447,14 @@ fn same_file(a: &std::path::Path, b: &std::path::Path) -> bool {
 }
 
 /// Everything about a run's options that can be checked before it starts.
+/// `--beam-width-deg`, for `run` and `bench` alike.
+fn check_beam_width(deg: f64) -> anyhow::Result<()> {
+    if !(0.0..=30.0).contains(&deg) {
+        bail!("--beam-width-deg must be in [0, 30] degrees, got {deg}");
+    }
+    Ok(())
+}
+
 fn validate(a: &RunArgs) -> anyhow::Result<()> {
     check_mode_options(a)?;
     if a.agents == 0 || a.agents > 32 {
@@ -471,9 +479,7 @@ fn validate(a: &RunArgs) -> anyhow::Result<()> {
     {
         bail!("--range-max-m must be in (0.1, 60) m, got {r}");
     }
-    if !(0.0..=30.0).contains(&a.beam_width_deg) {
-        bail!("--beam-width-deg must be in [0, 30] degrees, got {}", a.beam_width_deg);
-    }
+    check_beam_width(a.beam_width_deg)?;
     if !(0.0..1.0).contains(&a.zenoh.drop_fraction) {
         bail!("--drop-fraction must be in [0, 1), got {}", a.zenoh.drop_fraction);
     }
@@ -933,9 +939,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
     if !(max_sim_time.is_finite() && max_sim_time > 0.0) {
         bail!("--max-sim-time must be a positive number of seconds");
     }
-    if !(0.0..=30.0).contains(&beam_width_deg) {
-        bail!("--beam-width-deg must be in [0, 30] degrees, got {beam_width_deg}");
-    }
+    check_beam_width(beam_width_deg)?;
     // Found now, not after hours of runs.
     check_output_dir(out, "--out")?;
     if let Some(0) = jobs {
