@@ -502,6 +502,8 @@ pub(crate) struct Sim<'a> {
     pub(crate) spec: &'a WorldSpec,
     pub(crate) cfg: &'a RunConfig,
     walls: SegmentIndex<usize>,
+    /// The walls bucketed for the per-tick contact test.
+    contact: crate::contact::ContactGrid,
     pub(crate) range_max_m: f64,
     pub(crate) radius_m: f64,
     robot_cfg: RobotConfig,
@@ -622,6 +624,7 @@ impl<'a> Sim<'a> {
             spec,
             cfg,
             walls: spec.world.wall_index(),
+            contact: crate::contact::ContactGrid::new(&spec.world, radius),
             range_max_m,
             radius_m: radius,
             robot_cfg,
@@ -714,11 +717,7 @@ impl<'a> Sim<'a> {
         };
         let moved = next.position.distance(r.pose.position);
         let radius = self.radius_m;
-        let wall = self
-            .spec
-            .world
-            .walls()
-            .any(|(a, b, _)| point_segment_distance(next.position, a, b) < radius);
+        let wall = self.contact.touches(next.position);
         let other = (0..self.robots.len())
             .filter(|&j| j != i)
             .any(|j| self.robots[j].pose.position.distance(next.position) < 2.0 * radius);

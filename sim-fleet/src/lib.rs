@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod bus_run;
+mod contact;
 pub mod faults;
 pub mod fleet;
 pub mod geojson;
