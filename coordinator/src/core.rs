@@ -20,7 +20,9 @@ use map_wire::TargetPlan;
 use protocol::{FailureReason, RobotId, RobotState, RobotStatus};
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
-use shared_map::nbv::{Blacklist, CandidatePaths, DoneReason, NbvConfig, decide};
+use shared_map::eroded_map::ErodedMap;
+use shared_map::nbv::{Blacklist, CandidatePaths, DoneReason, ErodedView, NbvConfig, decide_with};
+use shared_map::reachable::FreeShape;
 use shared_map::robots::{BusyRobot, IdleRobot};
 use shared_map::scan::ScanInput;
 use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, merge};
@@ -340,6 +342,9 @@ pub struct Coordinator {
     /// Targets of robots whose agent was lost, with their promised gain: handed to the
     /// nearest live robot at the next plan (preempting it if it is busy).
     orphans: Vec<(Point2, f64)>,
+    /// The map eroded by the robots' clearance, redone only where merges changed it
+    /// (derived state: not in snapshots).
+    eroded: ErodedMap,
 }
 
 impl Coordinator {
@@ -347,7 +352,6 @@ impl Coordinator {
     pub fn new(cfg: CoordinatorConfig) -> Self {
         let explorer = Self::empty_explorer(&cfg);
         Self {
-            cfg,
             explorer,
             robots: BTreeMap::new(),
             plan_id: 0,
@@ -358,6 +362,8 @@ impl Coordinator {
             done: None,
             counters: CoreCounters::default(),
             orphans: Vec::new(),
+            eroded: ErodedMap::new(cfg.nbv.clearance_m()),
+            cfg,
         }
     }
 
@@ -411,6 +417,20 @@ impl Coordinator {
             Explorer::Nbv { global, .. } => global,
             Explorer::Frontier { region, .. } => region,
         }
+    }
+
+    /// The map eroded by the robots' clearance, brought up to date.
+    fn eroded_pieces(&mut self) -> &[FreeShape] {
+        let map = match &self.explorer {
+            Explorer::Nbv { global, .. } => global,
+            Explorer::Frontier { region, .. } => region,
+        };
+        self.eroded.update(map)
+    }
+
+    /// How the erosion was kept up to date (whole-map, windowed, unchanged).
+    pub fn erosion_stats(&self) -> shared_map::eroded_map::ErosionStats {
+        self.eroded.stats()
     }
 
     /// Increases with every merge.
@@ -622,7 +642,7 @@ impl Coordinator {
             .map(|(&id, _)| id)
             .collect();
         if !stuck.is_empty() {
-            let pieces = shared_map::reachable::eroded(self.map(), nbv.clearance_m());
+            let pieces = self.eroded_pieces().to_vec();
             for id in stuck {
                 let Some(slot) = self.robots.get_mut(&id) else { continue };
                 if let Some(target) = slot.target.take() {
@@ -713,7 +733,9 @@ impl Coordinator {
         let chosen: Vec<(u16, Point2, Vec<Point2>, f64)> = match &mut self.explorer {
             Explorer::Nbv { global, blacklist } => {
                 blacklist.expire(t);
-                let d = decide(global, &idle, &busy, blacklist, t, &nbv, rng);
+                self.eroded.update(global);
+                let view = ErodedView { map: global, eroded: &self.eroded };
+                let d = decide_with(view, &idle, &busy, blacklist, t, &nbv, rng);
                 plan.candidates = d.candidates.iter().map(|c| (c.position, c.gain_m2)).collect();
                 plan.candidate_paths = d.candidate_paths;
                 plan.done = d.done;
@@ -790,7 +812,7 @@ impl Coordinator {
             return;
         }
         let clearance = self.cfg.nbv.clearance_m();
-        let pieces = shared_map::reachable::eroded(self.map(), clearance);
+        let pieces = self.eroded_pieces().to_vec();
         for (target, gain) in std::mem::take(&mut self.orphans) {
             let mut best: Option<(bool, f64, RobotId, Vec<Point2>)> = None;
             for (&id, s) in self.robots.iter().filter(|(_, s)| !s.lost) {
@@ -891,6 +913,7 @@ impl Coordinator {
             orphans: Vec::new(),
         });
         Ok(Self {
+            eroded: ErodedMap::new(cfg.nbv.clearance_m()),
             cfg,
             explorer: Explorer::Nbv { global: snap.global, blacklist: snap.blacklist },
             robots: snap.robots,

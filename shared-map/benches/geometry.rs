@@ -1,7 +1,8 @@
 //! Figures for the issue notes: local region from a 180 × 5 scan, merge into global maps of
 //! ~100 / 1 000 / 10 000 vertices, A(q) and visible solid length for one candidate, and one
-//! full NBV decision (candidates + scoring + paths) for 1 and 8 idle robots; validation of
-//! a hostile comb with 4 000 islands.
+//! full NBV decision (candidates + scoring + paths) for 1 and 8 idle robots, and the same
+//! right after a merge with the erosion kept up to date (`ErodedMap`) against eroding
+//! the whole map; validation of a hostile comb with 4 000 islands.
 #![allow(clippy::print_stdout, clippy::unwrap_used, missing_docs)]
 
 #[path = "../tests/common/mod.rs"]
@@ -80,7 +81,9 @@ fn bench(c: &mut Criterion) {
 }
 
 fn bench_decision(c: &mut Criterion) {
-    use shared_map::nbv::{Blacklist, NbvConfig, decide};
+    use shared_map::eroded_map::ErodedMap;
+    use shared_map::nbv::{Blacklist, ErodedView, NbvConfig, decide, decide_with};
+    use shared_map::reachable::eroded;
     use shared_map::robots::IdleRobot;
     // A partly explored 14 × 9 m world with islands: scans from its western half only.
     let world = random_world(5, 14.0, 9.0, 10);
@@ -88,7 +91,10 @@ fn bench_decision(c: &mut Criterion) {
         grid_poses(&world, 0.9, 0.3).into_iter().filter(|p| p.position.x < 7.0).collect();
     let cfg = MergeConfig::default();
     let mut global = SafeRegion::empty();
+    // The map one scan before the last: the erosion a coordinator would hold.
+    let mut before = SafeRegion::empty();
     for local in local_regions(&world, &poses, 2) {
+        before = global.clone();
         global = merge(&global, &local, &cfg).region;
     }
     let robots: Vec<IdleRobot> = grid_poses(&world, 1.0, 0.5)
@@ -126,6 +132,46 @@ fn bench_decision(c: &mut Criterion) {
         );
         c.bench_function(&format!("decision_{n}_robots"), |b| b.iter(|| run(black_box(n))));
     }
+
+    // One scan merged since the last decision: the whole-map erosion against the update.
+    let clearance = nbv.clearance_m();
+    let mut held = ErodedMap::new(clearance);
+    held.update(&before);
+    c.bench_function("erosion_whole_map", |b| b.iter(|| eroded(black_box(&global), clearance)));
+    c.bench_function("erosion_update_after_merge", |b| {
+        b.iter_batched(
+            || held.clone(),
+            |mut e| {
+                e.update(black_box(&global));
+                e
+            },
+            BatchSize::SmallInput,
+        )
+    });
+    let mut after = held.clone();
+    after.update(&global);
+    println!(
+        "erosion after one merge: {:?} (seams force a whole-map erosion every few updates)",
+        after.stats()
+    );
+    c.bench_function("decision_1_robot_after_merge", |b| {
+        b.iter_batched(
+            || held.clone(),
+            |mut e| {
+                e.update(black_box(&global));
+                decide_with(
+                    ErodedView { map: &global, eroded: &e },
+                    &robots[..1],
+                    &[],
+                    &Blacklist::default(),
+                    0.0,
+                    &nbv,
+                    &mut StdRng::seed_from_u64(1),
+                )
+            },
+            BatchSize::SmallInput,
+        )
+    });
 }
 
 fn bench_validate(c: &mut Criterion) {

@@ -14,6 +14,7 @@
 //! | [`polyline`] | optional polyline reduction of wall groups |
 //! | [`merge`] | merging a local region into the global map, which cannot fail |
 //! | [`reachable`] | inward offset by the robot's clearance, the piece holding the robot |
+//! | [`eroded_map`] | the eroded map kept up to date: re-erode only where the map changed |
 //! | [`raycast`] | BVH ray casts over labelled segments (parry2d) |
 //! | [`visibility`] | NBV visibility, visible solid length, potential gain A(q) |
 //! | [`world`] | ground-truth worlds and a seeded scan simulator for tests |
@@ -52,6 +53,7 @@
 //! ```
 
 pub mod cells;
+pub mod eroded_map;
 pub mod geom;
 pub mod label;
 pub mod merge;

@@ -28,14 +28,20 @@
 //!    unreachable. `Complete` when the free edge, or its unreachable part, is below
 //!    `free_edge_limit_m`; otherwise `NothingReachable` with the unreachable length.
 //!
+//! The reachable region comes from the map eroded by the clearance. A caller that decides
+//! again and again as the map grows keeps an [`ErodedMap`] and calls [`decide_with`]: the
+//! erosion is then redone only where the map changed, instead of over the whole map on
+//! every decision (it was most of a decision's time).
+//!
 //! Known weakness: A(q) assumes everything beyond a free edge is unknown out to the
 //! range, so a thin free edge tucked along a wall keeps promising area until robots have
 //! looked at it from several sides (seen: a 3-robot run of the two-room test world took
 //! 38 rounds where 15 suffice once the region was smoother).
 
+use crate::eroded_map::ErodedMap;
 use crate::geom::{Point2, point_segment_distance};
 use crate::planner::{Path, PlannerKind, RrtConfig, VisibilityGraph, rrt};
-use crate::reachable::{Disc, eroded, reachable_in};
+use crate::reachable::{Disc, FreeShape, eroded, reachable_in};
 use crate::region::SafeRegion;
 use crate::robots::{BusyRobot, IdleRobot};
 use crate::visibility::VisibilityIndex;
@@ -518,7 +524,7 @@ fn sample_candidates(
     map: &SafeRegion,
     index: &VisibilityIndex,
     unresolved: &PointSet,
-    reachable: &[crate::reachable::FreeShape],
+    reachable: &[FreeShape],
     blacklist: &Blacklist,
     now_s: f64,
     cfg: &NbvConfig,
@@ -573,7 +579,7 @@ fn probe_free_edges(
     map: &SafeRegion,
     index: &VisibilityIndex,
     unresolved: &PointSet,
-    reachable: &[crate::reachable::FreeShape],
+    reachable: &[FreeShape],
     cfg: &NbvConfig,
 ) -> (Vec<Point2>, f64) {
     let sees = |q: Point2, p: Point2| {
@@ -617,7 +623,7 @@ fn evaluate(
     p: Option<Point2>,
     index: &VisibilityIndex,
     unresolved: &PointSet,
-    reachable: &[crate::reachable::FreeShape],
+    reachable: &[FreeShape],
     blacklist: &Blacklist,
     now_s: f64,
     cfg: &NbvConfig,
@@ -671,7 +677,7 @@ fn paths_closer_than(a: &[Point2], b: &[Point2], d: f64) -> bool {
 
 /// The map as one decision sees it: the eroded free space and the visibility index.
 struct PlanningMap<'a> {
-    pieces: &'a [crate::reachable::FreeShape],
+    pieces: &'a [FreeShape],
     index: &'a VisibilityIndex,
 }
 
@@ -913,16 +919,57 @@ pub fn decide(
     cfg: &NbvConfig,
     rng: &mut impl Rng,
 ) -> Decision {
+    let pieces = eroded(map, cfg.clearance_m());
+    decide_on(map, &pieces, Robots { idle, busy }, blacklist, now_s, cfg, rng)
+}
+
+/// A map and its erosion, kept up to date by the caller across decisions.
+#[derive(Debug, Clone, Copy)]
+pub struct ErodedView<'a> {
+    /// The global map.
+    pub map: &'a SafeRegion,
+    /// The same map eroded ([`ErodedMap::update`] with `map`).
+    pub eroded: &'a ErodedMap,
+}
+
+/// [`decide`] on a map whose erosion the caller keeps ([`ErodedMap`]): the same decision
+/// up to the windowed erosion's sub-centimetre differences. An erosion by another
+/// clearance than `cfg`'s is not used (the map is eroded afresh).
+pub fn decide_with(
+    view: ErodedView<'_>,
+    idle: &[IdleRobot],
+    busy: &[BusyRobot],
+    blacklist: &Blacklist,
+    now_s: f64,
+    cfg: &NbvConfig,
+    rng: &mut impl Rng,
+) -> Decision {
+    let robots = Robots { idle, busy };
+    if (view.eroded.clearance_m() - cfg.clearance_m()).abs() > 1e-12 {
+        let pieces = eroded(view.map, cfg.clearance_m());
+        return decide_on(view.map, &pieces, robots, blacklist, now_s, cfg, rng);
+    }
+    decide_on(view.map, view.eroded.pieces(), robots, blacklist, now_s, cfg, rng)
+}
+
+fn decide_on(
+    map: &SafeRegion,
+    pieces: &[FreeShape],
+    Robots { idle, busy }: Robots<'_>,
+    blacklist: &Blacklist,
+    now_s: f64,
+    cfg: &NbvConfig,
+    rng: &mut impl Rng,
+) -> Decision {
     let free_edge_m = map.free_edge_length();
     let index = VisibilityIndex::new(map);
-    let pieces = eroded(map, cfg.clearance_m());
     let mut candidate_stats = CandidateStats::default();
     let unresolved = PointSet::new(&blacklist.unresolved);
     let mut candidates = sample_candidates(
         map,
         &index,
         &unresolved,
-        &pieces,
+        pieces,
         blacklist,
         now_s,
         cfg,
@@ -939,7 +986,7 @@ pub fn decide(
             map,
             &index,
             &unresolved,
-            &pieces,
+            pieces,
             blacklist,
             now_s,
             &relaxed,
@@ -948,7 +995,7 @@ pub fn decide(
         );
     }
     let (mut assignments, mut waiting, mut candidate_paths) = assign(
-        &PlanningMap { pieces: &pieces, index: &index },
+        &PlanningMap { pieces, index: &index },
         &candidates,
         Robots { idle, busy },
         cfg,
@@ -994,7 +1041,7 @@ pub fn decide(
         candidate_stats.probe_views = extra.len();
         if !extra.is_empty() {
             (assignments, waiting, candidate_paths) = assign(
-                &PlanningMap { pieces: &pieces, index: &index },
+                &PlanningMap { pieces, index: &index },
                 &extra,
                 Robots { idle, busy },
                 cfg,

@@ -133,7 +133,13 @@ impl VisibilityGraph {
             }
         }
         let shape = IndexedShape::new(shape);
-        corners.retain(|c| shape.shape.contains(c.0));
+        // A node 1 mm in along the corner's bisector is inside unless another boundary
+        // passes within that millimetre: one short ray cast from just off the corner,
+        // not a containment test over the whole boundary per corner.
+        corners.retain(|c| {
+            let just_off = c.1 + (c.0 - c.1) * 1e-3;
+            shape.segment_clear(just_off, c.0)
+        });
         let nodes: Vec<Point2> = corners.iter().map(|c| c.0).collect();
         let mut adjacency = vec![Vec::new(); nodes.len()];
         for i in 0..nodes.len() {
@@ -206,7 +212,7 @@ impl VisibilityGraph {
             pts.reverse();
             pts
         };
-        let mut order: Vec<u32> = (0..n as u32).filter(|&i| dist[i as usize].is_finite()).collect();
+        let order: Vec<u32> = (0..n as u32).filter(|&i| dist[i as usize].is_finite()).collect();
         goals
             .iter()
             .map(|&g| {
@@ -216,18 +222,23 @@ impl VisibilityGraph {
                 if self.shape.segment_clear(start, g) {
                     return Some(Path::from_points(vec![start, g]));
                 }
-                // Cheapest node that sees the goal: test in order of the lower bound.
-                order.sort_by(|&a, &b| {
-                    (dist[a as usize] + self.nodes[a as usize].distance(g))
-                        .total_cmp(&(dist[b as usize] + self.nodes[b as usize].distance(g)))
-                });
-                order.iter().find(|&&u| self.shape.segment_inside(self.nodes[u as usize], g)).map(
-                    |&u| {
+                // Cheapest node that sees the goal: test in order of the lower bound (each
+                // bound computed once, ties in node order).
+                let mut bounded: Vec<(f64, u32)> = order
+                    .iter()
+                    .map(|&u| (dist[u as usize] + self.nodes[u as usize].distance(g), u))
+                    .collect();
+                bounded.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                // Nodes are inside by construction and `g` was checked: one ray cast each.
+                bounded
+                    .iter()
+                    .map(|&(_, u)| u)
+                    .find(|&u| self.shape.segment_clear(self.nodes[u as usize], g))
+                    .map(|u| {
                         let mut pts = chain(u);
                         pts.push(g);
                         Path::from_points(pts)
-                    },
-                )
+                    })
             })
             .collect()
     }

@@ -187,16 +187,16 @@ pub fn reachable_in(
     Some(Reachable { shape, robot_inside: false, entry })
 }
 
-type Shapes = Vec<Vec<Vec<[f64; 2]>>>;
+pub(crate) type Shapes = Vec<Vec<Vec<[f64; 2]>>>;
 
-fn to_shapes(pieces: &[FreeShape]) -> Shapes {
+pub(crate) fn to_shapes(pieces: &[FreeShape]) -> Shapes {
     pieces
         .iter()
         .map(|s| s.rings().map(|r| r.iter().map(|p| [p.x, p.y]).collect()).collect())
         .collect()
 }
 
-fn from_shapes(shapes: Shapes) -> Vec<FreeShape> {
+pub(crate) fn from_shapes(shapes: Shapes) -> Vec<FreeShape> {
     shapes
         .into_iter()
         .filter_map(|shape| {
@@ -279,11 +279,23 @@ pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
     if region.is_empty() {
         return Vec::new();
     }
+    from_shapes(eroded_shapes(region_shapes(region), clearance_m))
+}
+
+/// How far from a point of the map a change can still move [`eroded`]'s answer there,
+/// metres: the erosion depth plus the seam weld and both simplifications.
+pub(crate) fn erosion_reach_m(clearance_m: f64) -> f64 {
+    // The erosion depth, the weld's growth before it, the pre-simplification on both
+    // sides (a wall moved out, a wall moved in) and the final one.
+    clearance_m + EXTRA_DEPTH_M + 2.0 * PRE_SIMPLIFY_M + 2.0 * SEAM_M + SIMPLIFY_M
+}
+
+/// [`eroded`] on plain shapes (free space under the non-zero rule), normalised.
+pub(crate) fn eroded_shapes(shapes: Shapes, clearance_m: f64) -> Shapes {
     // Offsetting costs with the vertex count; a scanned wall has many. Simplify first
     // (every original boundary point stays within PRE_SIMPLIFY_M of the simplified one)
     // and erode that much deeper.
-    let coarse =
-        simplified(region_shapes(region), PRE_SIMPLIFY_M).simplify_shape(FillRule::NonZero);
+    let coarse = simplified(shapes, PRE_SIMPLIFY_M).simplify_shape(FillRule::NonZero);
     // Close hairline gaps first: merges can leave two pieces of free space a millimetre
     // or two apart along a free edge (a seam, not a wall), which erosion would turn into a
     // wall across a doorway. Growing by SEAM_M and eroding that much deeper welds them;
@@ -293,5 +305,5 @@ pub fn eroded(region: &SafeRegion, clearance_m: f64) -> Vec<FreeShape> {
     let style = OutlineStyle::new(-depth).line_join(LineJoin::Round(0.5));
     let shapes = simplified(welded.outline(&style), SIMPLIFY_M);
     // Simplification may make rings touch or cross: normalise.
-    from_shapes(shapes.simplify_shape(FillRule::NonZero))
+    shapes.simplify_shape(FillRule::NonZero)
 }

@@ -540,3 +540,131 @@ fn free_edge_a_scan_just_made_is_not_marked_looked_at_until_a_scan_leaves_it_in_
         memory.unresolved()
     );
 }
+
+/// The windowed erosion against a whole-map one after every merge of a random
+/// exploration: it keeps the clearance from every wall, and the two answers differ only
+/// within 2 cm of a boundary (the simplifications and the window seams), never by a
+/// missing or extra stretch of free space.
+#[test]
+fn the_windowed_erosion_answers_as_eroding_the_whole_map_does() {
+    use shared_map::eroded_map::ErodedMap;
+    use shared_map::reachable::{FreeShape, eroded, reachable_in};
+    let inside = |pieces: &[FreeShape], p: Point2| pieces.iter().any(|s| s.contains(p));
+    let boundary = |pieces: &[FreeShape], p: Point2| {
+        pieces.iter().map(|s| s.boundary_distance(p)).fold(f64::INFINITY, f64::min)
+    };
+    // Two rooms joined by a 4 m corridor 0.45 m wide, walked through scan by scan: the
+    // eroded corridor is a strip a few centimetres wide that crosses window seams.
+    let p = Point2::new;
+    let corridor = World::new(
+        vec![
+            p(0.0, 0.0),
+            p(3.0, 0.0),
+            p(3.0, 1.3),
+            p(7.0, 1.3),
+            p(7.0, 0.0),
+            p(10.0, 0.0),
+            p(10.0, 3.0),
+            p(7.0, 3.0),
+            p(7.0, 1.75),
+            p(3.0, 1.75),
+            p(3.0, 3.0),
+            p(0.0, 3.0),
+        ],
+        vec![],
+    )
+    .unwrap();
+    let walk: Vec<Pose2> = (0..14)
+        .map(|i| {
+            Pose2::new(
+                1.2 + 0.55 * f64::from(i),
+                if (2..12).contains(&i) { 1.52 } else { 1.4 },
+                0.3,
+            )
+        })
+        .collect();
+    let mut windowed = 0;
+    for seed in 1..=4u64 {
+        let (world, poses) = if seed == 4 {
+            (corridor.clone(), walk.clone())
+        } else {
+            let world = random_world(seed, 10.0, 7.0, 5);
+            let poses = random_poses(&world, seed, 14, 0.3);
+            (world, poses)
+        };
+        let clearance = if seed == 4 { 0.13 } else { 0.12 + 0.04 * seed as f64 };
+        let cfg = MergeConfig::default();
+        let mut global = SafeRegion::empty();
+        let mut cached = ErodedMap::new(clearance);
+        for (k, local) in local_regions(&world, &poses, seed).iter().enumerate() {
+            global = merge(&global, local, &cfg).region;
+            let pieces = cached.update(&global).to_vec();
+            let full = eroded(&global, clearance);
+            // Solid edges: the walls the clearance is for.
+            let walls: Vec<_> = global.edges().filter(|e| e.label.is_solid()).collect();
+            let wall_distance = |p: Point2| {
+                walls
+                    .iter()
+                    .map(|e| point_segment_distance(p, e.a, e.b))
+                    .fold(f64::INFINITY, f64::min)
+            };
+            // The clearance holds wherever the whole-map erosion keeps it: its seam weld
+            // closes slivers under 5 mm (noise zigzags that run back along a wall), and
+            // near those both may come closer to the sliver than the clearance.
+            for v in pieces.iter().flat_map(|s| s.rings().flatten().copied().collect::<Vec<_>>()) {
+                assert!(global.contains(v), "seed {seed} merge {k}: {v:?} outside the map");
+                let d = wall_distance(v);
+                assert!(
+                    d >= clearance - 1e-4 || boundary(&full, v) <= 0.02,
+                    "seed {seed} merge {k}: {v:?} {d:.4} m from a wall"
+                );
+            }
+            for e in &walls {
+                let (d, d_full) = (boundary(&pieces, e.a), boundary(&full, e.a));
+                assert!(
+                    !inside(&pieces, e.a) && (d >= clearance - 1e-4 || (d - d_full).abs() <= 0.02),
+                    "seed {seed} merge {k}: wall vertex {:?} {d:.4} m from the region ({d_full:.4})",
+                    e.a
+                );
+            }
+            // Membership on a 10 cm grid: any disagreement lies on a boundary wiggle.
+            let mut differ = 0;
+            for i in 0..100 {
+                for j in 0..70 {
+                    let p = Point2::new(0.05 + 0.1 * f64::from(i), 0.05 + 0.1 * f64::from(j));
+                    if inside(&pieces, p) != inside(&full, p) {
+                        differ += 1;
+                        let d = boundary(&pieces, p).min(boundary(&full, p));
+                        assert!(d <= 0.02, "seed {seed} merge {k}: {p:?} differs, {d:.3} m in");
+                    }
+                }
+            }
+            let area = |s: &[FreeShape]| s.iter().map(FreeShape::area).sum::<f64>();
+            let (a, b) = (area(&pieces), area(&full));
+            assert!(
+                (a - b).abs() <= 0.002 * b + 0.01,
+                "seed {seed} merge {k}: {a:.3} vs {b:.3} m²"
+            );
+            let big = |s: &[FreeShape]| s.iter().filter(|p| p.area() > 0.05).count();
+            assert_eq!(big(&pieces), big(&full), "seed {seed} merge {k}: pieces");
+            // Connectivity: from every scan pose so far, the same region is reachable (a
+            // hairline gap along a seam would split it without changing any area).
+            for pose in &poses[..=k] {
+                let reach = |s: &[FreeShape]| {
+                    reachable_in(s, pose.position, clearance, &[]).map_or(0.0, |r| r.shape.area())
+                };
+                let (a, b) = (reach(&pieces), reach(&full));
+                assert!(
+                    (a - b).abs() <= 0.005 * b + 0.02,
+                    "seed {seed} merge {k}: reachable from {:?}: {a:.3} vs {b:.3} m²",
+                    pose.position
+                );
+            }
+            assert!(differ < 100, "seed {seed} merge {k}: {differ} grid points differ");
+        }
+        let stats = cached.stats();
+        windowed += stats.windowed;
+        assert_eq!(stats.full + stats.windowed + stats.unchanged, 14);
+    }
+    assert!(windowed >= 25, "most updates are windowed: {windowed} of 56");
+}

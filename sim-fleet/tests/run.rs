@@ -1234,10 +1234,10 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 
 /// Reference runs pinned field by field (through the digest): a refactor that claims to
 /// change no behaviour must leave these exactly as they are. A change that means to alter
-/// exploration updates them and says so in its commit (last, NBV runs: the view memory
-/// marks only free edge that was there before the scan as looked at, so the end of what a
-/// scan claims along a narrow corridor is explored, not given up; frontier run unchanged
-/// since it moved to crate `fleet-frontier`).
+/// exploration updates them and says so in its commit (last, three NBV runs: the
+/// coordinator keeps the eroded map and re-erodes only a window around each merge, whose
+/// sub-centimetre differences from a whole-map erosion change some paths; frontier run
+/// unchanged since it moved to crate `fleet-frontier`).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -1253,18 +1253,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 31 path 50.654254 coverage 0.991681016 \
-         t 2758.98 vertices 727 digest 1d3d3b7008e66d7d",
+        "two-rooms x3 seed 1 nbv: complete scans 32 path 52.653508 coverage 0.991864561 \
+         t 2807.90 vertices 710 digest 64caa6be57104230",
         "furnished x2 seed 3 nbv: complete scans 18 path 30.962040 coverage 0.989027448 \
          t 2315.22 vertices 576 digest af5c345dfc216591",
         "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.982409355 \
          t 534.26 vertices 128 digest 13a243eae3457a20",
         "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
          t 732.80 vertices 1445 digest 5b67bb2571efa499",
-        "seed-islands x4 seed 2 nbv: complete scans 24 path 43.086430 coverage 0.992418539 \
-         t 1554.94 vertices 513 digest 1fccd9b7c918cab6",
-        "maze x3 seed 1 nbv: complete scans 52 path 145.866304 coverage 0.988856644 \
-         t 4655.24 vertices 1411 digest 3ed14f8e305f2950",
+        "seed-islands x4 seed 2 nbv: complete scans 26 path 48.428722 coverage 0.991611556 \
+         t 1764.74 vertices 531 digest 0d28ec90bf8636cf",
+        "maze x3 seed 1 nbv: complete scans 52 path 164.718276 coverage 0.991051243 \
+         t 4718.54 vertices 1375 digest 5570b8726a1dd4ad",
     ];
     assert_eq!(got, want);
 }
