@@ -16,7 +16,7 @@
 //! 4. **Assignment**, greedy and deterministic: repeatedly the (robot, candidate) pair
 //!    with the best `g = A'(q)·e^(−λ·L(q))` wins, where `L` is the exact path length in that
 //!    robot's reachable region (other robots, their targets and the routes busy robots
-//!    still drive cut out as discs; paths assigned in the same round kept apart) and `A'`
+//!    still drive cut out as swept capsules; paths assigned in the same round kept apart) and `A'`
 //!    the gain not already expected from assigned or busy targets. So two robots do not
 //!    chase the same area, nor meet on the way.
 //! 5. **No silent stop.** If sampling finds nothing because no view sees enough wall to
@@ -41,7 +41,7 @@
 use crate::eroded_map::ErodedMap;
 use crate::geom::{Point2, point_segment_distance};
 use crate::planner::{Path, PlannerKind, RrtConfig, VisibilityGraph, rrt};
-use crate::reachable::{Disc, FreeShape, eroded, reachable_in};
+use crate::reachable::{Capsule, FreeShape, eroded, reachable_in};
 use crate::region::SafeRegion;
 use crate::robots::{BusyRobot, IdleRobot};
 use crate::visibility::VisibilityIndex;
@@ -698,28 +698,21 @@ struct Pick {
 }
 
 /// What `robot` must keep clear of: the other idle robots, and every busy robot, its
-/// target and the rest of its route (discs every quarter metre: both move at once).
-fn keep_out(robot: &IdleRobot, robots: Robots<'_>, separation_m: f64) -> Vec<Disc> {
-    let disc = |centre| Disc { centre, radius_m: separation_m };
-    let mut discs: Vec<Disc> =
+/// target and the rest of its route (each leg swept by the separation: both move at once).
+fn keep_out(robot: &IdleRobot, robots: Robots<'_>, separation_m: f64) -> Vec<Capsule> {
+    let disc = |centre| Capsule::disc(centre, separation_m);
+    let mut out: Vec<Capsule> =
         robots.idle.iter().filter(|o| o.id != robot.id).map(|o| disc(o.position)).collect();
     for b in robots.busy {
-        discs.push(disc(b.position));
-        discs.push(disc(b.target));
-        for w in b.remaining_path.windows(2) {
-            #[expect(
-                clippy::cast_possible_truncation,
-                clippy::cast_sign_loss,
-                reason = "a step count: a positive, bounded length over a positive step, at least 1"
-            )]
-            let steps = (w[0].distance(w[1]) / 0.25).ceil().max(1.0) as usize;
-            for k in 1..steps {
-                discs.push(disc(w[0] + (w[1] - w[0]) * (k as f64 / steps as f64)));
-            }
-            discs.push(disc(w[1]));
-        }
+        out.push(disc(b.position));
+        out.push(disc(b.target));
+        out.extend(b.remaining_path.windows(2).map(|w| Capsule {
+            from: w[0],
+            to: w[1],
+            radius_m: separation_m,
+        }));
     }
-    discs
+    out
 }
 
 /// `robot`'s paths to every candidate through its reachable region (others cut out), or
@@ -728,7 +721,7 @@ fn keep_out(robot: &IdleRobot, robots: Robots<'_>, separation_m: f64) -> Vec<Dis
 fn paths_to_candidates(
     map: &PlanningMap<'_>,
     robot: &IdleRobot,
-    keep_out: &[Disc],
+    keep_out: &[Capsule],
     goals: &[Point2],
     cfg: &NbvConfig,
     rng: &mut impl Rng,
@@ -872,8 +865,8 @@ fn assign(
         .idle
         .iter()
         .map(|robot| {
-            let discs = keep_out(robot, robots, cfg.separation_m());
-            (*robot, paths_to_candidates(map, robot, &discs, &goals, cfg, rng))
+            let keep = keep_out(robot, robots, cfg.separation_m());
+            (*robot, paths_to_candidates(map, robot, &keep, &goals, cfg, rng))
         })
         .collect();
 

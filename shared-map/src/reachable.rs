@@ -16,7 +16,8 @@
 //! last one of the deeper erosion, and the arc chords cut at most 3 % of the clearance, so
 //! the result stays at least the clearance from every wall, with far fewer vertices (a
 //! jagged scanned wall would otherwise give the path planner hundreds of corners).
-//! Other robots are cut out as discs. If the shrunk region falls apart, only the piece
+//! Other robots are cut out as capsules: where each stands, and the rest of its route swept
+//! by its separation radius. If the shrunk region falls apart, only the piece
 //! holding the robot is reachable.
 
 use crate::geom::{Point2, point_in_ring, point_segment_distance, signed_area};
@@ -130,13 +131,84 @@ pub struct Reachable {
     pub entry: Point2,
 }
 
-/// A disc other robots occupy (centre, radius): cut out of the reachable region.
+/// Where another robot stands or will drive: every point within `radius_m` of the segment
+/// `from → to` (a disc when the ends coincide). Cut out of the reachable region.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Disc {
-    /// Centre.
-    pub centre: Point2,
+pub struct Capsule {
+    /// One end.
+    pub from: Point2,
+    /// The other end.
+    pub to: Point2,
     /// Radius, metres.
     pub radius_m: f64,
+}
+
+impl Capsule {
+    /// The disc of `radius_m` around `centre`.
+    pub fn disc(centre: Point2, radius_m: f64) -> Self {
+        Self { from: centre, to: centre, radius_m }
+    }
+
+    /// A polygon containing the capsule (counter-clockwise): the convex hull of the
+    /// octagons circumscribing its end discs, which is the segment swept by such an
+    /// octagon, so it contains the segment swept by the disc.
+    ///
+    /// ```
+    /// use shared_map::Point2;
+    /// use shared_map::reachable::Capsule;
+    /// let c = Capsule { from: Point2::new(0.0, 0.0), to: Point2::new(2.0, 0.0), radius_m: 0.5 };
+    /// let hull = c.outline();
+    /// assert!(hull.len() <= 16);
+    /// // Contains every point of the swept disc, and not much more.
+    /// let inside = |p: Point2| shared_map::geom::point_in_ring(p, &hull);
+    /// assert!(inside(Point2::new(1.0, 0.49)) && inside(Point2::new(-0.49, 0.0)));
+    /// assert!(!inside(Point2::new(1.0, 0.6)));
+    /// ```
+    pub fn outline(&self) -> Vec<Point2> {
+        let k = 1.0 / (std::f64::consts::PI / 8.0).cos();
+        let octagon = |c: Point2| {
+            (0..8).map(move |i| {
+                c + Point2::from_polar(
+                    self.radius_m * k,
+                    f64::from(i) * std::f64::consts::FRAC_PI_4 + std::f64::consts::PI / 8.0,
+                )
+            })
+        };
+        if self.from.distance(self.to) < 1e-9 {
+            return octagon(self.from).collect();
+        }
+        convex_hull(octagon(self.from).chain(octagon(self.to)).collect())
+    }
+
+    /// Corners of the box around the capsule's outline.
+    fn bounds(&self) -> (Point2, Point2) {
+        let r = self.radius_m * 1.1;
+        let lo = Point2::new(self.from.x.min(self.to.x) - r, self.from.y.min(self.to.y) - r);
+        let hi = Point2::new(self.from.x.max(self.to.x) + r, self.from.y.max(self.to.y) + r);
+        (lo, hi)
+    }
+}
+
+/// Convex hull, counter-clockwise (Andrew's monotone chain).
+fn convex_hull(mut points: Vec<Point2>) -> Vec<Point2> {
+    points.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    let mut hull: Vec<Point2> = Vec::with_capacity(points.len() + 1);
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &Point2>> =
+            if pass == 0 { Box::new(points.iter()) } else { Box::new(points.iter().rev()) };
+        for &p in iter {
+            while hull.len() >= start + 2
+                && (hull[hull.len() - 1] - hull[hull.len() - 2]).cross(p - hull[hull.len() - 1])
+                    <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
 }
 
 /// Simplification tolerance of the eroded boundary, metres (every jagged corner of a
@@ -151,12 +223,12 @@ pub fn reachable_region(region: &SafeRegion, robot: Point2, clearance_m: f64) ->
     reachable_region_with(region, robot, clearance_m, &[])
 }
 
-/// [`reachable_region`] with other robots' discs cut out.
+/// [`reachable_region`] with other robots' capsules cut out.
 pub fn reachable_region_with(
     region: &SafeRegion,
     robot: Point2,
     clearance_m: f64,
-    obstacles: &[Disc],
+    obstacles: &[Capsule],
 ) -> Option<Reachable> {
     reachable_in(&eroded(region, clearance_m), robot, clearance_m, obstacles)
 }
@@ -167,9 +239,9 @@ pub fn reachable_in(
     eroded_pieces: &[FreeShape],
     robot: Point2,
     clearance_m: f64,
-    obstacles: &[Disc],
+    obstacles: &[Capsule],
 ) -> Option<Reachable> {
-    let pieces = without_discs(eroded_pieces.to_vec(), obstacles);
+    let pieces = without(eroded_pieces.to_vec(), obstacles);
     if let Some(shape) = pieces.iter().find(|s| s.contains(robot)) {
         return Some(Reachable { shape: shape.clone(), robot_inside: true, entry: robot });
     }
@@ -210,41 +282,40 @@ pub(crate) fn from_shapes(shapes: Shapes) -> Vec<FreeShape> {
         .collect()
 }
 
-fn without_discs(pieces: Vec<FreeShape>, discs: &[Disc]) -> Vec<FreeShape> {
-    // Only discs that reach into some piece matter.
-    let discs: Vec<Disc> = discs
+fn without(pieces: Vec<FreeShape>, capsules: &[Capsule]) -> Vec<FreeShape> {
+    // Only capsules whose box meets some piece's box can cut it: a box test each, never a
+    // pass over the boundary per capsule (64 robots' routes are thousands of them).
+    let boxes: Vec<(Point2, Point2)> = pieces
         .iter()
-        .filter(|d| {
-            pieces
-                .iter()
-                .any(|p| p.contains(d.centre) || p.boundary_distance(d.centre) < d.radius_m * 1.1)
+        .map(|p| {
+            p.outer.iter().fold(
+                (
+                    Point2::new(f64::INFINITY, f64::INFINITY),
+                    Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+                ),
+                |(lo, hi), q| {
+                    (
+                        Point2::new(lo.x.min(q.x), lo.y.min(q.y)),
+                        Point2::new(hi.x.max(q.x), hi.y.max(q.y)),
+                    )
+                },
+            )
         })
-        .copied()
         .collect();
-    if discs.is_empty() {
+    let cutters: Shapes = capsules
+        .iter()
+        .filter(|c| {
+            let (lo, hi) = c.bounds();
+            boxes
+                .iter()
+                .any(|(plo, phi)| lo.x <= phi.x && hi.x >= plo.x && lo.y <= phi.y && hi.y >= plo.y)
+        })
+        .map(|c| vec![c.outline().into_iter().map(|p| [p.x, p.y]).collect()])
+        .collect();
+    if cutters.is_empty() {
         return pieces;
     }
-    // Octagons circumscribing the discs (conservative).
-    let k = 1.0 / (std::f64::consts::PI / 8.0).cos();
-    let octagons: Shapes = discs
-        .iter()
-        .map(|d| {
-            vec![
-                (0..8)
-                    .map(|i| {
-                        let p = d.centre
-                            + Point2::from_polar(
-                                d.radius_m * k,
-                                f64::from(i) * std::f64::consts::FRAC_PI_4
-                                    + std::f64::consts::PI / 8.0,
-                            );
-                        [p.x, p.y]
-                    })
-                    .collect(),
-            ]
-        })
-        .collect();
-    from_shapes(to_shapes(&pieces).overlay(&octagons, OverlayRule::Difference, FillRule::NonZero))
+    from_shapes(to_shapes(&pieces).overlay(&cutters, OverlayRule::Difference, FillRule::NonZero))
 }
 
 /// Every ring of `shapes` simplified (Douglas–Peucker) with `tolerance`; the result may
@@ -306,4 +377,48 @@ pub(crate) fn eroded_shapes(shapes: Shapes, clearance_m: f64) -> Shapes {
     let shapes = simplified(welded.outline(&style), SIMPLIFY_M);
     // Simplification may make rings touch or cross: normalise.
     shapes.simplify_shape(FillRule::NonZero)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::label::EdgeLabel;
+
+    fn room(w: f64, h: f64) -> SafeRegion {
+        let v = vec![
+            Point2::new(0.0, 0.0),
+            Point2::new(w, 0.0),
+            Point2::new(w, h),
+            Point2::new(0.0, h),
+        ];
+        SafeRegion::from_rings(&[(v, vec![EdgeLabel::Free; 4])])
+    }
+
+    #[test]
+    fn a_route_across_the_room_cuts_it_where_a_disc_does_not() {
+        let map = room(6.0, 2.0);
+        let (robot, east) = (Point2::new(1.0, 1.0), Point2::new(5.0, 1.0));
+        let reach = |cut: &[Capsule]| reachable_region_with(&map, robot, 0.15, cut).unwrap();
+        // A robot standing in the middle leaves room to pass above and below it.
+        let disc = reach(&[Capsule::disc(Point2::new(3.0, 1.0), 0.3)]);
+        assert!(disc.shape.contains(east));
+        // One driving across the room from wall to wall does not.
+        let route =
+            Capsule { from: Point2::new(3.0, -1.0), to: Point2::new(3.0, 3.0), radius_m: 0.3 };
+        let cut = reach(&[route]);
+        assert!(
+            !cut.shape.contains(east) && cut.shape.contains(Point2::new(2.4, 1.9 - 0.15 - 0.05))
+        );
+        // Exactly the swept width (with the octagon's 8 % at most) is gone, no more.
+        let west = cut.shape.area();
+        // The erosion's net depth on a straight wall (the weld's growth comes back off).
+        let depth = 0.15 + EXTRA_DEPTH_M + PRE_SIMPLIFY_M;
+        let h = 2.0 - 2.0 * depth;
+        assert!(west <= (3.0 - 0.3 - depth) * h + 1e-3, "{west}");
+        assert!(west >= (3.0 - 0.3 * 1.09 - depth) * h - 0.05, "{west}");
+        // Far away, it cuts nothing.
+        let far =
+            Capsule { from: Point2::new(30.0, -1.0), to: Point2::new(30.0, 3.0), radius_m: 0.3 };
+        assert!((reach(&[far]).shape.area() - reach(&[]).shape.area()).abs() < 1e-9);
+    }
 }

@@ -255,6 +255,9 @@ pub struct Report {
     pub collisions: Collisions,
     /// Decision time.
     pub planning_ms: PlanningMs,
+    /// Merge time: a local region into the global map, wall clock (in process; zero over a
+    /// bus, where the coordinator process merges).
+    pub merge_ms: PlanningMs,
     /// Coverage, scans and path length after every merge.
     pub coverage_curve: Vec<CurvePoint>,
     /// Explore-Bench's overlap ratio: the areas each robot saw, summed, over the area all
@@ -830,6 +833,7 @@ impl<'a> Sim<'a> {
                 p95: percentile(&planning, 0.95),
                 max: planning.last().copied().unwrap_or(0.0),
             },
+            merge_ms: PlanningMs::default(),
             coverage_curve: self.curve.clone(),
             overlap_ratio: self.seen.ratio(),
             map_vertices: map.vertex_count(),
@@ -910,6 +914,7 @@ fn run_observed(
     let radius = sim.radius_m;
     let mut done: Option<DoneReason> = None;
     let mut merge_failures = 0usize;
+    let mut merge_ms: Vec<f64> = Vec::new();
     let mut next_view_s = 0.0;
     let mut scans_total = 0usize;
     view.set_sim_time(0.0);
@@ -947,7 +952,9 @@ fn run_observed(
             match cfg.strategy {
                 Strategy::Nbv => match agent.on_scan(&scan) {
                     Ok(local) => {
+                        let started = Instant::now();
                         driver.core.integrate_region(id, local.region(), pose.position, t);
+                        merge_ms.push(started.elapsed().as_secs_f64() * 1e3);
                         if view.is_enabled() {
                             let averaged: Vec<Point2> = local
                                 .local
@@ -1004,7 +1011,7 @@ fn run_observed(
         sim.t += cfg.dt_s;
     }
     let map = driver.core.map().clone();
-    let report = sim.report(
+    let mut report = sim.report(
         &map,
         done,
         driver.core.frontier_m(),
@@ -1012,6 +1019,12 @@ fn run_observed(
         driver.core.counters(),
         merge_failures,
     );
+    merge_ms.sort_by(f64::total_cmp);
+    report.merge_ms = PlanningMs {
+        p50: percentile(&merge_ms, 0.5),
+        p95: percentile(&merge_ms, 0.95),
+        max: merge_ms.last().copied().unwrap_or(0.0),
+    };
     view.set_sim_time(sim.t);
     view.event(&format!(
         "done: {} after {:.0} s, coverage {:.2} %",

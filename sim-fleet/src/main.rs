@@ -455,10 +455,13 @@ fn check_beam_width(deg: f64) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The most robots one run takes (the scale runs of issue 15 use 64).
+const MAX_AGENTS: usize = 64;
+
 fn validate(a: &RunArgs) -> anyhow::Result<()> {
     check_mode_options(a)?;
-    if a.agents == 0 || a.agents > 32 {
-        bail!("--agents must be between 1 and 32, got {}", a.agents);
+    if a.agents == 0 || a.agents > MAX_AGENTS {
+        bail!("--agents must be between 1 and {MAX_AGENTS}, got {}", a.agents);
     }
     if !(0.0..0.5).contains(&a.wheel_noise) {
         bail!("--wheel-noise must be a fraction in [0, 0.5), got {}", a.wheel_noise);
@@ -841,7 +844,7 @@ fn print_summary(
         fmt_t(r.t99_s)
     );
     println!(
-        "scans {} ({} unproductive), path {:.1} m, overlap {:.2}, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms",
+        "scans {} ({} unproductive), path {:.1} m, overlap {:.2}, collisions wall {} robot {}, planning p50 {:.1} ms p95 {:.1} ms{}",
         r.scans,
         r.unproductive_views,
         z(r.path_length_m, 1),
@@ -849,7 +852,12 @@ fn print_summary(
         r.collisions.wall,
         r.collisions.robot,
         r.planning_ms.p50,
-        r.planning_ms.p95
+        r.planning_ms.p95,
+        if r.merge_ms.max > 0.0 {
+            format!(", merge p50 {:.1} ms p95 {:.1} ms", r.merge_ms.p50, r.merge_ms.p95)
+        } else {
+            String::new()
+        }
     );
     for p in &r.per_robot {
         println!(
@@ -930,8 +938,8 @@ fn bench(a: BenchArgs) -> anyhow::Result<()> {
             })
             .collect::<anyhow::Result<_>>()?
     };
-    if let Some(&bad) = agents.iter().find(|&&n| n == 0 || n > 32) {
-        bail!("--agents values must be between 1 and 32, got {bad}");
+    if let Some(&bad) = agents.iter().find(|&&n| n == 0 || n > MAX_AGENTS) {
+        bail!("--agents values must be between 1 and {MAX_AGENTS}, got {bad}");
     }
     if seeds == 0 || strategies.is_empty() || agents.is_empty() || scan_modes.is_empty() {
         bail!("--seeds, --agents, --strategy and --scan-modes must each give at least one value");

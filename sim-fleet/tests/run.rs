@@ -345,7 +345,11 @@ fn the_frontier_baseline_explores_with_the_same_robots_and_reports_itself() {
     assert_eq!((a.collisions.wall, a.collisions.robot), (0, 0));
     assert!(a.per_robot.iter().all(|p| p.scans >= 2), "both robots explore: {:?}", a.per_robot);
     let b = run(&spec, &cfg).unwrap().report;
-    let strip = |r: &Report| Report { planning_ms: Default::default(), ..r.clone() };
+    let strip = |r: &Report| Report {
+        planning_ms: Default::default(),
+        merge_ms: Default::default(),
+        ..r.clone()
+    };
     assert_eq!(strip(&a), strip(&b), "deterministic too");
 }
 
@@ -473,7 +477,11 @@ fn the_same_seed_gives_the_same_run() {
     let (a, b) = (quick("seed-multi-step", 2, 7), quick("seed-multi-step", 2, 7));
     // Planning times are wall-clock measurements of this machine; everything else is the
     // simulated outcome and must match exactly.
-    let strip = |r: &Report| Report { planning_ms: Default::default(), ..r.clone() };
+    let strip = |r: &Report| Report {
+        planning_ms: Default::default(),
+        merge_ms: Default::default(),
+        ..r.clone()
+    };
     assert_eq!(strip(&a), strip(&b));
     let c = quick("seed-multi-step", 2, 8);
     assert_ne!(strip(&a).coverage_curve, strip(&c).coverage_curve, "another seed, another run");
@@ -1209,12 +1217,13 @@ fn the_summary_reads_plainly() {
 }
 
 /// A readable fingerprint of an in-process run: its outcome in figures, then an FNV-1a
-/// digest of the whole report without the wall-clock planning times.
+/// digest of the whole report without the wall-clock planning and merge times.
 fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> String {
     let spec = worlds::by_name(world).unwrap();
     let cfg = RunConfig { agents, seed, strategy, ..RunConfig::default() };
     let r = run(&spec, &cfg).unwrap().report;
-    let stripped = Report { planning_ms: Default::default(), ..r.clone() };
+    let stripped =
+        Report { planning_ms: Default::default(), merge_ms: Default::default(), ..r.clone() };
     let json = serde_json::to_string(&stripped).unwrap();
     let digest = json
         .bytes()
@@ -1234,10 +1243,12 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 
 /// Reference runs pinned field by field (through the digest): a refactor that claims to
 /// change no behaviour must leave these exactly as they are. A change that means to alter
-/// exploration updates them and says so in its commit (last, three NBV runs: the
-/// coordinator keeps the eroded map and re-erodes only a window around each merge, whose
-/// sub-centimetre differences from a whole-map erosion change some paths; frontier run
-/// unchanged since it moved to crate `fleet-frontier`).
+/// exploration updates them and says so in its commit (last: the coordinator keeps the
+/// eroded map and re-erodes only a window around each merge, whose sub-centimetre
+/// differences from a whole-map erosion change some paths, and busy robots' routes are cut
+/// out as swept capsules instead of discs every 0.25 m; every digest also moved for the
+/// report's new `merge_ms`; frontier behaviour unchanged since it moved to crate
+/// `fleet-frontier`).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -1253,18 +1264,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 32 path 52.653508 coverage 0.991864561 \
-         t 2807.90 vertices 710 digest 64caa6be57104230",
+        "two-rooms x3 seed 1 nbv: complete scans 31 path 54.471415 coverage 0.992674208 \
+         t 2778.32 vertices 657 digest 41bfae091dff419f",
         "furnished x2 seed 3 nbv: complete scans 18 path 30.962040 coverage 0.989027448 \
-         t 2315.22 vertices 576 digest af5c345dfc216591",
+         t 2315.22 vertices 576 digest 6234dff54ff15323",
         "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.982409355 \
-         t 534.26 vertices 128 digest 13a243eae3457a20",
+         t 534.26 vertices 128 digest c9cee052a7c89ebc",
         "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
-         t 732.80 vertices 1445 digest 5b67bb2571efa499",
-        "seed-islands x4 seed 2 nbv: complete scans 26 path 48.428722 coverage 0.991611556 \
-         t 1764.74 vertices 531 digest 0d28ec90bf8636cf",
-        "maze x3 seed 1 nbv: complete scans 52 path 164.718276 coverage 0.991051243 \
-         t 4718.54 vertices 1375 digest 5570b8726a1dd4ad",
+         t 732.80 vertices 1445 digest 6eae92fcda210933",
+        "seed-islands x4 seed 2 nbv: complete scans 26 path 48.428748 coverage 0.991587130 \
+         t 1764.74 vertices 533 digest 71b2386d0ceaa068",
+        "maze x3 seed 1 nbv: complete scans 51 path 119.437544 coverage 0.990546079 \
+         t 4412.08 vertices 1321 digest 2be1264bc2aa7262",
     ];
     assert_eq!(got, want);
 }
