@@ -343,7 +343,7 @@ pub struct Coordinator {
     /// nearest live robot at the next plan (preempting it if it is busy).
     orphans: Vec<(Point2, f64)>,
     /// The map eroded by the robots' clearance, redone only where merges changed it
-    /// (derived state: not in snapshots).
+    /// (derived state: not in snapshots; started afresh by `resume` and `reset`).
     eroded: ErodedMap,
 }
 
@@ -848,6 +848,7 @@ impl Coordinator {
     /// Clears the map and the view memory (`Control::Reset`); robots and plan ids stay.
     pub fn reset(&mut self) {
         self.explorer = Self::empty_explorer(&self.cfg);
+        self.eroded = ErodedMap::new(self.cfg.nbv.clearance_m());
         self.map_version += 1;
         self.done = None;
         for s in self.robots.values_mut() {
@@ -940,6 +941,10 @@ impl Coordinator {
         self.replan = true;
         self.done = None;
         self.orphans.clear();
+        // The windowed erosion depends on which map versions it saw: a restored core and
+        // one that ran on (a journal replay) start it afresh at the same point, so both plan
+        // alike from here.
+        self.eroded = ErodedMap::new(self.cfg.nbv.clearance_m());
     }
 
     /// Resumes from a snapshot (NBV): [`Coordinator::restore`], then

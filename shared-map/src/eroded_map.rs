@@ -66,7 +66,7 @@ use i_overlay::core::fill_rule::FillRule;
 use i_overlay::core::overlay_rule::OverlayRule;
 use i_overlay::float::simplify::SimplifyShape;
 use i_overlay::float::single::SingleFloatOverlay;
-use std::collections::{HashMap, HashSet};
+use std::collections::{BTreeMap, HashSet};
 
 /// A boundary segment on the 0.1 mm grid: `(ax, ay, bx, by)` in tenths of a millimetre.
 type SegmentKey = (i64, i64, i64, i64);
@@ -84,8 +84,10 @@ const MAX_WINDOW_CELLS: f64 = 1_048_576.0;
 /// Pieces with more than this share of their vertices on window seams are eroded afresh.
 pub const MAX_SEAM_SHARE: f64 = 0.05;
 
-/// A vertex this close to a grid line lies on a seam, metres (the booleans place a cut
-/// within 10⁻⁷ m of the line; a vertex from anywhere else is this close once in 10⁵).
+/// A vertex this close to a grid line lies on a seam, metres, at least: the booleans snap
+/// to a grid that grows with the map's extent (about 10⁻⁷ m at 50 m, 2·10⁻⁶ m at 1 km),
+/// so the tolerance is also 10⁻⁸ of the largest coordinate. A vertex from anywhere else is
+/// that close to a line about once in 10⁵ (10⁴ for a map 10 km across).
 const ON_SEAM_M: f64 = 1e-6;
 
 /// How an [`ErodedMap`] answered its updates.
@@ -95,7 +97,7 @@ pub struct ErosionStats {
     pub full: u64,
     /// Updates that re-eroded a window.
     pub windowed: u64,
-    /// Updates on an unchanged map.
+    /// Updates on an unchanged map (nothing eroded).
     pub unchanged: u64,
 }
 
@@ -140,7 +142,7 @@ impl ErodedMap {
         let mut segments = segment_keys(map);
         segments.sort_unstable();
         let changed = symmetric_difference(&self.segments, &segments);
-        if changed.is_empty() && !self.segments.is_empty() {
+        if changed.is_empty() {
             self.stats.unchanged += 1;
             return &self.pieces;
         }
@@ -190,10 +192,16 @@ fn cell_size_m(reach_m: f64) -> f64 {
 
 /// (vertices on a seam of the `cell_m` grid, all vertices) of `pieces`.
 fn seam_vertices(pieces: &[FreeShape], cell_m: f64) -> (usize, usize) {
+    let extent = pieces
+        .iter()
+        .flat_map(FreeShape::rings)
+        .flatten()
+        .fold(0.0f64, |m, p| m.max(p.x.abs()).max(p.y.abs()));
+    let tolerance = ON_SEAM_M.max(1e-8 * extent);
     // The old part is cut on the line, the new part a millimetre past it.
     let on_line = |v: f64| {
         let off = ((v / cell_m).round() * cell_m - v).abs();
-        off < ON_SEAM_M || (off - OVERLAP_M).abs() < ON_SEAM_M
+        off < tolerance || (off - OVERLAP_M).abs() < tolerance
     };
     let mut seams = 0;
     let mut all = 0;
@@ -280,7 +288,8 @@ impl Windows {
         // (the scan line through the row, nudged off the 0.1 mm grid so it never meets a
         // vertex): the work follows the changed length, never a bounding box.
         let mut delta: HashSet<(i64, i64)> = HashSet::new();
-        let mut rows: HashMap<i64, Vec<f64>> = HashMap::new();
+        // Rows in order: the budget check below must not depend on hash order.
+        let mut rows: BTreeMap<i64, Vec<f64>> = BTreeMap::new();
         let row_y = |row: i64| (row as f64 + 0.5) * cell_m + 1.234_567e-5;
         for &(ax, ay, bx, by) in changed {
             let (a, b) = (point(ax, ay), point(bx, by));
@@ -308,17 +317,15 @@ impl Windows {
                     (pair[0] / cell_m - 0.5).ceil() as i64,
                     (pair[1] / cell_m - 0.5).floor() as i64,
                 );
-                if (delta.len() as f64) + (last - first + 1).max(0) as f64 > budget {
+                delta.extend((first..=last).map(|col| (col, row)));
+                if delta.len() as f64 > budget {
                     return None;
                 }
-                delta.extend((first..=last).map(|col| (col, row)));
             }
         }
-        let inner = grown(&delta, 1);
-        let outer = grown(&inner, 1);
-        if outer.len() as f64 > budget {
-            return None;
-        }
+        // `outer` contains `inner`: growing stops as soon as either passes the budget.
+        let inner = grown(&delta, 1, budget)?;
+        let outer = grown(&inner, 1, budget)?;
         Some(Self {
             inner: squares(&inner, cell_m, 0.0),
             inner_overlap: squares(&inner, cell_m, OVERLAP_M),
@@ -327,8 +334,9 @@ impl Windows {
     }
 }
 
-/// `cells` and every cell within `k` cells of them (8-neighbourhood).
-fn grown(cells: &HashSet<(i64, i64)>, k: i64) -> HashSet<(i64, i64)> {
+/// `cells` and every cell within `k` cells of them (8-neighbourhood), or `None` once that
+/// is more than `budget` cells.
+fn grown(cells: &HashSet<(i64, i64)>, k: i64, budget: f64) -> Option<HashSet<(i64, i64)>> {
     let mut out = HashSet::with_capacity(cells.len() * 4);
     for &(x, y) in cells {
         for dx in -k..=k {
@@ -336,8 +344,11 @@ fn grown(cells: &HashSet<(i64, i64)>, k: i64) -> HashSet<(i64, i64)> {
                 out.insert((x + dx, y + dy));
             }
         }
+        if out.len() as f64 > budget {
+            return None;
+        }
     }
-    out
+    Some(out)
 }
 
 /// The union of the grid squares `cells`, each grown by `grow_m`, normalised.

@@ -132,11 +132,23 @@ impl VisibilityGraph {
                 }
             }
         }
+        // Vertices where rings touch (or a ring touches itself): there "just off the
+        // corner" may already be inside another ring.
+        let mut seen = std::collections::HashSet::new();
+        let touching: std::collections::HashSet<(u64, u64)> = shape
+            .rings()
+            .flatten()
+            .map(|v| (v.x.to_bits(), v.y.to_bits()))
+            .filter(|k| !seen.insert(*k))
+            .collect();
         let shape = IndexedShape::new(shape);
         // A node 1 mm in along the corner's bisector is inside unless another boundary
-        // passes within that millimetre: one short ray cast from just off the corner,
-        // not a containment test over the whole boundary per corner.
+        // passes within that millimetre: one short ray cast from just off the corner, not
+        // a containment test over the whole boundary per corner (except where rings touch).
         corners.retain(|c| {
+            if touching.contains(&(c.1.x.to_bits(), c.1.y.to_bits())) {
+                return shape.shape.contains(c.0);
+            }
             let just_off = c.1 + (c.0 - c.1) * 1e-3;
             shape.segment_clear(just_off, c.0)
         });

@@ -554,7 +554,8 @@ fn the_windowed_erosion_answers_as_eroding_the_whole_map_does() {
         pieces.iter().map(|s| s.boundary_distance(p)).fold(f64::INFINITY, f64::min)
     };
     // Two rooms joined by a 4 m corridor 0.45 m wide, walked through scan by scan: the
-    // eroded corridor is a strip a few centimetres wide that crosses window seams.
+    // eroded corridor is a strip about 15 cm wide that crosses window seams (a hairline
+    // gap along a seam once split it in two).
     let p = Point2::new;
     let corridor = World::new(
         vec![
@@ -610,21 +611,36 @@ fn the_windowed_erosion_answers_as_eroding_the_whole_map_does() {
             };
             // The clearance holds wherever the whole-map erosion keeps it: its seam weld
             // closes slivers under 5 mm (noise zigzags that run back along a wall), and
-            // near those both may come closer to the sliver than the clearance.
+            // near those both may come closer to the sliver than the clearance. So where
+            // the windowed region comes closer, the whole-map one must come as close
+            // (within 2 mm) within 5 cm of there: its boundary sampled every 5 mm.
+            let full_closest_near = |v: Point2| {
+                full.iter()
+                    .flat_map(FreeShape::segments)
+                    .filter(|&(a, b)| point_segment_distance(v, a, b) < 0.05)
+                    .flat_map(|(a, b)| {
+                        let n = (a.distance(b) / 0.005).ceil().max(1.0) as usize;
+                        (0..=n).map(move |i| a + (b - a) * (i as f64 / n as f64))
+                    })
+                    .map(wall_distance)
+                    .fold(f64::INFINITY, f64::min)
+            };
             for v in pieces.iter().flat_map(|s| s.rings().flatten().copied().collect::<Vec<_>>()) {
                 assert!(global.contains(v), "seed {seed} merge {k}: {v:?} outside the map");
                 let d = wall_distance(v);
                 assert!(
-                    d >= clearance - 1e-4 || boundary(&full, v) <= 0.02,
-                    "seed {seed} merge {k}: {v:?} {d:.4} m from a wall"
+                    d >= clearance - 1e-4 || full_closest_near(v) <= d + 2e-3,
+                    "seed {seed} merge {k}: {v:?} {d:.4} m from a wall, the whole-map \
+                     erosion {:.4} m",
+                    full_closest_near(v)
                 );
             }
-            for e in &walls {
-                let (d, d_full) = (boundary(&pieces, e.a), boundary(&full, e.a));
+            for w in walls.iter().flat_map(|e| [e.a, e.b]) {
+                let (d, d_full) = (boundary(&pieces, w), boundary(&full, w));
                 assert!(
-                    !inside(&pieces, e.a) && (d >= clearance - 1e-4 || (d - d_full).abs() <= 0.02),
-                    "seed {seed} merge {k}: wall vertex {:?} {d:.4} m from the region ({d_full:.4})",
-                    e.a
+                    !inside(&pieces, w) && (d >= clearance - 1e-4 || d_full <= d + 2e-3),
+                    "seed {seed} merge {k}: wall vertex {w:?} {d:.4} m from the region, \
+                     {d_full:.4} m from the whole-map one"
                 );
             }
             // Membership on a 10 cm grid: any disagreement lies on a boundary wiggle.
@@ -664,7 +680,7 @@ fn the_windowed_erosion_answers_as_eroding_the_whole_map_does() {
         }
         let stats = cached.stats();
         windowed += stats.windowed;
-        assert_eq!(stats.full + stats.windowed + stats.unchanged, 14);
+        assert!(stats.full >= 1 && stats.windowed >= 4, "seed {seed}: {stats:?}");
     }
     assert!(windowed >= 25, "most updates are windowed: {windowed} of 56");
 }

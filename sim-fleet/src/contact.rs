@@ -20,7 +20,7 @@ pub(crate) struct ContactGrid {
     radius_m: f64,
     cell_m: f64,
     segments: Vec<(Point2, Point2)>,
-    cells: HashMap<(i64, i64), Vec<u32>>,
+    cells: HashMap<(i64, i64), Vec<usize>>,
 }
 
 impl ContactGrid {
@@ -30,11 +30,10 @@ impl ContactGrid {
         // segments.
         let cell_m = (2.0 * radius_m).max(0.05);
         let segments: Vec<(Point2, Point2)> = world.walls().map(|(a, b, _)| (a, b)).collect();
-        let mut cells: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
+        let mut cells: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
         for (i, &(a, b)) in segments.iter().enumerate() {
-            let id = u32::try_from(i).unwrap_or(u32::MAX);
             for key in cells_along(a, b, radius_m, cell_m) {
-                cells.entry(key).or_default().push(id);
+                cells.entry(key).or_default().push(i);
             }
         }
         Self { radius_m, cell_m, segments, cells }
@@ -49,7 +48,7 @@ impl ContactGrid {
         let key = ((p.x / self.cell_m).floor() as i64, (p.y / self.cell_m).floor() as i64);
         self.cells.get(&key).is_some_and(|ids| {
             ids.iter().any(|&i| {
-                let (a, b) = self.segments[i as usize];
+                let (a, b) = self.segments[i];
                 point_segment_distance(p, a, b) < self.radius_m
             })
         })
