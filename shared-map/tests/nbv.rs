@@ -619,6 +619,11 @@ fn the_windowed_erosion_answers_as_eroding_the_whole_map_does() {
                     .flat_map(FreeShape::segments)
                     .filter(|&(a, b)| point_segment_distance(v, a, b) < 0.05)
                     .flat_map(|(a, b)| {
+                        #[expect(
+                            clippy::cast_possible_truncation,
+                            clippy::cast_sign_loss,
+                            reason = "a sample count: a short edge over 5 mm, at least 1"
+                        )]
                         let n = (a.distance(b) / 0.005).ceil().max(1.0) as usize;
                         (0..=n).map(move |i| a + (b - a) * (i as f64 / n as f64))
                     })
