@@ -317,6 +317,11 @@ impl Windows {
                     (pair[0] / cell_m - 0.5).ceil() as i64,
                     (pair[1] / cell_m - 0.5).floor() as i64,
                 );
+                // A run longer than the budget fails it whatever it shares with `delta`:
+                // never extend by more than the budget.
+                if (last - first + 1) as f64 > budget {
+                    return None;
+                }
                 delta.extend((first..=last).map(|col| (col, row)));
                 if delta.len() as f64 > budget {
                     return None;
