@@ -192,22 +192,24 @@ impl Capsule {
 /// Convex hull, counter-clockwise (Andrew's monotone chain).
 fn convex_hull(mut points: Vec<Point2>) -> Vec<Point2> {
     points.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
-    let mut hull: Vec<Point2> = Vec::with_capacity(points.len() + 1);
-    for pass in 0..2 {
-        let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &Point2>> =
-            if pass == 0 { Box::new(points.iter()) } else { Box::new(points.iter().rev()) };
-        for &p in iter {
-            while hull.len() >= start + 2
-                && (hull[hull.len() - 1] - hull[hull.len() - 2]).cross(p - hull[hull.len() - 1])
-                    <= 0.0
-            {
-                hull.pop();
+    // One half of the hull from points in order: each point drops the last ones that no
+    // longer turn left. The lower half from left to right, the upper one back.
+    let half = |ordered: &mut dyn Iterator<Item = Point2>| {
+        let mut chain: Vec<Point2> = Vec::new();
+        for p in ordered {
+            while let [.., a, b] = chain[..] {
+                if (b - a).cross(p - b) > 0.0 {
+                    break;
+                }
+                chain.pop();
             }
-            hull.push(p);
+            chain.push(p);
         }
-        hull.pop();
-    }
+        chain.pop(); // the other half starts there
+        chain
+    };
+    let mut hull = half(&mut points.iter().copied());
+    hull.extend(half(&mut points.iter().rev().copied()));
     hull
 }
 

@@ -204,6 +204,18 @@ pub struct PlanningMs {
     pub max: f64,
 }
 
+impl PlanningMs {
+    /// The percentiles of `samples_ms` (all zero when there are none).
+    pub(crate) fn of(mut samples_ms: Vec<f64>) -> Self {
+        samples_ms.sort_by(f64::total_cmp);
+        Self {
+            p50: percentile(&samples_ms, 0.5),
+            p95: percentile(&samples_ms, 0.95),
+            max: samples_ms.last().copied().unwrap_or(0.0),
+        }
+    }
+}
+
 /// The outcome of a run (`--report FILE.json`).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Report {
@@ -780,13 +792,12 @@ impl<'a> Sim<'a> {
         map: &SafeRegion,
         done: Option<DoneReason>,
         frontier_m: f64,
-        mut planning: Vec<f64>,
+        planning: Vec<f64>,
         counters: coordinator::core::CoreCounters,
         merge_failures: usize,
     ) -> Report {
         let cov =
             coverage_from(&self.spec.world, self.reference, map, DEFAULT_FALSE_FREE_TOLERANCE_M);
-        planning.sort_by(f64::total_cmp);
         let (done_reason, free_edge_m) = match done {
             Some(DoneReason::Complete { free_edge_m, .. }) => ("complete", free_edge_m),
             Some(DoneReason::NothingReachable { free_edge_m }) => {
@@ -828,11 +839,7 @@ impl<'a> Sim<'a> {
                 .collect(),
             merge_failures,
             collisions: self.collisions,
-            planning_ms: PlanningMs {
-                p50: percentile(&planning, 0.5),
-                p95: percentile(&planning, 0.95),
-                max: planning.last().copied().unwrap_or(0.0),
-            },
+            planning_ms: PlanningMs::of(planning),
             merge_ms: PlanningMs::default(),
             coverage_curve: self.curve.clone(),
             overlap_ratio: self.seen.ratio(),
@@ -1019,12 +1026,7 @@ fn run_observed(
         driver.core.counters(),
         merge_failures,
     );
-    merge_ms.sort_by(f64::total_cmp);
-    report.merge_ms = PlanningMs {
-        p50: percentile(&merge_ms, 0.5),
-        p95: percentile(&merge_ms, 0.95),
-        max: merge_ms.last().copied().unwrap_or(0.0),
-    };
+    report.merge_ms = PlanningMs::of(merge_ms);
     view.set_sim_time(sim.t);
     view.event(&format!(
         "done: {} after {:.0} s, coverage {:.2} %",
