@@ -17,7 +17,8 @@
 
 use clap::Parser;
 use protocol::keys::Topic;
-use protocol::{GlobalMap, PoseCovariance, PoseEstimate, PoseSource, RobotId, Timestamp, codec};
+use protocol::map_delta::{Followed, MapFollower};
+use protocol::{PoseCovariance, PoseEstimate, PoseSource, RobotId, Timestamp, codec};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use shared_map::world::{SimSensor, World};
@@ -41,12 +42,13 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let session = cli.bus.open().await?;
     let robot = RobotId(0);
 
-    // Every map the coordinator publishes, decoded and checked like any network input.
+    // Every map the coordinator publishes: a keyframe, or a delta on the version before,
+    // followed (and checked like any network input) as a viewer would. A delta on a base
+    // we missed is a gap: the coordinator's queryable serves the latest keyframe.
     let (maps, received) = mpsc::channel();
+    let mut follower = MapFollower::default();
     let _sub = bus::subscribe(&session, &keys.key(Topic::GlobalMap), move |input| {
-        if let Ok(map) = input.decode::<GlobalMap>() {
-            let _ = maps.send(map);
-        }
+        let _ = maps.send(input.payload);
     })
     .await?;
 
@@ -76,9 +78,16 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         session.put(keys.key(Topic::Scan(robot)), codec::encode(&wire)?).await?;
         robot_clock_s += 0.5;
         let wait_until = Instant::now() + Duration::from_millis(500);
-        while let Ok(map) =
+        while let Ok(payload) =
             received.recv_timeout(wait_until.saturating_duration_since(Instant::now()))
         {
+            if let Ok(Followed::Gap { .. }) = follower.accept(&payload) {
+                let key = keys.key(Topic::GlobalMap);
+                for reply in bus::get_all(&session, &key, Duration::from_secs(3)).await? {
+                    let _ = follower.accept(&reply);
+                }
+            }
+            let Some(map) = follower.map() else { continue };
             let region = map_wire::region_from_wire(&map.polygons)?;
             // Ours once it holds the spot the robot scanned from (a map of an earlier run
             // elsewhere is not the answer to this scan).

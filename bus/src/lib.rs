@@ -615,6 +615,56 @@ impl Inbound {
     }
 }
 
+/// Serves the payloads held in `latest` (one message, or its parts in order) to every
+/// query on `key_expr`, until the session closes. The holder replaces them as it goes;
+/// a query gets whatever is held when it arrives (nothing while it is empty).
+pub async fn serve_latest(
+    session: &zenoh::Session,
+    key_expr: &str,
+    latest: std::sync::Arc<Mutex<Vec<Vec<u8>>>>,
+) -> Result<(), BusError> {
+    let queryable = session
+        .declare_queryable(key_expr.to_string())
+        .await
+        .map_err(|e| BusError::Zenoh(e.to_string()))?;
+    tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let payloads = latest.lock().map(|b| b.clone()).unwrap_or_default();
+            let key = query.key_expr().clone();
+            for bytes in payloads {
+                if let Err(e) = query.reply(key.clone(), bytes).await {
+                    tracing::warn!(key = %key, "query reply failed: {e}");
+                    break;
+                }
+            }
+        }
+    });
+    Ok(())
+}
+
+/// Asks `key_expr` and returns every reply's payload in arrival order, waiting at most
+/// `timeout`. Replies are not consolidated: a message served in parts comes as several
+/// replies on one key, and Zenoh's default would keep only the last of them.
+pub async fn get_all(
+    session: &zenoh::Session,
+    key_expr: &str,
+    timeout: std::time::Duration,
+) -> Result<Vec<Vec<u8>>, BusError> {
+    let replies = session
+        .get(key_expr.to_string())
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+        .map_err(|e| BusError::Zenoh(e.to_string()))?;
+    let mut payloads = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            payloads.push(sample.payload().to_bytes().to_vec());
+        }
+    }
+    Ok(payloads)
+}
+
 /// Subscribes to `key_expr` with a callback that hands each sample to `deliver`
 /// (typically the sender of an unbounded channel). Callbacks never block Zenoh's network
 /// threads, and several subscriptions feeding one channel keep their arrival order. Keep

@@ -681,7 +681,8 @@ pub fn replay(
     let mut driver = crate::Driver::new(crate::Coordinator::new(cfg));
     let (mut merged, mut resets, mut changes) = (0, 0, 0usize);
     let (mut checkpoints, mut matched, mut broken) = (0, 0, false);
-    let mut recorded: Option<protocol::GlobalMap> = None;
+    // The map as published: keyframes, deltas and parts, followed as a receiver would.
+    let mut recorded = protocol::map_delta::MapFollower::default();
     let mut coordinators = std::collections::BTreeSet::new();
     let mut plans: std::collections::BTreeMap<u32, Vec<u8>> = std::collections::BTreeMap::new();
     let mut reused = 0;
@@ -719,9 +720,10 @@ pub fn replay(
                 }
             }
             (Disposition::Published, Some(Topic::GlobalMap)) => {
-                if let Ok(map) = protocol::codec::decode::<protocol::GlobalMap>(&r.payload) {
-                    recorded = Some(map);
-                }
+                // Every publication is logged, so a delta always finds its base here; one
+                // that does not (a damaged stretch) leaves the follower where it was. A
+                // restarted coordinator (another origin) starts with a keyframe.
+                let _followed = recorded.accept(&r.payload);
             }
             (Disposition::Published, Some(Topic::Target(_))) => {
                 if let Ok(a) = protocol::codec::decode::<protocol::TargetAssignment>(&r.payload) {
@@ -751,8 +753,8 @@ pub fn replay(
         merged,
         resets,
         changes,
-        exact: recorded.as_ref().map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
-        recorded_area_m2: recorded.map(|m| f64::from(m.area_m2)),
+        exact: recorded.map().map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
+        recorded_area_m2: recorded.map().map(|m| f64::from(m.area_m2)),
         checkpoints,
         checkpoints_matched: matched,
         lineage_broken: broken,

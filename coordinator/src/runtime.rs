@@ -12,7 +12,7 @@ use coordinator::record::{self as run_log, Disposition, LogContents, RunLog};
 use coordinator::{Coordinator, CoordinatorConfig, Driver, Strategy};
 use map_wire::TargetPlan;
 use protocol::check::Check;
-use protocol::codec::{self, WireMessage};
+use protocol::codec::{self, MessageKind, WireMessage};
 use protocol::keys::{KeySpace, RobotTopic, Topic};
 use protocol::source::{OutOfOrder, SeqGuard};
 use protocol::{
@@ -133,7 +133,10 @@ struct Shell {
     /// What the last snapshot written holds: (map version, last plan id, exploration
     /// over) — the end of exploration is news too (a finished map is refused on restart).
     snapshot_version: (u64, u32, bool),
-    latest_map: Arc<Mutex<Vec<u8>>>,
+    /// The latest version as a keyframe (one payload, or its parts), for the queryable.
+    latest_map: Arc<Mutex<Vec<Vec<u8>>>>,
+    /// Chooses delta or keyframe for each new version and encodes it once.
+    map_sender: protocol::map_delta::MapSender,
     view: viz::Viewer,
     /// The latest camera sighting per (camera, marker), for the view only (bounded: any
     /// number of forged ids cannot grow it).
@@ -713,7 +716,16 @@ impl Shell {
                 self.compare(&info)?;
                 Ok(Some(Disposition::Received))
             }
-            Topic::GlobalMap => decode::<GlobalMap>(payload).map(|_| None),
+            // Keyframes, deltas and parts of a keyframe too large for one message.
+            Topic::GlobalMap => match codec::peek_kind(payload) {
+                Ok((MessageKind::MapDelta, _)) => {
+                    decode::<protocol::map_delta::MapDelta>(payload).map(|_| None)
+                }
+                Ok((MessageKind::MessagePart, _)) => {
+                    bus::decode::<codec::MessagePart>(payload).map(|_| None)
+                }
+                _ => decode::<GlobalMap>(payload).map(|_| None),
+            },
             Topic::CoordinatorStats => decode::<NodeStats>(payload).map(|_| None),
             Topic::CoordinatorInfo => decode::<NodeInfo>(payload).map(|_| None),
             Topic::AgentAlive(_) | Topic::CoordinatorAlive => Ok(None),
@@ -1007,25 +1019,37 @@ impl Shell {
             )]
             let global = GlobalMap {
                 version: self.driver.core.map_version(),
+                origin: self.run_id,
                 stamp: stamp(self.t),
                 polygons: map_wire::region_to_wire(map),
                 area_m2: map.area() as f32,
                 free_edge_m: map.free_edge_length() as f32,
             };
             let key = self.keys.key(Topic::GlobalMap);
-            // Encoded once per version: the queryable, the log and the publication share
-            // the bytes. A map over the codec's limit is counted and not sent (the
-            // coordinator goes on exploring).
-            match codec::encode(&global) {
-                Ok(bytes) => {
+            // Encoded once per version, as a delta on the version sent before (or a
+            // keyframe when the deltas since the last one add up to a keyframe): the log
+            // and the publication share the bytes, the queryable serves the keyframe. A
+            // keyframe over one message's limit goes in parts; only a map beyond the
+            // contract's limits is counted and not sent (the coordinator goes on).
+            match self.map_sender.next(&global) {
+                Ok(publication) => {
                     self.published_version = self.driver.core.map_version();
                     if let Ok(mut latest) = self.latest_map.lock() {
-                        latest.clone_from(&bytes);
+                        *latest = publication.snapshot;
                     }
-                    self.record(Disposition::Published, &key, &bytes);
-                    // Latest wins: a slow viewer misses a version rather than stalling us.
-                    bus::publish_bytes(session, &key, bytes, &self.counters, Delivery::Droppable)
+                    for bytes in publication.payloads {
+                        self.record(Disposition::Published, &key, &bytes);
+                        // A slow viewer misses a version rather than stalling us; it sees
+                        // the gap in the next delta and asks the queryable for a keyframe.
+                        bus::publish_bytes(
+                            session,
+                            &key,
+                            bytes,
+                            &self.counters,
+                            Delivery::Droppable,
+                        )
                         .await;
+                    }
                 }
                 Err(e) => {
                     self.published_version = self.driver.core.map_version();
@@ -1580,6 +1604,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         snapshot_errors: 0,
         run_name: None,
         latest_map: latest_map.clone(),
+        map_sender: protocol::map_delta::MapSender::default(),
         view,
         sightings: BTreeMap::new(),
         ack_due: false,
@@ -1604,21 +1629,9 @@ pub async fn run(args: RunArgs) -> Result<()> {
     }
     shell.begin_or_resume(resumed, held.as_ref());
     drop(held);
-    // Late joiners (viewers, restarted agents) get the latest map on request.
-    let map_key = keys.key(Topic::GlobalMap);
-    let queryable = session.declare_queryable(&map_key).await.map_err(|e| anyhow!("{e}"))?;
-    let served = latest_map.clone();
-    tokio::spawn(async move {
-        while let Ok(query) = queryable.recv_async().await {
-            let bytes = served.lock().map(|b| b.clone()).unwrap_or_default();
-            if !bytes.is_empty() {
-                let key = query.key_expr().clone();
-                if let Err(e) = query.reply(key, bytes).await {
-                    tracing::warn!("map query reply failed: {e}");
-                }
-            }
-        }
-    });
+    // Late joiners (viewers, restarted agents) and receivers that lost a delta get the
+    // latest version as a keyframe on request (in parts, in order, when it is large).
+    bus::serve_latest(&session, &keys.key(Topic::GlobalMap), latest_map.clone()).await?;
     // One ordered input stream: every subscription's callback feeds the same channel (never
     // blocking Zenoh). Our own publications (targets, global map, counters) are not
     // subscribed: a process must not wait on itself.

@@ -20,6 +20,10 @@ pub const MAX_BEARINGS: usize = 4096;
 /// Most vertices one map ring may have.
 pub const MAX_RING_VERTICES: usize = 200_000;
 
+/// Most vertices a whole global map may have (about 24 MiB encoded: beyond one message,
+/// so such a map travels in parts, see [`crate::codec::encode_parts`]).
+pub const MAX_MAP_VERTICES: usize = 2_000_000;
+
 /// Most vertices one local map may have: every bearing of the largest scan as a wall
 /// point plus its shadow edges, and free curves sampled at the finest step a scan config
 /// allows (a real 180-bearing scan makes a few hundred).
@@ -99,6 +103,9 @@ pub enum Invalid {
     /// More elements than any real message has.
     #[error("too many {0}")]
     TooMany(&'static str),
+    /// Versions or parts that contradict each other.
+    #[error("inconsistent {0}")]
+    Inconsistent(&'static str),
 }
 
 /// A receiver-side plausibility check.
@@ -201,7 +208,28 @@ impl Check for LocalMap {
 
 impl Check for GlobalMap {
     fn check(&self) -> Result<(), Invalid> {
+        let vertices: usize = self
+            .polygons
+            .iter()
+            .flat_map(|p| core::iter::once(&p.outer).chain(&p.holes))
+            .map(|r| r.vertices.len())
+            .sum();
+        if vertices > MAX_MAP_VERTICES {
+            return Err(Invalid::TooMany("map vertices"));
+        }
+        if !(self.area_m2.is_finite() && self.free_edge_m.is_finite()) {
+            return Err(Invalid::NotFinite("map totals"));
+        }
         polygons(&self.polygons)
+    }
+}
+
+impl Check for crate::codec::MessagePart {
+    fn check(&self) -> Result<(), Invalid> {
+        if self.bytes.len() > crate::codec::PART_BYTES {
+            return Err(Invalid::TooMany("part bytes"));
+        }
+        Ok(())
     }
 }
 

@@ -24,6 +24,7 @@
 //! assert!(codec::decode::<Control>(&bytes[..2]).is_err());
 //! ```
 
+use crate::map_delta::MapDelta;
 use crate::msg::{
     Control, GlobalMap, LocalMap, MarkerPose, NodeInfo, NodeStats, PoseEstimate, RobotStatus, Scan,
     TargetAssignment, Telemetry,
@@ -35,7 +36,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 /// Version of the wire format. Bump it with every change of a message's bytes.
-pub const PROTOCOL_VERSION: u8 = 3;
+pub const PROTOCOL_VERSION: u8 = 4;
 
 /// First header byte of every fleet payload.
 pub const MAGIC: u8 = 0xF1;
@@ -45,6 +46,13 @@ pub const HEADER_LEN: usize = 3;
 
 /// Largest accepted payload, header included (2 MiB: a 10 000-vertex global map is ~100 kB).
 pub const MAX_MESSAGE_BYTES: usize = 2 * 1024 * 1024;
+
+/// Largest message sent in parts, header included (a global map of
+/// [`MAX_MAP_VERTICES`](crate::check::MAX_MAP_VERTICES) fits).
+pub const MAX_ASSEMBLED_BYTES: usize = 32 * 1024 * 1024;
+
+/// Body bytes of one [`MessagePart`] (well inside [`MAX_MESSAGE_BYTES`]).
+pub const PART_BYTES: usize = 1024 * 1024;
 
 /// The kind byte of the header: which message type the body holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -72,11 +80,15 @@ pub enum MessageKind {
     Control = 10,
     /// [`NodeInfo`]
     NodeInfo = 11,
+    /// [`MapDelta`]
+    MapDelta = 12,
+    /// [`MessagePart`]
+    MessagePart = 13,
 }
 
 impl MessageKind {
     /// Every kind, in byte order.
-    pub const ALL: [MessageKind; 11] = [
+    pub const ALL: [MessageKind; 13] = [
         Self::Scan,
         Self::PoseEstimate,
         Self::LocalMap,
@@ -88,6 +100,8 @@ impl MessageKind {
         Self::NodeStats,
         Self::Control,
         Self::NodeInfo,
+        Self::MapDelta,
+        Self::MessagePart,
     ];
 
     /// The kind for a header byte.
@@ -126,7 +140,9 @@ wire!(
     MarkerPose,
     NodeStats,
     Control,
-    NodeInfo
+    NodeInfo,
+    MapDelta,
+    MessagePart
 );
 
 /// Why a payload could not be encoded.
@@ -232,8 +248,12 @@ pub fn encode<M: WireMessage>(msg: &M) -> Result<Vec<u8>, EncodeError> {
 
 /// Checks the header and returns the kind and the body.
 pub fn peek_kind(bytes: &[u8]) -> Result<(MessageKind, &[u8]), DecodeError> {
-    if bytes.len() > MAX_MESSAGE_BYTES {
-        return Err(DecodeError::Oversized { len: bytes.len(), max: MAX_MESSAGE_BYTES });
+    peek_kind_within(bytes, MAX_MESSAGE_BYTES)
+}
+
+fn peek_kind_within(bytes: &[u8], max: usize) -> Result<(MessageKind, &[u8]), DecodeError> {
+    if bytes.len() > max {
+        return Err(DecodeError::Oversized { len: bytes.len(), max });
     }
     let [magic, version, kind, body @ ..] = bytes else {
         return Err(DecodeError::Truncated { len: bytes.len() });
@@ -284,11 +304,50 @@ pub enum AnyMessage {
     NodeStats(NodeStats),
     Control(Control),
     NodeInfo(NodeInfo),
+    MapDelta(MapDelta),
+    MessagePart(MessagePart),
+}
+
+impl AnyMessage {
+    /// The header kind of the message held.
+    pub fn kind(&self) -> MessageKind {
+        match self {
+            Self::Scan(_) => MessageKind::Scan,
+            Self::PoseEstimate(_) => MessageKind::PoseEstimate,
+            Self::LocalMap(_) => MessageKind::LocalMap,
+            Self::GlobalMap(_) => MessageKind::GlobalMap,
+            Self::TargetAssignment(_) => MessageKind::TargetAssignment,
+            Self::RobotStatus(_) => MessageKind::RobotStatus,
+            Self::Telemetry(_) => MessageKind::Telemetry,
+            Self::MarkerPose(_) => MessageKind::MarkerPose,
+            Self::NodeStats(_) => MessageKind::NodeStats,
+            Self::Control(_) => MessageKind::Control,
+            Self::NodeInfo(_) => MessageKind::NodeInfo,
+            Self::MapDelta(_) => MessageKind::MapDelta,
+            Self::MessagePart(_) => MessageKind::MessagePart,
+        }
+    }
 }
 
 /// Decodes whichever message the header names.
 pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
-    let (kind, body) = peek_kind(bytes)?;
+    decode_any_within(bytes, MAX_MESSAGE_BYTES)
+}
+
+/// Decodes a message that was sent in parts and put together by a [`Reassembly`]
+/// (up to [`MAX_ASSEMBLED_BYTES`]; parts inside parts are refused).
+pub fn decode_assembled(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
+    match decode_any_within(bytes, MAX_ASSEMBLED_BYTES)? {
+        AnyMessage::MessagePart(_) => Err(DecodeError::Malformed {
+            kind: MessageKind::MessagePart,
+            reason: "a part inside a part".into(),
+        }),
+        other => Ok(other),
+    }
+}
+
+fn decode_any_within(bytes: &[u8], max: usize) -> Result<AnyMessage, DecodeError> {
+    let (kind, body) = peek_kind_within(bytes, max)?;
     Ok(match kind {
         MessageKind::Scan => AnyMessage::Scan(decode_body(kind, body)?),
         MessageKind::PoseEstimate => AnyMessage::PoseEstimate(decode_body(kind, body)?),
@@ -301,6 +360,8 @@ pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
         MessageKind::NodeStats => AnyMessage::NodeStats(decode_body(kind, body)?),
         MessageKind::Control => AnyMessage::Control(decode_body(kind, body)?),
         MessageKind::NodeInfo => AnyMessage::NodeInfo(decode_body(kind, body)?),
+        MessageKind::MapDelta => AnyMessage::MapDelta(decode_body(kind, body)?),
+        MessageKind::MessagePart => AnyMessage::MessagePart(decode_body(kind, body)?),
     })
 }
 
@@ -319,5 +380,137 @@ pub fn encode_any(msg: &AnyMessage) -> Result<Vec<u8>, EncodeError> {
         AnyMessage::NodeStats(m) => encode(m),
         AnyMessage::Control(m) => encode(m),
         AnyMessage::NodeInfo(m) => encode(m),
+        AnyMessage::MapDelta(m) => encode(m),
+        AnyMessage::MessagePart(m) => encode(m),
+    }
+}
+
+/// One piece of a message too large for one payload: the encoded message (header and
+/// body) cut into consecutive slices, sent in order.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct MessagePart {
+    /// Identifies the message the part belongs to (for a global map: its version).
+    pub id: u64,
+    /// Length of the whole encoded message, bytes.
+    pub total_len: u32,
+    /// Where this part starts in it.
+    pub offset: u32,
+    /// The slice.
+    pub bytes: Vec<u8>,
+}
+
+/// Encodes `msg` as one payload when it fits in [`MAX_MESSAGE_BYTES`], else as
+/// [`MessagePart`]s of [`PART_BYTES`] each (up to [`MAX_ASSEMBLED_BYTES`] in all).
+///
+/// ```
+/// use protocol::codec::{self, Reassembly};
+/// use protocol::fixtures;
+/// let map = fixtures::global_map();
+/// let payloads = codec::encode_parts(&map, map.version).unwrap();
+/// assert_eq!(payloads, vec![codec::encode(&map).unwrap()]); // small: one payload
+/// ```
+pub fn encode_parts<M: WireMessage>(msg: &M, id: u64) -> Result<Vec<Vec<u8>>, EncodeError> {
+    let mut whole = Vec::with_capacity(64);
+    whole.extend_from_slice(&[MAGIC, PROTOCOL_VERSION, M::KIND as u8]);
+    let whole = postcard::to_extend(msg, whole)
+        .map_err(|e| EncodeError::Serialize { kind: M::KIND, reason: e.to_string() })?;
+    if whole.len() <= MAX_MESSAGE_BYTES {
+        return Ok(alloc::vec![whole]);
+    }
+    let total_len = u32::try_from(whole.len()).ok().filter(|n| *n as usize <= MAX_ASSEMBLED_BYTES);
+    let Some(total_len) = total_len else {
+        return Err(EncodeError::Oversized {
+            kind: M::KIND,
+            len: whole.len(),
+            max: MAX_ASSEMBLED_BYTES,
+        });
+    };
+    let mut parts = Vec::new();
+    for (i, slice) in whole.chunks(PART_BYTES).enumerate() {
+        let offset = u32::try_from(i * PART_BYTES).unwrap_or(u32::MAX);
+        parts.push(encode(&MessagePart { id, total_len, offset, bytes: slice.to_vec() })?);
+    }
+    Ok(parts)
+}
+
+/// Why a [`MessagePart`] was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PartError {
+    /// It announces a message larger than [`MAX_ASSEMBLED_BYTES`], or runs past its end.
+    #[error("part at {offset} of {len} bytes for a {total_len}-byte message (limit {max})")]
+    TooLarge {
+        /// Part offset.
+        offset: u32,
+        /// Part length.
+        len: usize,
+        /// Announced total.
+        total_len: u32,
+        /// [`MAX_ASSEMBLED_BYTES`].
+        max: usize,
+    },
+    /// Not the part that comes next (parts are sent in order; a lost one loses the message).
+    #[error("part at {offset} of message {id}, expected {expected}")]
+    OutOfOrder {
+        /// Message id.
+        id: u64,
+        /// Offset received.
+        offset: u32,
+        /// Offset expected.
+        expected: usize,
+    },
+}
+
+/// Puts [`MessagePart`]s back together: one message at a time, taken in order, memory
+/// bounded by what actually arrived (never by what a part announces). A part of another
+/// message starts over; a gap drops the message.
+///
+/// ```
+/// use protocol::codec::{MessagePart, Reassembly};
+/// let mut r = Reassembly::default();
+/// let part = |offset: u32, bytes: &[u8]| MessagePart { id: 1, total_len: 4, offset, bytes: bytes.to_vec() };
+/// assert_eq!(r.push(&part(0, &[1, 2])), Ok(None));
+/// assert_eq!(r.push(&part(2, &[3, 4])), Ok(Some(vec![1, 2, 3, 4])));
+/// assert!(r.push(&part(2, &[3, 4])).is_err()); // no start: out of order
+/// ```
+#[derive(Debug, Default)]
+pub struct Reassembly {
+    id: Option<u64>,
+    total_len: u32,
+    bytes: Vec<u8>,
+}
+
+impl Reassembly {
+    /// Takes one part; returns the whole message once its last part is in.
+    pub fn push(&mut self, part: &MessagePart) -> Result<Option<Vec<u8>>, PartError> {
+        let end = (part.offset as usize).saturating_add(part.bytes.len());
+        if part.total_len as usize > MAX_ASSEMBLED_BYTES || end > part.total_len as usize {
+            return Err(PartError::TooLarge {
+                offset: part.offset,
+                len: part.bytes.len(),
+                total_len: part.total_len,
+                max: MAX_ASSEMBLED_BYTES,
+            });
+        }
+        if part.offset == 0 {
+            self.id = Some(part.id);
+            self.total_len = part.total_len;
+            self.bytes.clear();
+        }
+        let expected = self.bytes.len();
+        if self.id != Some(part.id)
+            || self.total_len != part.total_len
+            || part.offset as usize != expected
+            || part.bytes.is_empty()
+        {
+            self.id = None;
+            self.bytes = Vec::new();
+            return Err(PartError::OutOfOrder { id: part.id, offset: part.offset, expected });
+        }
+        self.bytes.extend_from_slice(&part.bytes);
+        if self.bytes.len() == self.total_len as usize {
+            self.id = None;
+            return Ok(Some(core::mem::take(&mut self.bytes)));
+        }
+        Ok(None)
     }
 }

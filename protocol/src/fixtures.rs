@@ -89,10 +89,33 @@ pub fn local_map() -> LocalMap {
 pub fn global_map() -> GlobalMap {
     GlobalMap {
         version: 9,
+        origin: 0x0123_4567_89ab_cdef,
         stamp: Timestamp { micros: 3_000 },
         polygons: vec![MapPolygon { outer: square_ring(), holes: vec![hole_ring()] }],
         area_m2: 2.875,
         free_edge_m: 3.5,
+    }
+}
+
+/// The delta from [`global_map`] (version 9) to version 10, whose square has one corner
+/// moved (so its ring is two copied runs around one new vertex).
+pub fn map_delta() -> crate::map_delta::MapDelta {
+    let base = global_map();
+    let mut next = base.clone();
+    next.version = 10;
+    next.stamp = Timestamp { micros: 4_000 };
+    next.polygons[0].outer.vertices[2] = Point2 { x_m: 2.5, y_m: 1.5 };
+    next.area_m2 = 3.25;
+    crate::map_delta::MapDelta::between(base.version, &base.polygons, &next)
+}
+
+/// One part of a message sent in parts.
+pub fn message_part() -> crate::codec::MessagePart {
+    crate::codec::MessagePart {
+        id: 9,
+        total_len: 3_000_000,
+        offset: 1_048_576,
+        bytes: vec![1, 2, 3],
     }
 }
 

@@ -13,7 +13,7 @@
 //! | `agent/<robot>/local_map` | [`LocalMap`](crate::LocalMap) | agent | coordinator | reliable |
 //! | `agent/<robot>/target` | [`TargetAssignment`](crate::TargetAssignment) | coordinator | agent | reliable |
 //! | `agent/<robot>/alive` | liveliness token (no payload) | agent | coordinator | liveliness |
-//! | `map/global` | [`GlobalMap`](crate::GlobalMap) | coordinator (also a queryable for late joiners) | agents, viewers | reliable |
+//! | `map/global` | [`MapDelta`](crate::map_delta::MapDelta) on the version before, or a [`GlobalMap`](crate::GlobalMap) keyframe (either in [`MessagePart`](crate::codec::MessagePart)s when over one message); follow with [`MapFollower`](crate::map_delta::MapFollower) | coordinator (also a queryable that serves the latest keyframe, to late joiners and to receivers that lost a delta) | viewers, sim-fleet's scorer | droppable, a gap is healed by a query |
 //! | `camera/<camera>/marker/<marker>` | [`MarkerPose`](crate::MarkerPose) | camera-tracker (or sim-fleet) | agent of the robot wearing the marker | best effort |
 //! | `agent/<robot>/status` | [`RobotStatus`](crate::RobotStatus) with `failure` set | agent (its robot stalled: no progress on its path) | coordinator | reliable |
 //! | `agent/<robot>/stats` | [`NodeStats`](crate::NodeStats) | agent | operators, tests | reliable, ~1 Hz |

@@ -4,6 +4,8 @@
 //!
 //! * [`ids`]: robot, marker and camera ids and run names, each rendering as one key chunk;
 //! * [`msg`]: the message types (scans, poses, maps, targets, status, telemetry, control);
+//! * [`map_delta`]: the global map as deltas on an earlier version, and a follower that
+//!   keeps a receiver's copy;
 //! * [`keys`]: **the only place key expressions are written**, with the key table;
 //! * [`codec`]: **the only place the wire encoding (postcard) is named**, with a versioned
 //!   header, a size limit and typed decode errors;
@@ -28,6 +30,7 @@ pub mod codec;
 pub mod fixtures;
 pub mod ids;
 pub mod keys;
+pub mod map_delta;
 pub mod msg;
 pub mod source;
 

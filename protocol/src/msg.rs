@@ -206,6 +206,10 @@ pub struct LocalMap {
 pub struct GlobalMap {
     /// Increases by one with every merge; a reset does not restart it.
     pub version: u64,
+    /// The publishing coordinator process (its `run_id`): a coordinator resumed from an
+    /// older snapshot may number versions again, so a delta applies only to a base of the
+    /// same origin.
+    pub origin: u64,
     /// Time of the last merge (coordinator clock).
     pub stamp: Timestamp,
     /// The safe region.

@@ -76,6 +76,18 @@ fn polygons() -> impl Strategy<Value = Vec<MapPolygon>> {
         .prop_map(|v| v.into_iter().map(|(outer, holes)| MapPolygon { outer, holes }).collect())
 }
 
+fn delta_ring() -> impl Strategy<Value = map_delta::DeltaRing> {
+    let piece = prop_oneof![
+        any::<(u32, u32, u32)>().prop_map(|(ring, start, len)| map_delta::RingPiece::Copy {
+            ring,
+            start,
+            len
+        }),
+        ring().prop_map(map_delta::RingPiece::New),
+    ];
+    vec(piece, 0..4).prop_map(|pieces| map_delta::DeltaRing { pieces })
+}
+
 fn run_name() -> impl Strategy<Value = RunName> {
     "[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}".prop_map(|s| RunName::new(s).unwrap())
 }
@@ -140,6 +152,7 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
         ),
         (any::<u64>(), any::<u64>(), polygons(), f(), f()).prop_map(
             |(version, t, polygons, area_m2, free_edge_m)| AnyMessage::GlobalMap(GlobalMap {
+                origin: version.rotate_left(7),
                 version,
                 stamp: Timestamp { micros: t },
                 polygons,
@@ -249,6 +262,29 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
                 exploration: ExplorationState::Paused,
             })
         ),
+        (any::<(u64, u64, u64)>(), vec((delta_ring(), vec(delta_ring(), 0..2)), 0..3), f(), f())
+            .prop_map(|((version, base_version, t), polygons, area_m2, free_edge_m)| {
+                AnyMessage::MapDelta(map_delta::MapDelta {
+                    version,
+                    base_version,
+                    origin: t ^ version,
+                    stamp: Timestamp { micros: t },
+                    polygons: polygons
+                        .into_iter()
+                        .map(|(outer, holes)| map_delta::DeltaPolygon { outer, holes })
+                        .collect(),
+                    area_m2,
+                    free_edge_m,
+                })
+            }),
+        (any::<(u64, u32, u32)>(), vec(any::<u8>(), 0..64)).prop_map(
+            |((id, total_len, offset), bytes)| AnyMessage::MessagePart(codec::MessagePart {
+                id,
+                total_len,
+                offset,
+                bytes
+            })
+        ),
     ]
 }
 
@@ -291,7 +327,7 @@ proptest! {
 
     /// Random bytes behind a valid header: an error or a message, never a panic.
     #[test]
-    fn garbage_body_never_panics(kind in 0u8..12, body in vec(any::<u8>(), 0..512)) {
+    fn garbage_body_never_panics(kind in 0u8..15, body in vec(any::<u8>(), 0..512)) {
         let mut bytes = vec![MAGIC, PROTOCOL_VERSION, kind];
         bytes.extend(body);
         let _ = codec::decode_any(&bytes);

@@ -22,6 +22,7 @@ use bus::{BusArgs, Counters};
 use map_wire::{point_from_wire, pose_to_wire, region_from_wire};
 use protocol::access::Role;
 use protocol::keys::{KeySpace, RobotTopic, Topic};
+use protocol::map_delta::{Followed, MapFollower};
 use protocol::{
     ExplorationState, GlobalMap, NodeInfo, NodeRole, NodeStats, PoseCovariance, PoseEstimate,
     PoseSource, RobotId, RobotState, TargetAssignment,
@@ -156,6 +157,13 @@ pub struct BusFigures {
     pub maps_received: u64,
     /// Global maps received that did not validate (not used for scoring).
     pub invalid_maps: u64,
+    /// Payloads on the map key that were refused before they made a map (undecodable,
+    /// implausible, a delta that does not apply, a part out of order): garbage from
+    /// anyone who can publish there, or a lost part.
+    pub refused_map_inputs: u64,
+    /// Map deltas whose base was not held (a publication lost on the way, or a restarted
+    /// coordinator): each made the simulator ask the queryable for a keyframe.
+    pub map_gaps: u64,
     /// Set when the map the run was scored on is older than the coordinator's last one
     /// (held version, coordinator's version): the figures describe a stale map.
     pub stale_final_map: Option<(u64, u64)>,
@@ -525,6 +533,10 @@ struct Lockstep<'a> {
     scored_version: u64,
     /// The newest global map version received, valid or not.
     map_version: u64,
+    /// Follows the map key's keyframes, deltas and parts.
+    follower: MapFollower,
+    /// (origin, version) of the map last taken from the follower.
+    followed: Option<(u64, u64)>,
     /// Every plan id whose path arrived.
     arrived: BTreeSet<u32>,
     last_state: Vec<Option<RobotState>>,
@@ -725,6 +737,8 @@ impl<'a> Lockstep<'a> {
             map: SafeRegion::empty(),
             scored_version: 0,
             map_version: 0,
+            follower: MapFollower::default(),
+            followed: None,
             arrived: BTreeSet::new(),
             last_state: vec![None; robots],
             next_status_s: 0.0,
@@ -762,7 +776,7 @@ impl<'a> Lockstep<'a> {
         if self.publish_robots(t, draw).await? {
             self.wait_for_coordinator(t).await;
         }
-        self.take_newest_map(t);
+        self.take_newest_map(t).await;
         drain_agent_stats(&self.inputs.agent_stats, &mut self.agents_latest);
         if let Some(s) = &self.stats_latest {
             self.done = match s.exploration {
@@ -1079,19 +1093,18 @@ impl<'a> Lockstep<'a> {
         }
     }
 
-    /// Takes the newest global map that arrived (checked like any input), scores it and
-    /// draws it.
-    fn take_newest_map(&mut self, t: f64) {
-        let mut newest: Option<GlobalMap> = None;
+    /// Follows the map publications that arrived (checked like any input; a delta on a
+    /// base not held makes us ask for a keyframe), then scores and draws the newest map.
+    async fn take_newest_map(&mut self, t: f64) {
+        let mut gap = false;
         while let Ok(Some(s)) = self.inputs.maps.try_recv() {
-            if let Ok(m) = bus::decode::<GlobalMap>(&s.payload)
-                && m.version > self.map_version
-            {
-                self.map_version = m.version;
-                newest = Some(m);
-            }
+            gap |= self.follow_map(&s.payload);
         }
-        let Some(m) = newest else { return };
+        if gap {
+            self.figures.map_gaps += 1;
+            self.query_map().await;
+        }
+        let Some(m) = self.take_followed() else { return };
         let Some(cov) = self.adopt_map(&m) else { return };
         self.figures.maps_received += 1;
         if self.restarted && self.figures.area_after_restart_m2.is_none() {
@@ -1109,6 +1122,46 @@ impl<'a> Lockstep<'a> {
         }
         if self.cfg.progress {
             eprintln!("t={t:7.1} s  map v{}  coverage={:5.1} %", m.version, cov * 100.0);
+        }
+    }
+
+    /// The follower's map when it changed since the last call.
+    fn take_followed(&mut self) -> Option<GlobalMap> {
+        let m = self.follower.map()?;
+        let id = (m.origin, m.version);
+        if self.followed == Some(id) {
+            return None;
+        }
+        self.followed = Some(id);
+        self.map_version = m.version;
+        Some(m.clone())
+    }
+
+    /// Takes one payload of the map key; returns whether it was a delta on a base we do
+    /// not hold.
+    fn follow_map(&mut self, payload: &[u8]) -> bool {
+        match self.follower.accept(payload) {
+            Ok(Followed::Gap { .. }) => true,
+            Ok(_) => false,
+            Err(e) => {
+                self.figures.refused_map_inputs += 1;
+                tracing::warn!("global map publication refused: {e}");
+                false
+            }
+        }
+    }
+
+    /// Asks the coordinator's queryable for the latest keyframe (one reply, or its parts
+    /// in order).
+    async fn query_map(&mut self) {
+        let key = self.keys.key(Topic::GlobalMap);
+        match bus::get_all(&self.session, &key, Duration::from_secs(3)).await {
+            Ok(payloads) => {
+                for p in payloads {
+                    self.follow_map(&p);
+                }
+            }
+            Err(e) => tracing::warn!("asking for the global map failed: {e}"),
         }
     }
 
@@ -1133,20 +1186,9 @@ impl<'a> Lockstep<'a> {
     /// and the last ones may have been dropped on the way), the nodes' final counters, the
     /// figures and the report.
     async fn finish(mut self, started: Instant) -> Result<BusOutcome> {
-        if let Ok(replies) =
-            self.session.get(self.keys.key(Topic::GlobalMap)).timeout(Duration::from_secs(3)).await
-        {
-            while let Ok(reply) = replies.recv_async().await {
-                let Ok(sample) = reply.result() else { continue };
-                let Ok(m) = bus::decode::<GlobalMap>(&sample.payload().to_bytes()) else {
-                    continue;
-                };
-                if m.version <= self.map_version {
-                    continue;
-                }
-                self.map_version = m.version;
-                self.adopt_map(&m);
-            }
+        self.query_map().await;
+        if let Some(m) = self.take_followed() {
+            self.adopt_map(&m);
         }
         // Final counters: give the nodes a moment to publish them.
         let settle = Instant::now();

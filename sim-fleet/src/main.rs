@@ -869,12 +869,16 @@ fn print_summary(
     }
     let Some(f) = bus_figures else { return };
     println!(
-        "bus: {:.0} messages/m², {:.0} bytes/m² (sim {} / coordinator {} / agents {} messages), decision p50 {:.1} ms p95 {:.1} ms, sync timeouts {}, dropped scans {} paths {}",
+        "bus: {:.0} messages/m², {:.0} bytes/m² (sim {} / coordinator {} / agents {} messages; {} / {} / {} kB), map gaps {}, decision p50 {:.1} ms p95 {:.1} ms, sync timeouts {}, dropped scans {} paths {}",
         f.messages_per_m2,
         f.bytes_per_m2,
         f.sim_messages,
         f.coordinator_messages,
         f.agent_messages,
+        f.sim_bytes / 1000,
+        f.coordinator_bytes / 1000,
+        f.agent_bytes / 1000,
+        f.map_gaps,
         f.decision_ms_p50,
         f.decision_ms_p95,
         f.sync_timeouts,

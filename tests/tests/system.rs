@@ -1913,3 +1913,90 @@ fn camera_tracker_poses_arrive_by_marker_id_and_the_agent_takes_them() {
     let rows: u64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
     assert!(rows >= 80, "{rows} rows of camera markers in the coordinator's recording");
 }
+
+/// A ring of `n` vertices on a 1 m circle around (`x0`, 0).
+fn circle_ring(x0: f32, n: usize) -> protocol::MapRing {
+    let vertices = (0..n)
+        .map(|i| {
+            #[expect(clippy::cast_precision_loss, reason = "ring sizes are far below 2^24")]
+            let a = i as f32 / n as f32 * std::f32::consts::TAU;
+            protocol::Point2 { x_m: x0 + a.cos(), y_m: a.sin() }
+        })
+        .collect();
+    protocol::MapRing { vertices, labels: vec![protocol::EdgeLabel::Free; n] }
+}
+
+/// A global map too large for one message (two 140 000-vertex rings, ~2.5 MB) goes out in
+/// parts through Zenoh's real size limit: a late joiner's query (served by the
+/// coordinator's `bus::serve_latest`) and a subscriber both rebuild it exactly.
+#[test]
+fn a_map_beyond_one_message_reaches_late_joiners_and_subscribers_in_parts() {
+    use protocol::map_delta::{Followed, MapFollower};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let root = "parts";
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let rt =
+        tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+    let server_args = bus::BusArgs {
+        listen: vec![endpoint.clone()],
+        no_multicast: true,
+        root: root.into(),
+        ..bus::BusArgs::default()
+    };
+    let server = rt.block_on(server_args.open()).unwrap();
+    let (client_rt, client) = test_session(&endpoint, root);
+    let key = protocol::keys::KeySpace::new(root).unwrap().key(protocol::keys::Topic::GlobalMap);
+    let map = |version| protocol::GlobalMap {
+        version,
+        origin: 11,
+        stamp: protocol::Timestamp { micros: version },
+        polygons: vec![
+            protocol::MapPolygon { outer: circle_ring(0.0, 140_000), holes: vec![] },
+            protocol::MapPolygon { outer: circle_ring(5.0, 140_000), holes: vec![] },
+        ],
+        area_m2: 6.0,
+        free_edge_m: 12.0,
+    };
+    let v5 = map(5);
+    let parts = protocol::codec::encode_parts(&v5, 5).unwrap();
+    assert!(parts.len() >= 3, "{} parts", parts.len());
+    let latest = std::sync::Arc::new(Mutex::new(parts));
+    rt.block_on(bus::serve_latest(&server, &key, latest.clone())).unwrap();
+
+    // The late joiner: asks until the peers have met and the whole keyframe is in.
+    let mut follower = MapFollower::default();
+    let since = Instant::now();
+    while follower.version().is_none() {
+        assert!(since.elapsed() < Duration::from_secs(20), "no keyframe from the queryable");
+        let replies = client_rt.block_on(bus::get_all(&client, &key, Duration::from_secs(3)));
+        for reply in replies.unwrap() {
+            let _ = follower.accept(&reply);
+        }
+    }
+    assert_eq!(follower.map(), Some(&v5));
+
+    // The subscriber: the next version published in parts, put after put.
+    let (tx, rx) = std::sync::mpsc::channel();
+    let _sub = client_rt
+        .block_on(bus::subscribe(&client, &key, move |m| {
+            let _ = tx.send(m);
+        }))
+        .unwrap();
+    let v6 = map(6);
+    let parts6 = protocol::codec::encode_parts(&v6, 6).unwrap();
+    let since = Instant::now();
+    let mut followed = None;
+    while followed.is_none() {
+        assert!(since.elapsed() < Duration::from_secs(20), "no keyframe from the subscription");
+        for p in &parts6 {
+            rt.block_on(async { server.put(&key, p.clone()).await }).unwrap();
+        }
+        while let Ok(m) = rx.recv_timeout(Duration::from_millis(500)) {
+            assert!(m.oversized.is_none(), "a part over the message limit");
+            if follower.accept(&m.payload) == Ok(Followed::Updated(6)) {
+                followed = Some(());
+            }
+        }
+    }
+    assert_eq!(follower.map(), Some(&v6));
+}

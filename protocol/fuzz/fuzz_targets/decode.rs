@@ -21,10 +21,15 @@ fn check_any(msg: &AnyMessage) {
         AnyMessage::NodeStats(m) => m.check(),
         AnyMessage::Control(m) => m.check(),
         AnyMessage::NodeInfo(m) => m.check(),
+        AnyMessage::MapDelta(m) => m.check(),
+        AnyMessage::MessagePart(_) => Ok(()),
     };
 }
 
 fuzz_target!(|data: &[u8]| {
+    // The map follower takes whatever arrives on the map key, parts included.
+    let mut follower = protocol::map_delta::MapFollower::default();
+    let _followed = follower.accept(data);
     let Ok(msg) = codec::decode_any(data) else { return };
     check_any(&msg);
     let canonical = codec::encode_any(&msg).expect("a decoded message re-encodes");

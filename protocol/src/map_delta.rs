@@ -1,0 +1,539 @@
+//! The global map on the wire as **deltas**: a new version spelled as runs of the previous
+//! version's edges plus the vertices that are new.
+//!
+//! One merge changes the map near one scan, yet the whole map used to go out after every
+//! merge. A [`MapDelta`] names its `base_version`; each of its rings is a list of
+//! [`RingPiece`]s: `Copy` takes `len` consecutive edges (vertex, label) of one ring of the
+//! base, `New` brings vertices the base does not have. Rings of a map are numbered in
+//! order, polygon by polygon, the outer ring first and then its holes.
+//!
+//! The pieces are found on exact bits: the sender looks each edge of the new map up
+//! (start point, end point, label) among the base's edges and follows a match for as long
+//! as both rings agree, wrapping around the base ring. Nothing here is geometry: `apply`
+//! rebuilds exactly the rings `diff` was given, vertex for vertex, or fails with a
+//! [`DeltaError`] (a piece that names a ring or a run the base does not have, or a result
+//! larger than any map the contract allows). It never panics and never allocates more than
+//! the bounded result.
+//!
+//! A receiver follows the map with a [`MapFollower`]: keyframes ([`GlobalMap`]) reset it,
+//! deltas whose base it holds move it on, and a delta on another base reports a gap, after
+//! which the receiver asks the coordinator's queryable for a keyframe.
+//!
+//! ```
+//! use protocol::map_delta::{diff, apply};
+//! use protocol::fixtures;
+//! let base = fixtures::global_map().polygons;
+//! let mut next = base.clone();
+//! next[0].outer.vertices[1].x_m = 2.5; // one corner moved
+//! let pieces = diff(&base, &next);
+//! assert_eq!(apply(&base, &pieces).unwrap(), next);
+//! ```
+
+use crate::check::{Check, Invalid, MAX_MAP_VERTICES, MAX_RING_VERTICES};
+use crate::codec::{self, AnyMessage, DecodeError, MessageKind};
+use crate::msg::{EdgeLabel, GlobalMap, MapPolygon, MapRing, Point2, Timestamp};
+use alloc::collections::BTreeMap;
+use alloc::vec::Vec;
+use serde::{Deserialize, Serialize};
+
+/// A global map version as the change from an earlier one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapDelta {
+    /// The version this delta makes.
+    pub version: u64,
+    /// The version its `Copy` pieces refer to.
+    pub base_version: u64,
+    /// The publishing coordinator process (see [`GlobalMap::origin`]): base and result
+    /// are of this origin.
+    pub origin: u64,
+    /// Time of the merge that made `version` (coordinator clock).
+    pub stamp: Timestamp,
+    /// The new map's polygons, in pieces.
+    pub polygons: Vec<DeltaPolygon>,
+    /// Total area of the new map, m².
+    pub area_m2: f32,
+    /// Total length of free edges of the new map, metres.
+    pub free_edge_m: f32,
+}
+
+/// One polygon of a [`MapDelta`].
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DeltaPolygon {
+    /// Outer ring.
+    pub outer: DeltaRing,
+    /// Holes.
+    pub holes: Vec<DeltaRing>,
+}
+
+/// One ring of a [`MapDelta`]: its edges in order, in pieces.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct DeltaRing {
+    /// Pieces in ring order.
+    pub pieces: Vec<RingPiece>,
+}
+
+/// A run of a ring's edges.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum RingPiece {
+    /// Edges `start, start + 1, …` (wrapping) of base ring `ring`: `len` vertices and their
+    /// labels.
+    Copy {
+        /// Ring number in the base (polygon by polygon, outer first, then holes).
+        ring: u32,
+        /// First vertex.
+        start: u32,
+        /// Number of vertices, at most the base ring's length.
+        len: u32,
+    },
+    /// Vertices (and the labels of the edges leaving them) the base does not have.
+    New(MapRing),
+}
+
+/// Why a delta cannot be applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum DeltaError {
+    /// A `Copy` names a ring the base does not have.
+    #[error("piece names base ring {ring}, the base has {rings}")]
+    NoSuchRing {
+        /// Ring asked for.
+        ring: u32,
+        /// Rings in the base.
+        rings: usize,
+    },
+    /// A `Copy` starts beyond its ring, is empty or longer than its ring.
+    #[error("piece copies {len} vertices from {start} of a {ring_len}-vertex ring")]
+    BadRun {
+        /// First vertex asked for.
+        start: u32,
+        /// Vertices asked for.
+        len: u32,
+        /// Length of the base ring.
+        ring_len: usize,
+    },
+    /// A `New` piece whose label count differs from its vertex count.
+    #[error("new piece with {vertices} vertices and {labels} labels")]
+    Labels {
+        /// Vertices.
+        vertices: usize,
+        /// Labels.
+        labels: usize,
+    },
+    /// The result would have more vertices than a ring or a map may have.
+    #[error("the delta makes more than {max} vertices")]
+    TooBig {
+        /// The limit that was hit.
+        max: usize,
+    },
+    /// A ring of fewer than 3 vertices (no map has one; refused before it is built, so
+    /// a message of empty rings cannot make us allocate a ring per byte).
+    #[error("the delta makes a ring of {vertices} vertices")]
+    Degenerate {
+        /// Vertices the ring would have.
+        vertices: usize,
+    },
+}
+
+/// Exact identity of one directed edge: both end points' bits and the label.
+type EdgeKey = ([u32; 4], u8, u16, u16);
+
+fn edge_key(a: Point2, b: Point2, label: EdgeLabel) -> EdgeKey {
+    let (tag, o, s) = match label {
+        EdgeLabel::Free => (0, 0, 0),
+        EdgeLabel::Solid { observations, sigma_mm } => (1, observations, sigma_mm),
+    };
+    ([a.x_m.to_bits(), a.y_m.to_bits(), b.x_m.to_bits(), b.y_m.to_bits()], tag, o, s)
+}
+
+fn rings(polygons: &[MapPolygon]) -> impl Iterator<Item = &MapRing> {
+    polygons.iter().flat_map(|p| core::iter::once(&p.outer).chain(&p.holes))
+}
+
+fn ring_edge(r: &MapRing, i: usize) -> Option<EdgeKey> {
+    let n = r.vertices.len();
+    let (a, b, l) = (r.vertices.get(i)?, r.vertices.get((i + 1) % n)?, r.labels.get(i)?);
+    Some(edge_key(*a, *b, *l))
+}
+
+/// Number of the ring, for a `Copy` piece (rings beyond `u32` are not a map).
+fn ring_u32(i: usize) -> u32 {
+    u32::try_from(i).unwrap_or(u32::MAX)
+}
+
+/// The pieces that turn `base` into `new`. Cost: O(E log E) in the edges of both maps.
+/// Rings whose labels do not match their vertices are sent as they are (`New`), and
+/// `apply` reports them.
+pub fn diff(base: &[MapPolygon], new: &[MapPolygon]) -> Vec<DeltaPolygon> {
+    let base_rings: Vec<&MapRing> = rings(base).collect();
+    // First edge of each base ring wins; a later equal edge is only a lost chance to copy.
+    let mut index: BTreeMap<EdgeKey, (usize, usize)> = BTreeMap::new();
+    for (r, ring) in base_rings.iter().enumerate() {
+        if ring.vertices.len() != ring.labels.len() {
+            continue;
+        }
+        for i in 0..ring.vertices.len() {
+            if let Some(k) = ring_edge(ring, i) {
+                index.entry(k).or_insert((r, i));
+            }
+        }
+    }
+    let piece_ring = |ring: &MapRing| DeltaRing { pieces: pieces_of(ring, &base_rings, &index) };
+    new.iter()
+        .map(|p| DeltaPolygon {
+            outer: piece_ring(&p.outer),
+            holes: p.holes.iter().map(piece_ring).collect(),
+        })
+        .collect()
+}
+
+fn pieces_of(
+    ring: &MapRing,
+    base: &[&MapRing],
+    index: &BTreeMap<EdgeKey, (usize, usize)>,
+) -> Vec<RingPiece> {
+    let n = ring.vertices.len();
+    if n != ring.labels.len() {
+        return alloc::vec![RingPiece::New(ring.clone())];
+    }
+    let mut pieces = Vec::new();
+    let mut fresh = MapRing::default();
+    let mut j = 0;
+    while j < n {
+        let hit = ring_edge(ring, j).and_then(|k| index.get(&k).copied());
+        let Some((r, s)) = hit else {
+            fresh.vertices.push(ring.vertices[j]);
+            fresh.labels.push(ring.labels[j]);
+            j += 1;
+            continue;
+        };
+        let from = base[r];
+        let m = from.vertices.len();
+        let mut len = 1;
+        while j + len < n && len < m && ring_edge(from, (s + len) % m) == ring_edge(ring, j + len) {
+            len += 1;
+        }
+        if !fresh.vertices.is_empty() {
+            pieces.push(RingPiece::New(core::mem::take(&mut fresh)));
+        }
+        pieces.push(RingPiece::Copy { ring: ring_u32(r), start: ring_u32(s), len: ring_u32(len) });
+        j += len;
+    }
+    if !fresh.vertices.is_empty() {
+        pieces.push(RingPiece::New(fresh));
+    }
+    pieces
+}
+
+/// Rebuilds the polygons a delta describes from its base. The result's size is bounded
+/// by [`MAX_RING_VERTICES`] per ring and [`MAX_MAP_VERTICES`] in all, checked before
+/// anything is copied; a ring of fewer than 3 vertices is refused.
+pub fn apply(base: &[MapPolygon], delta: &[DeltaPolygon]) -> Result<Vec<MapPolygon>, DeltaError> {
+    let base_rings: Vec<&MapRing> = rings(base).collect();
+    let mut total = 0usize;
+    let mut build = |d: &DeltaRing| -> Result<MapRing, DeltaError> {
+        // Sizes first, so a hostile delta cannot make us copy (or allocate) past the limit.
+        let mut len = 0usize;
+        for piece in &d.pieces {
+            len = len.saturating_add(match piece {
+                RingPiece::Copy { ring, start, len } => {
+                    let from = base_rings
+                        .get(*ring as usize)
+                        .ok_or(DeltaError::NoSuchRing { ring: *ring, rings: base_rings.len() })?;
+                    let m = from.vertices.len();
+                    if *len == 0 || *start as usize >= m || *len as usize > m {
+                        return Err(DeltaError::BadRun { start: *start, len: *len, ring_len: m });
+                    }
+                    *len as usize
+                }
+                RingPiece::New(r) => {
+                    if r.vertices.len() != r.labels.len() {
+                        return Err(DeltaError::Labels {
+                            vertices: r.vertices.len(),
+                            labels: r.labels.len(),
+                        });
+                    }
+                    r.vertices.len()
+                }
+            });
+            if len > MAX_RING_VERTICES {
+                return Err(DeltaError::TooBig { max: MAX_RING_VERTICES });
+            }
+        }
+        if len < 3 {
+            return Err(DeltaError::Degenerate { vertices: len });
+        }
+        total = total.saturating_add(len);
+        if total > MAX_MAP_VERTICES {
+            return Err(DeltaError::TooBig { max: MAX_MAP_VERTICES });
+        }
+        let mut out =
+            MapRing { vertices: Vec::with_capacity(len), labels: Vec::with_capacity(len) };
+        for piece in &d.pieces {
+            match piece {
+                RingPiece::Copy { ring, start, len } => {
+                    let from = base_rings[*ring as usize];
+                    let m = from.vertices.len();
+                    for k in 0..*len as usize {
+                        let i = (*start as usize + k) % m;
+                        out.vertices.push(from.vertices[i]);
+                        out.labels.push(from.labels[i]);
+                    }
+                }
+                RingPiece::New(r) => {
+                    out.vertices.extend_from_slice(&r.vertices);
+                    out.labels.extend_from_slice(&r.labels);
+                }
+            }
+        }
+        Ok(out)
+    };
+    let mut polygons = Vec::with_capacity(delta.len().min(MAX_MAP_VERTICES / 3));
+    for p in delta {
+        let outer = build(&p.outer)?;
+        let holes = p.holes.iter().map(&mut build).collect::<Result<Vec<_>, _>>()?;
+        polygons.push(MapPolygon { outer, holes });
+    }
+    Ok(polygons)
+}
+
+impl MapDelta {
+    /// The delta from `base` (at `base_version`) to `map`.
+    pub fn between(base_version: u64, base: &[MapPolygon], map: &GlobalMap) -> MapDelta {
+        MapDelta {
+            version: map.version,
+            base_version,
+            origin: map.origin,
+            stamp: map.stamp,
+            polygons: diff(base, &map.polygons),
+            area_m2: map.area_m2,
+            free_edge_m: map.free_edge_m,
+        }
+    }
+
+    /// Applies this delta to `base` (which must be the map at `base_version`).
+    pub fn apply_to(&self, base: &[MapPolygon]) -> Result<GlobalMap, DeltaError> {
+        Ok(GlobalMap {
+            version: self.version,
+            origin: self.origin,
+            stamp: self.stamp,
+            polygons: apply(base, &self.polygons)?,
+            area_m2: self.area_m2,
+            free_edge_m: self.free_edge_m,
+        })
+    }
+}
+
+impl Check for MapDelta {
+    fn check(&self) -> Result<(), Invalid> {
+        if !(self.area_m2.is_finite() && self.free_edge_m.is_finite()) {
+            return Err(Invalid::NotFinite("map totals"));
+        }
+        if self.version <= self.base_version {
+            return Err(Invalid::Inconsistent("delta not newer than its base"));
+        }
+        // The new vertices; the whole result is checked again once applied.
+        let pieces = self.polygons.iter().flat_map(|p| core::iter::once(&p.outer).chain(&p.holes));
+        for piece in pieces.flat_map(|r| &r.pieces) {
+            if let RingPiece::New(r) = piece {
+                if r.vertices.len() != r.labels.len() {
+                    return Err(Invalid::Ring("label count differs from vertex count"));
+                }
+                for v in &r.vertices {
+                    if !(v.x_m.is_finite() && v.y_m.is_finite()) {
+                        return Err(Invalid::NotFinite("delta vertex"));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What a [`MapFollower`] made of one input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Followed {
+    /// The follower now holds this version.
+    Updated(u64),
+    /// Not newer than the version held: ignored.
+    Stale,
+    /// A delta on a base the follower does not hold (a publication was lost, the
+    /// follower joined late, or the coordinator was restarted): ask for a keyframe.
+    Gap {
+        /// Version held, if any.
+        held: Option<u64>,
+        /// The delta's base.
+        base: u64,
+    },
+    /// One part of a message in several parts was taken; the message is not whole yet.
+    Partial,
+}
+
+/// Why an input on the map key was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FollowError {
+    /// The payload does not decode.
+    #[error(transparent)]
+    Decode(#[from] DecodeError),
+    /// A message kind that does not belong on the map key.
+    #[error("a {0} message on the map key")]
+    Kind(MessageKind),
+    /// The message (or the map it makes) fails its plausibility check.
+    #[error("implausible map: {0}")]
+    Invalid(#[from] Invalid),
+    /// The delta does not apply to its base.
+    #[error(transparent)]
+    Delta(#[from] DeltaError),
+    /// A part out of order or beyond the size limit.
+    #[error(transparent)]
+    Part(#[from] codec::PartError),
+}
+
+/// Follows the global map from keyframes, deltas and messages sent in parts.
+///
+/// ```
+/// use protocol::map_delta::{Followed, MapDelta, MapFollower};
+/// use protocol::{codec, fixtures};
+/// let v9 = fixtures::global_map();
+/// let mut v10 = v9.clone();
+/// v10.version = 10;
+/// v10.polygons[0].outer.vertices[1].x_m = 2.5;
+/// let delta = MapDelta::between(9, &v9.polygons, &v10);
+///
+/// let mut follower = MapFollower::default();
+/// let late = follower.accept(&codec::encode(&delta).unwrap()).unwrap();
+/// assert_eq!(late, Followed::Gap { held: None, base: 9 });
+/// assert_eq!(follower.accept(&codec::encode(&v9).unwrap()).unwrap(), Followed::Updated(9));
+/// assert_eq!(follower.accept(&codec::encode(&delta).unwrap()).unwrap(), Followed::Updated(10));
+/// assert_eq!(follower.map(), Some(&v10));
+/// ```
+#[derive(Debug, Default)]
+pub struct MapFollower {
+    map: Option<GlobalMap>,
+    parts: codec::Reassembly,
+}
+
+impl MapFollower {
+    /// The map held, if any.
+    pub fn map(&self) -> Option<&GlobalMap> {
+        self.map.as_ref()
+    }
+
+    /// Version held, if any.
+    pub fn version(&self) -> Option<u64> {
+        self.map.as_ref().map(|m| m.version)
+    }
+
+    /// Takes one payload published on (or served from) the map key.
+    pub fn accept(&mut self, payload: &[u8]) -> Result<Followed, FollowError> {
+        let message = match codec::peek_kind(payload)?.0 {
+            MessageKind::MessagePart => {
+                let part = codec::decode::<codec::MessagePart>(payload)?;
+                match self.parts.push(&part)? {
+                    Some(whole) => codec::decode_assembled(&whole)?,
+                    None => return Ok(Followed::Partial),
+                }
+            }
+            _ => codec::decode_any(payload)?,
+        };
+        match message {
+            AnyMessage::GlobalMap(map) => Ok(self.keyframe(map)?),
+            AnyMessage::MapDelta(delta) => self.delta(&delta),
+            other => Err(FollowError::Kind(other.kind())),
+        }
+    }
+
+    /// Takes a whole map: a newer version, or any version of another origin (a
+    /// restarted coordinator; a forged keyframe is superseded by the next real one the
+    /// same way, where a version rule alone would freeze the follower on a forged
+    /// `u64::MAX`).
+    pub fn keyframe(&mut self, map: GlobalMap) -> Result<Followed, Invalid> {
+        if self.map.as_ref().is_some_and(|m| m.origin == map.origin && map.version <= m.version) {
+            return Ok(Followed::Stale);
+        }
+        map.check()?;
+        let version = map.version;
+        self.map = Some(map);
+        Ok(Followed::Updated(version))
+    }
+
+    /// Takes a delta.
+    pub fn delta(&mut self, delta: &MapDelta) -> Result<Followed, FollowError> {
+        let held = self.version();
+        let same_origin = self.map.as_ref().is_some_and(|m| m.origin == delta.origin);
+        if same_origin && held.is_some_and(|v| delta.version <= v) {
+            return Ok(Followed::Stale);
+        }
+        delta.check()?;
+        let Some(base) =
+            self.map.as_ref().filter(|m| same_origin && m.version == delta.base_version)
+        else {
+            return Ok(Followed::Gap { held, base: delta.base_version });
+        };
+        let map = delta.apply_to(&base.polygons)?;
+        map.check()?;
+        self.map = Some(map);
+        Ok(Followed::Updated(delta.version))
+    }
+}
+
+/// How the coordinator sends each new version: a delta while the deltas since the last
+/// keyframe stay smaller than a keyframe, else a keyframe (so a log or a follower never
+/// has to replay more than one keyframe's worth of deltas).
+///
+/// ```
+/// use protocol::map_delta::MapSender;
+/// use protocol::fixtures;
+/// let mut sender = MapSender::default();
+/// let v9 = fixtures::global_map();
+/// let first = sender.next(&v9).unwrap();
+/// assert!(first.keyframe); // nothing to build on yet
+/// let mut v10 = v9.clone();
+/// v10.version = 10;
+/// v10.polygons[0].outer.vertices[1].x_m = 2.5;
+/// let second = sender.next(&v10).unwrap();
+/// assert!(!second.keyframe);
+/// assert!(second.payloads[0].len() < first.payloads[0].len());
+/// ```
+#[derive(Debug, Default)]
+pub struct MapSender {
+    /// The version published last and its polygons (the base of the next delta).
+    last: Option<(u64, Vec<MapPolygon>)>,
+    /// Bytes of deltas since the last keyframe, and that keyframe's size.
+    since_keyframe: usize,
+    keyframe_bytes: usize,
+}
+
+/// What [`MapSender::next`] decided to publish for one version.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapPublication {
+    /// The payloads to publish on the map key, in order (one, or a message in parts).
+    pub payloads: Vec<Vec<u8>>,
+    /// Whether they are a keyframe (else a delta).
+    pub keyframe: bool,
+    /// The keyframe of this version, for the queryable (one payload or its parts).
+    pub snapshot: Vec<Vec<u8>>,
+}
+
+impl MapSender {
+    /// Encodes `map` (newer than the last one sent) as what to publish and what to serve.
+    pub fn next(&mut self, map: &GlobalMap) -> Result<MapPublication, codec::EncodeError> {
+        let snapshot = codec::encode_parts(map, map.version)?;
+        let snapshot_bytes: usize = snapshot.iter().map(Vec::len).sum();
+        let delta = self.last.as_ref().and_then(|(base_version, base)| {
+            let delta = MapDelta::between(*base_version, base, map);
+            codec::encode(&delta).ok()
+        });
+        let publication = match delta {
+            Some(d) if self.since_keyframe + d.len() < self.keyframe_bytes.max(snapshot_bytes) => {
+                self.since_keyframe += d.len();
+                MapPublication { payloads: alloc::vec![d], keyframe: false, snapshot }
+            }
+            _ => {
+                self.since_keyframe = 0;
+                self.keyframe_bytes = snapshot_bytes;
+                MapPublication { payloads: snapshot.clone(), keyframe: true, snapshot }
+            }
+        };
+        self.last = Some((map.version, map.polygons.clone()));
+        Ok(publication)
+    }
+}

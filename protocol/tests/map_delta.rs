@@ -1,0 +1,393 @@
+//! Map deltas: `apply(base, diff(base, new)) == new` for any edit, a follower that reads
+//! the sender's publications holds every version exactly, hostile deltas and parts are
+//! refused with a typed error, and a map beyond one message travels in parts.
+#![allow(clippy::unwrap_used)]
+
+use proptest::collection::vec;
+use proptest::prelude::*;
+use protocol::codec::{self, MAX_MESSAGE_BYTES, MessagePart, PartError, Reassembly};
+use protocol::map_delta::{
+    DeltaError, DeltaPolygon, DeltaRing, FollowError, Followed, MapDelta, MapFollower, MapSender,
+    RingPiece, apply, diff,
+};
+use protocol::*;
+
+/// Points on a coarse grid, so that edges of different rings coincide (the case where a
+/// copy could pick the wrong run).
+fn grid_point() -> impl Strategy<Value = Point2> {
+    (0u8..6, 0u8..6).prop_map(|(x, y)| Point2 { x_m: f32::from(x) * 0.5, y_m: f32::from(y) * 0.5 })
+}
+
+fn label() -> impl Strategy<Value = EdgeLabel> {
+    prop_oneof![
+        (0u16..3, 0u16..2)
+            .prop_map(|(observations, sigma_mm)| EdgeLabel::Solid { observations, sigma_mm }),
+        Just(EdgeLabel::Free),
+    ]
+}
+
+fn ring() -> impl Strategy<Value = MapRing> {
+    vec((grid_point(), label()), 3..40).prop_map(|v| {
+        let (vertices, labels) = v.into_iter().unzip();
+        MapRing { vertices, labels }
+    })
+}
+
+fn polygons() -> impl Strategy<Value = Vec<MapPolygon>> {
+    vec((ring(), vec(ring(), 0..4)), 1..4)
+        .prop_map(|v| v.into_iter().map(|(outer, holes)| MapPolygon { outer, holes }).collect())
+}
+
+/// One edit of the kinds a merge makes (and some it does not).
+#[derive(Debug, Clone)]
+enum Edit {
+    Move(usize, usize, Point2),
+    Insert(usize, usize, Point2, EdgeLabel),
+    Remove(usize, usize),
+    Relabel(usize, usize, EdgeLabel),
+    Rotate(usize, usize),
+    AddHole(usize, MapRing),
+    DropPolygon(usize),
+    Swap(usize, usize),
+}
+
+fn edit() -> impl Strategy<Value = Edit> {
+    let i = || any::<usize>();
+    prop_oneof![
+        (i(), i(), grid_point()).prop_map(|(a, b, p)| Edit::Move(a, b, p)),
+        (i(), i(), grid_point(), label()).prop_map(|(a, b, p, l)| Edit::Insert(a, b, p, l)),
+        (i(), i()).prop_map(|(a, b)| Edit::Remove(a, b)),
+        (i(), i(), label()).prop_map(|(a, b, l)| Edit::Relabel(a, b, l)),
+        (i(), i()).prop_map(|(a, b)| Edit::Rotate(a, b)),
+        (i(), ring()).prop_map(|(a, r)| Edit::AddHole(a, r)),
+        i().prop_map(Edit::DropPolygon),
+        (i(), i()).prop_map(|(a, b)| Edit::Swap(a, b)),
+    ]
+}
+
+fn ring_mut(map: &mut [MapPolygon], at: usize) -> Option<&mut MapRing> {
+    let n: usize = map.iter().map(|p| 1 + p.holes.len()).sum();
+    if n == 0 {
+        return None;
+    }
+    let mut k = at % n;
+    for p in map.iter_mut() {
+        if k == 0 {
+            return Some(&mut p.outer);
+        }
+        k -= 1;
+        if k < p.holes.len() {
+            return Some(&mut p.holes[k]);
+        }
+        k -= p.holes.len();
+    }
+    None
+}
+
+fn edited(mut map: Vec<MapPolygon>, edits: &[Edit]) -> Vec<MapPolygon> {
+    for e in edits {
+        match e {
+            Edit::Move(r, v, p) => {
+                if let Some(ring) = ring_mut(&mut map, *r) {
+                    let n = ring.vertices.len();
+                    ring.vertices[v % n] = *p;
+                }
+            }
+            Edit::Insert(r, v, p, l) => {
+                if let Some(ring) = ring_mut(&mut map, *r) {
+                    let at = v % (ring.vertices.len() + 1);
+                    ring.vertices.insert(at, *p);
+                    ring.labels.insert(at, *l);
+                }
+            }
+            Edit::Remove(r, v) => {
+                if let Some(ring) = ring_mut(&mut map, *r)
+                    && ring.vertices.len() > 3
+                {
+                    let at = v % ring.vertices.len();
+                    ring.vertices.remove(at);
+                    ring.labels.remove(at);
+                }
+            }
+            Edit::Relabel(r, v, l) => {
+                if let Some(ring) = ring_mut(&mut map, *r) {
+                    let n = ring.labels.len();
+                    ring.labels[v % n] = *l;
+                }
+            }
+            Edit::Rotate(r, by) => {
+                if let Some(ring) = ring_mut(&mut map, *r) {
+                    let k = by % ring.vertices.len();
+                    ring.vertices.rotate_left(k);
+                    ring.labels.rotate_left(k);
+                }
+            }
+            Edit::AddHole(p, hole) => {
+                let n = map.len();
+                if n > 0 {
+                    map[p % n].holes.push(hole.clone());
+                }
+            }
+            Edit::DropPolygon(p) => {
+                if map.len() > 1 {
+                    let n = map.len();
+                    map.remove(p % n);
+                }
+            }
+            Edit::Swap(a, b) => {
+                let n = map.len();
+                map.swap(a % n, b % n);
+            }
+        }
+    }
+    map
+}
+
+fn global(version: u64, polygons: Vec<MapPolygon>) -> GlobalMap {
+    GlobalMap {
+        version,
+        origin: 7,
+        stamp: Timestamp { micros: version },
+        polygons,
+        area_m2: 1.0,
+        free_edge_m: 2.0,
+    }
+}
+
+fn config(cases: u32) -> ProptestConfig {
+    let seed = std::env::var("FLEET_PROPTEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0x5eed_de17a);
+    ProptestConfig {
+        cases,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
+        ..ProptestConfig::default()
+    }
+}
+
+proptest! {
+    #![proptest_config(config(512))]
+
+    /// Whatever the edit, the delta rebuilds the new map exactly.
+    #[test]
+    fn a_delta_rebuilds_the_new_map_exactly(base in polygons(), edits in vec(edit(), 0..6)) {
+        let new = edited(base.clone(), &edits);
+        let pieces = diff(&base, &new);
+        prop_assert_eq!(apply(&base, &pieces).unwrap(), new);
+    }
+
+    /// Also through the wire: encode the delta, decode it, apply it.
+    #[test]
+    fn a_delta_survives_the_codec(base in polygons(), edits in vec(edit(), 1..4)) {
+        let new = global(8, edited(base.clone(), &edits));
+        let delta = MapDelta::between(7, &base, &new);
+        let back: MapDelta = codec::decode(&codec::encode(&delta).unwrap()).unwrap();
+        prop_assert_eq!(back.apply_to(&base).unwrap(), new);
+    }
+
+    /// A delta whose pieces were tampered with either applies (to something) or fails
+    /// with a typed error; never a panic, never more than the limits.
+    #[test]
+    fn tampered_pieces_never_panic(
+        base in polygons(),
+        pieces in vec(any::<(u32, u32, u32)>(), 1..8),
+    ) {
+        let delta = vec![DeltaPolygon {
+            outer: DeltaRing {
+                pieces: pieces
+                    .into_iter()
+                    .map(|(ring, start, len)| RingPiece::Copy { ring: ring % 8, start: start % 64, len: len % 64 })
+                    .collect(),
+            },
+            holes: vec![],
+        }];
+        let _ = apply(&base, &delta);
+    }
+
+    /// A follower that reads every publication of the sender holds each version exactly,
+    /// and most versions go out as deltas smaller than the map.
+    #[test]
+    fn a_follower_holds_every_version_the_sender_sent(
+        base in polygons(),
+        steps in vec(vec(edit(), 1..3), 1..12),
+    ) {
+        let mut sender = MapSender::default();
+        let mut follower = MapFollower::default();
+        let mut map = base;
+        for (i, edits) in steps.iter().enumerate() {
+            map = edited(map, edits);
+            let version = 1 + i as u64;
+            let published = sender.next(&global(version, map.clone())).unwrap();
+            prop_assert!(i > 0 || published.keyframe, "the first version is a keyframe");
+            for p in &published.payloads {
+                prop_assert_eq!(follower.accept(p).unwrap(), Followed::Updated(version));
+            }
+            prop_assert_eq!(&follower.map().unwrap().polygons, &map);
+        }
+    }
+}
+
+fn square(x0: f32, n: usize) -> MapRing {
+    // A ring of n vertices on a circle of 1 m radius around (x0, 0).
+    let mut vertices = Vec::with_capacity(n);
+    for i in 0..n {
+        #[expect(clippy::cast_precision_loss, reason = "test ring sizes are far below 2^24")]
+        let a = i as f32 / n as f32 * std::f32::consts::TAU;
+        vertices.push(Point2 { x_m: x0 + a.cos(), y_m: a.sin() });
+    }
+    MapRing { labels: vec![EdgeLabel::Free; n], vertices }
+}
+
+#[test]
+fn a_one_corner_change_costs_a_few_pieces_not_the_map() {
+    let base = vec![MapPolygon { outer: square(0.0, 5_000), holes: vec![square(0.2, 50)] }];
+    let mut new = base.clone();
+    new[0].outer.vertices[1_234].x_m += 0.01;
+    new[0].outer.vertices.rotate_left(700); // a merge may start the ring elsewhere
+    new[0].outer.labels.rotate_left(700);
+    let v1 = global(1, base.clone());
+    let v2 = global(2, new.clone());
+    let delta = MapDelta::between(1, &base, &v2);
+    let delta_bytes = codec::encode(&delta).unwrap().len();
+    let full_bytes = codec::encode(&v2).unwrap().len();
+    assert_eq!(delta.apply_to(&v1.polygons).unwrap(), v2);
+    let pieces: usize = delta.polygons[0].outer.pieces.len();
+    assert!(pieces <= 4, "{pieces} pieces for one moved corner: {:?}", delta.polygons[0].outer);
+    assert!(delta_bytes * 100 < full_bytes, "delta {delta_bytes} B, map {full_bytes} B");
+}
+
+#[test]
+fn pieces_that_name_what_the_base_lacks_are_refused_by_name() {
+    let base = vec![MapPolygon { outer: square(0.0, 10), holes: vec![] }];
+    let copy = |ring, start, len| {
+        vec![DeltaPolygon {
+            outer: DeltaRing { pieces: vec![RingPiece::Copy { ring, start, len }] },
+            holes: vec![],
+        }]
+    };
+    assert_eq!(apply(&base, &copy(1, 0, 3)), Err(DeltaError::NoSuchRing { ring: 1, rings: 1 }));
+    assert_eq!(
+        apply(&base, &copy(0, 10, 3)),
+        Err(DeltaError::BadRun { start: 10, len: 3, ring_len: 10 })
+    );
+    assert_eq!(
+        apply(&base, &copy(0, 0, 0)),
+        Err(DeltaError::BadRun { start: 0, len: 0, ring_len: 10 })
+    );
+    assert_eq!(
+        apply(&base, &copy(0, 0, 11)),
+        Err(DeltaError::BadRun { start: 0, len: 11, ring_len: 10 })
+    );
+    // Many copies of one ring: refused on the count before anything is copied.
+    let many = vec![DeltaPolygon {
+        outer: DeltaRing { pieces: vec![RingPiece::Copy { ring: 0, start: 0, len: 10 }; 30_000] },
+        holes: vec![],
+    }];
+    assert!(matches!(apply(&base, &many), Err(DeltaError::TooBig { .. })));
+    let unlabelled = vec![DeltaPolygon {
+        outer: DeltaRing {
+            pieces: vec![RingPiece::New(MapRing {
+                vertices: square(0.0, 3).vertices,
+                labels: vec![],
+            })],
+        },
+        holes: vec![],
+    }];
+    assert_eq!(apply(&base, &unlabelled), Err(DeltaError::Labels { vertices: 3, labels: 0 }));
+    let empty_rings = vec![DeltaPolygon::default(); 100_000];
+    assert_eq!(apply(&base, &empty_rings), Err(DeltaError::Degenerate { vertices: 0 }));
+}
+
+#[test]
+fn the_follower_reports_gaps_and_ignores_the_stale() {
+    let v1 = global(1, vec![MapPolygon { outer: square(0.0, 10), holes: vec![] }]);
+    let mut p2 = v1.polygons.clone();
+    p2[0].outer.vertices[3].y_m += 0.5;
+    let v2 = global(2, p2.clone());
+    let mut p3 = p2.clone();
+    p3[0].outer.vertices[5].y_m += 0.5;
+    let v3 = global(3, p3);
+    let d12 = codec::encode(&MapDelta::between(1, &v1.polygons, &v2)).unwrap();
+    let d23 = codec::encode(&MapDelta::between(2, &v2.polygons, &v3)).unwrap();
+    let k1 = codec::encode(&v1).unwrap();
+    let mut f = MapFollower::default();
+    assert_eq!(f.accept(&d23).unwrap(), Followed::Gap { held: None, base: 2 });
+    assert_eq!(f.accept(&k1).unwrap(), Followed::Updated(1));
+    // d12 lost on the way: d23 does not apply to version 1.
+    assert_eq!(f.accept(&d23).unwrap(), Followed::Gap { held: Some(1), base: 2 });
+    assert_eq!(f.accept(&d12).unwrap(), Followed::Updated(2));
+    assert_eq!(f.accept(&d12).unwrap(), Followed::Stale);
+    assert_eq!(f.accept(&k1).unwrap(), Followed::Stale);
+    assert_eq!(f.accept(&d23).unwrap(), Followed::Updated(3));
+    assert_eq!(f.map(), Some(&v3));
+    // Not a map message; garbage; a delta that is not newer than its own base.
+    let scan = codec::encode(&fixtures::scan(4, 1)).unwrap();
+    assert_eq!(f.accept(&scan), Err(FollowError::Kind(MessageKind::Scan)));
+    assert!(matches!(f.accept(&[0xF1, PROTOCOL_VERSION, 12, 0xFF]), Err(FollowError::Decode(_))));
+    let mut backwards = MapDelta::between(5, &v3.polygons, &global(4, v3.polygons.clone()));
+    backwards.version = 9;
+    backwards.base_version = 9;
+    assert!(matches!(f.accept(&codec::encode(&backwards).unwrap()), Err(FollowError::Invalid(_))));
+    assert_eq!(f.version(), Some(3), "a refused input leaves the map as it was");
+    // A restarted coordinator numbers versions again from its snapshot: its keyframe is
+    // taken whatever its version, and the old origin's deltas no longer apply.
+    let restarted = GlobalMap { origin: 8, ..v2.clone() };
+    assert_eq!(f.accept(&codec::encode(&restarted).unwrap()).unwrap(), Followed::Updated(2));
+    assert_eq!(f.accept(&d23).unwrap(), Followed::Gap { held: Some(2), base: 2 });
+    assert_eq!(f.map(), Some(&restarted));
+}
+
+#[test]
+fn a_map_beyond_one_message_travels_in_parts() {
+    // Two 140 000-vertex rings: about 2.5 MB encoded, more than one message may hold.
+    let big = global(
+        5,
+        vec![
+            MapPolygon { outer: square(0.0, 140_000), holes: vec![] },
+            MapPolygon { outer: square(5.0, 140_000), holes: vec![] },
+        ],
+    );
+    assert!(codec::encode(&big).is_err(), "too large for one message");
+    let parts = codec::encode_parts(&big, big.version).unwrap();
+    assert!(parts.len() >= 3);
+    assert!(parts.iter().all(|p| p.len() <= MAX_MESSAGE_BYTES));
+    let mut f = MapFollower::default();
+    for p in &parts[..parts.len() - 1] {
+        assert_eq!(f.accept(p).unwrap(), Followed::Partial);
+    }
+    assert_eq!(f.accept(&parts[parts.len() - 1]).unwrap(), Followed::Updated(5));
+    assert_eq!(f.map(), Some(&big));
+    // The sender sends it so too.
+    let mut sender = MapSender::default();
+    let published = sender.next(&big).unwrap();
+    assert!(published.keyframe);
+    assert_eq!(published.payloads, parts);
+    // A lost middle part loses that message, and the next one starts clean.
+    let mut g = MapFollower::default();
+    assert_eq!(g.accept(&parts[0]).unwrap(), Followed::Partial);
+    assert!(matches!(g.accept(&parts[2]), Err(FollowError::Part(PartError::OutOfOrder { .. }))));
+    for p in &parts[..parts.len() - 1] {
+        assert_eq!(g.accept(p).unwrap(), Followed::Partial);
+    }
+    assert_eq!(g.accept(&parts[parts.len() - 1]).unwrap(), Followed::Updated(5));
+}
+
+#[test]
+fn hostile_parts_cannot_make_the_receiver_hold_more_than_arrived() {
+    let mut r = Reassembly::default();
+    let part = |id, total_len, offset, bytes: Vec<u8>| MessagePart { id, total_len, offset, bytes };
+    // Announces 4 GiB: refused outright.
+    assert!(matches!(r.push(&part(1, u32::MAX, 0, vec![0; 8])), Err(PartError::TooLarge { .. })));
+    // Runs past its own total.
+    assert!(matches!(r.push(&part(1, 8, 4, vec![0; 8])), Err(PartError::TooLarge { .. })));
+    // A start, then a part of another message: the first is dropped.
+    assert_eq!(r.push(&part(1, 8, 0, vec![0; 4])), Ok(None));
+    assert!(matches!(r.push(&part(2, 8, 4, vec![0; 4])), Err(PartError::OutOfOrder { .. })));
+    assert!(matches!(r.push(&part(1, 8, 4, vec![0; 4])), Err(PartError::OutOfOrder { .. })));
+    // A whole message assembled from parts that is itself a part is refused on decode.
+    let inner = codec::encode(&fixtures::message_part()).unwrap();
+    let total = u32::try_from(inner.len()).unwrap();
+    let whole = r.push(&part(3, total, 0, inner)).unwrap().unwrap();
+    assert!(codec::decode_assembled(&whole).is_err());
+}
