@@ -615,13 +615,17 @@ impl Inbound {
     }
 }
 
-/// Serves the payloads held in `latest` (one message, or its parts in order) to every
-/// query on `key_expr`, until the session closes. The holder replaces them as it goes;
-/// a query gets whatever is held when it arrives (nothing while it is empty).
+/// What [`serve_latest`] serves: one message, or its parts in order. Zenoh's bytes are
+/// shared, not copied, by every answer.
+pub type Served = std::sync::Arc<Mutex<Vec<zenoh::bytes::ZBytes>>>;
+
+/// Serves the payloads held in `latest` to every query on `key_expr`, until the session
+/// closes. The holder replaces them as it goes; a query gets whatever is held when it
+/// arrives (nothing while it is empty).
 pub async fn serve_latest(
     session: &zenoh::Session,
     key_expr: &str,
-    latest: std::sync::Arc<Mutex<Vec<Vec<u8>>>>,
+    latest: Served,
 ) -> Result<(), BusError> {
     let queryable = session
         .declare_queryable(key_expr.to_string())
@@ -631,6 +635,7 @@ pub async fn serve_latest(
         while let Ok(query) = queryable.recv_async().await {
             let payloads = latest.lock().map(|b| b.clone()).unwrap_or_default();
             let key = query.key_expr().clone();
+            // One query at a time, each answer sharing the held bytes.
             for bytes in payloads {
                 if let Err(e) = query.reply(key.clone(), bytes).await {
                     tracing::warn!(key = %key, "query reply failed: {e}");
@@ -644,7 +649,9 @@ pub async fn serve_latest(
 
 /// Asks `key_expr` and returns every reply's payload in arrival order, waiting at most
 /// `timeout`. Replies are not consolidated: a message served in parts comes as several
-/// replies on one key, and Zenoh's default would keep only the last of them.
+/// replies on one key, and Zenoh's default would keep only the last of them. Replies over
+/// one message's limit are not copied, and copying stops once the replies add up to the
+/// largest message sent in parts (whoever else answers cannot make us hold more).
 pub async fn get_all(
     session: &zenoh::Session,
     key_expr: &str,
@@ -657,10 +664,18 @@ pub async fn get_all(
         .await
         .map_err(|e| BusError::Zenoh(e.to_string()))?;
     let mut payloads = Vec::new();
+    let mut held = 0usize;
     while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            payloads.push(sample.payload().to_bytes().to_vec());
+        let Ok(sample) = reply.result() else { continue };
+        let len = sample.payload().len();
+        if len > codec::MAX_MESSAGE_BYTES {
+            continue;
         }
+        held += len;
+        if held > codec::MAX_ASSEMBLED_BYTES + codec::MAX_MESSAGE_BYTES {
+            break;
+        }
+        payloads.push(sample.payload().to_bytes().to_vec());
     }
     Ok(payloads)
 }

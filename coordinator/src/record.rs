@@ -667,6 +667,16 @@ pub fn checkpoint_at(log: &LogContents, changes: u64) -> Option<u64> {
         .next()
 }
 
+/// (origin, version) of a map publication: a keyframe's or a delta's (a part says only
+/// once its keyframe is whole, so `None`).
+fn published_id(payload: &[u8]) -> Option<(u64, u64)> {
+    match protocol::codec::decode_any(payload).ok()? {
+        protocol::codec::AnyMessage::GlobalMap(m) => Some((m.origin, m.version)),
+        protocol::codec::AnyMessage::MapDelta(d) => Some((d.origin, d.version)),
+        _ => None,
+    }
+}
+
 /// Rebuilds the coordinator's state from a run log without robots: every change it made
 /// (local maps merged, resets, and the journal: observations, losses, planning rounds with
 /// their seeds, resumes) is made again, in the logged order, and the state is compared
@@ -683,6 +693,8 @@ pub fn replay(
     let (mut checkpoints, mut matched, mut broken) = (0, 0, false);
     // The map as published: keyframes, deltas and parts, followed as a receiver would.
     let mut recorded = protocol::map_delta::MapFollower::default();
+    // (origin, version) of the last map publication whose header could be read.
+    let mut last_published: Option<(u64, u64)> = None;
     let mut coordinators = std::collections::BTreeSet::new();
     let mut plans: std::collections::BTreeMap<u32, Vec<u8>> = std::collections::BTreeMap::new();
     let mut reused = 0;
@@ -721,9 +733,22 @@ pub fn replay(
             }
             (Disposition::Published, Some(Topic::GlobalMap)) => {
                 // Every publication is logged, so a delta always finds its base here; one
-                // that does not (a damaged stretch) leaves the follower where it was. A
-                // restarted coordinator (another origin) starts with a keyframe.
-                let _followed = recorded.accept(&r.payload);
+                // that does not (a damaged stretch, a record the disk refused) leaves the
+                // follower behind, and then the comparison says nothing rather than
+                // "differs" (see `last_published`). A restarted coordinator (another
+                // origin) starts with a keyframe.
+                let followed = recorded.accept(&r.payload);
+                last_published = match published_id(&r.payload) {
+                    Some(id) => Some(id),
+                    // A part: the keyframe it belongs to, once whole; until then unknown
+                    // (a log that ends inside a keyframe compares with nothing).
+                    None => match followed {
+                        Ok(protocol::map_delta::Followed::Updated(_)) => {
+                            recorded.map().map(|m| (m.origin, m.version))
+                        }
+                        _ => Some((u64::MAX, u64::MAX)),
+                    },
+                };
             }
             (Disposition::Published, Some(Topic::Target(_))) => {
                 if let Ok(a) = protocol::codec::decode::<protocol::TargetAssignment>(&r.payload) {
@@ -753,7 +778,10 @@ pub fn replay(
         merged,
         resets,
         changes,
-        exact: recorded.map().map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
+        exact: recorded
+            .map()
+            .filter(|m| last_published.is_none_or(|id| id == (m.origin, m.version)))
+            .map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
         recorded_area_m2: recorded.map().map(|m| f64::from(m.area_m2)),
         checkpoints,
         checkpoints_matched: matched,

@@ -134,7 +134,7 @@ struct Shell {
     /// over) — the end of exploration is news too (a finished map is refused on restart).
     snapshot_version: (u64, u32, bool),
     /// The latest version as a keyframe (one payload, or its parts), for the queryable.
-    latest_map: Arc<Mutex<Vec<Vec<u8>>>>,
+    latest_map: bus::Served,
     /// Chooses delta or keyframe for each new version and encodes it once.
     map_sender: protocol::map_delta::MapSender,
     view: viz::Viewer,
@@ -1035,10 +1035,15 @@ impl Shell {
                 Ok(publication) => {
                     self.published_version = self.driver.core.map_version();
                     if let Ok(mut latest) = self.latest_map.lock() {
-                        *latest = publication.snapshot;
+                        *latest = publication.snapshot.into_iter().map(Into::into).collect();
                     }
                     for bytes in publication.payloads {
-                        self.record(Disposition::Published, &key, &bytes);
+                        // A delta the log lost leaves the log's replay without a base: the
+                        // next version goes out whole.
+                        if self.log.is_some() && !self.record(Disposition::Published, &key, &bytes)
+                        {
+                            self.map_sender.force_keyframe();
+                        }
                         // A slow viewer misses a version rather than stalling us; it sees
                         // the gap in the next delta and asks the queryable for a keyframe.
                         bus::publish_bytes(

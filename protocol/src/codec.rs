@@ -329,25 +329,20 @@ impl AnyMessage {
     }
 }
 
+/// Decodes a message of type `M` that was sent in parts and put together by a
+/// [`Reassembly`] (up to [`MAX_ASSEMBLED_BYTES`]). The kind is checked before anything is
+/// parsed: only the kind the receiver expects in parts (a [`GlobalMap`]) is decoded.
+pub fn decode_assembled<M: WireMessage>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let (kind, body) = peek_kind_within(bytes, MAX_ASSEMBLED_BYTES)?;
+    if kind != M::KIND {
+        return Err(DecodeError::WrongKind { expected: M::KIND, found: kind });
+    }
+    decode_body(kind, body)
+}
+
 /// Decodes whichever message the header names.
 pub fn decode_any(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
-    decode_any_within(bytes, MAX_MESSAGE_BYTES)
-}
-
-/// Decodes a message that was sent in parts and put together by a [`Reassembly`]
-/// (up to [`MAX_ASSEMBLED_BYTES`]; parts inside parts are refused).
-pub fn decode_assembled(bytes: &[u8]) -> Result<AnyMessage, DecodeError> {
-    match decode_any_within(bytes, MAX_ASSEMBLED_BYTES)? {
-        AnyMessage::MessagePart(_) => Err(DecodeError::Malformed {
-            kind: MessageKind::MessagePart,
-            reason: "a part inside a part".into(),
-        }),
-        other => Ok(other),
-    }
-}
-
-fn decode_any_within(bytes: &[u8], max: usize) -> Result<AnyMessage, DecodeError> {
-    let (kind, body) = peek_kind_within(bytes, max)?;
+    let (kind, body) = peek_kind(bytes)?;
     Ok(match kind {
         MessageKind::Scan => AnyMessage::Scan(decode_body(kind, body)?),
         MessageKind::PoseEstimate => AnyMessage::PoseEstimate(decode_body(kind, body)?),

@@ -15,9 +15,15 @@
 //! larger than any map the contract allows). It never panics and never allocates more than
 //! the bounded result.
 //!
+//! Each delta carries a digest of its base and of its result (FNV-1a over every vertex's
+//! bits and label), so a receiver whose copy differs from the sender's (a forged version
+//! slipped in, a bug) never builds on it: it reports a gap instead.
+//!
 //! A receiver follows the map with a [`MapFollower`]: keyframes ([`GlobalMap`]) reset it,
 //! deltas whose base it holds move it on, and a delta on another base reports a gap, after
-//! which the receiver asks the coordinator's queryable for a keyframe.
+//! which the receiver asks the coordinator's queryable for a keyframe and takes it with
+//! [`MapFollower::resync`] (whatever version it holds: so a forged version far ahead
+//! holds a follower only until the real deltas show it is behind).
 //!
 //! ```
 //! use protocol::map_delta::{diff, apply};
@@ -32,6 +38,7 @@
 use crate::check::{Check, Invalid, MAX_MAP_VERTICES, MAX_RING_VERTICES};
 use crate::codec::{self, AnyMessage, DecodeError, MessageKind};
 use crate::msg::{EdgeLabel, GlobalMap, MapPolygon, MapRing, Point2, Timestamp};
+use alloc::boxed::Box;
 use alloc::collections::BTreeMap;
 use alloc::vec::Vec;
 use serde::{Deserialize, Serialize};
@@ -46,6 +53,10 @@ pub struct MapDelta {
     /// The publishing coordinator process (see [`GlobalMap::origin`]): base and result
     /// are of this origin.
     pub origin: u64,
+    /// [`digest`] of the base's polygons.
+    pub base_digest: u64,
+    /// [`digest`] of the polygons this delta makes.
+    pub digest: u64,
     /// Time of the merge that made `version` (coordinator clock).
     pub stamp: Timestamp,
     /// The new map's polygons, in pieces.
@@ -65,11 +76,30 @@ pub struct DeltaPolygon {
     pub holes: Vec<DeltaRing>,
 }
 
-/// One ring of a [`MapDelta`]: its edges in order, in pieces.
+/// One ring of a [`MapDelta`]: its edges in order, in pieces. Decoding refuses a ring of
+/// no pieces (as [`MapRing`] refuses empty rings: no message may decode into many times
+/// its size).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(try_from = "DeltaRingFields")]
 pub struct DeltaRing {
     /// Pieces in ring order.
     pub pieces: Vec<RingPiece>,
+}
+
+#[derive(Deserialize)]
+struct DeltaRingFields {
+    pieces: Vec<RingPiece>,
+}
+
+impl TryFrom<DeltaRingFields> for DeltaRing {
+    type Error = &'static str;
+
+    fn try_from(f: DeltaRingFields) -> Result<Self, Self::Error> {
+        if f.pieces.is_empty() {
+            return Err("a delta ring of no pieces");
+        }
+        Ok(DeltaRing { pieces: f.pieces })
+    }
 }
 
 /// A run of a ring's edges.
@@ -85,8 +115,40 @@ pub enum RingPiece {
         /// Number of vertices, at most the base ring's length.
         len: u32,
     },
-    /// Vertices (and the labels of the edges leaving them) the base does not have.
-    New(MapRing),
+    /// Vertices (and the labels of the edges leaving them) the base does not have (boxed:
+    /// a `Copy` stays small in memory).
+    New(Box<NewRun>),
+}
+
+/// Consecutive new vertices of a ring and the labels of the edges leaving them. Decoding
+/// refuses an empty run or one whose label count differs.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(try_from = "NewRunFields")]
+pub struct NewRun {
+    /// Vertices, map frame.
+    pub vertices: Vec<Point2>,
+    /// One label per vertex: of the edge from it to the ring's next vertex.
+    pub labels: Vec<EdgeLabel>,
+}
+
+#[derive(Deserialize)]
+struct NewRunFields {
+    vertices: Vec<Point2>,
+    labels: Vec<EdgeLabel>,
+}
+
+impl TryFrom<NewRunFields> for NewRun {
+    type Error = &'static str;
+
+    fn try_from(f: NewRunFields) -> Result<Self, Self::Error> {
+        if f.vertices.is_empty() {
+            return Err("an empty run of new vertices");
+        }
+        if f.vertices.len() != f.labels.len() {
+            return Err("new vertices whose label count differs");
+        }
+        Ok(NewRun { vertices: f.vertices, labels: f.labels })
+    }
 }
 
 /// Why a delta cannot be applied.
@@ -110,8 +172,8 @@ pub enum DeltaError {
         /// Length of the base ring.
         ring_len: usize,
     },
-    /// A `New` piece whose label count differs from its vertex count.
-    #[error("new piece with {vertices} vertices and {labels} labels")]
+    /// A `New` piece, or a base ring, whose label count differs from its vertex count.
+    #[error("a run of {vertices} vertices and {labels} labels")]
     Labels {
         /// Vertices.
         vertices: usize,
@@ -159,6 +221,49 @@ fn ring_u32(i: usize) -> u32 {
     u32::try_from(i).unwrap_or(u32::MAX)
 }
 
+/// FNV-1a (64 bit) over a map's shape: polygon and ring counts, every vertex's bits and
+/// every label. Two maps with the same digest are, short of a collision, the same map.
+/// One pass, no allocation.
+///
+/// ```
+/// use protocol::map_delta::digest;
+/// use protocol::fixtures;
+/// let map = fixtures::global_map().polygons;
+/// let mut moved = map.clone();
+/// moved[0].outer.vertices[0].x_m += 0.001;
+/// assert_eq!(digest(&map), digest(&map.clone()));
+/// assert_ne!(digest(&map), digest(&moved));
+/// ```
+pub fn digest(polygons: &[MapPolygon]) -> u64 {
+    const PRIME: u64 = 0x0100_0000_01b3;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |word: u64| {
+        for byte in word.to_le_bytes() {
+            h ^= u64::from(byte);
+            h = h.wrapping_mul(PRIME);
+        }
+    };
+    eat(polygons.len() as u64);
+    for p in polygons {
+        eat(p.holes.len() as u64);
+        for r in core::iter::once(&p.outer).chain(&p.holes) {
+            eat(r.vertices.len() as u64);
+            for v in &r.vertices {
+                eat(u64::from(v.x_m.to_bits()) << 32 | u64::from(v.y_m.to_bits()));
+            }
+            for l in &r.labels {
+                eat(match *l {
+                    EdgeLabel::Free => 1 << 40,
+                    EdgeLabel::Solid { observations, sigma_mm } => {
+                        u64::from(observations) << 16 | u64::from(sigma_mm)
+                    }
+                });
+            }
+        }
+    }
+    h
+}
+
 /// The pieces that turn `base` into `new`. Cost: O(E log E) in the edges of both maps.
 /// Rings whose labels do not match their vertices are sent as they are (`New`), and
 /// `apply` reports them.
@@ -192,10 +297,11 @@ fn pieces_of(
 ) -> Vec<RingPiece> {
     let n = ring.vertices.len();
     if n != ring.labels.len() {
-        return alloc::vec![RingPiece::New(ring.clone())];
+        let run = NewRun { vertices: ring.vertices.clone(), labels: ring.labels.clone() };
+        return alloc::vec![RingPiece::New(Box::new(run))];
     }
     let mut pieces = Vec::new();
-    let mut fresh = MapRing::default();
+    let mut fresh = NewRun::default();
     let mut j = 0;
     while j < n {
         let hit = ring_edge(ring, j).and_then(|k| index.get(&k).copied());
@@ -212,13 +318,13 @@ fn pieces_of(
             len += 1;
         }
         if !fresh.vertices.is_empty() {
-            pieces.push(RingPiece::New(core::mem::take(&mut fresh)));
+            pieces.push(RingPiece::New(Box::new(core::mem::take(&mut fresh))));
         }
         pieces.push(RingPiece::Copy { ring: ring_u32(r), start: ring_u32(s), len: ring_u32(len) });
         j += len;
     }
     if !fresh.vertices.is_empty() {
-        pieces.push(RingPiece::New(fresh));
+        pieces.push(RingPiece::New(Box::new(fresh)));
     }
     pieces
 }
@@ -239,6 +345,9 @@ pub fn apply(base: &[MapPolygon], delta: &[DeltaPolygon]) -> Result<Vec<MapPolyg
                         .get(*ring as usize)
                         .ok_or(DeltaError::NoSuchRing { ring: *ring, rings: base_rings.len() })?;
                     let m = from.vertices.len();
+                    if from.labels.len() != m {
+                        return Err(DeltaError::Labels { vertices: m, labels: from.labels.len() });
+                    }
                     if *len == 0 || *start as usize >= m || *len as usize > m {
                         return Err(DeltaError::BadRun { start: *start, len: *len, ring_len: m });
                     }
@@ -286,7 +395,7 @@ pub fn apply(base: &[MapPolygon], delta: &[DeltaPolygon]) -> Result<Vec<MapPolyg
         }
         Ok(out)
     };
-    let mut polygons = Vec::with_capacity(delta.len().min(MAX_MAP_VERTICES / 3));
+    let mut polygons = Vec::new();
     for p in delta {
         let outer = build(&p.outer)?;
         let holes = p.holes.iter().map(&mut build).collect::<Result<Vec<_>, _>>()?;
@@ -302,6 +411,8 @@ impl MapDelta {
             version: map.version,
             base_version,
             origin: map.origin,
+            base_digest: digest(base),
+            digest: digest(&map.polygons),
             stamp: map.stamp,
             polygons: diff(base, &map.polygons),
             area_m2: map.area_m2,
@@ -309,7 +420,8 @@ impl MapDelta {
         }
     }
 
-    /// Applies this delta to `base` (which must be the map at `base_version`).
+    /// Applies this delta to `base` (which must be the map at `base_version`; the
+    /// digests are the caller's to compare, see [`MapFollower`]).
     pub fn apply_to(&self, base: &[MapPolygon]) -> Result<GlobalMap, DeltaError> {
         Ok(GlobalMap {
             version: self.version,
@@ -355,8 +467,10 @@ pub enum Followed {
     Updated(u64),
     /// Not newer than the version held: ignored.
     Stale,
-    /// A delta on a base the follower does not hold (a publication was lost, the
-    /// follower joined late, or the coordinator was restarted): ask for a keyframe.
+    /// The follower cannot build on what it holds: a delta on a base it does not hold (a
+    /// publication was lost, the follower joined late, the coordinator was restarted),
+    /// on a base whose digest differs from its copy, or deltas that stay behind the
+    /// version it holds. Ask the queryable for a keyframe and [`MapFollower::resync`].
     Gap {
         /// Version held, if any.
         held: Option<u64>,
@@ -387,6 +501,19 @@ pub enum FollowError {
     Part(#[from] codec::PartError),
 }
 
+impl FollowError {
+    /// Whether a keyframe should be asked for: the delta matched our base and still did
+    /// not apply, or a part of a keyframe was lost.
+    pub fn needs_keyframe(&self) -> bool {
+        matches!(self, Self::Delta(_) | Self::Part(_))
+    }
+}
+
+/// Deltas of the held origin in a row that are not newer than the held version before
+/// the follower calls it a gap: the real coordinator's deltas, while a forged version
+/// far ahead is held.
+const STALE_DELTAS_BEFORE_GAP: u32 = 3;
+
 /// Follows the global map from keyframes, deltas and messages sent in parts.
 ///
 /// ```
@@ -407,70 +534,100 @@ pub enum FollowError {
 /// ```
 #[derive(Debug, Default)]
 pub struct MapFollower {
-    map: Option<GlobalMap>,
+    /// The map held and its [`digest`].
+    map: Option<(GlobalMap, u64)>,
     parts: codec::Reassembly,
+    /// Stale deltas of the held origin in a row.
+    stale_deltas: u32,
 }
 
 impl MapFollower {
     /// The map held, if any.
     pub fn map(&self) -> Option<&GlobalMap> {
-        self.map.as_ref()
+        self.map.as_ref().map(|(m, _)| m)
     }
 
     /// Version held, if any.
     pub fn version(&self) -> Option<u64> {
-        self.map.as_ref().map(|m| m.version)
+        self.map().map(|m| m.version)
     }
 
-    /// Takes one payload published on (or served from) the map key.
+    /// Takes one payload published on the map key.
     pub fn accept(&mut self, payload: &[u8]) -> Result<Followed, FollowError> {
+        self.take(payload, false)
+    }
+
+    /// Takes one payload of the queryable's answer (a keyframe or one of its parts): the
+    /// coordinator's own answer replaces the map held whatever its version (which is how
+    /// a follower leaves a forged version far ahead). Ask only the coordinator: with the
+    /// secure configuration only it may serve the map key.
+    pub fn resync(&mut self, payload: &[u8]) -> Result<Followed, FollowError> {
+        self.take(payload, true)
+    }
+
+    fn take(&mut self, payload: &[u8], force: bool) -> Result<Followed, FollowError> {
         let message = match codec::peek_kind(payload)?.0 {
             MessageKind::MessagePart => {
                 let part = codec::decode::<codec::MessagePart>(payload)?;
                 match self.parts.push(&part)? {
-                    Some(whole) => codec::decode_assembled(&whole)?,
+                    Some(whole) => {
+                        AnyMessage::GlobalMap(codec::decode_assembled::<GlobalMap>(&whole)?)
+                    }
                     None => return Ok(Followed::Partial),
                 }
             }
             _ => codec::decode_any(payload)?,
         };
         match message {
-            AnyMessage::GlobalMap(map) => Ok(self.keyframe(map)?),
+            AnyMessage::GlobalMap(map) => Ok(self.keyframe(map, force)?),
             AnyMessage::MapDelta(delta) => self.delta(&delta),
             other => Err(FollowError::Kind(other.kind())),
         }
     }
 
-    /// Takes a whole map: a newer version, or any version of another origin (a
-    /// restarted coordinator; a forged keyframe is superseded by the next real one the
-    /// same way, where a version rule alone would freeze the follower on a forged
-    /// `u64::MAX`).
-    pub fn keyframe(&mut self, map: GlobalMap) -> Result<Followed, Invalid> {
-        if self.map.as_ref().is_some_and(|m| m.origin == map.origin && map.version <= m.version) {
+    /// Takes a whole map: a newer version, or any version of another origin (a restarted
+    /// coordinator), or any version at all when `force`d (the queryable's answer).
+    pub fn keyframe(&mut self, map: GlobalMap, force: bool) -> Result<Followed, Invalid> {
+        let held = self.map();
+        if !force && held.is_some_and(|m| m.origin == map.origin && map.version <= m.version) {
             return Ok(Followed::Stale);
         }
         map.check()?;
         let version = map.version;
-        self.map = Some(map);
+        let d = digest(&map.polygons);
+        self.map = Some((map, d));
+        self.stale_deltas = 0;
         Ok(Followed::Updated(version))
     }
 
     /// Takes a delta.
     pub fn delta(&mut self, delta: &MapDelta) -> Result<Followed, FollowError> {
-        let held = self.version();
-        let same_origin = self.map.as_ref().is_some_and(|m| m.origin == delta.origin);
-        if same_origin && held.is_some_and(|v| delta.version <= v) {
-            return Ok(Followed::Stale);
-        }
         delta.check()?;
-        let Some(base) =
-            self.map.as_ref().filter(|m| same_origin && m.version == delta.base_version)
-        else {
+        let held = self.version();
+        let same_origin = self.map().is_some_and(|m| m.origin == delta.origin);
+        if same_origin && held.is_some_and(|v| delta.version <= v) {
+            self.stale_deltas += 1;
+            if self.stale_deltas < STALE_DELTAS_BEFORE_GAP {
+                return Ok(Followed::Stale);
+            }
+            // The real deltas keep coming from behind what we hold.
+            self.stale_deltas = 0;
+            return Ok(Followed::Gap { held, base: delta.base_version });
+        }
+        self.stale_deltas = 0;
+        let Some((base, _)) = self.map.as_ref().filter(|(m, d)| {
+            same_origin && m.version == delta.base_version && *d == delta.base_digest
+        }) else {
             return Ok(Followed::Gap { held, base: delta.base_version });
         };
         let map = delta.apply_to(&base.polygons)?;
+        let d = digest(&map.polygons);
+        if d != delta.digest {
+            // The sender's map is not the one we made: do not hold it.
+            return Ok(Followed::Gap { held, base: delta.base_version });
+        }
         map.check()?;
-        self.map = Some(map);
+        self.map = Some((map, d));
         Ok(Followed::Updated(delta.version))
     }
 }
@@ -513,10 +670,30 @@ pub struct MapPublication {
     pub snapshot: Vec<Vec<u8>>,
 }
 
+/// Why a map version was not sent.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SendError {
+    /// Beyond the contract's limits: every follower would refuse it.
+    #[error("map not sent: {0}")]
+    Invalid(#[from] Invalid),
+    /// Beyond what parts can carry.
+    #[error(transparent)]
+    Encode(#[from] codec::EncodeError),
+}
+
+/// The id of a keyframe's parts: origin and version mixed (a resumed coordinator that
+/// numbers a version again sends other ids than its predecessor did).
+fn part_id(map: &GlobalMap) -> u64 {
+    map.origin.rotate_left(32) ^ map.version
+}
+
 impl MapSender {
     /// Encodes `map` (newer than the last one sent) as what to publish and what to serve.
-    pub fn next(&mut self, map: &GlobalMap) -> Result<MapPublication, codec::EncodeError> {
-        let snapshot = codec::encode_parts(map, map.version)?;
+    /// A map the contract refuses (a check every follower runs) is not sent, and the next
+    /// version is then built on the last one that was.
+    pub fn next(&mut self, map: &GlobalMap) -> Result<MapPublication, SendError> {
+        map.check()?;
+        let snapshot = codec::encode_parts(map, part_id(map))?;
         let snapshot_bytes: usize = snapshot.iter().map(Vec::len).sum();
         let delta = self.last.as_ref().and_then(|(base_version, base)| {
             let delta = MapDelta::between(*base_version, base, map);
@@ -527,13 +704,21 @@ impl MapSender {
                 self.since_keyframe += d.len();
                 MapPublication { payloads: alloc::vec![d], keyframe: false, snapshot }
             }
-            _ => {
-                self.since_keyframe = 0;
-                self.keyframe_bytes = snapshot_bytes;
-                MapPublication { payloads: snapshot.clone(), keyframe: true, snapshot }
-            }
+            _ => self.keyframe_of(snapshot, snapshot_bytes),
         };
         self.last = Some((map.version, map.polygons.clone()));
         Ok(publication)
+    }
+
+    /// Makes the next version a keyframe (after a publication that may not have reached
+    /// everyone who must see every one, e.g. a run-log write that failed).
+    pub fn force_keyframe(&mut self) {
+        self.last = None;
+    }
+
+    fn keyframe_of(&mut self, snapshot: Vec<Vec<u8>>, bytes: usize) -> MapPublication {
+        self.since_keyframe = 0;
+        self.keyframe_bytes = bytes;
+        MapPublication { payloads: snapshot.clone(), keyframe: true, snapshot }
     }
 }

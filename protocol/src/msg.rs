@@ -167,12 +167,38 @@ pub enum EdgeLabel {
 /// A closed ring of a map polygon. Edge `i` runs from `vertices[i]` to
 /// `vertices[(i + 1) % n]` and is labelled `labels[i]`; both vectors have the same length.
 /// Outer rings are counter-clockwise, holes clockwise (free space on the left).
+///
+/// Decoding refuses a ring of fewer than 3 vertices or whose label count differs: no map
+/// has one, and a message of empty rings (2 bytes each on the wire, 48 in memory) would
+/// otherwise decode into far more memory than it has bytes.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(try_from = "RingFields")]
 pub struct MapRing {
     /// Vertices, map frame.
     pub vertices: Vec<Point2>,
     /// One label per edge.
     pub labels: Vec<EdgeLabel>,
+}
+
+/// [`MapRing`]'s fields as they come off the wire, before the shape is checked.
+#[derive(Deserialize)]
+struct RingFields {
+    vertices: Vec<Point2>,
+    labels: Vec<EdgeLabel>,
+}
+
+impl TryFrom<RingFields> for MapRing {
+    type Error = &'static str;
+
+    fn try_from(f: RingFields) -> Result<Self, Self::Error> {
+        if f.vertices.len() < 3 {
+            return Err("a ring of fewer than 3 vertices");
+        }
+        if f.vertices.len() != f.labels.len() {
+            return Err("a ring whose label count differs from its vertex count");
+        }
+        Ok(MapRing { vertices: f.vertices, labels: f.labels })
+    }
 }
 
 /// One connected piece of safe region: an outer ring and its holes (islands, obstacles).

@@ -65,7 +65,8 @@ fn label() -> impl Strategy<Value = EdgeLabel> {
 }
 
 fn ring() -> impl Strategy<Value = MapRing> {
-    vec((point(), label()), 0..12).prop_map(|v| {
+    // Decoding refuses rings of fewer than 3 vertices (see `rings_of_fewer_than_3_vertices_do_not_decode`).
+    vec((point(), label()), 3..12).prop_map(|v| {
         let (vertices, labels) = v.into_iter().unzip();
         MapRing { vertices, labels }
     })
@@ -83,9 +84,12 @@ fn delta_ring() -> impl Strategy<Value = map_delta::DeltaRing> {
             start,
             len
         }),
-        ring().prop_map(map_delta::RingPiece::New),
+        vec((point(), label()), 1..5).prop_map(|v| {
+            let (vertices, labels) = v.into_iter().unzip();
+            map_delta::RingPiece::New(Box::new(map_delta::NewRun { vertices, labels }))
+        }),
     ];
-    vec(piece, 0..4).prop_map(|pieces| map_delta::DeltaRing { pieces })
+    vec(piece, 1..4).prop_map(|pieces| map_delta::DeltaRing { pieces })
 }
 
 fn run_name() -> impl Strategy<Value = RunName> {
@@ -268,6 +272,8 @@ fn any_message() -> impl Strategy<Value = AnyMessage> {
                     version,
                     base_version,
                     origin: t ^ version,
+                    base_digest: t.rotate_left(3),
+                    digest: t.rotate_left(5),
                     stamp: Timestamp { micros: t },
                     polygons: polygons
                         .into_iter()
@@ -443,4 +449,33 @@ fn announcements_with_impossible_settings_fail_their_check() {
         spoil(&mut info);
         assert!(info.check().is_err(), "case {k}: {info:?}");
     }
+}
+
+/// A ring of fewer than 3 vertices, a label count that differs, an empty delta ring and an
+/// empty run of new vertices do not decode: a message of such pieces would decode into
+/// many times its size (a 2-byte empty ring is 48 bytes in memory).
+#[test]
+fn rings_of_fewer_than_3_vertices_do_not_decode() {
+    let mut map = fixtures::global_map();
+    map.polygons[0].holes[0].vertices.truncate(2);
+    map.polygons[0].holes[0].labels.truncate(2);
+    let bytes = codec::encode(&map).unwrap();
+    assert!(matches!(codec::decode::<GlobalMap>(&bytes), Err(DecodeError::Malformed { .. })));
+    let mut unlabelled = fixtures::global_map();
+    unlabelled.polygons[0].outer.labels.pop();
+    let bytes = codec::encode(&unlabelled).unwrap();
+    assert!(matches!(codec::decode::<GlobalMap>(&bytes), Err(DecodeError::Malformed { .. })));
+    // 500 000 empty polygons in 1.5 MB: refused at the first one.
+    let empty =
+        GlobalMap { polygons: vec![MapPolygon::default(); 500_000], ..fixtures::global_map() };
+    let bytes = codec::encode(&empty).unwrap();
+    assert!(matches!(codec::decode::<GlobalMap>(&bytes), Err(DecodeError::Malformed { .. })));
+    let mut delta = fixtures::map_delta();
+    delta.polygons[0].holes[0].pieces.clear();
+    let bytes = codec::encode(&delta).unwrap();
+    assert!(codec::decode::<map_delta::MapDelta>(&bytes).is_err());
+    let mut delta = fixtures::map_delta();
+    delta.polygons[0].outer.pieces[1] = map_delta::RingPiece::New(Box::default());
+    let bytes = codec::encode(&delta).unwrap();
+    assert!(codec::decode::<map_delta::MapDelta>(&bytes).is_err());
 }

@@ -8,7 +8,7 @@ use proptest::prelude::*;
 use protocol::codec::{self, MAX_MESSAGE_BYTES, MessagePart, PartError, Reassembly};
 use protocol::map_delta::{
     DeltaError, DeltaPolygon, DeltaRing, FollowError, Followed, MapDelta, MapFollower, MapSender,
-    RingPiece, apply, diff,
+    NewRun, RingPiece, SendError, apply, diff,
 };
 use protocol::*;
 
@@ -220,6 +220,7 @@ proptest! {
             let version = 1 + i as u64;
             let published = sender.next(&global(version, map.clone())).unwrap();
             prop_assert!(i > 0 || published.keyframe, "the first version is a keyframe");
+            prop_assert_eq!(published.keyframe, published.payloads == published.snapshot);
             for p in &published.payloads {
                 prop_assert_eq!(follower.accept(p).unwrap(), Followed::Updated(version));
             }
@@ -287,10 +288,10 @@ fn pieces_that_name_what_the_base_lacks_are_refused_by_name() {
     assert!(matches!(apply(&base, &many), Err(DeltaError::TooBig { .. })));
     let unlabelled = vec![DeltaPolygon {
         outer: DeltaRing {
-            pieces: vec![RingPiece::New(MapRing {
+            pieces: vec![RingPiece::New(Box::new(NewRun {
                 vertices: square(0.0, 3).vertices,
                 labels: vec![],
-            })],
+            }))],
         },
         holes: vec![],
     }];
@@ -362,7 +363,11 @@ fn a_map_beyond_one_message_travels_in_parts() {
     let mut sender = MapSender::default();
     let published = sender.next(&big).unwrap();
     assert!(published.keyframe);
-    assert_eq!(published.payloads, parts);
+    assert_eq!(published.payloads.len(), parts.len());
+    let mut h = MapFollower::default();
+    let last = published.payloads.iter().map(|p| h.accept(p).unwrap()).last();
+    assert_eq!(last, Some(Followed::Updated(5)));
+    assert_eq!(h.map(), Some(&big));
     // A lost middle part loses that message, and the next one starts clean.
     let mut g = MapFollower::default();
     assert_eq!(g.accept(&parts[0]).unwrap(), Followed::Partial);
@@ -389,5 +394,116 @@ fn hostile_parts_cannot_make_the_receiver_hold_more_than_arrived() {
     let inner = codec::encode(&fixtures::message_part()).unwrap();
     let total = u32::try_from(inner.len()).unwrap();
     let whole = r.push(&part(3, total, 0, inner)).unwrap().unwrap();
-    assert!(codec::decode_assembled(&whole).is_err());
+    assert!(codec::decode_assembled::<GlobalMap>(&whole).is_err());
+}
+
+/// Twenty merges of a 2 000-vertex map, each changing a few vertices: after the first,
+/// most go out as deltas, and the bytes sent are a fraction of twenty keyframes.
+#[test]
+fn a_growing_map_goes_out_mostly_as_deltas() {
+    let mut sender = MapSender::default();
+    let mut follower = MapFollower::default();
+    let mut map = vec![MapPolygon { outer: square(0.0, 2_000), holes: vec![square(0.3, 40)] }];
+    let (mut deltas, mut sent, mut keyframes_bytes) = (0, 0, 0);
+    for version in 1..=20u64 {
+        let k = usize::try_from(version).unwrap() * 97;
+        map[0].outer.vertices[k].x_m += 0.01;
+        map[0].outer.vertices.insert(k + 1, Point2 { x_m: 0.5, y_m: 0.5 });
+        map[0].outer.labels.insert(k + 1, EdgeLabel::Free);
+        let published = sender.next(&global(version, map.clone())).unwrap();
+        deltas += usize::from(!published.keyframe);
+        sent += published.payloads.iter().map(Vec::len).sum::<usize>();
+        keyframes_bytes += published.snapshot.iter().map(Vec::len).sum::<usize>();
+        for p in &published.payloads {
+            assert_eq!(follower.accept(p).unwrap(), Followed::Updated(version));
+        }
+    }
+    assert_eq!(follower.map().unwrap().polygons, map);
+    assert!(deltas >= 18, "{deltas} deltas of 20");
+    assert!(sent * 10 < keyframes_bytes, "sent {sent} B, keyframes would be {keyframes_bytes} B");
+}
+
+/// A lost delta: the next one is a gap, and the queryable's keyframe heals it.
+#[test]
+fn a_lost_delta_is_a_gap_that_the_queried_keyframe_heals() {
+    let mut sender = MapSender::default();
+    let mut map = vec![MapPolygon { outer: square(0.0, 100), holes: vec![] }];
+    let mut published = Vec::new();
+    for version in 1..=4u64 {
+        map[0].outer.vertices[usize::try_from(version).unwrap()].y_m += 0.1;
+        published.push(sender.next(&global(version, map.clone())).unwrap());
+    }
+    let mut follower = MapFollower::default();
+    assert_eq!(follower.accept(&published[0].payloads[0]).unwrap(), Followed::Updated(1));
+    assert_eq!(follower.accept(&published[1].payloads[0]).unwrap(), Followed::Updated(2));
+    // Version 3 is lost on the way.
+    let got = follower.accept(&published[3].payloads[0]).unwrap();
+    assert_eq!(got, Followed::Gap { held: Some(2), base: 3 });
+    assert_eq!(follower.resync(&published[3].snapshot[0]).unwrap(), Followed::Updated(4));
+    assert_eq!(follower.map().unwrap().polygons, map);
+}
+
+/// A forged keyframe of the real origin at version u64::MAX holds the follower only until
+/// the real deltas have been behind it three times; a forged version just ahead (the
+/// real next one) is caught by the base digest of the real delta after it.
+#[test]
+fn a_forged_version_does_not_freeze_the_follower() {
+    let mut sender = MapSender::default();
+    let mut follower = MapFollower::default();
+    let other = |x0| vec![MapPolygon { outer: square(x0, 5), holes: vec![] }];
+    let mut map = vec![MapPolygon { outer: square(0.0, 50), holes: vec![] }];
+    let first = sender.next(&global(1, map.clone())).unwrap();
+    follower.accept(&first.payloads[0]).unwrap();
+    let forged = global(u64::MAX, other(9.0));
+    let got = follower.accept(&codec::encode(&forged).unwrap()).unwrap();
+    assert_eq!(got, Followed::Updated(u64::MAX));
+    let mut answers = Vec::new();
+    for v in 2..=4u64 {
+        map[0].outer.vertices[usize::try_from(v).unwrap()].x_m += 0.1;
+        let published = sender.next(&global(v, map.clone())).unwrap();
+        answers.push(follower.accept(&published.payloads[0]).unwrap());
+        if let Some(Followed::Gap { .. }) = answers.last() {
+            for p in &published.snapshot {
+                follower.resync(p).unwrap();
+            }
+        }
+    }
+    assert_eq!(answers[..2], [Followed::Stale, Followed::Stale]);
+    assert!(matches!(answers[2], Followed::Gap { .. }), "{answers:?}");
+    assert_eq!(follower.map().unwrap().polygons, map);
+
+    // A forged v5 (the real next version, other content), then the real v5 (stale: same
+    // version) and the real v6, whose base digest is not the forged map's.
+    let got = follower.accept(&codec::encode(&global(5, other(7.0))).unwrap()).unwrap();
+    assert_eq!(got, Followed::Updated(5));
+    map[0].outer.vertices[9].x_m += 0.1;
+    let p5 = sender.next(&global(5, map.clone())).unwrap();
+    assert_eq!(follower.accept(&p5.payloads[0]).unwrap(), Followed::Stale);
+    map[0].outer.vertices[10].x_m += 0.1;
+    let p6 = sender.next(&global(6, map.clone())).unwrap();
+    assert!(!p6.keyframe);
+    let got = follower.accept(&p6.payloads[0]).unwrap();
+    assert_eq!(got, Followed::Gap { held: Some(5), base: 5 });
+    assert_eq!(follower.resync(&p6.snapshot[0]).unwrap(), Followed::Updated(6));
+    assert_eq!(follower.map().unwrap().polygons, map);
+}
+
+/// A map every follower would refuse is not sent; the next version builds on the last
+/// one that was.
+#[test]
+fn the_sender_does_not_send_a_map_the_contract_refuses() {
+    let mut sender = MapSender::default();
+    let mut follower = MapFollower::default();
+    let ok = global(1, vec![MapPolygon { outer: square(0.0, 20), holes: vec![] }]);
+    follower.accept(&sender.next(&ok).unwrap().payloads[0]).unwrap();
+    let mut far = ok.clone();
+    far.version = 2;
+    far.polygons[0].outer.vertices[0].x_m = 20_000.0;
+    assert!(matches!(sender.next(&far), Err(SendError::Invalid(_))));
+    let mut next = ok.clone();
+    next.version = 3;
+    next.polygons[0].outer.vertices[1].x_m += 0.5;
+    let published = sender.next(&next).unwrap();
+    assert!(!published.keyframe);
+    assert_eq!(follower.accept(&published.payloads[0]).unwrap(), Followed::Updated(3));
 }

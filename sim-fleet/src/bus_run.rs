@@ -161,8 +161,12 @@ pub struct BusFigures {
     /// implausible, a delta that does not apply, a part out of order): garbage from
     /// anyone who can publish there, or a lost part.
     pub refused_map_inputs: u64,
-    /// Map deltas whose base was not held (a publication lost on the way, or a restarted
-    /// coordinator): each made the simulator ask the queryable for a keyframe.
+    /// Keyframes the queryable answered with that the follower took (at least the final
+    /// one of every run).
+    pub keyframes_queried: u64,
+    /// Ticks at which the map could not be followed (a delta on a base not held: lost on
+    /// the way, or a restarted coordinator; a delta that did not apply; a lost part):
+    /// each made the simulator ask the queryable for a keyframe.
     pub map_gaps: u64,
     /// Set when the map the run was scored on is older than the coordinator's last one
     /// (held version, coordinator's version): the figures describe a stale map.
@@ -1098,7 +1102,7 @@ impl<'a> Lockstep<'a> {
     async fn take_newest_map(&mut self, t: f64) {
         let mut gap = false;
         while let Ok(Some(s)) = self.inputs.maps.try_recv() {
-            gap |= self.follow_map(&s.payload);
+            gap |= self.follow_map(&s.payload, false);
         }
         if gap {
             self.figures.map_gaps += 1;
@@ -1137,16 +1141,22 @@ impl<'a> Lockstep<'a> {
         Some(m.clone())
     }
 
-    /// Takes one payload of the map key; returns whether it was a delta on a base we do
-    /// not hold.
-    fn follow_map(&mut self, payload: &[u8]) -> bool {
-        match self.follower.accept(payload) {
+    /// Takes one payload of the map key (`queried`: of the queryable's answer, which
+    /// replaces the map held); returns whether a keyframe should be asked for.
+    fn follow_map(&mut self, payload: &[u8], queried: bool) -> bool {
+        let followed =
+            if queried { self.follower.resync(payload) } else { self.follower.accept(payload) };
+        match followed {
             Ok(Followed::Gap { .. }) => true,
+            Ok(Followed::Updated(_)) if queried => {
+                self.figures.keyframes_queried += 1;
+                false
+            }
             Ok(_) => false,
             Err(e) => {
                 self.figures.refused_map_inputs += 1;
                 tracing::warn!("global map publication refused: {e}");
-                false
+                e.needs_keyframe() && !queried
             }
         }
     }
@@ -1158,7 +1168,7 @@ impl<'a> Lockstep<'a> {
         match bus::get_all(&self.session, &key, Duration::from_secs(3)).await {
             Ok(payloads) => {
                 for p in payloads {
-                    self.follow_map(&p);
+                    self.follow_map(&p, true);
                 }
             }
             Err(e) => tracing::warn!("asking for the global map failed: {e}"),

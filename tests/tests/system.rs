@@ -100,6 +100,8 @@ fn assert_explored(r: &serde_json::Value) {
     // Every global map published must validate as received (f32 on the wire): a map the
     // simulator rejects leaves the figures describing an older one.
     assert_eq!(r["bus"]["invalid_maps"], 0, "{:#}", r["bus"]);
+    // The final map comes from the coordinator's queryable: a keyframe, not a delta.
+    assert!(r["bus"]["keyframes_queried"].as_u64().unwrap_or(0) > 0, "{:#}", r["bus"]);
 }
 
 /// `sim-fleet run` of two-rooms with 3 robots over Zenoh, starting its own coordinator and
@@ -1960,7 +1962,7 @@ fn a_map_beyond_one_message_reaches_late_joiners_and_subscribers_in_parts() {
     let v5 = map(5);
     let parts = protocol::codec::encode_parts(&v5, 5).unwrap();
     assert!(parts.len() >= 3, "{} parts", parts.len());
-    let latest = std::sync::Arc::new(Mutex::new(parts));
+    let latest = std::sync::Arc::new(Mutex::new(parts.into_iter().map(Into::into).collect()));
     rt.block_on(bus::serve_latest(&server, &key, latest.clone())).unwrap();
 
     // The late joiner: asks until the peers have met and the whole keyframe is in.
