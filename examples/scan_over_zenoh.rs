@@ -81,10 +81,13 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         while let Ok(payload) =
             received.recv_timeout(wait_until.saturating_duration_since(Instant::now()))
         {
-            if let Ok(Followed::Gap { .. }) = follower.accept(&payload) {
+            let followed = follower.accept(&payload);
+            if matches!(followed, Ok(Followed::Gap { .. }))
+                || followed.is_err_and(|e| e.needs_keyframe())
+            {
                 let key = keys.key(Topic::GlobalMap);
                 for reply in bus::get_all(&session, &key, Duration::from_secs(3)).await? {
-                    let _ = follower.accept(&reply);
+                    let _ = follower.resync(&reply);
                 }
             }
             let Some(map) = follower.map() else { continue };

@@ -668,10 +668,11 @@ pub async fn get_all(
     while let Ok(reply) = replies.recv_async().await {
         let Ok(sample) = reply.result() else { continue };
         let len = sample.payload().len();
-        if len > codec::MAX_MESSAGE_BYTES {
+        if !(codec::HEADER_LEN..=codec::MAX_MESSAGE_BYTES).contains(&len) {
             continue;
         }
-        held += len;
+        // (Each reply also costs its bookkeeping: many tiny ones count too.)
+        held += len + 64;
         if held > codec::MAX_ASSEMBLED_BYTES + codec::MAX_MESSAGE_BYTES {
             break;
         }

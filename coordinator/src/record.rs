@@ -349,6 +349,7 @@ mod tests {
         let (region, at) = map_wire::local_map_from_wire(&local).unwrap_or_else(|e| panic!("{e}"));
         live.integrate_region(RobotId(2), &region, at.position, 0.002);
         let published = protocol::GlobalMap {
+            version: live.map_version(),
             polygons: map_wire::region_to_wire(live.map()),
             ..fixtures::global_map()
         };
@@ -382,6 +383,11 @@ mod tests {
         // A log spanning a restart (two coordinator processes) is told apart.
         let restarted = write("exact-restart", &moved, &[7, 8]);
         assert_eq!(restarted.coordinator_runs, 2);
+        // The last map published is older than the merges logged (its record was lost):
+        // nothing to compare with, rather than "differs".
+        let older = protocol::GlobalMap { version: published.version - 1, ..published.clone() };
+        let lost = write("exact-lost", &older, &[7]);
+        assert_eq!(lost.exact, None);
     }
 
     #[test]
@@ -780,7 +786,10 @@ pub fn replay(
         changes,
         exact: recorded
             .map()
+            // The map as last published, of the version the rebuilt core has (a log
+            // whose last map record was lost compares with nothing, not with an older map).
             .filter(|m| last_published.is_none_or(|id| id == (m.origin, m.version)))
+            .filter(|m| m.version == core.map_version())
             .map(|m| map_wire::region_to_wire(core.map()) == m.polygons),
         recorded_area_m2: recorded.map().map(|m| f64::from(m.area_m2)),
         checkpoints,

@@ -137,6 +137,8 @@ struct Shell {
     latest_map: bus::Served,
     /// Chooses delta or keyframe for each new version and encodes it once.
     map_sender: protocol::map_delta::MapSender,
+    /// The run log lost a map record (or is new): it gets the next version's keyframe.
+    log_needs_keyframe: bool,
     view: viz::Viewer,
     /// The latest camera sighting per (camera, marker), for the view only (bounded: any
     /// number of forged ids cannot grow it).
@@ -313,6 +315,17 @@ impl Shell {
         drop(previous);
         self.record_info();
         self.journal_base();
+        // The new log's map starts from a keyframe: its next deltas' bases are in the old
+        // log.
+        let latest: Vec<Vec<u8>> = self
+            .latest_map
+            .lock()
+            .map(|l| l.iter().map(|b| b.to_bytes().to_vec()).collect())
+            .unwrap_or_default();
+        let key = self.keys.key(Topic::GlobalMap);
+        for bytes in &latest {
+            self.log_needs_keyframe |= !self.record(Disposition::Published, &key, bytes);
+        }
         // Snapshots from now on count this log's changes.
         self.snapshot_version = (u64::MAX, 0, false);
         self.snapshot();
@@ -1012,55 +1025,7 @@ impl Shell {
             planned = true;
         }
         if self.driver.core.map_version() != self.published_version {
-            let map = self.driver.core.map();
-            #[expect(
-                clippy::cast_possible_truncation,
-                reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
-            )]
-            let global = GlobalMap {
-                version: self.driver.core.map_version(),
-                origin: self.run_id,
-                stamp: stamp(self.t),
-                polygons: map_wire::region_to_wire(map),
-                area_m2: map.area() as f32,
-                free_edge_m: map.free_edge_length() as f32,
-            };
-            let key = self.keys.key(Topic::GlobalMap);
-            // Encoded once per version, as a delta on the version sent before (or a
-            // keyframe when the deltas since the last one add up to a keyframe): the log
-            // and the publication share the bytes, the queryable serves the keyframe. A
-            // keyframe over one message's limit goes in parts; only a map beyond the
-            // contract's limits is counted and not sent (the coordinator goes on).
-            match self.map_sender.next(&global) {
-                Ok(publication) => {
-                    self.published_version = self.driver.core.map_version();
-                    if let Ok(mut latest) = self.latest_map.lock() {
-                        *latest = publication.snapshot.into_iter().map(Into::into).collect();
-                    }
-                    for bytes in publication.payloads {
-                        // A delta the log lost leaves the log's replay without a base: the
-                        // next version goes out whole.
-                        if self.log.is_some() && !self.record(Disposition::Published, &key, &bytes)
-                        {
-                            self.map_sender.force_keyframe();
-                        }
-                        // A slow viewer misses a version rather than stalling us; it sees
-                        // the gap in the next delta and asks the queryable for a keyframe.
-                        bus::publish_bytes(
-                            session,
-                            &key,
-                            bytes,
-                            &self.counters,
-                            Delivery::Droppable,
-                        )
-                        .await;
-                    }
-                }
-                Err(e) => {
-                    self.published_version = self.driver.core.map_version();
-                    self.counters.publish_failed(&key, &e);
-                }
-            }
+            self.publish_map(session).await;
         }
         // Snapshot before acknowledging: whatever a simulator saw acknowledged survives a
         // crash of this process.
@@ -1069,6 +1034,65 @@ impl Shell {
             let key = self.keys.key(Topic::CoordinatorStats);
             let stats = self.stats();
             bus::publish(session, &key, &stats, &self.counters, Delivery::Droppable).await;
+        }
+    }
+
+    /// Sends the current map version (once: a version that cannot be sent is counted and
+    /// skipped; the next one is built on the last one sent).
+    async fn publish_map(&mut self, session: &zenoh::Session) {
+        self.published_version = self.driver.core.map_version();
+        let key = self.keys.key(Topic::GlobalMap);
+        let map = self.driver.core.map();
+        // A map that does not read back valid at the wire's precision would be refused by
+        // every follower (and cost each a keyframe): not sent; the next merge moves on.
+        let polygons = match map_wire::region_to_wire_valid(map) {
+            Ok(polygons) => polygons,
+            Err(e) => {
+                let why = format!("map v{} not valid at f32: {e}", self.published_version);
+                self.counters.publish_failed(&key, &why);
+                return;
+            }
+        };
+        #[expect(
+            clippy::cast_possible_truncation,
+            reason = "wire floats are f32: coordinates to a millimetre within the checked ±10 km, areas and lengths to 1e-7 relative"
+        )]
+        let global = GlobalMap {
+            version: self.published_version,
+            origin: self.run_id,
+            stamp: stamp(self.t),
+            polygons,
+            area_m2: map.area() as f32,
+            free_edge_m: map.free_edge_length() as f32,
+        };
+        // Encoded once per version, as a delta on the version sent before (or a
+        // keyframe when the deltas since the last one add up to a keyframe): the log
+        // and the publication share the bytes, the queryable serves the keyframe. A
+        // keyframe over one message's limit goes in parts; only a map beyond the
+        // contract's limits is counted and not sent (the coordinator goes on).
+        match self.map_sender.next(&global) {
+            Ok(publication) => {
+                // A map record the log lost leaves its replay without a base: the log
+                // (only the log) then gets this version's keyframe too.
+                let mut logged = true;
+                if self.log_needs_keyframe && !publication.keyframe {
+                    for bytes in &publication.snapshot {
+                        logged &= self.record(Disposition::Published, &key, bytes);
+                    }
+                }
+                if let Ok(mut latest) = self.latest_map.lock() {
+                    *latest = publication.snapshot.into_iter().map(Into::into).collect();
+                }
+                for bytes in publication.payloads {
+                    logged &= self.record(Disposition::Published, &key, &bytes);
+                    // A slow viewer misses a version rather than stalling us; it sees
+                    // the gap in the next delta and asks the queryable for a keyframe.
+                    bus::publish_bytes(session, &key, bytes, &self.counters, Delivery::Droppable)
+                        .await;
+                }
+                self.log_needs_keyframe = self.log.is_some() && !logged;
+            }
+            Err(e) => self.counters.publish_failed(&key, &e),
         }
     }
 
@@ -1610,6 +1634,7 @@ pub async fn run(args: RunArgs) -> Result<()> {
         run_name: None,
         latest_map: latest_map.clone(),
         map_sender: protocol::map_delta::MapSender::default(),
+        log_needs_keyframe: false,
         view,
         sightings: BTreeMap::new(),
         ack_due: false,

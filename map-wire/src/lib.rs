@@ -7,7 +7,7 @@
 //! |---|---|---|---|
 //! | `Point2` | `shared_map::Point2` | [`point_from_wire`] | [`point_to_wire`] |
 //! | `Pose2` | `shared_map::Pose2` | [`pose_from_wire`] | [`pose_to_wire`] |
-//! | `[MapPolygon]` | `SafeRegion` | [`region_from_wire`] (validated) | [`region_to_wire`] |
+//! | `[MapPolygon]` | `SafeRegion` | [`region_from_wire`] (validated) | [`region_to_wire`] ([`region_to_wire_valid`] refuses what would not read back valid) |
 //! | `LocalMap` | `SafeRegion` + scan `Pose2` | [`local_map_from_wire`] | (the agent sends [`region_to_wire`] with the scan's wire pose) |
 //! | `Scan` | `shared_map::scan::ScanInput` | [`scan_input`] | [`scan_to_wire`] (a scan simulated on geometry; robots build theirs on the wire side) |
 //! | `TargetAssignment` | [`TargetPlan`] | [`TargetPlan::from_wire`] | [`TargetPlan::to_wire`] |
@@ -122,9 +122,31 @@ fn ring_from_wire(r: &MapRing) -> Result<Ring, RegionError> {
 /// ```
 pub fn region_to_wire(region: &SafeRegion) -> Vec<MapPolygon> {
     let snapped = region.snapped(|p| point_from_wire(point_to_wire(p)));
-    snapped
-        .as_ref()
-        .unwrap_or(region)
+    polygons_to_wire(snapped.as_ref().unwrap_or(region))
+}
+
+/// [`region_to_wire`] for a sender that must not send what its receivers will refuse (the
+/// coordinator's global map: a version every follower refuses would cost each of them a
+/// keyframe): a region that cannot be kept valid at the wire's precision is an error.
+///
+/// ```
+/// use map_wire::{region_from_wire, region_to_wire_valid};
+/// use shared_map::{EdgeLabel, Point2, SafeRegion};
+/// use shared_map::region::{Polygon, Ring};
+/// let ring = Ring::new(
+///     vec![Point2::new(0.0, 0.0), Point2::new(1.0, 0.0), Point2::new(0.0, 1.0)],
+///     vec![EdgeLabel::Free; 3],
+/// );
+/// let region = SafeRegion::new(vec![Polygon { outer: ring.unwrap(), holes: vec![] }]).unwrap();
+/// assert!(region_from_wire(&region_to_wire_valid(&region).unwrap()).is_ok());
+/// ```
+pub fn region_to_wire_valid(region: &SafeRegion) -> Result<Vec<MapPolygon>, RegionError> {
+    let snapped = region.snapped(|p| point_from_wire(point_to_wire(p)))?;
+    Ok(polygons_to_wire(&snapped))
+}
+
+fn polygons_to_wire(region: &SafeRegion) -> Vec<MapPolygon> {
+    region
         .polygons()
         .iter()
         .map(|p| MapPolygon {

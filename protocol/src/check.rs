@@ -20,6 +20,10 @@ pub const MAX_BEARINGS: usize = 4096;
 /// Most vertices one map ring may have.
 pub const MAX_RING_VERTICES: usize = 200_000;
 
+/// Most rings (outer rings and holes) a global map may have: the largest built-in world
+/// has a few hundred; this bounds what a map of tiny rings can make a receiver build.
+pub const MAX_MAP_RINGS: usize = 100_000;
+
 /// Most vertices a whole global map may have (about 24 MiB encoded: beyond one message,
 /// so such a map travels in parts, see [`crate::codec::encode_parts`]).
 pub const MAX_MAP_VERTICES: usize = 2_000_000;
@@ -216,6 +220,9 @@ impl Check for GlobalMap {
             .sum();
         if vertices > MAX_MAP_VERTICES {
             return Err(Invalid::TooMany("map vertices"));
+        }
+        if self.polygons.iter().map(|p| 1 + p.holes.len()).sum::<usize>() > MAX_MAP_RINGS {
+            return Err(Invalid::TooMany("map rings"));
         }
         if !(self.area_m2.is_finite() && self.free_edge_m.is_finite()) {
             return Err(Invalid::NotFinite("map totals"));

@@ -35,11 +35,10 @@
 //! assert_eq!(apply(&base, &pieces).unwrap(), next);
 //! ```
 
-use crate::check::{Check, Invalid, MAX_MAP_VERTICES, MAX_RING_VERTICES};
+use crate::check::{Check, Invalid, MAX_MAP_RINGS, MAX_MAP_VERTICES, MAX_RING_VERTICES};
 use crate::codec::{self, AnyMessage, DecodeError, MessageKind};
 use crate::msg::{EdgeLabel, GlobalMap, MapPolygon, MapRing, Point2, Timestamp};
 use alloc::boxed::Box;
-use alloc::collections::BTreeMap;
 use alloc::vec::Vec;
 use serde::{Deserialize, Serialize};
 
@@ -180,8 +179,9 @@ pub enum DeltaError {
         /// Labels.
         labels: usize,
     },
-    /// The result would have more vertices than a ring or a map may have.
-    #[error("the delta makes more than {max} vertices")]
+    /// The result would have more vertices than a ring or a map may have, or more rings
+    /// than a map may have.
+    #[error("the delta makes more than {max} vertices or rings")]
     TooBig {
         /// The limit that was hit.
         max: usize,
@@ -269,15 +269,16 @@ pub fn digest(polygons: &[MapPolygon]) -> u64 {
 /// `apply` reports them.
 pub fn diff(base: &[MapPolygon], new: &[MapPolygon]) -> Vec<DeltaPolygon> {
     let base_rings: Vec<&MapRing> = rings(base).collect();
-    // First edge of each base ring wins; a later equal edge is only a lost chance to copy.
-    let mut index: BTreeMap<EdgeKey, (usize, usize)> = BTreeMap::new();
+    let edges: usize = base_rings.iter().map(|r| r.vertices.len()).sum();
+    // First edge of each key wins; a later equal edge is only a lost chance to copy.
+    let mut index = EdgeIndex::with_capacity(edges);
     for (r, ring) in base_rings.iter().enumerate() {
         if ring.vertices.len() != ring.labels.len() {
             continue;
         }
         for i in 0..ring.vertices.len() {
             if let Some(k) = ring_edge(ring, i) {
-                index.entry(k).or_insert((r, i));
+                index.insert_first(k, r, i);
             }
         }
     }
@@ -290,11 +291,64 @@ pub fn diff(base: &[MapPolygon], new: &[MapPolygon]) -> Vec<DeltaPolygon> {
         .collect()
 }
 
-fn pieces_of(
-    ring: &MapRing,
-    base: &[&MapRing],
-    index: &BTreeMap<EdgeKey, (usize, usize)>,
-) -> Vec<RingPiece> {
+/// The base's edges by exact identity: an open-addressing table (linear probing, at most
+/// half full) over the edges in insertion order, so a diff is linear in the edges (`alloc`
+/// has no hash map, and a tree of 50 000 keys cost more than the rest of the diff).
+struct EdgeIndex {
+    /// Index into `entries` plus one; 0 is an empty slot.
+    slots: Vec<u32>,
+    entries: Vec<(EdgeKey, usize, usize)>,
+}
+
+impl EdgeIndex {
+    fn with_capacity(edges: usize) -> Self {
+        let slots = (2 * edges.max(4)).next_power_of_two();
+        EdgeIndex { slots: alloc::vec![0; slots], entries: Vec::with_capacity(edges) }
+    }
+
+    fn slot_of(&self, k: &EdgeKey) -> usize {
+        let mut h: u64 = 0x9e37_79b9_7f4a_7c15;
+        let words =
+            [k.0[0], k.0[1], k.0[2], k.0[3], u32::from(k.1), u32::from(k.2) << 16 | u32::from(k.3)];
+        for w in words {
+            h = (h ^ u64::from(w)).wrapping_mul(0xff51_afd7_ed55_8ccd);
+            h ^= h >> 29;
+        }
+        // Only the low bits are kept, so truncating on a 32-bit target loses nothing.
+        #[expect(clippy::cast_possible_truncation, reason = "masked to the table length")]
+        let h = h as usize;
+        h & (self.slots.len() - 1)
+    }
+
+    fn insert_first(&mut self, k: EdgeKey, ring: usize, at: usize) {
+        let mut i = self.slot_of(&k);
+        loop {
+            match self.slots[i] {
+                0 => {
+                    self.entries.push((k, ring, at));
+                    self.slots[i] = u32::try_from(self.entries.len()).unwrap_or(u32::MAX);
+                    return;
+                }
+                e if self.entries.get(e as usize - 1).is_some_and(|(key, ..)| *key == k) => return,
+                _ => i = (i + 1) & (self.slots.len() - 1),
+            }
+        }
+    }
+
+    fn get(&self, k: &EdgeKey) -> Option<(usize, usize)> {
+        let mut i = self.slot_of(k);
+        loop {
+            let e = *self.slots.get(i)?;
+            let (key, ring, at) = self.entries.get(e.checked_sub(1)? as usize)?;
+            if key == k {
+                return Some((*ring, *at));
+            }
+            i = (i + 1) & (self.slots.len() - 1);
+        }
+    }
+}
+
+fn pieces_of(ring: &MapRing, base: &[&MapRing], index: &EdgeIndex) -> Vec<RingPiece> {
     let n = ring.vertices.len();
     if n != ring.labels.len() {
         let run = NewRun { vertices: ring.vertices.clone(), labels: ring.labels.clone() };
@@ -304,7 +358,7 @@ fn pieces_of(
     let mut fresh = NewRun::default();
     let mut j = 0;
     while j < n {
-        let hit = ring_edge(ring, j).and_then(|k| index.get(&k).copied());
+        let hit = ring_edge(ring, j).and_then(|k| index.get(&k));
         let Some((r, s)) = hit else {
             fresh.vertices.push(ring.vertices[j]);
             fresh.labels.push(ring.labels[j]);
@@ -395,7 +449,11 @@ pub fn apply(base: &[MapPolygon], delta: &[DeltaPolygon]) -> Result<Vec<MapPolyg
         }
         Ok(out)
     };
-    let mut polygons = Vec::new();
+    let ring_count: usize = delta.iter().map(|p| 1 + p.holes.len()).sum();
+    if ring_count > MAX_MAP_RINGS {
+        return Err(DeltaError::TooBig { max: MAX_MAP_RINGS });
+    }
+    let mut polygons = Vec::with_capacity(delta.len());
     for p in delta {
         let outer = build(&p.outer)?;
         let holes = p.holes.iter().map(&mut build).collect::<Result<Vec<_>, _>>()?;
@@ -407,12 +465,24 @@ pub fn apply(base: &[MapPolygon], delta: &[DeltaPolygon]) -> Result<Vec<MapPolyg
 impl MapDelta {
     /// The delta from `base` (at `base_version`) to `map`.
     pub fn between(base_version: u64, base: &[MapPolygon], map: &GlobalMap) -> MapDelta {
+        Self::between_digested(base_version, base, digest(base), map, digest(&map.polygons))
+    }
+
+    /// [`MapDelta::between`] with both digests already known (a sender keeps the last
+    /// version's).
+    fn between_digested(
+        base_version: u64,
+        base: &[MapPolygon],
+        base_digest: u64,
+        map: &GlobalMap,
+        map_digest: u64,
+    ) -> MapDelta {
         MapDelta {
             version: map.version,
             base_version,
             origin: map.origin,
-            base_digest: digest(base),
-            digest: digest(&map.polygons),
+            base_digest,
+            digest: map_digest,
             stamp: map.stamp,
             polygons: diff(base, &map.polygons),
             area_m2: map.area_m2,
@@ -441,6 +511,9 @@ impl Check for MapDelta {
         }
         if self.version <= self.base_version {
             return Err(Invalid::Inconsistent("delta not newer than its base"));
+        }
+        if self.polygons.iter().map(|p| 1 + p.holes.len()).sum::<usize>() > MAX_MAP_RINGS {
+            return Err(Invalid::TooMany("map rings"));
         }
         // The new vertices; the whole result is checked again once applied.
         let pieces = self.polygons.iter().flat_map(|p| core::iter::once(&p.outer).chain(&p.holes));
@@ -509,10 +582,10 @@ impl FollowError {
     }
 }
 
-/// Deltas of the held origin in a row that are not newer than the held version before
-/// the follower calls it a gap: the real coordinator's deltas, while a forged version
-/// far ahead is held.
-const STALE_DELTAS_BEFORE_GAP: u32 = 3;
+/// Publications of the held origin in a row that are not newer than the held version
+/// before the follower calls it a gap: the real coordinator's, while a forged version far
+/// ahead is held.
+const STALE_INPUTS_BEFORE_GAP: u32 = 3;
 
 /// Follows the global map from keyframes, deltas and messages sent in parts.
 ///
@@ -536,9 +609,16 @@ const STALE_DELTAS_BEFORE_GAP: u32 = 3;
 pub struct MapFollower {
     /// The map held and its [`digest`].
     map: Option<(GlobalMap, u64)>,
+    /// Parts from the subscription, and from the queryable's answers (a query in the
+    /// middle of a published keyframe must not break either).
     parts: codec::Reassembly,
-    /// Stale deltas of the held origin in a row.
-    stale_deltas: u32,
+    query_parts: codec::Reassembly,
+    /// Stale inputs of the held origin in a row.
+    stale: u32,
+    /// The version last taken through [`MapFollower::resync`] while nothing newer came by
+    /// subscription: deltas up to it are the ones published while the query was on the
+    /// way, not a sign that the follower is ahead of the coordinator.
+    resynced: Option<u64>,
 }
 
 impl MapFollower {
@@ -569,7 +649,8 @@ impl MapFollower {
         let message = match codec::peek_kind(payload)?.0 {
             MessageKind::MessagePart => {
                 let part = codec::decode::<codec::MessagePart>(payload)?;
-                match self.parts.push(&part)? {
+                let parts = if force { &mut self.query_parts } else { &mut self.parts };
+                match parts.push(&part)? {
                     Some(whole) => {
                         AnyMessage::GlobalMap(codec::decode_assembled::<GlobalMap>(&whole)?)
                     }
@@ -590,14 +671,31 @@ impl MapFollower {
     pub fn keyframe(&mut self, map: GlobalMap, force: bool) -> Result<Followed, Invalid> {
         let held = self.map();
         if !force && held.is_some_and(|m| m.origin == map.origin && map.version <= m.version) {
-            return Ok(Followed::Stale);
+            let (held, base) = (self.version(), map.version);
+            return Ok(self.stale_input(map.version, held, base));
         }
         map.check()?;
         let version = map.version;
         let d = digest(&map.polygons);
         self.map = Some((map, d));
-        self.stale_deltas = 0;
+        self.stale = 0;
+        self.resynced = force.then_some(version);
         Ok(Followed::Updated(version))
+    }
+
+    /// A publication of the held origin not newer than the version held: stale, unless
+    /// that keeps happening (the real coordinator's publications, while a forged version
+    /// far ahead is held), which is a gap.
+    fn stale_input(&mut self, version: u64, held: Option<u64>, base: u64) -> Followed {
+        if self.resynced.is_some_and(|r| version <= r) {
+            return Followed::Stale;
+        }
+        self.stale += 1;
+        if self.stale < STALE_INPUTS_BEFORE_GAP {
+            return Followed::Stale;
+        }
+        self.stale = 0;
+        Followed::Gap { held, base }
     }
 
     /// Takes a delta.
@@ -606,15 +704,9 @@ impl MapFollower {
         let held = self.version();
         let same_origin = self.map().is_some_and(|m| m.origin == delta.origin);
         if same_origin && held.is_some_and(|v| delta.version <= v) {
-            self.stale_deltas += 1;
-            if self.stale_deltas < STALE_DELTAS_BEFORE_GAP {
-                return Ok(Followed::Stale);
-            }
-            // The real deltas keep coming from behind what we hold.
-            self.stale_deltas = 0;
-            return Ok(Followed::Gap { held, base: delta.base_version });
+            return Ok(self.stale_input(delta.version, held, delta.base_version));
         }
-        self.stale_deltas = 0;
+        self.stale = 0;
         let Some((base, _)) = self.map.as_ref().filter(|(m, d)| {
             same_origin && m.version == delta.base_version && *d == delta.base_digest
         }) else {
@@ -628,6 +720,7 @@ impl MapFollower {
         }
         map.check()?;
         self.map = Some((map, d));
+        self.resynced = None;
         Ok(Followed::Updated(delta.version))
     }
 }
@@ -652,8 +745,9 @@ impl MapFollower {
 /// ```
 #[derive(Debug, Default)]
 pub struct MapSender {
-    /// The version published last and its polygons (the base of the next delta).
-    last: Option<(u64, Vec<MapPolygon>)>,
+    /// The version published last, its polygons and their digest (the base of the next
+    /// delta).
+    last: Option<(u64, Vec<MapPolygon>, u64)>,
     /// Bytes of deltas since the last keyframe, and that keyframe's size.
     since_keyframe: usize,
     keyframe_bytes: usize,
@@ -695,8 +789,10 @@ impl MapSender {
         map.check()?;
         let snapshot = codec::encode_parts(map, part_id(map))?;
         let snapshot_bytes: usize = snapshot.iter().map(Vec::len).sum();
-        let delta = self.last.as_ref().and_then(|(base_version, base)| {
-            let delta = MapDelta::between(*base_version, base, map);
+        let map_digest = digest(&map.polygons);
+        let delta = self.last.as_ref().and_then(|(base_version, base, base_digest)| {
+            let delta =
+                MapDelta::between_digested(*base_version, base, *base_digest, map, map_digest);
             codec::encode(&delta).ok()
         });
         let publication = match delta {
@@ -706,14 +802,8 @@ impl MapSender {
             }
             _ => self.keyframe_of(snapshot, snapshot_bytes),
         };
-        self.last = Some((map.version, map.polygons.clone()));
+        self.last = Some((map.version, map.polygons.clone(), map_digest));
         Ok(publication)
-    }
-
-    /// Makes the next version a keyframe (after a publication that may not have reached
-    /// everyone who must see every one, e.g. a run-log write that failed).
-    pub fn force_keyframe(&mut self) {
-        self.last = None;
     }
 
     fn keyframe_of(&mut self, snapshot: Vec<Vec<u8>>, bytes: usize) -> MapPublication {

@@ -507,3 +507,79 @@ fn the_sender_does_not_send_a_map_the_contract_refuses() {
     assert!(!published.keyframe);
     assert_eq!(follower.accept(&published.payloads[0]).unwrap(), Followed::Updated(3));
 }
+
+/// A forged keyframe far ahead while the coordinator sends keyframes only (a small map
+/// that a merge rewrites): three stale keyframes in a row are a gap too.
+#[test]
+fn stale_keyframes_in_a_row_are_a_gap() {
+    let mut follower = MapFollower::default();
+    let real = |v| global(v, vec![MapPolygon { outer: square(0.0, 4), holes: vec![] }]);
+    follower.accept(&codec::encode(&real(1)).unwrap()).unwrap();
+    let forged = global(u64::MAX, vec![MapPolygon { outer: square(5.0, 4), holes: vec![] }]);
+    follower.accept(&codec::encode(&forged).unwrap()).unwrap();
+    let answers: Vec<_> =
+        (2..=4).map(|v| follower.accept(&codec::encode(&real(v)).unwrap()).unwrap()).collect();
+    assert_eq!(answers[..2], [Followed::Stale, Followed::Stale]);
+    assert!(matches!(answers[2], Followed::Gap { .. }), "{answers:?}");
+    assert_eq!(follower.resync(&codec::encode(&real(4)).unwrap()).unwrap(), Followed::Updated(4));
+    // Right after a resync, the deltas that were on the way while the query was are stale,
+    // not a sign of being ahead.
+    for _ in 0..5 {
+        assert_eq!(follower.accept(&codec::encode(&real(3)).unwrap()).unwrap(), Followed::Stale);
+    }
+}
+
+/// A base ring whose labels do not match its vertices (never held by a follower, which
+/// checks what it holds) is refused by `apply`, not a panic.
+#[test]
+fn apply_refuses_a_malformed_base() {
+    let mut base = vec![MapPolygon { outer: square(0.0, 10), holes: vec![] }];
+    base[0].outer.labels.truncate(4);
+    let copy = vec![DeltaPolygon {
+        outer: DeltaRing { pieces: vec![RingPiece::Copy { ring: 0, start: 0, len: 8 }] },
+        holes: vec![],
+    }];
+    assert_eq!(apply(&base, &copy), Err(DeltaError::Labels { vertices: 10, labels: 4 }));
+}
+
+/// More rings than a map may have: refused before anything is built.
+#[test]
+fn a_delta_of_too_many_rings_is_refused() {
+    let base = vec![MapPolygon { outer: square(0.0, 3), holes: vec![] }];
+    let tiny = DeltaPolygon {
+        outer: DeltaRing { pieces: vec![RingPiece::Copy { ring: 0, start: 0, len: 3 }] },
+        holes: vec![],
+    };
+    let many = vec![tiny; check::MAX_MAP_RINGS + 1];
+    assert!(matches!(apply(&base, &many), Err(DeltaError::TooBig { .. })));
+}
+
+/// Two coordinators (a resumed one numbering a version again) send that version's
+/// keyframe in parts: interleaved, their parts never splice into one message.
+#[test]
+fn parts_of_two_origins_do_not_splice() {
+    let big = |origin, x0| GlobalMap {
+        origin,
+        ..global(
+            5,
+            vec![
+                MapPolygon { outer: square(x0, 140_000), holes: vec![] },
+                MapPolygon { outer: square(x0 + 5.0, 140_000), holes: vec![] },
+            ],
+        )
+    };
+    let a = MapSender::default().next(&big(1, 0.0)).unwrap().payloads;
+    let b = MapSender::default().next(&big(2, 20.0)).unwrap().payloads;
+    assert!(a.len() >= 3 && a.len() == b.len());
+    let mut f = MapFollower::default();
+    assert_eq!(f.accept(&a[0]).unwrap(), Followed::Partial);
+    assert!(matches!(f.accept(&b[1]), Err(FollowError::Part(PartError::OutOfOrder { .. }))));
+    for p in &a[1..] {
+        let _ = f.accept(p);
+    }
+    assert_eq!(f.map(), None, "a keyframe missing its first part was assembled");
+    for p in &b {
+        let _ = f.accept(p);
+    }
+    assert_eq!(f.map(), Some(&big(2, 20.0)));
+}
