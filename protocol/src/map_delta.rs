@@ -15,8 +15,8 @@
 //! larger than any map the contract allows). It never panics and never allocates more than
 //! the bounded result.
 //!
-//! Each delta carries a digest of its base and of its result (FNV-1a over every vertex's
-//! bits and label), so a receiver whose copy differs from the sender's (a forged version
+//! Each delta carries a digest of its base and of its result (a word hash over every
+//! vertex's bits and label), so a receiver whose copy differs from the sender's (a forged version
 //! slipped in, a bug) never builds on it: it reports a gap instead.
 //!
 //! A receiver follows the map with a [`MapFollower`]: keyframes ([`GlobalMap`]) reset it,
@@ -221,9 +221,12 @@ fn ring_u32(i: usize) -> u32 {
     u32::try_from(i).unwrap_or(u32::MAX)
 }
 
-/// FNV-1a (64 bit) over a map's shape: polygon and ring counts, every vertex's bits and
-/// every label. Two maps with the same digest are, short of a collision, the same map.
-/// One pass, no allocation.
+/// A 64-bit hash over a map's shape: polygon and ring counts, every vertex's bits and
+/// every label, taken a word at a time (each word xored in, multiplied by an odd
+/// constant and folded, so every bit of a word reaches the whole state). Two maps with the
+/// same digest are, short of a collision, the same map. One pass, no allocation. Not a
+/// defence against a forger (who can compute it): it catches a follower whose copy
+/// differs from the sender's.
 ///
 /// ```
 /// use protocol::map_delta::digest;
@@ -235,13 +238,11 @@ fn ring_u32(i: usize) -> u32 {
 /// assert_ne!(digest(&map), digest(&moved));
 /// ```
 pub fn digest(polygons: &[MapPolygon]) -> u64 {
-    const PRIME: u64 = 0x0100_0000_01b3;
+    const ODD: u64 = 0x9e37_79b9_7f4a_7c15;
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let mut eat = |word: u64| {
-        for byte in word.to_le_bytes() {
-            h ^= u64::from(byte);
-            h = h.wrapping_mul(PRIME);
-        }
+        h = (h ^ word).wrapping_mul(ODD);
+        h ^= h >> 29;
     };
     eat(polygons.len() as u64);
     for p in polygons {
