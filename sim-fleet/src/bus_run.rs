@@ -544,6 +544,8 @@ struct Lockstep<'a> {
     /// Every plan id whose path arrived.
     arrived: BTreeSet<u32>,
     last_state: Vec<Option<RobotState>>,
+    /// Simulated time of each robot's last pose and status.
+    last_report_s: Vec<f64>,
     next_status_s: f64,
     next_wait_sync_s: f64,
     done: Option<DoneReason>,
@@ -745,6 +747,7 @@ impl<'a> Lockstep<'a> {
             followed: None,
             arrived: BTreeSet::new(),
             last_state: vec![None; robots],
+            last_report_s: vec![f64::NEG_INFINITY; robots],
             next_status_s: 0.0,
             next_wait_sync_s: 0.0,
             done: None,
@@ -1027,12 +1030,14 @@ impl<'a> Lockstep<'a> {
             let state = r.core.state();
             let stuck = r.stuck_s >= BUMPER_S;
             let changed = self.last_state[i] != Some(state);
+            let mine = rounds.for_robot(state == RobotState::Scanning, t - self.last_report_s[i]);
             let (report, hold) =
-                report_and_hold(rounds, changed, state == RobotState::WaitingForPath, stuck);
+                report_and_hold(mine, changed, state == RobotState::WaitingForPath, stuck);
             let report = report || released.contains(&i);
             sync |= hold;
             if report {
                 self.last_state[i] = Some(state);
+                self.last_report_s[i] = t;
                 let pose = PoseEstimate {
                     robot: id,
                     stamp: self.sim.now(),
@@ -1313,7 +1318,20 @@ impl Rounds {
         let wait = t >= next_wait_s && someone_waits;
         Self { status: t >= next_status_s || wait, wait }
     }
+
+    /// The rounds as one robot takes them: a robot scanning in place (most of a run)
+    /// keeps only every [`SCANNING_REPORT_S`]-th status round, since its pose and status
+    /// say nothing new until the scan ends (a state change, reported at once). Wait rounds
+    /// stay everyone's: the coordinator takes the time from them.
+    fn for_robot(self, scanning: bool, since_report_s: f64) -> Self {
+        let keep = !scanning || since_report_s >= SCANNING_REPORT_S - 1e-9;
+        Self { status: self.wait || (self.status && keep), wait: self.wait }
+    }
 }
+
+/// Simulated seconds between the pose and status reports of a robot that scans in place
+/// (1 s while it drives or waits). Robots' 1 Hz reports were most of a fleet's traffic.
+const SCANNING_REPORT_S: f64 = 5.0;
 
 /// Whether a robot publishes its pose and status at this tick, and whether the clock then
 /// holds for the coordinator's word. It reports on a state change, on a status round and
@@ -2010,6 +2028,23 @@ mod tests {
         assert_eq!(report_and_hold(at(true, true), false, false, false), (true, false));
         // Stuck: reports and holds every tick.
         assert_eq!(report_and_hold(at(false, false), false, false, true), (true, true));
+    }
+
+    #[test]
+    fn a_scanning_robot_reports_every_fifth_status_round_and_every_wait_round() {
+        let status = Rounds { status: true, wait: false };
+        assert_eq!(status.for_robot(false, 1.0), status, "driving: every round");
+        assert!(!status.for_robot(true, 1.0).status, "scanning, 1 s since");
+        assert!(!status.for_robot(true, 4.0).status);
+        assert!(status.for_robot(true, SCANNING_REPORT_S).status);
+        assert!(status.for_robot(true, f64::INFINITY).status, "never reported");
+        let wait = Rounds { status: true, wait: true };
+        assert_eq!(wait.for_robot(true, 1.0), wait, "a wait round is everyone's");
+        let quiet = Rounds { status: false, wait: false };
+        assert_eq!(quiet.for_robot(false, 9.0), quiet);
+        // A scan that ends is a state change: reported at once, whatever the round.
+        let (report, _) = report_and_hold(status.for_robot(true, 1.0), true, true, false);
+        assert!(report);
     }
 
     #[test]
