@@ -1331,7 +1331,9 @@ impl Rounds {
 
 /// Simulated seconds between the pose and status reports of a robot that scans in place
 /// (1 s while it drives or waits). Robots' 1 Hz reports were most of a fleet's traffic.
-const SCANNING_REPORT_S: f64 = 5.0;
+/// Well under the agent's `max_stamp_jump_s` (5 s): status rounds fall up to a tick late,
+/// and a gap over that cap is held as a jump (5 s here cost 20 000 rejected poses a run).
+const SCANNING_REPORT_S: f64 = 3.0;
 
 /// Whether a robot publishes its pose and status at this tick, and whether the clock then
 /// holds for the coordinator's word. It reports on a state change, on a status round and
@@ -2031,7 +2033,7 @@ mod tests {
     }
 
     #[test]
-    fn a_scanning_robot_reports_every_fifth_status_round_and_every_wait_round() {
+    fn a_scanning_robot_reports_every_third_status_round_and_every_wait_round() {
         let status = Rounds { status: true, wait: false };
         assert_eq!(status.for_robot(false, 1.0), status, "driving: every round");
         assert!(!status.for_robot(true, 1.0).status, "scanning, 1 s since");
@@ -2045,6 +2047,9 @@ mod tests {
         // A scan that ends is a state change: reported at once, whatever the round.
         let (report, _) = report_and_hold(status.for_robot(true, 1.0), true, true, false);
         assert!(report);
+        // Rounds come up to a tick late: the longest gap stays below the agent's jump cap.
+        let cap_s = agent::AgentConfig::default().max_stamp_jump_s;
+        assert!(SCANNING_REPORT_S + 1.0 < cap_s, "{SCANNING_REPORT_S} s vs the {cap_s} s cap");
     }
 
     #[test]
