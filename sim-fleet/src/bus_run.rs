@@ -2037,7 +2037,7 @@ mod tests {
         let status = Rounds { status: true, wait: false };
         assert_eq!(status.for_robot(false, 1.0), status, "driving: every round");
         assert!(!status.for_robot(true, 1.0).status, "scanning, 1 s since");
-        assert!(!status.for_robot(true, 4.0).status);
+        assert!(!status.for_robot(true, SCANNING_REPORT_S - 1.0).status);
         assert!(status.for_robot(true, SCANNING_REPORT_S).status);
         assert!(status.for_robot(true, f64::INFINITY).status, "never reported");
         let wait = Rounds { status: true, wait: true };
