@@ -2,6 +2,8 @@
 //! and never panic.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use proptest::collection::vec;
 use proptest::prelude::*;
 use protocol::codec::{
@@ -298,18 +300,8 @@ fn encode_any(msg: &AnyMessage) -> Vec<u8> {
     codec::encode_any(msg).unwrap()
 }
 
-/// Proptest with a fixed seed, so every run (and CI) tests the same cases; set
-/// `FLEET_PROPTEST_SEED` to explore others.
 fn config(cases: u32) -> ProptestConfig {
-    let seed = std::env::var("FLEET_PROPTEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0x5eed_f1ee7);
-    ProptestConfig {
-        cases,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
-        ..ProptestConfig::default()
-    }
+    common::proptest_config(cases, 0x5eed_f1ee7)
 }
 
 proptest! {

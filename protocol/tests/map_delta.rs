@@ -3,6 +3,8 @@
 //! refused with a typed error, and a map beyond one message travels in parts.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use proptest::collection::vec;
 use proptest::prelude::*;
 use protocol::codec::{self, MAX_MESSAGE_BYTES, MessagePart, PartError, Reassembly};
@@ -155,15 +157,7 @@ fn global(version: u64, polygons: Vec<MapPolygon>) -> GlobalMap {
 }
 
 fn config(cases: u32) -> ProptestConfig {
-    let seed = std::env::var("FLEET_PROPTEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0x5eed_de17a);
-    ProptestConfig {
-        cases,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(seed),
-        ..ProptestConfig::default()
-    }
+    common::proptest_config(cases, 0x5eed_de17a)
 }
 
 proptest! {
