@@ -1,5 +1,6 @@
 //! Figures for the issue notes: local region from a 180 × 5 scan, merge into global maps of
-//! ~100 / 1 000 / 10 000 vertices, A(q) and visible solid length for one candidate, and one
+//! ~100 / 1 000 / 10 000 vertices (windowed, and the whole-map reference at 10 000), a
+//! rescan from a spot already scanned (its region lies inside the known map), A(q) and visible solid length for one candidate, and one
 //! full NBV decision (candidates + scoring + paths) for 1 and 8 idle robots, and the same
 //! right after a merge with the erosion kept up to date (`ErodedMap`) against eroding
 //! the whole map; validation of a hostile comb with 4 000 islands.
@@ -13,11 +14,14 @@ use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use shared_map::scan::{ScanConfig, local_region};
-use shared_map::{MergeConfig, SafeRegion, SimSensor, VisibilityIndex, World, merge};
+use shared_map::{
+    MergeConfig, SafeRegion, SimSensor, VisibilityIndex, World, merge, merge_reference,
+};
 use std::hint::black_box;
 
-/// A global map of at least `target` vertices: grid scans of a world sized to match.
-fn global_map(target: usize) -> (World, SafeRegion) {
+/// A global map of at least `target` vertices: grid scans of a world sized to match (and
+/// the poses they were taken from).
+fn global_map(target: usize) -> (World, SafeRegion, Vec<shared_map::Pose2>) {
     let (w, h, islands, spacing) = match target {
         0..=200 => (2.0, 1.6, 0, 0.8),
         201..=2000 => (9.0, 7.0, 6, 0.8),
@@ -30,7 +34,7 @@ fn global_map(target: usize) -> (World, SafeRegion) {
     for local in local_regions(&world, &poses, 1) {
         global = merge(&global, &local, &cfg).region;
     }
-    (world, global)
+    (world, global, poses)
 }
 
 fn bench(c: &mut Criterion) {
@@ -48,7 +52,7 @@ fn bench(c: &mut Criterion) {
 
     let merge_cfg = MergeConfig::default();
     for target in [100usize, 1_000, 10_000] {
-        let (world, global) = global_map(target);
+        let (world, global, poses) = global_map(target);
         let pose = random_poses(&world, 7, 1, 0.3)[0];
         let local = local_regions(&world, &[pose], 3).remove(0);
         println!(
@@ -64,6 +68,27 @@ fn bench(c: &mut Criterion) {
                 BatchSize::SmallInput,
             )
         });
+        if target >= 1_000 {
+            // A rescan: the middle pose of the map's own scans, fresh sensor noise.
+            let spot = poses[poses.len() / 2];
+            let rescan = local_regions(&world, &[spot], 99).remove(0);
+            let out = merge(&global, &rescan, &merge_cfg);
+            println!(
+                "merge_rescan_{target}: local {} vertices, {:.4} m² added, booleans windowed {} whole {}",
+                rescan.vertex_count(),
+                out.stats.added_area_m2,
+                out.stats.windowed_booleans,
+                out.stats.whole_booleans
+            );
+            c.bench_function(&format!("merge_rescan_{target}"), |b| {
+                b.iter(|| merge(black_box(&global), black_box(&rescan), &merge_cfg))
+            });
+        }
+        if target == 10_000 {
+            c.bench_function("merge_reference_into_10000", |b| {
+                b.iter(|| merge_reference(black_box(&global), black_box(&local), &merge_cfg))
+            });
+        }
         if target == 1_000 {
             let index = VisibilityIndex::new(&global);
             c.bench_function("visibility_index_build_1000", |b| {

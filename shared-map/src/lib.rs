@@ -70,11 +70,12 @@ pub mod scan;
 pub mod sensor;
 mod simplify;
 pub mod visibility;
+mod window;
 pub mod world;
 
 pub use geom::{Point2, Pose2};
 pub use label::EdgeLabel;
-pub use merge::{MergeConfig, MergeOutcome, MergeStats, merge};
+pub use merge::{MergeConfig, MergeOutcome, MergeStats, merge, merge_reference};
 pub use region::{Edge, Polygon, RegionError, Ring, SafeRegion};
 pub use scan::{LocalRegion, ScanConfig, ScanError, ScanInput, local_region};
 pub use sensor::RangeNoise;

@@ -47,6 +47,13 @@
 //!    [`MergeConfig::wall_gap_m`] is relabelled wall, the rule that makes one wall group of a
 //!    scan (no robot passes, nothing to explore).
 //!
+//! Steps 1, 2, 4 and 5–6 run their booleans inside a window around the scan (see
+//! [`crate::window`]): the map is split by a box that holds every shape of the step, the
+//! boolean runs on the part inside and the result is stitched back to the untouched rest,
+//! so a merge costs what the scan touches, not what the map holds. Compaction (6) edits
+//! only that window too: a wall far from every scan is not simplified again.
+//! [`merge_reference`] is the same merge with every boolean over the whole map.
+//!
 //! The result contains `G` except thin retraction bands behind walls just seen more
 //! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
 //! `G` that `L` did not see into, and is valid by construction (it is the output of a
@@ -60,6 +67,7 @@ use crate::overlay::{
 };
 use crate::region::SafeRegion;
 use crate::simplify::{remove_free_spikes, simplify_ring};
+use crate::window::{self, Window};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -222,6 +230,11 @@ pub struct MergeStats {
     pub pieces_added: usize,
     /// New-area pieces dropped as slivers.
     pub pieces_dropped: usize,
+    /// Booleans run inside a window around the scan (see [`crate::window`]).
+    pub windowed_booleans: usize,
+    /// Booleans run over the whole map (the reference merge, or a window that could not
+    /// represent the case).
+    pub whole_booleans: usize,
 }
 
 /// The merged region and what happened.
@@ -277,6 +290,12 @@ impl WallIndex {
         Self::near(region, None, cell)
     }
 
+    /// Every edge of `region`, free ones too (σ 0): for "does this cross the boundary".
+    fn boundary(region: &SafeRegion, cell: f64) -> Self {
+        let walls = region.edges().map(|e| (e.a, e.b, 0.0)).collect();
+        Self::filed(walls, cell)
+    }
+
     /// The walls of `region` whose bounding box meets `near` (all of them for `None`).
     fn near(region: &SafeRegion, near: Option<&Bbox>, cell: f64) -> Self {
         let walls: Vec<(Point2, Point2, f64)> = region
@@ -286,6 +305,10 @@ impl WallIndex {
             })
             .filter_map(|e| e.label.sigma_m().map(|s| (e.a, e.b, s)))
             .collect();
+        Self::filed(walls, cell)
+    }
+
+    fn filed(walls: Vec<(Point2, Point2, f64)>, cell: f64) -> Self {
         let mut buckets: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
         // Filed under the cells each wall passes (not its bounding box: see `cells`).
         for (i, &(a, b, _)) in walls.iter().enumerate() {
@@ -396,7 +419,82 @@ fn polygons_near(region: &SafeRegion, bb: &Bbox) -> Vec<usize> {
 }
 
 /// Merges `local` into `global`. Never fails; see the module docs for the guarantees.
+///
+/// Its booleans run inside windows around the scan, so the cost follows the scan, not the
+/// map; [`merge_reference`] is the same merge over the whole map, and a differential
+/// test holds the two together.
 pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> MergeOutcome {
+    merge_with(global, local, cfg, true)
+}
+
+/// [`merge`] with every boolean over the whole map: the reference the windowed merge is
+/// tested against (and its baseline in the benchmark).
+pub fn merge_reference(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> MergeOutcome {
+    merge_with(global, local, cfg, false)
+}
+
+/// Clip shapes of a boolean: points and the tag of each edge.
+type Shape = (Vec<Point2>, Vec<Tag>);
+
+/// Slack between a window and the shapes it holds, metres (keeps them off its border);
+/// where a window cannot represent the case (a needle spike crossing its border, an edge
+/// nearly touching one that crosses it), the next, wider one is tried, then the whole map.
+const WINDOW_MARGINS_M: [f64; 3] = [0.01, 0.08, 0.5];
+
+/// `region` split by the first window around `bb` that can represent it.
+fn split_near(region: &SafeRegion, bb: Bbox) -> Option<window::Split> {
+    WINDOW_MARGINS_M.iter().find_map(|&m| {
+        let bb = bb.grown(m);
+        window::split(region, &Window::around(bb.min, bb.max, region)?)
+    })
+}
+
+/// `rule` applied to `region` and `shapes`: inside a window around the shapes when
+/// `windowed` and the window can represent the case, else over the whole region.
+fn boolean_near(
+    region: &SafeRegion,
+    shapes: &[Shape],
+    rule: OverlayRule,
+    windowed: bool,
+    stats: &mut MergeStats,
+) -> SafeRegion {
+    let shape_vertices: usize = shapes.iter().map(|s| s.0.len()).sum();
+    let add_shapes = |b: &mut Boolean| {
+        for (points, tags) in shapes {
+            b.add_ring(points, |i| tags[i], ShapeType::Clip);
+        }
+    };
+    if windowed
+        && let Some(bb) = Bbox::of(shapes.iter().flat_map(|s| s.0.iter().copied()))
+        && let Some(out) = WINDOW_MARGINS_M.iter().find_map(|&m| {
+            let bb = bb.grown(m);
+            let w = Window::around(bb.min, bb.max, region)?;
+            let split = window::split(region, &w)?;
+            let inside: usize = split.inside.iter().map(|r| r.points.len()).sum();
+            let mut b = Boolean::new(inside + shape_vertices);
+            for r in &split.inside {
+                b.add_ring(&r.points, |i| r.tags[i], ShapeType::Subject);
+            }
+            add_shapes(&mut b);
+            window::stitch(split, &b.run(rule))
+        })
+    {
+        stats.windowed_booleans += 1;
+        return out;
+    }
+    stats.whole_booleans += 1;
+    let mut b = Boolean::new(region.vertex_count() + shape_vertices);
+    b.add_region(region, ShapeType::Subject);
+    add_shapes(&mut b);
+    overlay::into_region(b.run(rule))
+}
+
+fn merge_with(
+    global: &SafeRegion,
+    local: &SafeRegion,
+    cfg: &MergeConfig,
+    windowed: bool,
+) -> MergeOutcome {
     let mut stats = MergeStats::default();
     let Some(local_box) = Bbox::of(local.edges().map(|e| e.a)) else {
         return MergeOutcome { region: global.clone(), stats };
@@ -494,6 +592,14 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
         }
     }
     stats.bands = bands.len();
+    // Only bands that reach the scan can cut it: a band whose boundary meets no edge of
+    // `L` lies wholly outside it (dropped: `L − band = L`) or wholly inside (kept). Most
+    // bands lie behind walls the scan did not see; leaving them out of the boolean below
+    // changes nothing in its result and spares it their crossings with one another.
+    let boundary = WallIndex::boundary(local, cfg.match_max_m.max(0.1));
+    bands.retain(|(b, _)| {
+        (0..4).any(|i| boundary.any_within(b[i], b[(i + 1) % 4], 1e-6)) || local.contains(b[0])
+    });
 
     // Retraction: cut the global map back to precisely seen walls.
     let retractions: Vec<usize> =
@@ -502,39 +608,41 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     let base = if retractions.is_empty() {
         reinforced
     } else {
-        let mut cut = Boolean::new(reinforced.vertex_count() + retractions.len() * 4);
-        cut.add_region(&reinforced, ShapeType::Subject);
-        for &f in &retractions {
-            let (p, q, _) = index.walls[f];
-            let label = local_walls[f];
-            let rect = band(p, q, retract_depth[f], 0.0);
-            // The last edge lies on the local wall: if it becomes boundary, it is that wall.
-            cut.add_ring(
-                &rect,
-                |i| if i == 3 { Tag::Label(label) } else { Tag::Cut },
-                ShapeType::Clip,
-            );
-        }
-        // Tips of old spikes cut off beyond a retraction are slivers: drop them like
-        // new-area slivers (a wall seen precisely has nothing behind it).
-        let pieces = cut.run(OverlayRule::Difference);
-        let (kept, dropped): (Vec<_>, Vec<_>) = pieces.into_iter().partition(|p| {
-            !p.iter().any(|r| r.tags.iter().any(|t| matches!(t, Tag::Band(_))))
-                || !is_sliver(p, cfg)
-        });
-        stats.dropped_area_m2 += dropped.iter().map(tagged_area).sum::<f64>();
-        overlay::into_region(kept)
+        let rects: Vec<Shape> = retractions
+            .iter()
+            .map(|&f| {
+                let (p, q, _) = index.walls[f];
+                // The last edge lies on the local wall: if it becomes boundary, it is
+                // that wall.
+                let label = Tag::Label(local_walls[f]);
+                (
+                    band(p, q, retract_depth[f], 0.0).to_vec(),
+                    vec![Tag::Cut, Tag::Cut, Tag::Cut, label],
+                )
+            })
+            .collect();
+        boolean_near(&reinforced, &rects, OverlayRule::Difference, windowed, &mut stats)
     };
 
-    let base = carve_missed_obstacles(base, &index, &local_walls, &near_box, cfg, &mut stats);
+    let base =
+        carve_missed_obstacles(base, &index, &local_walls, &near_box, cfg, windowed, &mut stats);
 
     // 2. New area D = L − (G ∪ bands), with G's and the bands' edges tagged as cuts.
-    let near = polygons_near(&base, &near_box);
+    // Only G's share of a window around L can meet L.
     let mut diff = Boolean::new(local.vertex_count() + bands.len() * 4 + 64);
     diff.add_region(local, ShapeType::Subject);
-    for &pi in &near {
-        for ring in base.polygons()[pi].rings() {
-            diff.add_ring(ring.vertices(), |_| Tag::Cut, ShapeType::Clip);
+    let clipped = windowed.then(|| split_near(&base, local_box)).flatten();
+    if let Some(split) = &clipped {
+        stats.windowed_booleans += 1;
+        for ring in &split.inside {
+            diff.add_ring(&ring.points, |_| Tag::Cut, ShapeType::Clip);
+        }
+    } else {
+        stats.whole_booleans += 1;
+        for &pi in &polygons_near(&base, &near_box) {
+            for ring in base.polygons()[pi].rings() {
+                diff.add_ring(ring.vertices(), |_| Tag::Cut, ShapeType::Clip);
+            }
         }
     }
     for (b, label) in &bands {
@@ -574,19 +682,11 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     let region = if kept.is_empty() {
         base
     } else {
-        let vertices =
-            base.vertex_count() + kept.iter().flatten().map(|r| r.points.len()).sum::<usize>();
-        let mut union = Boolean::new(vertices);
-        union.add_region(&base, ShapeType::Subject);
-        for piece in &kept {
-            for ring in piece {
-                union.add_ring(&ring.points, |i| ring.tags[i], ShapeType::Clip);
-            }
-        }
-        overlay::into_region(union.run(OverlayRule::Union))
+        let shapes: Vec<Shape> = kept.into_iter().flatten().map(|r| (r.points, r.tags)).collect();
+        boolean_near(&base, &shapes, OverlayRule::Union, windowed, &mut stats)
     };
     let region = fill_slivers(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
-    let region = tidy_near(region, &near_box, cfg, &mut stats);
+    let region = tidy_windowed(region, near_box, cfg, windowed, &mut stats);
     let region = close_wall_gaps(region, &near_box, cfg, &mut stats);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
@@ -638,6 +738,7 @@ fn carve_missed_obstacles(
     local_walls: &[EdgeLabel],
     near_box: &Bbox,
     cfg: &MergeConfig,
+    windowed: bool,
     stats: &mut MergeStats,
 ) -> SafeRegion {
     if cfg.carve_clearance_m <= 0.0 || index.walls.is_empty() || base.is_empty() {
@@ -658,17 +759,17 @@ fn carve_missed_obstacles(
         return base;
     }
     stats.carved_edges = carve.len();
-    let mut cut = Boolean::new(base.vertex_count() + carve.len() * 4);
-    cut.add_region(&base, ShapeType::Subject);
-    for &f in &carve {
-        let (p, q, _) = index.walls[f];
-        // How deep the obstacle goes is unknown: the deepest band (a pole thinner than
-        // that is cut out whole).
-        let rect = band(p, q, cfg.fuse_max_m, 0.0);
-        let label = local_walls[f];
-        cut.add_ring(&rect, |i| if i == 3 { Tag::Label(label) } else { Tag::Cut }, ShapeType::Clip);
-    }
-    overlay::into_region(cut.run(OverlayRule::Difference))
+    let rects: Vec<Shape> = carve
+        .iter()
+        .map(|&f| {
+            let (p, q, _) = index.walls[f];
+            // How deep the obstacle goes is unknown: the deepest band (a pole thinner
+            // than that is cut out whole).
+            let label = Tag::Label(local_walls[f]);
+            (band(p, q, cfg.fuse_max_m, 0.0).to_vec(), vec![Tag::Cut, Tag::Cut, Tag::Cut, label])
+        })
+        .collect();
+    boolean_near(&base, &rects, OverlayRule::Difference, windowed, stats)
 }
 
 /// Distance between the segments `a → b` and `p → q`.
@@ -822,13 +923,19 @@ fn thin_everywhere(ring: &crate::region::Ring, width: f64) -> bool {
 fn unzip_cracks(
     vertices: &[Point2],
     labels: &[EdgeLabel],
+    bridge: Option<&[bool]>,
     cfg: &MergeConfig,
 ) -> Option<LabelledRing> {
     if cfg.crack_width_m <= 0.0 {
         return None;
     }
     let mut pts = vertices.to_vec();
-    let mut free: Vec<bool> = labels.iter().map(|l| l.is_free()).collect();
+    // A window's join is no crack (and its ends must stay).
+    let mut free: Vec<bool> = labels
+        .iter()
+        .enumerate()
+        .map(|(i, l)| l.is_free() && !bridge.is_some_and(|b| b[i]))
+        .collect();
     if !remove_free_spikes(&mut pts, &mut free, cfg.crack_width_m, 0.6) {
         return None;
     }
@@ -853,6 +960,7 @@ fn unzip_cracks(
 fn compact_ring(
     pts: &[Point2],
     labels: &[EdgeLabel],
+    bridge: Option<&[bool]>,
     thin_obstacle: bool,
     cfg: &MergeConfig,
 ) -> Option<LabelledRing> {
@@ -861,11 +969,15 @@ fn compact_ring(
     }
     let sigma = |i: usize| labels[i].sigma_m().unwrap_or(0.0);
     let solid = |i: usize| labels[i].is_solid();
-    // Runs: same kind; solid runs also split where σ differs by more than 2×.
+    let joined = |i: usize| bridge.is_some_and(|b| b[i]);
+    // Runs: same kind; solid runs also split where σ differs by more than 2×; each join
+    // of a window is a run of its own (its ends stay where they are).
     let keep = crate::simplify::simplify_ring_with(
         pts,
         |i, j| {
-            solid(i) == solid(j)
+            !joined(i)
+                && !joined(j)
+                && solid(i) == solid(j)
                 && (!solid(i) || sigma(i).max(sigma(j)) <= 2.0 * sigma(i).min(sigma(j)))
         },
         |i| {
@@ -894,21 +1006,160 @@ fn tidy_near(
 ) -> SafeRegion {
     let mut cracked = 0;
     let (region, _) = edit_near(region, near, |ring| {
-        let unzipped = unzip_cracks(ring.vertices(), ring.labels(), cfg);
-        cracked += usize::from(unzipped.is_some());
-        let (pts, labels) = match &unzipped {
-            Some((p, l)) => (p.as_slice(), l.as_slice()),
-            None => (ring.vertices(), ring.labels()),
-        };
-        // A hole narrower than twice the deepest band, or smaller than 5 dm²: a pole, a
-        // partition, a table leg.
-        let area = -ring.signed_area();
-        let thin = area > 0.0
-            && (area < 0.05 || 2.0 * area / ring.perimeter().max(1e-12) < 2.0 * cfg.fuse_max_m);
-        compact_ring(pts, labels, thin, cfg).or(unzipped)
+        let (edited, cracked_here) = tidy_ring(
+            ring.vertices(),
+            ring.labels(),
+            None,
+            ring.signed_area(),
+            ring.perimeter(),
+            cfg,
+        );
+        cracked += usize::from(cracked_here);
+        edited.map(|(p, l, _)| (p, l))
     });
     stats.cracks_closed += cracked;
     region
+}
+
+/// One ring's crack unzipping and compaction (`signed_area` and `perimeter` of the ring it
+/// comes from decide whether it is a thin obstacle); `bridge` marks a window's joins,
+/// which stay as they are. `None` when nothing changed; `true` when a crack was unzipped.
+#[expect(clippy::type_complexity, reason = "points, labels and joins of one ring")]
+fn tidy_ring(
+    vertices: &[Point2],
+    labels: &[EdgeLabel],
+    bridge: Option<&[bool]>,
+    signed_area: f64,
+    perimeter: f64,
+    cfg: &MergeConfig,
+) -> (Option<(Vec<Point2>, Vec<EdgeLabel>, Vec<bool>)>, bool) {
+    let bridge_of = |pts: &[Point2]| -> Vec<bool> {
+        // Joins survive both edits whole, so a kept vertex keeps its outgoing join flag.
+        let Some(b) = bridge else { return vec![false; pts.len()] };
+        let mut j = 0;
+        pts.iter()
+            .map(|p| {
+                while vertices[j] != *p {
+                    j += 1;
+                }
+                b[j]
+            })
+            .collect()
+    };
+    let unzipped = unzip_cracks(vertices, labels, bridge, cfg);
+    let cracked = unzipped.is_some();
+    let unzipped = unzipped.map(|(p, l)| {
+        let b = bridge_of(&p);
+        (p, l, b)
+    });
+    let (pts, labs, bri): (&[Point2], &[EdgeLabel], Option<&[bool]>) = match &unzipped {
+        Some((p, l, b)) => (p, l, Some(b)),
+        None => (vertices, labels, bridge),
+    };
+    // A hole narrower than twice the deepest band, or smaller than 5 dm²: a pole, a
+    // partition, a table leg.
+    let area = -signed_area;
+    let thin =
+        area > 0.0 && (area < 0.05 || 2.0 * area / perimeter.max(1e-12) < 2.0 * cfg.fuse_max_m);
+    let compacted =
+        compact_ring(pts, labs, bri.filter(|_| bridge.is_some()), thin, cfg).map(|(p, l)| {
+            let b = bridge_of(&p);
+            (p, l, b)
+        });
+    (compacted.or(unzipped), cracked)
+}
+
+/// Crack unzipping and compaction of the rings' share of a window around the merge
+/// (the joins along its border and the crossing points stay): walls away from the scan
+/// are not simplified again (simplifying a simplified wall can still take vertices off
+/// it), and the cost follows the window, not the map. The edited share is re-normalised
+/// inside the window and stitched back when `windowed`, or stitched back first and
+/// re-normalised over the whole map otherwise (the reference). Falls back to
+/// [`tidy_near`] where the window cannot represent the case.
+fn tidy_windowed(
+    region: SafeRegion,
+    near: Bbox,
+    cfg: &MergeConfig,
+    windowed: bool,
+    stats: &mut MergeStats,
+) -> SafeRegion {
+    let Some(split) = split_near(&region, near) else {
+        stats.whole_booleans += 1;
+        return tidy_near(region, &near, cfg, stats);
+    };
+    let mut changed = 0;
+    let mut cracked = 0;
+    let mut rings: Vec<(Vec<Point2>, Vec<Tag>)> = Vec::with_capacity(split.inside.len());
+    for (ring, &(area, perimeter)) in split.inside.iter().zip(&split.inside_source) {
+        let labels: Vec<EdgeLabel> = ring.tags.iter().map(|t| t.label()).collect();
+        let bridge: Vec<bool> = ring.tags.iter().map(|t| *t == Tag::Cut).collect();
+        let (edited, cracked_here) =
+            tidy_ring(&ring.points, &labels, Some(&bridge), area, perimeter, cfg);
+        cracked += usize::from(cracked_here);
+        let (pts, labels, bridge) = match edited {
+            Some(e) => {
+                changed += 1;
+                e
+            }
+            None => (ring.points.clone(), labels, bridge),
+        };
+        let tags = labels
+            .into_iter()
+            .zip(bridge)
+            .map(|(l, b)| if b { Tag::Cut } else { Tag::Label(l) })
+            .collect();
+        rings.push((pts, tags));
+    }
+    stats.cracks_closed += cracked;
+    if changed == 0 {
+        return region;
+    }
+    let stitched = if windowed {
+        let mut b = Boolean::new(rings.iter().map(|r| r.0.len()).sum());
+        for (pts, tags) in &rings {
+            b.add_ring(pts, |i| tags[i], ShapeType::Subject);
+        }
+        window::stitch(split, &b.run(OverlayRule::Subject))
+    } else {
+        let edited: Vec<TaggedPolygon> =
+            rings.into_iter().map(|(points, tags)| vec![TaggedRing { points, tags }]).collect();
+        window::stitch(split, &edited).map(|whole| {
+            let near_rings: Vec<LabelledRing> = whole
+                .polygons()
+                .iter()
+                .filter(|p| {
+                    Bbox::of(p.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(&near))
+                })
+                .flat_map(|p| p.rings())
+                .map(|r| (r.vertices().to_vec(), r.labels().to_vec()))
+                .collect();
+            let mut far: Vec<_> = whole
+                .polygons()
+                .iter()
+                .filter(|p| {
+                    !Bbox::of(p.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(&near))
+                })
+                .cloned()
+                .collect();
+            far.extend(overlay::normalize(&near_rings).polygons().iter().cloned());
+            SafeRegion::from_polygons_unchecked(far)
+        })
+    };
+    match stitched {
+        Some(out) => {
+            if windowed {
+                stats.windowed_booleans += 1;
+            } else {
+                stats.whole_booleans += 1;
+            }
+            out
+        }
+        None => {
+            stats.cracks_closed -= cracked;
+            stats.whole_booleans += 1;
+            tidy_near(region, &near, cfg, stats)
+        }
+    }
 }
 
 /// Relabels as wall every run of free edges that lies between two walls, whose ends are

@@ -80,7 +80,7 @@ pub(crate) struct TaggedRing {
 /// Outer ring first, then holes.
 pub(crate) type TaggedPolygon = Vec<TaggedRing>;
 
-fn to_grid(p: Point2) -> IntPoint<i32> {
+pub(crate) fn to_grid(p: Point2) -> IntPoint<i32> {
     // Rounded and clamped: the cast cannot overflow.
     #[expect(
         clippy::cast_possible_truncation,
@@ -90,7 +90,7 @@ fn to_grid(p: Point2) -> IntPoint<i32> {
     IntPoint::new(g(p.x), g(p.y))
 }
 
-fn from_grid(p: IntPoint<i32>) -> Point2 {
+pub(crate) fn from_grid(p: IntPoint<i32>) -> Point2 {
     Point2::new(f64::from(p.x) / UNITS_PER_M, f64::from(p.y) / UNITS_PER_M)
 }
 

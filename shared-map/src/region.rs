@@ -440,7 +440,7 @@ impl SafeRegion {
 /// (`inside`; for a hole, the hole) or just outside it. The offset is a thousandth of that
 /// edge, at least 10 µm: beyond the f32 pinch tolerance of the crossing check, so a pinch
 /// at the edge's middle cannot put the probe on the wrong side.
-fn probe(ring: &Ring, inside: bool) -> Point2 {
+pub(crate) fn probe(ring: &Ring, inside: bool) -> Point2 {
     let e = ring
         .edges()
         .max_by(|a, b| a.length().total_cmp(&b.length()))

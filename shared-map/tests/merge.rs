@@ -11,7 +11,7 @@ use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use shared_map::metrics::{DEFAULT_FALSE_FREE_TOLERANCE_M, coverage};
 use shared_map::scan::{BearingReadings, RangeReading, ScanConfig, ScanInput, local_region};
-use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, World, merge};
+use shared_map::{MergeConfig, Point2, Pose2, SafeRegion, World, merge, merge_reference};
 
 /// Largest false-free area accepted (area more than 5 cm inside an obstacle): 10 cm².
 const FALSE_FREE_MAX_M2: f64 = 1e-3;
@@ -104,6 +104,123 @@ proptest! {
         prop_assert!(cov.coverage >= 0.99, "coverage {:?}", cov);
         prop_assert!(cov.false_free_m2 <= FALSE_FREE_MAX_M2, "false free {:?}", cov);
         prop_assert!(islands_are_holes(&world, &global), "an island was erased");
+    }
+}
+
+/// A point of `hole` at least 1 mm inside it that is not free in `region` (a clockwise
+/// ring encloses what lies on its right; a polygon may lie inside a hole): off an edge's
+/// middle, the longest edges first, as deep as the hole allows. (Nearer than 1 mm, the
+/// two merges' boundaries may differ by a crossing point's rounding.)
+fn inside_hole(hole: &shared_map::region::Ring, region: &SafeRegion) -> Option<Point2> {
+    let mut edges: Vec<_> = hole.edges().collect();
+    edges.sort_by(|a, b| b.length().total_cmp(&a.length()));
+    edges.iter().find_map(|e| {
+        let mid = (e.a + e.b) * 0.5;
+        let right = (e.b - e.a).normalized().right_normal();
+        let mut d = (0.25 * e.length()).min(0.05);
+        while d >= 1e-3 {
+            let p = mid + right * d;
+            if shared_map::geom::point_in_ring(p, hole.vertices()) && !region.contains(p) {
+                return Some(p);
+            }
+            d *= 0.5;
+        }
+        None
+    })
+}
+
+/// Every hole of `a` larger than 1 cm² (an obstacle, or unexplored space inside the map)
+/// is outside `b` too (holes nowhere 2 mm wide are not compared).
+fn holes_kept(a: &SafeRegion, b: &SafeRegion) -> Result<(), String> {
+    for hole in a.polygons().iter().flat_map(|p| p.holes.iter()) {
+        if -hole.signed_area() < 1e-4 {
+            continue;
+        }
+        let Some(p) = inside_hole(hole, a) else { continue };
+        if b.contains(p) {
+            return Err(format!(
+                "a hole of {:.5} m² at {p:?} is free space in the other",
+                -hole.signed_area()
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn big_world_strategy() -> impl Strategy<Value = World> {
+    (any::<u64>(), 9.0..14.0f64, 7.0..10.0f64, 3usize..9)
+        .prop_map(|(seed, w, h, islands)| random_world(seed, w, h, islands))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { max_shrink_iters: 0, ..config(6) })]
+
+    /// The windowed merge against [`merge_reference`] (every boolean over the whole map),
+    /// both from the same map at every step of a run: both valid, areas within 1 cm² (up
+    /// to crumbs one of them dropped), the same holes (each hole of either larger than 1 cm² is not free in the other), and
+    /// the window taken for most booleans. Simplification is off here (walls and new
+    /// pieces): Douglas–Peucker turns a 0.1 mm difference at a crossing point into a
+    /// different choice of vertices, up to its tolerance apart along centimetres of wall;
+    /// the run below compares the two with it on.
+    #[test]
+    fn windowed_merge_matches_the_whole_map_reference(world in big_world_strategy(), seed in any::<u64>()) {
+        let cfg = MergeConfig {
+            solid_simplify_max_m: 0.0,
+            simplify_tolerance_m: 0.0,
+            ..MergeConfig::default()
+        };
+        let poses = random_poses(&world, seed, 24, 0.25);
+        let mut global = SafeRegion::empty();
+        let (mut windowed, mut whole) = (0, 0);
+        for local in &local_regions(&world, &poses, seed ^ 0x5eed) {
+            let w = merge(&global, local, &cfg);
+            let r = merge_reference(&global, local, &cfg);
+            prop_assert!(w.region.validate().is_ok(), "windowed: {:?}", w.region.validate());
+            prop_assert!(r.region.validate().is_ok(), "reference: {:?}", r.region.validate());
+            // Kept plus dropped agree within 1 cm². Whether a crumb that touches the map
+            // at one point comes out attached (kept) or detached (dropped, being under
+            // `min_polygon_area_m2`) is the boolean engine's choice from the vertices it
+            // is given, and the window gives it crossing points the whole map does not.
+            let kept = (w.region.area() - r.region.area()).abs();
+            let seen = (w.region.area() + w.stats.dropped_area_m2
+                - r.region.area() - r.stats.dropped_area_m2).abs();
+            prop_assert!(seen <= 1e-4 && kept <= cfg.min_polygon_area_m2,
+                "area {} vs {} (Δ {kept:.2e}, with dropped {seen:.2e})", w.region.area(), r.region.area());
+            holes_kept(&w.region, &r.region).map_err(|e| TestCaseError::fail(format!("windowed {e}")))?;
+            holes_kept(&r.region, &w.region).map_err(|e| TestCaseError::fail(format!("reference {e}")))?;
+            prop_assert_eq!(r.stats.windowed_booleans, 0);
+            windowed += w.stats.windowed_booleans;
+            whole += w.stats.whole_booleans;
+            global = w.region;
+        }
+        prop_assert!(windowed >= 4 * whole, "windowed {windowed}, whole {whole}");
+    }
+}
+
+/// With wall compaction on, the windowed run and the reference run (each following its
+/// own map) end with the same coverage within 0.3 points, nothing falsely free, every
+/// island a hole, and vertex counts within 10 %.
+#[test]
+fn windowed_and_reference_runs_end_alike_with_compaction() {
+    for seed in [3u64, 11] {
+        let world = random_world(seed, 12.0, 9.0, 6);
+        let poses = grid_poses(&world, 1.0, 0.3);
+        let cfg = MergeConfig::default();
+        let (mut w, mut r) = (SafeRegion::empty(), SafeRegion::empty());
+        for local in &local_regions(&world, &poses, seed) {
+            w = merge(&w, local, &cfg).region;
+            r = merge_reference(&r, local, &cfg).region;
+            w.validate().unwrap();
+        }
+        let (cw, cr) = (
+            coverage(&world, &w, DEFAULT_FALSE_FREE_TOLERANCE_M),
+            coverage(&world, &r, DEFAULT_FALSE_FREE_TOLERANCE_M),
+        );
+        assert!((cw.coverage - cr.coverage).abs() <= 0.003, "{cw:?} vs {cr:?}");
+        assert!(cw.false_free_m2 <= FALSE_FREE_MAX_M2, "{cw:?}");
+        assert!(islands_are_holes(&world, &w), "an island was erased (seed {seed})");
+        let (vw, vr) = (w.vertex_count() as f64, r.vertex_count() as f64);
+        assert!((vw - vr).abs() <= 0.1 * vr, "vertices {vw} vs {vr}");
     }
 }
 

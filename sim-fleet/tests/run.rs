@@ -1243,12 +1243,11 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 
 /// Reference runs pinned field by field (through the digest): a refactor that claims to
 /// change no behaviour must leave these exactly as they are. A change that means to alter
-/// exploration updates them and says so in its commit (last: the coordinator keeps the
-/// eroded map and re-erodes only a window around each merge, whose sub-centimetre
-/// differences from a whole-map erosion change some paths, and busy robots' routes are cut
-/// out as swept capsules instead of discs every 0.25 m; every digest also moved for the
-/// report's new `merge_ms`; frontier behaviour unchanged since it moved to crate
-/// `fleet-frontier`).
+/// exploration updates them and says so in its commit (last: the merge runs its booleans
+/// in a window around the scan and compacts walls only there, no longer re-simplifying
+/// whole rings far from every scan; the five NBV runs changed, none for the worse:
+/// scans 31/18/6/26/51 → 30/15/6/25/51, path 54.5/31.0/0.5/48.4/119.4 →
+/// 48.4/22.3/0.5/32.8/98.7 m, coverage equal or up to +0.14 points; frontier unchanged).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -1264,18 +1263,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 31 path 54.471415 coverage 0.992674208 \
-         t 2778.32 vertices 657 digest 41bfae091dff419f",
-        "furnished x2 seed 3 nbv: complete scans 18 path 30.962040 coverage 0.989027448 \
-         t 2315.22 vertices 576 digest 6234dff54ff15323",
-        "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.982409355 \
-         t 534.26 vertices 128 digest c9cee052a7c89ebc",
+        "two-rooms x3 seed 1 nbv: complete scans 30 path 48.356681 coverage 0.992667883 \
+         t 2654.04 vertices 653 digest d8d963ebc9a5118b",
+        "furnished x2 seed 3 nbv: complete scans 15 path 22.281886 coverage 0.989105004 \
+         t 1988.60 vertices 597 digest fda67b15a9d74fb7",
+        "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.983796001 \
+         t 534.26 vertices 151 digest 11cfd3ad3434eabc",
         "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
          t 732.80 vertices 1445 digest 6eae92fcda210933",
-        "seed-islands x4 seed 2 nbv: complete scans 26 path 48.428748 coverage 0.991587130 \
-         t 1764.74 vertices 533 digest 71b2386d0ceaa068",
-        "maze x3 seed 1 nbv: complete scans 51 path 119.437544 coverage 0.990546079 \
-         t 4412.08 vertices 1321 digest 2be1264bc2aa7262",
+        "seed-islands x4 seed 2 nbv: complete scans 25 path 32.800763 coverage 0.992752263 \
+         t 1715.84 vertices 398 digest 6ddb299a9478705e",
+        "maze x3 seed 1 nbv: complete scans 51 path 98.723646 coverage 0.991014725 \
+         t 4305.90 vertices 1353 digest 9cf973424647476d",
     ];
     assert_eq!(got, want);
 }
