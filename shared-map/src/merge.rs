@@ -52,7 +52,8 @@
 //! boolean runs on the part inside and the result is stitched back to the untouched rest,
 //! so a merge costs what the scan touches, not what the map holds. Compaction (6) edits
 //! only that window too: a wall far from every scan is not simplified again.
-//! [`merge_reference`] is the same merge with every boolean over the whole map.
+//! [`merge_reference`] is the merge as it was before windows (every boolean over the
+//! whole map, compaction over whole rings).
 //!
 //! The result contains `G` except thin retraction bands behind walls just seen more
 //! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
@@ -427,8 +428,9 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     merge_with(global, local, cfg, true)
 }
 
-/// [`merge`] with every boolean over the whole map: the reference the windowed merge is
-/// tested against (and its baseline in the benchmark).
+/// [`merge`] as it was before windows: every boolean over the whole map, and crack
+/// unzipping and wall compaction over every ring of the polygons near the scan. The
+/// reference the windowed merge is tested against (and its baseline in the benchmark).
 pub fn merge_reference(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> MergeOutcome {
     merge_with(global, local, cfg, false)
 }
@@ -592,13 +594,18 @@ fn merge_with(
         }
     }
     stats.bands = bands.len();
-    // Only bands that reach the scan can cut it: a band whose boundary meets no edge of
-    // `L` lies wholly outside it (dropped: `L − band = L`) or wholly inside (kept). Most
-    // bands lie behind walls the scan did not see; leaving them out of the boolean below
-    // changes nothing in its result and spares it their crossings with one another.
+    // Only bands that reach the scan can cut it: a band whose boundary comes nowhere near
+    // an edge of `L` (two grid units: the boolean snaps) lies wholly outside `L` (dropped:
+    // `L − band = L`), wholly inside `L`, or holds a whole polygon of `L` (both kept).
+    // Most bands lie behind walls the scan did not see; leaving them out of the boolean
+    // below changes nothing in its result and spares it their crossings with one another.
     let boundary = WallIndex::boundary(local, cfg.match_max_m.max(0.1));
     bands.retain(|(b, _)| {
-        (0..4).any(|i| boundary.any_within(b[i], b[(i + 1) % 4], 1e-6)) || local.contains(b[0])
+        (0..4).any(|i| boundary.any_within(b[i], b[(i + 1) % 4], 2e-4))
+            || local.contains(b[0])
+            || local.polygons().iter().any(|p| {
+                p.outer.vertices().first().is_some_and(|&v| crate::geom::point_in_ring(v, b))
+            })
     });
 
     // Retraction: cut the global map back to precisely seen walls.
@@ -686,7 +693,11 @@ fn merge_with(
         boolean_near(&base, &shapes, OverlayRule::Union, windowed, &mut stats)
     };
     let region = fill_slivers(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
-    let region = tidy_windowed(region, near_box, cfg, windowed, &mut stats);
+    let region = if windowed {
+        tidy_windowed(region, near_box, cfg, &mut stats)
+    } else {
+        tidy_near(region, &near_box, cfg, &mut stats)
+    };
     let region = close_wall_gaps(region, &near_box, cfg, &mut stats);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
@@ -1022,8 +1033,8 @@ fn tidy_near(
 }
 
 /// One ring's crack unzipping and compaction (`signed_area` and `perimeter` of the ring it
-/// comes from decide whether it is a thin obstacle); `bridge` marks a window's joins,
-/// which stay as they are. `None` when nothing changed; `true` when a crack was unzipped.
+/// comes from decide whether it is a thin obstacle); `bridge` marks edges that stay as
+/// they are (a window's joins and the edges at its crossing points). `None` when nothing changed; `true` when a crack was unzipped.
 #[expect(clippy::type_complexity, reason = "points, labels and joins of one ring")]
 fn tidy_ring(
     vertices: &[Point2],
@@ -1069,18 +1080,16 @@ fn tidy_ring(
     (compacted.or(unzipped), cracked)
 }
 
-/// Crack unzipping and compaction of the rings' share of a window around the merge
-/// (the joins along its border and the crossing points stay): walls away from the scan
-/// are not simplified again (simplifying a simplified wall can still take vertices off
-/// it), and the cost follows the window, not the map. The edited share is re-normalised
-/// inside the window and stitched back when `windowed`, or stitched back first and
-/// re-normalised over the whole map otherwise (the reference). Falls back to
-/// [`tidy_near`] where the window cannot represent the case.
+/// [`tidy_near`] on the rings' share of a window around the merge (the joins along its
+/// border and the edges at crossing points stay): walls away from the scan are not
+/// simplified again (simplifying a simplified wall can still take vertices off it, and
+/// the whole-ring pass cost a pass over the map on every merge). The edited share is
+/// re-normalised inside the window and stitched back. Falls back to [`tidy_near`] where
+/// the window cannot represent the case.
 fn tidy_windowed(
     region: SafeRegion,
     near: Bbox,
     cfg: &MergeConfig,
-    windowed: bool,
     stats: &mut MergeStats,
 ) -> SafeRegion {
     let Some(split) = split_near(&region, near) else {
@@ -1093,13 +1102,31 @@ fn tidy_windowed(
     for (ring, &(area, perimeter)) in split.inside.iter().zip(&split.inside_source) {
         let labels: Vec<EdgeLabel> = ring.tags.iter().map(|t| t.label()).collect();
         let bridge: Vec<bool> = ring.tags.iter().map(|t| *t == Tag::Cut).collect();
+        // The joins, and the edges from and to a crossing point, stay as they are: a
+        // crossing point whose inside neighbour is kept can be taken out again when the
+        // result is stitched back (its edge came through), so no vertices pile up at
+        // window borders.
+        let n = bridge.len();
+        let pinned: Vec<bool> =
+            (0..n).map(|i| bridge[i] || bridge[(i + n - 1) % n] || bridge[(i + 1) % n]).collect();
         let (edited, cracked_here) =
-            tidy_ring(&ring.points, &labels, Some(&bridge), area, perimeter, cfg);
+            tidy_ring(&ring.points, &labels, Some(&pinned), area, perimeter, cfg);
         cracked += usize::from(cracked_here);
         let (pts, labels, bridge) = match edited {
-            Some(e) => {
+            Some((pts, labels, _)) => {
                 changed += 1;
-                e
+                // Kept vertices are a subsequence of the ring's: each keeps its join flag.
+                let mut j = 0;
+                let joins = pts
+                    .iter()
+                    .map(|p| {
+                        while ring.points[j] != *p {
+                            j += 1;
+                        }
+                        bridge[j]
+                    })
+                    .collect();
+                (pts, labels, joins)
             }
             None => (ring.points.clone(), labels, bridge),
         };
@@ -1114,44 +1141,14 @@ fn tidy_windowed(
     if changed == 0 {
         return region;
     }
-    let stitched = if windowed {
-        let mut b = Boolean::new(rings.iter().map(|r| r.0.len()).sum());
-        for (pts, tags) in &rings {
-            b.add_ring(pts, |i| tags[i], ShapeType::Subject);
-        }
-        window::stitch(split, &b.run(OverlayRule::Subject))
-    } else {
-        let edited: Vec<TaggedPolygon> =
-            rings.into_iter().map(|(points, tags)| vec![TaggedRing { points, tags }]).collect();
-        window::stitch(split, &edited).map(|whole| {
-            let near_rings: Vec<LabelledRing> = whole
-                .polygons()
-                .iter()
-                .filter(|p| {
-                    Bbox::of(p.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(&near))
-                })
-                .flat_map(|p| p.rings())
-                .map(|r| (r.vertices().to_vec(), r.labels().to_vec()))
-                .collect();
-            let mut far: Vec<_> = whole
-                .polygons()
-                .iter()
-                .filter(|p| {
-                    !Bbox::of(p.outer.vertices().iter().copied()).is_some_and(|b| b.overlaps(&near))
-                })
-                .cloned()
-                .collect();
-            far.extend(overlay::normalize(&near_rings).polygons().iter().cloned());
-            SafeRegion::from_polygons_unchecked(far)
-        })
-    };
+    let mut b = Boolean::new(rings.iter().map(|r| r.0.len()).sum());
+    for (pts, tags) in &rings {
+        b.add_ring(pts, |i| tags[i], ShapeType::Subject);
+    }
+    let stitched = window::stitch(split, &b.run(OverlayRule::Subject));
     match stitched {
         Some(out) => {
-            if windowed {
-                stats.windowed_booleans += 1;
-            } else {
-                stats.whole_booleans += 1;
-            }
+            stats.windowed_booleans += 1;
             out
         }
         None => {

@@ -41,6 +41,9 @@ type Gp = (i64, i64);
 
 /// How often [`Window::around`] moves a border off a vertex before it gives up.
 const MAX_NUDGES: usize = 64;
+/// The same, as a distance in grid units.
+#[expect(clippy::cast_possible_wrap, reason = "64")]
+const N: i64 = MAX_NUDGES as i64;
 
 /// An axis-aligned box on the boolean grid, with no vertex of the split region on any of
 /// its four border lines.
@@ -81,7 +84,10 @@ impl Window {
         if w.x1 - w.x0 < 2 || w.y1 - w.y0 < 2 {
             return None;
         }
-        let near: Vec<&Polygon> = region.polygons().iter().filter(|p| w.reaches(p)).collect();
+        // Every polygon the box can reach after moving (a side moves at most
+        // `MAX_NUDGES` units).
+        let reach = Window { x0: w.x0 - N, y0: w.y0 - N, x1: w.x1 + N, y1: w.y1 + N };
+        let near: Vec<&Polygon> = region.polygons().iter().filter(|p| reach.reaches(p)).collect();
         for _ in 0..MAX_NUDGES {
             let mut moved = false;
             for &p in &near {
@@ -329,9 +335,12 @@ pub(crate) fn split(region: &SafeRegion, window: &Window) -> Option<Split> {
     };
     let mut winding_around = 0i64;
     let mut touched: Vec<Vec<Gp>> = Vec::new();
+    let mut far_boxes: Vec<(Gp, Gp)> = Vec::new();
     for poly in region.polygons() {
-        if !w.reaches(poly) {
+        let Some(bb) = bbox_of(&poly.outer) else { continue };
+        if !(bb.0.0 <= w.x1 && w.x0 <= bb.1.0 && bb.0.1 <= w.y1 && w.y0 <= bb.1.1) {
             out.far.push(poly.clone());
+            far_boxes.push(bb);
             continue;
         }
         for ring in poly.rings() {
@@ -373,9 +382,7 @@ pub(crate) fn split(region: &SafeRegion, window: &Window) -> Option<Split> {
                     crossed = true;
                 }
             }
-            if crossed {
-                touched.push(pts.clone());
-            }
+            touched.push(pts.clone());
             if !crossed {
                 if w.strictly_inside(pts[0]) {
                     out.inside_source.push((ring.signed_area(), ring.perimeter()));
@@ -446,7 +453,7 @@ pub(crate) fn split(region: &SafeRegion, window: &Window) -> Option<Split> {
             out.inside.push(TaggedRing { points: inside_pts, tags: inside_tags });
         }
     }
-    if near_touch(&touched, &out.cuts) {
+    if near_touch(&touched, &out.far, &far_boxes, &out.cuts) {
         return None;
     }
     match winding_around {
@@ -483,12 +490,18 @@ fn segment_distance_units(a: Gp, b: Gp, p: Gp, q: Gp) -> f64 {
     d(a, p, q).min(d(b, p, q)).min(d(p, a, b)).min(d(q, a, b))
 }
 
-/// `true` when some edge of the rings that cross the window comes within
-/// [`NEAR_UNITS`] of an edge cut at the border (for a neighbour along the ring: its far
-/// end does). Rounding the crossing point could then make the two cross, so the caller
-/// takes the whole-map boolean. Cheap: only edges whose box meets the cut edges' box are
-/// looked at.
-fn near_touch(rings: &[Vec<Gp>], cuts: &HashMap<Gp, Cut>) -> bool {
+/// `true` when some edge of the region comes within [`NEAR_UNITS`] of an edge cut at the
+/// border (for a neighbour along the ring: its far end does). Rounding the crossing point
+/// could then make the two cross, so the caller takes a wider window or the whole map.
+/// `rings` are those of the polygons that reach the window; of the `far` ones (with their
+/// grid boxes `far_boxes`) only those whose box meets the cut edges' box are looked at,
+/// and of every ring only the edges whose box does.
+fn near_touch(
+    rings: &[Vec<Gp>],
+    far: &[Polygon],
+    far_boxes: &[(Gp, Gp)],
+    cuts: &HashMap<Gp, Cut>,
+) -> bool {
     let mut cut_edges: Vec<(Gp, Gp)> = cuts.values().map(|c| (c.a, c.b)).collect();
     cut_edges.sort_unstable();
     cut_edges.dedup();
@@ -505,7 +518,14 @@ fn near_touch(rings: &[Vec<Gp>], cuts: &HashMap<Gp, Cut>) -> bool {
     let overlaps = |x: &(Gp, Gp), y: &(Gp, Gp)| {
         x.0.0 <= y.1.0 && y.0.0 <= x.1.0 && x.0.1 <= y.1.1 && y.0.1 <= x.1.1
     };
-    for pts in rings {
+    let far_rings: Vec<Vec<Gp>> = far
+        .iter()
+        .zip(far_boxes)
+        .filter(|(_, b)| overlaps(b, &all))
+        .flat_map(|(p, _)| p.rings())
+        .map(|r| r.vertices().iter().map(|&v| grid(v)).collect())
+        .collect();
+    for pts in rings.iter().chain(&far_rings) {
         let n = pts.len();
         for i in 0..n {
             let (p, q) = (pts[i], pts[(i + 1) % n]);
@@ -633,13 +653,18 @@ pub(crate) fn stitch(split: Split, result: &[TaggedPolygon]) -> Option<SafeRegio
         let home = if polygons.len() == 1 {
             0
         } else {
-            let p = probe(&hole, false);
-            (0..polygons.len()).filter(|&k| point_in_ring(p, polygons[k].outer.vertices())).min_by(
-                |&a, &b| {
-                    signed_area(polygons[a].outer.vertices())
-                        .total_cmp(&signed_area(polygons[b].outer.vertices()))
-                },
-            )?
+            // Just outside the hole and just inside it: a polygon in a neighbouring hole
+            // may hold the first (where the free strip between is thinner than the
+            // probe's offset), never the second.
+            let (out, inside) = (probe(&hole, false), probe(&hole, true));
+            let holds = |k: usize| {
+                let ring = polygons[k].outer.vertices();
+                point_in_ring(out, ring) && point_in_ring(inside, ring)
+            };
+            (0..polygons.len()).filter(|&k| holds(k)).min_by(|&a, &b| {
+                signed_area(polygons[a].outer.vertices())
+                    .total_cmp(&signed_area(polygons[b].outer.vertices()))
+            })?
         };
         polygons.get_mut(home)?.holes.push(hole);
     }
@@ -852,6 +877,37 @@ mod tests {
             }
             ((lo.0 - 0.01, lo.1 - 0.01), (hi.0 + 0.01, hi.1 + 0.01))
         }
+    }
+
+    #[test]
+    fn a_hole_goes_to_its_own_polygon_not_to_one_in_the_next_hole() {
+        // A 30 × 10 m room with two long holes 1 cm apart; a free polygon lies inside the
+        // lower one. Just outside the upper hole (the probe's offset, 2 cm) is inside that
+        // polygon, and it is smaller than the room: it must not take the upper hole.
+        let wall = EdgeLabel::solid(0.005);
+        let room = ring(&[(0.0, 0.0), (30.0, 0.0), (30.0, 10.0), (0.0, 10.0)], wall);
+        let upper = ring(&[(1.0, 1.0), (1.0, 2.0), (20.0, 2.0), (21.0, 1.0)], wall);
+        let lower = ring(&[(1.0, 0.2), (1.0, 0.99), (21.0, 0.99), (21.0, 0.2)], wall);
+        let inner = ring(&[(1.1, 0.3), (20.9, 0.3), (20.9, 0.985), (1.1, 0.985)], wall);
+        let region = SafeRegion::new(vec![
+            Polygon { outer: room, holes: vec![upper, lower] },
+            Polygon { outer: inner, holes: vec![] },
+        ])
+        .unwrap_or_else(|e| panic!("{e}"));
+        // A cut inside the inner polygon: nothing crosses the window, both outer rings
+        // wind around it, every hole is reassigned.
+        let (windowed, whole) = both(
+            &region,
+            (19.0, 0.5),
+            (19.5, 0.8),
+            &[square(19.2, 0.6, 0.1)],
+            OverlayRule::Difference,
+        );
+        let windowed = windowed.unwrap_or_else(|| panic!("fell back"));
+        assert!(windowed.validate().is_ok(), "{:?}", windowed.validate());
+        assert!(!windowed.contains(Point2::new(11.0, 1.5)), "the upper hole became free");
+        assert!((windowed.area() - whole.area()).abs() < 1e-9);
+        assert_eq!(holes(&windowed), holes(&whole));
     }
 
     #[test]

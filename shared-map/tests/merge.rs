@@ -155,7 +155,8 @@ fn big_world_strategy() -> impl Strategy<Value = World> {
 proptest! {
     #![proptest_config(ProptestConfig { max_shrink_iters: 0, ..config(6) })]
 
-    /// The windowed merge against [`merge_reference`] (every boolean over the whole map),
+    /// The windowed merge against [`merge_reference`] (the merge before windows: every
+    /// boolean over the whole map, crack unzipping over whole rings),
     /// both from the same map at every step of a run: both valid, areas within 1 cm² (up
     /// to crumbs one of them dropped), the same holes (each hole of either larger than 1 cm² is not free in the other), and
     /// the window taken for most booleans. Simplification is off here (walls and new
@@ -188,7 +189,6 @@ proptest! {
                 "area {} vs {} (Δ {kept:.2e}, with dropped {seen:.2e})", w.region.area(), r.region.area());
             holes_kept(&w.region, &r.region).map_err(|e| TestCaseError::fail(format!("windowed {e}")))?;
             holes_kept(&r.region, &w.region).map_err(|e| TestCaseError::fail(format!("reference {e}")))?;
-            prop_assert_eq!(r.stats.windowed_booleans, 0);
             windowed += w.stats.windowed_booleans;
             whole += w.stats.whole_booleans;
             global = w.region;
@@ -199,7 +199,8 @@ proptest! {
 
 /// With wall compaction on, the windowed run and the reference run (each following its
 /// own map) end with the same coverage within 0.3 points, nothing falsely free, every
-/// island a hole, and vertex counts within 10 %.
+/// island a hole, and vertex counts within 10 %; both valid after every merge, and the
+/// windowed run took the window for most booleans.
 #[test]
 fn windowed_and_reference_runs_end_alike_with_compaction() {
     for seed in [3u64, 11] {
@@ -207,11 +208,17 @@ fn windowed_and_reference_runs_end_alike_with_compaction() {
         let poses = grid_poses(&world, 1.0, 0.3);
         let cfg = MergeConfig::default();
         let (mut w, mut r) = (SafeRegion::empty(), SafeRegion::empty());
+        let (mut windowed, mut whole) = (0, 0);
         for local in &local_regions(&world, &poses, seed) {
-            w = merge(&w, local, &cfg).region;
+            let out = merge(&w, local, &cfg);
+            (windowed, whole) =
+                (windowed + out.stats.windowed_booleans, whole + out.stats.whole_booleans);
+            w = out.region;
             r = merge_reference(&r, local, &cfg).region;
             w.validate().unwrap();
+            r.validate().unwrap();
         }
+        assert!(windowed >= 4 * whole, "windowed {windowed}, whole {whole}");
         let (cw, cr) = (
             coverage(&world, &w, DEFAULT_FALSE_FREE_TOLERANCE_M),
             coverage(&world, &r, DEFAULT_FALSE_FREE_TOLERANCE_M),

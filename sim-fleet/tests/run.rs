@@ -1245,9 +1245,10 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 /// change no behaviour must leave these exactly as they are. A change that means to alter
 /// exploration updates them and says so in its commit (last: the merge runs its booleans
 /// in a window around the scan and compacts walls only there, no longer re-simplifying
-/// whole rings far from every scan; the five NBV runs changed, none for the worse:
-/// scans 31/18/6/26/51 → 30/15/6/25/51, path 54.5/31.0/0.5/48.4/119.4 →
-/// 48.4/22.3/0.5/32.8/98.7 m, coverage equal or up to +0.14 points; frontier unchanged).
+/// whole rings far from every scan; the five NBV runs changed: scans 31/18/6/26/51 →
+/// 27/17/6/21/54, path 54.5/31.0/0.5/48.4/119.4 → 44.9/24.0/0.5/29.4/103.4 m, coverage
+/// +0.06/+0.14/+0.12/+0.08/−0.00 points, map vertices 657/576/128/533/1321 →
+/// 614/646/155/422/1518; frontier unchanged).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -1263,18 +1264,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 30 path 48.356681 coverage 0.992667883 \
-         t 2654.04 vertices 653 digest d8d963ebc9a5118b",
-        "furnished x2 seed 3 nbv: complete scans 15 path 22.281886 coverage 0.989105004 \
-         t 1988.60 vertices 597 digest fda67b15a9d74fb7",
-        "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.983796001 \
-         t 534.26 vertices 151 digest 11cfd3ad3434eabc",
+        "two-rooms x3 seed 1 nbv: complete scans 27 path 44.862811 coverage 0.993246923 \
+         t 2289.28 vertices 614 digest dbac21088dd80cab",
+        "furnished x2 seed 3 nbv: complete scans 17 path 23.968762 coverage 0.990436863 \
+         t 2242.28 vertices 646 digest 469b569059af93e3",
+        "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.983647875 \
+         t 534.26 vertices 155 digest 272e8642eee7c5bb",
         "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
          t 732.80 vertices 1445 digest 6eae92fcda210933",
-        "seed-islands x4 seed 2 nbv: complete scans 25 path 32.800763 coverage 0.992752263 \
-         t 1715.84 vertices 398 digest 6ddb299a9478705e",
-        "maze x3 seed 1 nbv: complete scans 51 path 98.723646 coverage 0.991014725 \
-         t 4305.90 vertices 1353 digest 9cf973424647476d",
+        "seed-islands x4 seed 2 nbv: complete scans 21 path 29.381183 coverage 0.992344082 \
+         t 1477.58 vertices 422 digest 563b45ef9e13a522",
+        "maze x3 seed 1 nbv: complete scans 54 path 103.386091 coverage 0.990534051 \
+         t 4546.42 vertices 1518 digest e9ed56747a0b604b",
     ];
     assert_eq!(got, want);
 }
