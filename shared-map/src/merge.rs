@@ -47,13 +47,13 @@
 //!    [`MergeConfig::wall_gap_m`] is relabelled wall, the rule that makes one wall group of a
 //!    scan (no robot passes, nothing to explore).
 //!
-//! Steps 1, 2, 4 and 5–6 run their booleans inside a window around the scan (see
+//! Steps 1, 2 and 4 run their booleans inside a window around the scan (see
 //! [`crate::window`]): the map is split by a box that holds every shape of the step, the
 //! boolean runs on the part inside and the result is stitched back to the untouched rest,
-//! so a merge costs what the scan touches, not what the map holds. Compaction (6) edits
-//! only that window too: a wall far from every scan is not simplified again.
-//! [`merge_reference`] is the merge as it was before windows (every boolean over the
-//! whole map, compaction over whole rings).
+//! so those steps cost what the scan touches, not what the map holds. Steps 5–6 still
+//! edit and re-normalise every ring of the polygons near the scan: confined to a window,
+//! walls away from scans kept the jaggedness they came with, and 32-robot decisions'
+//! p95 grew threefold. [`merge_reference`] runs every boolean over the whole map.
 //!
 //! The result contains `G` except thin retraction bands behind walls just seen more
 //! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
@@ -428,9 +428,8 @@ pub fn merge(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> Merg
     merge_with(global, local, cfg, true)
 }
 
-/// [`merge`] as it was before windows: every boolean over the whole map, and crack
-/// unzipping and wall compaction over every ring of the polygons near the scan. The
-/// reference the windowed merge is tested against (and its baseline in the benchmark).
+/// [`merge`] as it was before windows: every boolean over the whole map. The reference
+/// the windowed merge is tested against (and its baseline in the benchmark).
 pub fn merge_reference(global: &SafeRegion, local: &SafeRegion, cfg: &MergeConfig) -> MergeOutcome {
     merge_with(global, local, cfg, false)
 }
@@ -693,11 +692,9 @@ fn merge_with(
         boolean_near(&base, &shapes, OverlayRule::Union, windowed, &mut stats)
     };
     let region = fill_slivers(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
-    let region = if windowed {
-        tidy_windowed(region, near_box, cfg, &mut stats)
-    } else {
-        tidy_near(region, &near_box, cfg, &mut stats)
-    };
+    // Compaction stays over whole rings (a windowed one, tried in 4d2658b, left walls
+    // away from scans as jagged as they came and made 32-robot decisions' p95 3× slower).
+    let region = tidy_near(region, &near_box, cfg, &mut stats);
     let region = close_wall_gaps(region, &near_box, cfg, &mut stats);
     stats.added_area_m2 = region.area() - global.area();
     MergeOutcome { region, stats }
@@ -1078,85 +1075,6 @@ fn tidy_ring(
             (p, l, b)
         });
     (compacted.or(unzipped), cracked)
-}
-
-/// [`tidy_near`] on the rings' share of a window around the merge (the joins along its
-/// border and the edges at crossing points stay): walls away from the scan are not
-/// simplified again (simplifying a simplified wall can still take vertices off it, and
-/// the whole-ring pass cost a pass over the map on every merge). The edited share is
-/// re-normalised inside the window and stitched back. Falls back to [`tidy_near`] where
-/// the window cannot represent the case.
-fn tidy_windowed(
-    region: SafeRegion,
-    near: Bbox,
-    cfg: &MergeConfig,
-    stats: &mut MergeStats,
-) -> SafeRegion {
-    let Some(split) = split_near(&region, near) else {
-        stats.whole_booleans += 1;
-        return tidy_near(region, &near, cfg, stats);
-    };
-    let mut changed = 0;
-    let mut cracked = 0;
-    let mut rings: Vec<(Vec<Point2>, Vec<Tag>)> = Vec::with_capacity(split.inside.len());
-    for (ring, &(area, perimeter)) in split.inside.iter().zip(&split.inside_source) {
-        let labels: Vec<EdgeLabel> = ring.tags.iter().map(|t| t.label()).collect();
-        let bridge: Vec<bool> = ring.tags.iter().map(|t| *t == Tag::Cut).collect();
-        // The joins, and the edges from and to a crossing point, stay as they are: a
-        // crossing point whose inside neighbour is kept can be taken out again when the
-        // result is stitched back (its edge came through), so no vertices pile up at
-        // window borders.
-        let n = bridge.len();
-        let pinned: Vec<bool> =
-            (0..n).map(|i| bridge[i] || bridge[(i + n - 1) % n] || bridge[(i + 1) % n]).collect();
-        let (edited, cracked_here) =
-            tidy_ring(&ring.points, &labels, Some(&pinned), area, perimeter, cfg);
-        cracked += usize::from(cracked_here);
-        let (pts, labels, bridge) = match edited {
-            Some((pts, labels, _)) => {
-                changed += 1;
-                // Kept vertices are a subsequence of the ring's: each keeps its join flag.
-                let mut j = 0;
-                let joins = pts
-                    .iter()
-                    .map(|p| {
-                        while ring.points[j] != *p {
-                            j += 1;
-                        }
-                        bridge[j]
-                    })
-                    .collect();
-                (pts, labels, joins)
-            }
-            None => (ring.points.clone(), labels, bridge),
-        };
-        let tags = labels
-            .into_iter()
-            .zip(bridge)
-            .map(|(l, b)| if b { Tag::Cut } else { Tag::Label(l) })
-            .collect();
-        rings.push((pts, tags));
-    }
-    stats.cracks_closed += cracked;
-    if changed == 0 {
-        return region;
-    }
-    let mut b = Boolean::new(rings.iter().map(|r| r.0.len()).sum());
-    for (pts, tags) in &rings {
-        b.add_ring(pts, |i| tags[i], ShapeType::Subject);
-    }
-    let stitched = window::stitch(split, &b.run(OverlayRule::Subject));
-    match stitched {
-        Some(out) => {
-            stats.windowed_booleans += 1;
-            out
-        }
-        None => {
-            stats.cracks_closed -= cracked;
-            stats.whole_booleans += 1;
-            tidy_near(region, &near, cfg, stats)
-        }
-    }
 }
 
 /// Relabels as wall every run of free edges that lies between two walls, whose ends are

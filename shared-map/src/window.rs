@@ -312,9 +312,6 @@ pub(crate) struct Split {
     /// The reaching polygons' share of the window: the region's edges with their labels,
     /// joins along the border tagged `Cut`.
     pub(crate) inside: Vec<TaggedRing>,
-    /// For each inside ring, the signed area and perimeter of the ring it was cut from
-    /// (0 for the window's own border).
-    pub(crate) inside_source: Vec<(f64, f64)>,
     chains: Vec<Chain>,
     /// Rings of reaching polygons wholly outside the window.
     outside: Vec<Ring>,
@@ -328,7 +325,6 @@ pub(crate) fn split(region: &SafeRegion, window: &Window) -> Option<Split> {
         window: w,
         far: Vec::new(),
         inside: Vec::new(),
-        inside_source: Vec::new(),
         chains: Vec::new(),
         outside: Vec::new(),
         cuts: HashMap::new(),
@@ -385,7 +381,6 @@ pub(crate) fn split(region: &SafeRegion, window: &Window) -> Option<Split> {
             touched.push(pts.clone());
             if !crossed {
                 if w.strictly_inside(pts[0]) {
-                    out.inside_source.push((ring.signed_area(), ring.perimeter()));
                     out.inside.push(TaggedRing {
                         points: ring.vertices().to_vec(),
                         tags: labels.iter().map(|&l| Tag::Label(l)).collect(),
@@ -449,7 +444,6 @@ pub(crate) fn split(region: &SafeRegion, window: &Window) -> Option<Split> {
                     return None;
                 }
             }
-            out.inside_source.push((ring.signed_area(), ring.perimeter()));
             out.inside.push(TaggedRing { points: inside_pts, tags: inside_tags });
         }
     }
@@ -466,7 +460,6 @@ pub(crate) fn split(region: &SafeRegion, window: &Window) -> Option<Split> {
             if winding_around < 0 {
                 corners.reverse();
             }
-            out.inside_source.push((0.0, 0.0));
             out.inside.push(TaggedRing { tags: vec![Tag::Cut; 4], points: corners });
         }
         _ => return None,

@@ -156,7 +156,7 @@ proptest! {
     #![proptest_config(ProptestConfig { max_shrink_iters: 0, ..config(6) })]
 
     /// The windowed merge against [`merge_reference`] (the merge before windows: every
-    /// boolean over the whole map, crack unzipping over whole rings),
+    /// boolean over the whole map),
     /// both from the same map at every step of a run: both valid, areas within 1 cm² (up
     /// to crumbs one of them dropped), the same holes (each hole of either larger than 1 cm² is not free in the other), and
     /// the window taken for most booleans. Simplification is off here (walls and new

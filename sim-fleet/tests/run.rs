@@ -1244,11 +1244,11 @@ fn fingerprint(world: &str, agents: usize, seed: u64, strategy: Strategy) -> Str
 /// Reference runs pinned field by field (through the digest): a refactor that claims to
 /// change no behaviour must leave these exactly as they are. A change that means to alter
 /// exploration updates them and says so in its commit (last: the merge runs its booleans
-/// in a window around the scan and compacts walls only there, no longer re-simplifying
-/// whole rings far from every scan; the five NBV runs changed: scans 31/18/6/26/51 →
-/// 27/17/6/21/54, path 54.5/31.0/0.5/48.4/119.4 → 44.9/24.0/0.5/29.4/103.4 m, coverage
-/// +0.06/+0.14/+0.12/+0.08/−0.00 points, map vertices 657/576/128/533/1321 →
-/// 614/646/155/422/1518; frontier unchanged).
+/// in a window around the scan; crossing points rounded onto the window's border move
+/// maps by fractions of a millimetre, which moved four of the five NBV runs: scans
+/// 31/18/6/26/51 → 28/18/6/24/57, path 54.5/31.0/0.5/48.4/119.4 →
+/// 44.8/31.0/0.5/45.0/158.9 m, coverage −0.01/±0/±0/+0.23/+0.12 points; one seed each,
+/// so this is chaos, not a trend; frontier unchanged).
 #[test]
 fn reference_runs_are_pinned() {
     let runs = [
@@ -1264,18 +1264,18 @@ fn reference_runs_are_pinned() {
     let got: Vec<String> =
         runs.iter().map(|&(w, n, s, strategy)| fingerprint(w, n, s, strategy)).collect();
     let want = [
-        "two-rooms x3 seed 1 nbv: complete scans 27 path 44.862811 coverage 0.993246923 \
-         t 2289.28 vertices 614 digest dbac21088dd80cab",
-        "furnished x2 seed 3 nbv: complete scans 17 path 23.968762 coverage 0.990436863 \
-         t 2242.28 vertices 646 digest 469b569059af93e3",
-        "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.983647875 \
-         t 534.26 vertices 155 digest 272e8642eee7c5bb",
+        "two-rooms x3 seed 1 nbv: complete scans 28 path 44.768033 coverage 0.992583606 \
+         t 2472.64 vertices 627 digest d15b3d0d402a2cd6",
+        "furnished x2 seed 3 nbv: complete scans 18 path 30.962040 coverage 0.989027421 \
+         t 2315.22 vertices 576 digest 88b850ca2e9a91cc",
+        "arena x4 seed 2 nbv: complete scans 6 path 0.467193 coverage 0.982404299 \
+         t 534.26 vertices 128 digest ef75e3cd562e8e3e",
         "seed-multi-step x2 seed 7 frontier: complete scans 5 path 5.333681 coverage 0.988262161 \
          t 732.80 vertices 1445 digest 6eae92fcda210933",
-        "seed-islands x4 seed 2 nbv: complete scans 21 path 29.381183 coverage 0.992344082 \
-         t 1477.58 vertices 422 digest 563b45ef9e13a522",
-        "maze x3 seed 1 nbv: complete scans 54 path 103.386091 coverage 0.990534051 \
-         t 4546.42 vertices 1518 digest e9ed56747a0b604b",
+        "seed-islands x4 seed 2 nbv: complete scans 24 path 45.021796 coverage 0.993862917 \
+         t 1563.06 vertices 481 digest 3c6aad4ad5cc72dd",
+        "maze x3 seed 1 nbv: complete scans 57 path 158.923069 coverage 0.991732471 \
+         t 5099.90 vertices 1363 digest b3bf2d700c45a7c9",
     ];
     assert_eq!(got, want);
 }
