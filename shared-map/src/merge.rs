@@ -931,19 +931,13 @@ fn thin_everywhere(ring: &crate::region::Ring, width: f64) -> bool {
 fn unzip_cracks(
     vertices: &[Point2],
     labels: &[EdgeLabel],
-    bridge: Option<&[bool]>,
     cfg: &MergeConfig,
 ) -> Option<LabelledRing> {
     if cfg.crack_width_m <= 0.0 {
         return None;
     }
     let mut pts = vertices.to_vec();
-    // A window's join is no crack (and its ends must stay).
-    let mut free: Vec<bool> = labels
-        .iter()
-        .enumerate()
-        .map(|(i, l)| l.is_free() && !bridge.is_some_and(|b| b[i]))
-        .collect();
+    let mut free: Vec<bool> = labels.iter().map(|l| l.is_free()).collect();
     if !remove_free_spikes(&mut pts, &mut free, cfg.crack_width_m, 0.6) {
         return None;
     }
@@ -968,7 +962,6 @@ fn unzip_cracks(
 fn compact_ring(
     pts: &[Point2],
     labels: &[EdgeLabel],
-    bridge: Option<&[bool]>,
     thin_obstacle: bool,
     cfg: &MergeConfig,
 ) -> Option<LabelledRing> {
@@ -977,15 +970,11 @@ fn compact_ring(
     }
     let sigma = |i: usize| labels[i].sigma_m().unwrap_or(0.0);
     let solid = |i: usize| labels[i].is_solid();
-    let joined = |i: usize| bridge.is_some_and(|b| b[i]);
-    // Runs: same kind; solid runs also split where σ differs by more than 2×; each join
-    // of a window is a run of its own (its ends stay where they are).
+    // Runs: same kind; solid runs also split where σ differs by more than 2×.
     let keep = crate::simplify::simplify_ring_with(
         pts,
         |i, j| {
-            !joined(i)
-                && !joined(j)
-                && solid(i) == solid(j)
+            solid(i) == solid(j)
                 && (!solid(i) || sigma(i).max(sigma(j)) <= 2.0 * sigma(i).min(sigma(j)))
         },
         |i| {
@@ -1014,67 +1003,21 @@ fn tidy_near(
 ) -> SafeRegion {
     let mut cracked = 0;
     let (region, _) = edit_near(region, near, |ring| {
-        let (edited, cracked_here) = tidy_ring(
-            ring.vertices(),
-            ring.labels(),
-            None,
-            ring.signed_area(),
-            ring.perimeter(),
-            cfg,
-        );
-        cracked += usize::from(cracked_here);
-        edited.map(|(p, l, _)| (p, l))
+        let unzipped = unzip_cracks(ring.vertices(), ring.labels(), cfg);
+        cracked += usize::from(unzipped.is_some());
+        let (pts, labels) = match &unzipped {
+            Some((p, l)) => (p.as_slice(), l.as_slice()),
+            None => (ring.vertices(), ring.labels()),
+        };
+        // A hole narrower than twice the deepest band, or smaller than 5 dm²: a pole, a
+        // partition, a table leg.
+        let area = -ring.signed_area();
+        let thin = area > 0.0
+            && (area < 0.05 || 2.0 * area / ring.perimeter().max(1e-12) < 2.0 * cfg.fuse_max_m);
+        compact_ring(pts, labels, thin, cfg).or(unzipped)
     });
     stats.cracks_closed += cracked;
     region
-}
-
-/// One ring's crack unzipping and compaction (`signed_area` and `perimeter` of the ring it
-/// comes from decide whether it is a thin obstacle); `bridge` marks edges that stay as
-/// they are (a window's joins and the edges at its crossing points). `None` when nothing changed; `true` when a crack was unzipped.
-#[expect(clippy::type_complexity, reason = "points, labels and joins of one ring")]
-fn tidy_ring(
-    vertices: &[Point2],
-    labels: &[EdgeLabel],
-    bridge: Option<&[bool]>,
-    signed_area: f64,
-    perimeter: f64,
-    cfg: &MergeConfig,
-) -> (Option<(Vec<Point2>, Vec<EdgeLabel>, Vec<bool>)>, bool) {
-    let bridge_of = |pts: &[Point2]| -> Vec<bool> {
-        // Joins survive both edits whole, so a kept vertex keeps its outgoing join flag.
-        let Some(b) = bridge else { return vec![false; pts.len()] };
-        let mut j = 0;
-        pts.iter()
-            .map(|p| {
-                while vertices[j] != *p {
-                    j += 1;
-                }
-                b[j]
-            })
-            .collect()
-    };
-    let unzipped = unzip_cracks(vertices, labels, bridge, cfg);
-    let cracked = unzipped.is_some();
-    let unzipped = unzipped.map(|(p, l)| {
-        let b = bridge_of(&p);
-        (p, l, b)
-    });
-    let (pts, labs, bri): (&[Point2], &[EdgeLabel], Option<&[bool]>) = match &unzipped {
-        Some((p, l, b)) => (p, l, Some(b)),
-        None => (vertices, labels, bridge),
-    };
-    // A hole narrower than twice the deepest band, or smaller than 5 dm²: a pole, a
-    // partition, a table leg.
-    let area = -signed_area;
-    let thin =
-        area > 0.0 && (area < 0.05 || 2.0 * area / perimeter.max(1e-12) < 2.0 * cfg.fuse_max_m);
-    let compacted =
-        compact_ring(pts, labs, bri.filter(|_| bridge.is_some()), thin, cfg).map(|(p, l)| {
-            let b = bridge_of(&p);
-            (p, l, b)
-        });
-    (compacted.or(unzipped), cracked)
 }
 
 /// Relabels as wall every run of free edges that lies between two walls, whose ends are

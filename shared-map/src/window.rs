@@ -92,21 +92,17 @@ impl Window {
             let mut moved = false;
             for &p in &near {
                 for v in p.rings().flat_map(|r| r.vertices()).map(|&v| grid(v)) {
-                    if v.0 == w.x0 {
-                        w.x0 -= 1;
-                        moved = true;
-                    }
-                    if v.0 == w.x1 {
-                        w.x1 += 1;
-                        moved = true;
-                    }
-                    if v.1 == w.y0 {
-                        w.y0 -= 1;
-                        moved = true;
-                    }
-                    if v.1 == w.y1 {
-                        w.y1 += 1;
-                        moved = true;
+                    // Each border line steps outwards off a vertex lying on it.
+                    for (line, coord, step) in [
+                        (&mut w.x0, v.0, -1),
+                        (&mut w.x1, v.0, 1),
+                        (&mut w.y0, v.1, -1),
+                        (&mut w.y1, v.1, 1),
+                    ] {
+                        if *line == coord {
+                            *line += step;
+                            moved = true;
+                        }
                     }
                 }
             }
