@@ -55,6 +55,11 @@
 //! walls away from scans kept the jaggedness they came with, and 32-robot decisions'
 //! p95 grew threefold. [`merge_reference`] runs every boolean over the whole map.
 //!
+//! Two early exits: a scan lying inside the map, clear of its boundary, skips the
+//! new-area boolean of step 2 (it would find nothing; the reference runs it), and a merge
+//! in which nothing moved skips compaction (step 6): the map is as compact as the merge
+//! before left it. So a rescan from known ground costs what the scan touches.
+//!
 //! The result contains `G` except thin retraction bands behind walls just seen more
 //! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
 //! `G` that `L` did not see into, and is valid by construction (it is the output of a
@@ -236,6 +241,13 @@ pub struct MergeStats {
     /// Booleans run over the whole map (the reference merge, or a window that could not
     /// represent the case).
     pub whole_booleans: usize,
+    /// 1 when the scan lay wholly inside the map, clear of its boundary, and the new-area
+    /// boolean was skipped (it adds nothing); the reference always runs it.
+    pub inside_map: usize,
+    /// 1 when nothing moved (no retraction, carving, new area, dropped crumb or closed
+    /// crack, no free edge turned wall) and compaction was skipped: the map is as
+    /// compact as the merge before left it.
+    pub unchanged: usize,
 }
 
 /// The merged region and what happened.
@@ -513,11 +525,15 @@ fn merge_with(
     for &pi in &polygons_near(global, &near_box) {
         let poly = &mut reinforced.polygons_mut()[pi];
         for ring in std::iter::once(&mut poly.outer).chain(poly.holes.iter_mut()) {
+            if !Bbox::of(ring.vertices().iter().copied()).is_some_and(|b| b.overlaps(&near_box)) {
+                continue;
+            }
             let n = ring.len();
             let verts = ring.vertices().to_vec();
-            let runs = solid_run_lengths(ring);
+            // Wall run lengths only for rings the scan reaches (one length per edge).
+            let mut runs: Option<Vec<f64>> = None;
             for i in 0..n {
-                let (a, b) = (verts[i], verts[(i + 1) % n]);
+                let (a, b) = (verts[i], verts[if i + 1 == n { 0 } else { i + 1 }]);
                 let eb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!());
                 if !eb.overlaps(&near_box) {
                     continue;
@@ -575,8 +591,8 @@ fn merge_with(
                     } else {
                         // A short piece of wall may be all there is of a thin object (a
                         // pole's cap): how deep it goes is unknown, so the deepest band.
-                        let depth =
-                            if runs[i] < 2.0 * cfg.fuse_max_m { cfg.fuse_max_m } else { depth };
+                        let run = runs.get_or_insert_with(|| solid_run_lengths(ring))[i];
+                        let depth = if run < 2.0 * cfg.fuse_max_m { cfg.fuse_max_m } else { depth };
                         bands.push((band(a, b, depth, depth * 0.5), ring.labels()[i]));
                     }
                     continue;
@@ -634,27 +650,35 @@ fn merge_with(
         carve_missed_obstacles(base, &index, &local_walls, &near_box, cfg, windowed, &mut stats);
 
     // 2. New area D = L − (G ∪ bands), with G's and the bands' edges tagged as cuts.
-    // Only G's share of a window around L can meet L.
-    let mut diff = Boolean::new(local.vertex_count() + bands.len() * 4 + 64);
-    diff.add_region(local, ShapeType::Subject);
-    let clipped = windowed.then(|| split_near(&base, local_box)).flatten();
-    if let Some(split) = &clipped {
-        stats.windowed_booleans += 1;
-        for ring in &split.inside {
-            diff.add_ring(&ring.points, |_| Tag::Cut, ShapeType::Clip);
-        }
+    // A scan wholly inside the map, clear of its boundary, adds nothing (D ⊆ L − G = ∅): a
+    // rescan from known ground costs what the scan touches. The reference runs the
+    // boolean, so the differential test holds the shortcut to it.
+    let pieces = if windowed && lies_inside(local, &base, &local_box, &boundary) {
+        stats.inside_map = 1;
+        Vec::new()
     } else {
-        stats.whole_booleans += 1;
-        for &pi in &polygons_near(&base, &near_box) {
-            for ring in base.polygons()[pi].rings() {
-                diff.add_ring(ring.vertices(), |_| Tag::Cut, ShapeType::Clip);
+        // Only G's share of a window around L can meet L.
+        let mut diff = Boolean::new(local.vertex_count() + bands.len() * 4 + 64);
+        diff.add_region(local, ShapeType::Subject);
+        let clipped = windowed.then(|| split_near(&base, local_box)).flatten();
+        if let Some(split) = &clipped {
+            stats.windowed_booleans += 1;
+            for ring in &split.inside {
+                diff.add_ring(&ring.points, |_| Tag::Cut, ShapeType::Clip);
+            }
+        } else {
+            stats.whole_booleans += 1;
+            for &pi in &polygons_near(&base, &near_box) {
+                for ring in base.polygons()[pi].rings() {
+                    diff.add_ring(ring.vertices(), |_| Tag::Cut, ShapeType::Clip);
+                }
             }
         }
-    }
-    for (b, label) in &bands {
-        diff.add_ring(b, |_| Tag::Band(*label), ShapeType::Clip);
-    }
-    let pieces = diff.run(OverlayRule::Difference);
+        for (b, label) in &bands {
+            diff.add_ring(b, |_| Tag::Band(*label), ShapeType::Clip);
+        }
+        diff.run(OverlayRule::Difference)
+    };
 
     // 3. Drop slivers and what lies behind known walls, simplify what is new. A piece
     // bounded by bands but never by the global map lies behind a wall (noise, or a view
@@ -691,13 +715,70 @@ fn merge_with(
         let shapes: Vec<Shape> = kept.into_iter().flatten().map(|r| (r.points, r.tags)).collect();
         boolean_near(&base, &shapes, OverlayRule::Union, windowed, &mut stats)
     };
+    let (dropped, cracks) = (stats.pieces_dropped, stats.cracks_closed);
     let region = fill_slivers(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
+    // Nothing moved and no free edge turned wall (reinforcement only counts sightings,
+    // which compaction does not read): the map is as compact as the last merge left it.
+    let moved = stats.retracted_edges > 0
+        || stats.carved_edges > 0
+        || stats.pieces_added > 0
+        || stats.pieces_dropped > dropped
+        || stats.cracks_closed > cracks
+        || stats.resolved_free_edges > 0;
     // Compaction stays over whole rings (a windowed one, tried in 4d2658b, left walls
     // away from scans as jagged as they came and made 32-robot decisions' p95 3× slower).
-    let region = tidy_near(region, &near_box, cfg, &mut stats);
+    let region = if moved {
+        tidy_near(region, &near_box, cfg, &mut stats)
+    } else {
+        stats.unchanged = 1;
+        region
+    };
     let region = close_wall_gaps(region, &near_box, cfg, &mut stats);
-    stats.added_area_m2 = region.area() - global.area();
+    stats.added_area_m2 = if moved { region.area() - global.area() } else { 0.0 };
     MergeOutcome { region, stats }
+}
+
+/// How far a scan's boundary must keep from the map's for [`lies_inside`], metres: well
+/// clear of the booleans' 0.1 mm snapping, so the boolean it stands for finds nothing.
+const INSIDE_CLEARANCE_M: f64 = 1e-3;
+
+/// `true` when every polygon of `inner` lies inside `outer`, its boundary at least
+/// [`INSIDE_CLEARANCE_M`] from `outer`'s. With the two boundaries apart, each ring lies
+/// wholly inside or wholly outside the other region: `inner` is covered when a vertex of
+/// each of its polygons is inside `outer` and no ring of `outer` lies inside `inner` (a
+/// hole or island of the map the scan would surround). `inner_boundary` holds every edge
+/// of `inner` (`WallIndex::boundary`). Costs one pass over `outer`'s edges, a containment
+/// test per polygon of `inner`, and a test against `inner` for each ring of `outer` near it.
+fn lies_inside(
+    inner: &SafeRegion,
+    outer: &SafeRegion,
+    inner_box: &Bbox,
+    inner_boundary: &WallIndex,
+) -> bool {
+    let reach = inner_box.grown(INSIDE_CLEARANCE_M);
+    let near = |a: Point2, b: Point2| {
+        a.x.max(b.x) >= reach.min.x
+            && a.x.min(b.x) <= reach.max.x
+            && a.y.max(b.y) >= reach.min.y
+            && a.y.min(b.y) <= reach.max.y
+    };
+    !inner.is_empty()
+        && !outer
+            .edges()
+            .any(|e| near(e.a, e.b) && inner_boundary.any_within(e.a, e.b, INSIDE_CLEARANCE_M))
+        && inner
+            .polygons()
+            .iter()
+            .all(|p| p.outer.vertices().first().is_some_and(|&v| outer.contains(v)))
+        && !outer.rings().any(|r| {
+            r.vertices().first().is_some_and(|&v| {
+                v.x >= inner_box.min.x
+                    && v.x <= inner_box.max.x
+                    && v.y >= inner_box.min.y
+                    && v.y <= inner_box.max.y
+                    && inner.contains(v)
+            })
+        })
 }
 
 /// For each edge of `ring`, the length of the run of consecutive solid edges it belongs to
@@ -887,11 +968,13 @@ fn fill_slivers(mut region: SafeRegion, cfg: &MergeConfig, stats: &mut MergeStat
     for poly in region.polygons_vec_mut() {
         let before = poly.holes.len();
         poly.holes.retain(|h| {
+            if !h.labels().iter().all(|l| l.is_free()) {
+                return true;
+            }
             let area = -h.signed_area();
             let width = 2.0 * area / h.perimeter().max(1e-12);
-            let all_free = h.labels().iter().all(|l| l.is_free());
             // 2·area/perimeter is a mean width; only candidates get the exact test.
-            !(all_free && width < 2.0 * cfg.crack_width_m && thin_everywhere(h, cfg.crack_width_m))
+            !(width < 2.0 * cfg.crack_width_m && thin_everywhere(h, cfg.crack_width_m))
         });
         stats.cracks_closed += before - poly.holes.len();
     }
@@ -1040,11 +1123,13 @@ fn close_wall_gaps(
         for ring in std::iter::once(&mut poly.outer).chain(poly.holes.iter_mut()) {
             let n = ring.len();
             let Some(anchor) = (0..n).find(|&i| ring.labels()[i].is_solid()) else { continue };
-            let mut i = (anchor + 1) % n;
+            // (No `%` per step: a division per edge was most of this walk's time.)
+            let next = |i: usize| if i + 1 == n { 0 } else { i + 1 };
+            let mut i = next(anchor);
             let mut walked = 0;
             while walked < n {
                 if !ring.labels()[i].is_free() {
-                    i = (i + 1) % n;
+                    i = next(i);
                     walked += 1;
                     continue;
                 }
@@ -1052,7 +1137,7 @@ fn close_wall_gaps(
                 let start = i;
                 let mut len = 0;
                 while ring.labels()[i].is_free() && len < n {
-                    i = (i + 1) % n;
+                    i = next(i);
                     len += 1;
                 }
                 walked += len;
@@ -1060,12 +1145,14 @@ fn close_wall_gaps(
                 let before = ring.labels()[(start + n - 1) % n];
                 let after = ring.labels()[i];
                 // Shallow only: a deep pocket behind a narrow mouth is unexplored space.
-                let shallow = (0..=len).all(|k| {
-                    point_segment_distance(ring.vertices()[(start + k) % n], a, b)
-                        <= cfg.wall_gap_m / 3.0
-                });
+                let shallow = || {
+                    (0..=len).all(|k| {
+                        point_segment_distance(ring.vertices()[(start + k) % n], a, b)
+                            <= cfg.wall_gap_m / 3.0
+                    })
+                };
                 if a.distance(b) < cfg.wall_gap_m
-                    && shallow
+                    && shallow()
                     && let (Some(sa), Some(sb)) = (before.sigma_m(), after.sigma_m())
                 {
                     let label = EdgeLabel::solid(sa.max(sb));
@@ -1109,4 +1196,49 @@ fn simplify_tagged(ring: &TaggedRing, tolerance: f64) -> TaggedRing {
         .map(|(&i, l)| if matches!(tags[i], Tag::Label(_)) { Tag::Label(l) } else { tags[i] })
         .collect();
     TaggedRing { points: keep.iter().map(|&i| ring.points[i]).collect(), tags: new_tags }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::region::{Polygon, Ring};
+
+    fn square(x0: f64, y0: f64, x1: f64, y1: f64, holes: &[[f64; 4]]) -> SafeRegion {
+        let ring = |x0: f64, y0: f64, x1: f64, y1: f64, ccw: bool| {
+            let mut v = vec![
+                Point2::new(x0, y0),
+                Point2::new(x1, y0),
+                Point2::new(x1, y1),
+                Point2::new(x0, y1),
+            ];
+            if !ccw {
+                v.reverse();
+            }
+            Ring::uniform(v, EdgeLabel::Free).unwrap_or_else(|e| panic!("{e}"))
+        };
+        let holes = holes.iter().map(|h| ring(h[0], h[1], h[2], h[3], false)).collect();
+        SafeRegion::new(vec![Polygon { outer: ring(x0, y0, x1, y1, true), holes }])
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn inside(inner: &SafeRegion, outer: &SafeRegion) -> bool {
+        let bb = Bbox::of(inner.edges().map(|e| e.a)).unwrap_or_else(|| unreachable!());
+        lies_inside(inner, outer, &bb, &WallIndex::boundary(inner, 0.25))
+    }
+
+    #[test]
+    fn a_scan_is_inside_the_map_only_when_clear_of_its_boundary_and_holes() {
+        let map = square(0.0, 0.0, 4.0, 4.0, &[[3.0, 3.0, 3.5, 3.5]]);
+        assert!(inside(&square(1.0, 1.0, 2.5, 2.5, &[]), &map));
+        // Within the clearance of the map's wall, beyond it, around its hole, in its hole,
+        // and away from it.
+        assert!(!inside(&square(1.0, 1.0, 3.9995, 2.5, &[]), &map));
+        assert!(!inside(&square(1.0, 1.0, 4.2, 2.5, &[]), &map));
+        assert!(!inside(&square(2.5, 2.5, 3.8, 3.8, &[]), &map));
+        assert!(!inside(&square(3.1, 3.1, 3.4, 3.4, &[]), &map));
+        assert!(!inside(&square(5.0, 5.0, 6.0, 6.0, &[]), &map));
+        // A scan with a hole around the map's hole lies inside.
+        assert!(inside(&square(2.5, 2.5, 3.8, 3.8, &[[2.9, 2.9, 3.6, 3.6]]), &map));
+        assert!(!inside(&square(2.5, 2.5, 3.8, 3.8, &[[2.9, 2.9, 3.45, 3.45]]), &map));
+    }
 }

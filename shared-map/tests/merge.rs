@@ -231,6 +231,44 @@ fn windowed_and_reference_runs_end_alike_with_compaction() {
     }
 }
 
+/// Rescans from the spots a map was made from, with fresh noise: where a scan lies inside
+/// the map clear of its boundary, the merge skips the new-area boolean, and the reference
+/// (which runs it) finds nothing either; where nothing moved, both leave the map's
+/// geometry exactly as it was (only sightings are counted) and skip compaction.
+#[test]
+fn a_rescan_inside_the_map_adds_nothing_and_matches_the_reference() {
+    let geometry = |r: &SafeRegion| r.rings().map(|g| g.vertices().to_vec()).collect::<Vec<_>>();
+    let cfg = MergeConfig::default();
+    let (mut inside, mut unchanged) = (0, 0);
+    // A world with islands and an open hall (its middle further than the range from walls).
+    let hall = World::rectangle(Point2::new(0.0, 0.0), Point2::new(7.0, 6.0));
+    for world in [random_world(7, 10.0, 8.0, 5), hall] {
+        let poses = grid_poses(&world, 0.8, 0.3);
+        let mut global = SafeRegion::empty();
+        for local in local_regions(&world, &poses, 1) {
+            global = merge(&global, &local, &cfg).region;
+        }
+        for local in local_regions(&world, &poses, 99) {
+            let w = merge(&global, &local, &cfg);
+            let r = merge_reference(&global, &local, &cfg);
+            w.region.validate().unwrap();
+            assert_eq!(r.stats.inside_map, 0, "the reference always runs the boolean");
+            if w.stats.inside_map == 1 {
+                inside += 1;
+                assert_eq!((r.stats.pieces_added, r.stats.pieces_dropped), (0, 0), "{:?}", r.stats);
+            }
+            assert_eq!(w.stats.unchanged, r.stats.unchanged, "{:?} vs {:?}", w.stats, r.stats);
+            if w.stats.unchanged == 1 {
+                unchanged += 1;
+                assert_eq!(w.region, r.region);
+                assert_eq!(geometry(&w.region), geometry(&global));
+                assert!(w.stats.added_area_m2.abs() < f64::MIN_POSITIVE, "{:?}", w.stats);
+            }
+        }
+    }
+    assert!(inside >= 3 && unchanged >= inside, "{inside} inside, {unchanged} unchanged");
+}
+
 #[test]
 fn vertex_count_grows_with_the_boundary_not_with_rescans() {
     let world = random_world(11, 3.0, 3.0, 1);
