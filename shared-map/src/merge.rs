@@ -57,8 +57,11 @@
 //!
 //! Two early exits: a scan lying inside the map, clear of its boundary, skips the
 //! new-area boolean of step 2 (it would find nothing; the reference runs it), and a merge
-//! in which nothing moved skips compaction (step 6): the map is as compact as the merge
-//! before left it. So a rescan from known ground costs what the scan touches.
+//! in which nothing moved skips crack unzipping and compaction (`tidy_near`, steps 5–6).
+//! That is a deferral, not a no-op: the wall-gap relabels of step 7 can let compaction
+//! join runs, which then waits for the next merge that moves something. A rescan from
+//! known ground is then left with a few linear passes over the map (a copy, the
+//! containment test, the wall-gap walk): 0.26 ms at 11 600 vertices instead of 19 ms.
 //!
 //! The result contains `G` except thin retraction bands behind walls just seen more
 //! precisely, contains `L` up to the bands and the dropped slivers, keeps every island of
@@ -245,8 +248,8 @@ pub struct MergeStats {
     /// boolean was skipped (it adds nothing); the reference always runs it.
     pub inside_map: usize,
     /// 1 when nothing moved (no retraction, carving, new area, dropped crumb or closed
-    /// crack, no free edge turned wall) and compaction was skipped: the map is as
-    /// compact as the merge before left it.
+    /// crack, no free edge turned wall) and crack unzipping and compaction were skipped
+    /// (deferred to the next merge that moves something).
     pub unchanged: usize,
 }
 
@@ -530,7 +533,9 @@ fn merge_with(
             }
             let n = ring.len();
             let verts = ring.vertices().to_vec();
-            // Wall run lengths only for rings the scan reaches (one length per edge).
+            // Wall run lengths of the ring as it came (the loop relabels free edges it
+            // resolves), computed for the rings where a band needs one.
+            let labels = ring.labels().to_vec();
             let mut runs: Option<Vec<f64>> = None;
             for i in 0..n {
                 let (a, b) = (verts[i], verts[if i + 1 == n { 0 } else { i + 1 }]);
@@ -591,7 +596,7 @@ fn merge_with(
                     } else {
                         // A short piece of wall may be all there is of a thin object (a
                         // pole's cap): how deep it goes is unknown, so the deepest band.
-                        let run = runs.get_or_insert_with(|| solid_run_lengths(ring))[i];
+                        let run = runs.get_or_insert_with(|| solid_run_lengths(&verts, &labels))[i];
                         let depth = if run < 2.0 * cfg.fuse_max_m { cfg.fuse_max_m } else { depth };
                         bands.push((band(a, b, depth, depth * 0.5), ring.labels()[i]));
                     }
@@ -718,7 +723,8 @@ fn merge_with(
     let (dropped, cracks) = (stats.pieces_dropped, stats.cracks_closed);
     let region = fill_slivers(drop_small_polygons(region, cfg, &mut stats), cfg, &mut stats);
     // Nothing moved and no free edge turned wall (reinforcement only counts sightings,
-    // which compaction does not read): the map is as compact as the last merge left it.
+    // which compaction does not read): tidying is deferred to the next merge that moves
+    // something (not a no-op: the last merge's wall-gap relabels may let runs join).
     let moved = stats.retracted_edges > 0
         || stats.carved_edges > 0
         || stats.pieces_added > 0
@@ -781,12 +787,12 @@ fn lies_inside(
         })
 }
 
-/// For each edge of `ring`, the length of the run of consecutive solid edges it belongs to
-/// (0 for free edges).
-fn solid_run_lengths(ring: &crate::region::Ring) -> Vec<f64> {
-    let labels = ring.labels();
+/// For each edge of the ring `verts` labelled `labels`, the length of the run of
+/// consecutive solid edges it belongs to (0 for free edges).
+fn solid_run_lengths(verts: &[Point2], labels: &[EdgeLabel]) -> Vec<f64> {
     let n = labels.len();
-    let lengths: Vec<f64> = ring.edges().map(|e| e.length()).collect();
+    let lengths: Vec<f64> =
+        (0..n).map(|i| verts[i].distance(verts[if i + 1 == n { 0 } else { i + 1 }])).collect();
     let mut out = vec![0.0; n];
     if labels.iter().all(|l| l.is_solid()) {
         let total = lengths.iter().sum();
@@ -1240,5 +1246,22 @@ mod tests {
         // A scan with a hole around the map's hole lies inside.
         assert!(inside(&square(2.5, 2.5, 3.8, 3.8, &[[2.9, 2.9, 3.6, 3.6]]), &map));
         assert!(!inside(&square(2.5, 2.5, 3.8, 3.8, &[[2.9, 2.9, 3.45, 3.45]]), &map));
+        // Only the boundaries cross (the map's hole corner (3.0, 3.5) lies in the scan's
+        // hole, so no ring of the map lies inside the scan).
+        assert!(!inside(&square(2.5, 2.5, 3.8, 3.8, &[[2.9, 3.2, 3.6, 3.6]]), &map));
+        // A scan of two polygons, one of them outside.
+        let two = |far: bool| {
+            let (a, b) = (square(0.5, 0.5, 1.5, 1.5, &[]), square(2.0, 0.5, 2.5, 1.0, &[]));
+            let b = if far { square(5.0, 5.0, 6.0, 6.0, &[]) } else { b };
+            SafeRegion::new([a.polygons(), b.polygons()].concat()).unwrap_or_else(|e| panic!("{e}"))
+        };
+        assert!(inside(&two(false), &map));
+        assert!(!inside(&two(true), &map));
+        // A map of two polygons (an island inside the hole): a scan on the island.
+        let island = square(3.1, 3.1, 3.4, 3.4, &[]);
+        let map2 = SafeRegion::new([map.polygons(), island.polygons()].concat())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(inside(&square(3.2, 3.2, 3.3, 3.3, &[]), &map2));
+        assert!(!inside(&square(3.2, 3.2, 3.45, 3.3, &[]), &map2));
     }
 }
