@@ -145,13 +145,15 @@ pub(crate) fn remove_free_spikes(
     let mut since_change = 0;
     while points.len() > 3 && since_change < points.len() {
         let n = points.len();
-        let (ip, iq) = ((i + n - 1) % n, (i + 1) % n);
+        let (ip, iq) = (if i == 0 { n - 1 } else { i - 1 }, if i + 1 == n { 0 } else { i + 1 });
         let (p, v, q) = (points[ip], points[i], points[iq]);
-        let angle = {
+        // The apex angle last: most vertices fail the cheap tests, and this runs over every
+        // ring near each merge.
+        let apex = || {
             let (a, b) = ((p - v).normalized(), (q - v).normalized());
             a.cross(b).atan2(a.dot(b)).abs()
         };
-        if free[ip] && free[i] && p.distance(q) < max_width && angle < max_angle_rad {
+        if free[ip] && free[i] && p.distance(q) < max_width && apex() < max_angle_rad {
             points.remove(i);
             free.remove(i);
             // The edge that replaces ip→v→q is free; step back to re-test the new tip.
@@ -159,7 +161,7 @@ pub(crate) fn remove_free_spikes(
             since_change = 0;
             i = if i == 0 { points.len() - 1 } else { i - 1 };
         } else {
-            i = (i + 1) % n;
+            i = iq;
             since_change += 1;
         }
     }
