@@ -656,8 +656,8 @@ fn merge_with(
 
     // 2. New area D = L − (G ∪ bands), with G's and the bands' edges tagged as cuts.
     // A scan wholly inside the map, clear of its boundary, adds nothing (D ⊆ L − G = ∅): a
-    // rescan from known ground costs what the scan touches. The reference runs the
-    // boolean, so the differential test holds the shortcut to it.
+    // rescan from known ground skips the boolean. The reference runs it, so the
+    // differential test holds the shortcut to it.
     let pieces = if windowed && lies_inside(local, &base, &local_box, &boundary) {
         stats.inside_map = 1;
         Vec::new()
