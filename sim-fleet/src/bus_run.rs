@@ -897,6 +897,16 @@ impl<'a> Lockstep<'a> {
             );
         }
         if self.opts.processes && t >= self.next_status_s {
+            // A coordinator that dies while the crash hook is armed is the hook's to
+            // restart at the next tick: it may abort between that hook's look and this one
+            // (seen once in CI: the run stopped as "the coordinator exited").
+            let crash_armed = self.opts.crash_coordinator_at.is_some() && !self.restarted;
+            if crash_armed
+                && let Some(c) = self.children.coordinator.as_mut()
+                && matches!(c.try_wait(), Ok(Some(_)))
+            {
+                return Ok(());
+            }
             // Without its coordinator the run cannot go on (the restart hook replaces it
             // before this check).
             if let Some(e) = self.children.coordinator_failed() {
