@@ -119,6 +119,31 @@ pub fn point_segment_distance(p: Point2, a: Point2, b: Point2) -> f64 {
     p.distance(a + ab * t)
 }
 
+/// Distance between the segments `ab` and `pq` (0 where they cross).
+///
+/// ```
+/// use shared_map::Point2;
+/// use shared_map::geom::segment_distance;
+/// let p = Point2::new;
+/// assert_eq!(segment_distance(p(0.0, 0.0), p(2.0, 0.0), p(1.0, -1.0), p(1.0, 1.0)), 0.0);
+/// assert!((segment_distance(p(0.0, 0.0), p(2.0, 0.0), p(3.0, 1.0), p(3.0, 2.0)) - 2f64.sqrt()).abs() < 1e-12);
+/// ```
+pub fn segment_distance(a: Point2, b: Point2, p: Point2, q: Point2) -> f64 {
+    if segment_intersection(a, b, p, q).is_some() {
+        return 0.0;
+    }
+    point_segment_distance(a, p, q)
+        .min(point_segment_distance(b, p, q))
+        .min(point_segment_distance(p, a, b))
+        .min(point_segment_distance(q, a, b))
+}
+
+/// The index after `i` in a ring of `n` (without a division: walks over every edge of a
+/// map run this per step).
+pub(crate) fn next_index(i: usize, n: usize) -> usize {
+    if i + 1 == n { 0 } else { i + 1 }
+}
+
 /// Where segments `ab` and `cd` cross, as parameters `(t, u)` along each (`a + t·(b−a)`),
 /// or `None` when they are parallel or do not meet within both segments.
 pub fn segment_intersection(a: Point2, b: Point2, c: Point2, d: Point2) -> Option<(f64, f64)> {

@@ -69,7 +69,7 @@
 //! boolean).
 
 use crate::cells::cells_along;
-use crate::geom::{Point2, point_segment_distance};
+use crate::geom::{Point2, next_index, point_segment_distance, segment_distance};
 use crate::label::EdgeLabel;
 use crate::overlay::{
     self, Boolean, OverlayRule, ShapeType, Tag, TaggedPolygon, TaggedRing, tagged_area,
@@ -283,6 +283,10 @@ impl Bbox {
 
     fn grown(self, d: f64) -> Self {
         Bbox { min: self.min - Point2::new(d, d), max: self.max + Point2::new(d, d) }
+    }
+
+    fn contains(&self, p: Point2) -> bool {
+        self.min.x <= p.x && p.x <= self.max.x && self.min.y <= p.y && p.y <= self.max.y
     }
 
     fn overlaps(&self, o: &Bbox) -> bool {
@@ -538,7 +542,7 @@ fn merge_with(
             let labels = ring.labels().to_vec();
             let mut runs: Option<Vec<f64>> = None;
             for i in 0..n {
-                let (a, b) = (verts[i], verts[if i + 1 == n { 0 } else { i + 1 }]);
+                let (a, b) = (verts[i], verts[next_index(i, n)]);
                 let eb = Bbox::of([a, b].into_iter()).unwrap_or_else(|| unreachable!());
                 if !eb.overlaps(&near_box) {
                     continue;
@@ -762,12 +766,8 @@ fn lies_inside(
     inner_boundary: &WallIndex,
 ) -> bool {
     let reach = inner_box.grown(INSIDE_CLEARANCE_M);
-    let near = |a: Point2, b: Point2| {
-        a.x.max(b.x) >= reach.min.x
-            && a.x.min(b.x) <= reach.max.x
-            && a.y.max(b.y) >= reach.min.y
-            && a.y.min(b.y) <= reach.max.y
-    };
+    let near =
+        |a: Point2, b: Point2| Bbox::of([a, b].into_iter()).is_some_and(|e| e.overlaps(&reach));
     !inner.is_empty()
         && !outer
             .edges()
@@ -777,13 +777,7 @@ fn lies_inside(
             .iter()
             .all(|p| p.outer.vertices().first().is_some_and(|&v| outer.contains(v)))
         && !outer.rings().any(|r| {
-            r.vertices().first().is_some_and(|&v| {
-                v.x >= inner_box.min.x
-                    && v.x <= inner_box.max.x
-                    && v.y >= inner_box.min.y
-                    && v.y <= inner_box.max.y
-                    && inner.contains(v)
-            })
+            r.vertices().first().is_some_and(|&v| inner_box.contains(v) && inner.contains(v))
         })
 }
 
@@ -791,8 +785,7 @@ fn lies_inside(
 /// consecutive solid edges it belongs to (0 for free edges).
 fn solid_run_lengths(verts: &[Point2], labels: &[EdgeLabel]) -> Vec<f64> {
     let n = labels.len();
-    let lengths: Vec<f64> =
-        (0..n).map(|i| verts[i].distance(verts[if i + 1 == n { 0 } else { i + 1 }])).collect();
+    let lengths: Vec<f64> = (0..n).map(|i| verts[i].distance(verts[next_index(i, n)])).collect();
     let mut out = vec![0.0; n];
     if labels.iter().all(|l| l.is_solid()) {
         let total = lengths.iter().sum();
@@ -865,17 +858,6 @@ fn carve_missed_obstacles(
         })
         .collect();
     boolean_near(&base, &rects, OverlayRule::Difference, windowed, stats)
-}
-
-/// Distance between the segments `a → b` and `p → q`.
-fn segment_distance(a: Point2, b: Point2, p: Point2, q: Point2) -> f64 {
-    if crate::geom::segment_intersection(a, b, p, q).is_some() {
-        return 0.0;
-    }
-    point_segment_distance(a, p, q)
-        .min(point_segment_distance(b, p, q))
-        .min(point_segment_distance(p, a, b))
-        .min(point_segment_distance(q, a, b))
 }
 
 /// Removes detached polygons smaller than `min_polygon_area_m2` (never the last one):
@@ -1130,12 +1112,11 @@ fn close_wall_gaps(
             let n = ring.len();
             let Some(anchor) = (0..n).find(|&i| ring.labels()[i].is_solid()) else { continue };
             // (No `%` per step: a division per edge was most of this walk's time.)
-            let next = |i: usize| if i + 1 == n { 0 } else { i + 1 };
-            let mut i = next(anchor);
+            let mut i = next_index(anchor, n);
             let mut walked = 0;
             while walked < n {
                 if !ring.labels()[i].is_free() {
-                    i = next(i);
+                    i = next_index(i, n);
                     walked += 1;
                     continue;
                 }
@@ -1143,7 +1124,7 @@ fn close_wall_gaps(
                 let start = i;
                 let mut len = 0;
                 while ring.labels()[i].is_free() && len < n {
-                    i = next(i);
+                    i = next_index(i, n);
                     len += 1;
                 }
                 walked += len;

@@ -145,7 +145,7 @@ pub(crate) fn remove_free_spikes(
     let mut since_change = 0;
     while points.len() > 3 && since_change < points.len() {
         let n = points.len();
-        let (ip, iq) = (if i == 0 { n - 1 } else { i - 1 }, if i + 1 == n { 0 } else { i + 1 });
+        let (ip, iq) = (if i == 0 { n - 1 } else { i - 1 }, crate::geom::next_index(i, n));
         let (p, v, q) = (points[ip], points[i], points[iq]);
         // The apex angle last: most vertices fail the cheap tests, and this runs over every
         // ring near each merge.

@@ -471,12 +471,7 @@ const NEAR_UNITS: f64 = 2.0;
 fn segment_distance_units(a: Gp, b: Gp, p: Gp, q: Gp) -> f64 {
     #[expect(clippy::cast_precision_loss, reason = "grid units stay within ±2^31")]
     let f = |g: Gp| Point2::new(g.0 as f64, g.1 as f64);
-    let (a, b, p, q) = (f(a), f(b), f(p), f(q));
-    if crate::geom::segment_intersection(a, b, p, q).is_some() {
-        return 0.0;
-    }
-    let d = crate::geom::point_segment_distance;
-    d(a, p, q).min(d(b, p, q)).min(d(p, a, b)).min(d(q, a, b))
+    crate::geom::segment_distance(f(a), f(b), f(p), f(q))
 }
 
 /// `true` when some edge of the region comes within [`NEAR_UNITS`] of an edge cut at the
